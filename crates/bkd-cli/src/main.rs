@@ -1,0 +1,54 @@
+//! `bkd`: the command-line front of bucketkd-rs.
+//!
+//! One subcommand per job; every library concern lives in the `bkd-*`
+//! crates, this binary only parses arguments, picks the device and prints
+//! reports.
+
+mod bench;
+mod bench_data;
+mod bench_kd;
+mod bench_models;
+mod bench_sim;
+mod data;
+mod env;
+mod models;
+mod predict;
+mod sim;
+
+use clap::{Parser, Subcommand};
+
+/// Train, distill (BucketKD / PlanKD), evaluate and export TCP driving planners.
+#[derive(Parser, Debug)]
+#[command(name = "bkd", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Print libtorch, devices, threads and CPU features (for bug reports).
+    Env(env::Args),
+    /// List the TCP model zoo presets (parameter counts from built models).
+    Models(models::Args),
+    /// Eval-mode TCP forward on tensors from a safetensors file (parity checks).
+    Predict(predict::Args),
+    /// Bench2Drive-format data: index, dump and show samples, prepare caches.
+    Data(data::Args),
+    /// The synthetic world: generate clips, evaluate planners closed loop.
+    Sim(sim::Args),
+    /// Benchmarks (models, data, KD modules, simulator).
+    Bench(bench::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Env(a) => env::run(a),
+        Cmd::Models(a) => models::run(a),
+        Cmd::Predict(a) => predict::run(a),
+        Cmd::Data(a) => data::run(a),
+        Cmd::Sim(a) => sim::run(a),
+        Cmd::Bench(a) => bench::run(a),
+    }
+}

@@ -1,0 +1,12 @@
+//! PLACEHOLDER: `models` is being built; this file is replaced by its owner.
+
+use anyhow::Result;
+
+/// Arguments (placeholder).
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+/// Runs the command (placeholder).
+pub fn run(_a: Args) -> Result<()> {
+    anyhow::bail!("models: not built yet")
+}

@@ -1,0 +1,13 @@
+//! `bkd-core`: the pieces every other crate of bucketkd-rs stands on.
+//!
+//! - [`error`]: the crate's error type.
+//! - [`device`]: device selection helpers shared by the binary and benchmarks.
+//!
+//! Losses (every term of the BucketKD objective, `reference/method.md`) and
+//! strict checkpoint I/O live here as plain functions of tensors; this crate
+//! knows nothing of models, data files or the command line.
+
+pub mod device;
+pub mod error;
+
+pub use error::{Error, Result};
