@@ -9,5 +9,7 @@
 
 pub mod device;
 pub mod error;
+pub mod losses;
+pub mod objective;
 
 pub use error::{Error, Result};
