@@ -2,6 +2,7 @@
 //!
 //! - [`error`]: the crate's error type.
 //! - [`device`]: device selection helpers shared by the binary and benchmarks.
+//! - [`pytorch`]: a Python with the linked torch, for parity tests and benchmarks.
 //!
 //! Losses (every term of the BucketKD objective, `reference/method.md`) and
 //! strict checkpoint I/O live here as plain functions of tensors; this crate
@@ -11,5 +12,6 @@ pub mod device;
 pub mod error;
 pub mod losses;
 pub mod objective;
+pub mod pytorch;
 
 pub use error::{Error, Result};
