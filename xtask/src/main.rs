@@ -223,7 +223,7 @@ fn cached_or_install() -> Res<PathBuf> {
     if !status.success() {
         let _ = fs::remove_dir_all(&partial);
         return Err(format!(
-            "pip could not install torch=={TORCH_VERSION} from PyPI (exit {status}).\n  \
+            "pip could not install torch=={TORCH_VERSION} from PyPI ({status}).\n  \
              Check the network access to PyPI and the free disk space (~5 GB) under {}, then run \
              the set-up again. Or use a libtorch {TORCH_VERSION} you already have: \
              LIBTORCH=/path/to/libtorch, or LIBTORCH_USE_PYTORCH=1 with a python3 that has torch {TORCH_VERSION}.",
@@ -339,4 +339,74 @@ fn point_link(link: &Path, target: &Path) -> Res<()> {
     }
     std::os::unix::fs::symlink(&target, link)
         .map_err(|e| format!("cannot link {} -> {}: {e}", link.display(), target.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fake_libtorch(version_file: Option<(&str, &str)>) -> tempdir::Dir {
+        let d = tempdir::Dir::new();
+        fs::create_dir_all(d.path().join("lib")).unwrap();
+        fs::create_dir_all(d.path().join("include")).unwrap();
+        if let Some((name, text)) = version_file {
+            fs::write(d.path().join(name), text).unwrap();
+        }
+        d
+    }
+
+    #[test]
+    fn accepts_2_11_from_zip_or_wheel() {
+        let zip = fake_libtorch(Some(("build-version", "2.11.0+cpu\n")));
+        assert!(check_version(zip.path()).is_ok());
+        let wheel = fake_libtorch(Some(("version.py", "__version__ = '2.11.0+cu130'\n")));
+        assert!(check_version(wheel.path()).is_ok());
+    }
+
+    #[test]
+    fn wrong_version_says_what_it_found() {
+        let d = fake_libtorch(Some(("build-version", "2.10.0+cpu")));
+        let e = check_version(d.path()).unwrap_err();
+        assert!(e.contains("2.10.0") && e.contains("2.11.0"), "{e}");
+    }
+
+    #[test]
+    fn not_a_libtorch_folder() {
+        let d = tempdir::Dir::new();
+        let e = check_version(d.path()).unwrap_err();
+        assert!(e.contains("not a libtorch folder"), "{e}");
+        let d = fake_libtorch(None);
+        let e = check_version(d.path()).unwrap_err();
+        assert!(e.contains("cannot tell the libtorch version"), "{e}");
+    }
+
+    /// A tiny self-deleting temporary folder (xtask has no dependencies).
+    mod tempdir {
+        use std::path::{Path, PathBuf};
+        use std::sync::atomic::{AtomicUsize, Ordering};
+
+        pub struct Dir(PathBuf);
+        static N: AtomicUsize = AtomicUsize::new(0);
+
+        impl Dir {
+            pub fn new() -> Self {
+                let p = std::env::temp_dir().join(format!(
+                    "xtask-test-{}-{}",
+                    std::process::id(),
+                    N.fetch_add(1, Ordering::SeqCst)
+                ));
+                std::fs::create_dir_all(&p).unwrap();
+                Dir(p)
+            }
+            pub fn path(&self) -> &Path {
+                &self.0
+            }
+        }
+
+        impl Drop for Dir {
+            fn drop(&mut self) {
+                let _ = std::fs::remove_dir_all(&self.0);
+            }
+        }
+    }
 }
