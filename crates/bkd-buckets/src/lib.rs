@@ -1,5 +1,19 @@
 //! `bkd-buckets`: the planning states of BucketKD's M1 (BPFD,
 //! `reference/method.md`): what the scene says ([`facts::SceneFacts`]),
-//! bucket specs and labels, and the variational information bottleneck.
+//! bucket specs and presets ([`spec`]), labels ([`labels`]), edges fitted to
+//! data ([`fit`]), and the variational information bottleneck ([`ib`]).
+//! The M1 losses themselves are in `bkd_core::losses::ib`.
 
+pub mod error;
 pub mod facts;
+pub mod fit;
+pub mod ib;
+pub mod labels;
+pub mod spec;
+
+pub use error::{Error, Result};
+pub use fit::{FitOutcome, FitReport, fit_edges};
+pub use ib::{
+    IbConfig, IbEncoding, IbOutput, IbPair, InformationBottleneck, tap_features, tap_size,
+};
+pub use spec::{AtEdge, BucketSpec, Corridor, PlanningStates, Rule, Variable, VariableKind};
