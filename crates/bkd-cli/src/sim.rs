@@ -1,12 +1,230 @@
-//! PLACEHOLDER: `sim` is being built; this file is replaced by its owner.
+//! `bkd sim ...`: the synthetic world (a stand-in for CARLA, see
+//! docs/sim.md): `gen` records expert drives as Bench2Drive-layout clips,
+//! `eval` scores a policy closed loop on the route set with Bench2Drive's
+//! metrics.
 
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
+use bkd_sim::clip::{ClipInfo, GenConfig, generate};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, evaluate};
+use bkd_sim::metrics::{Criteria, RouteResult};
+use bkd_sim::scenario::route_set;
+use std::io::IsTerminal;
+use std::path::PathBuf;
 
-/// Arguments (placeholder).
+/// Arguments of `bkd sim`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
 
-/// Runs the command (placeholder).
-pub fn run(_a: Args) -> Result<()> {
-    anyhow::bail!("sim: not built yet")
+#[derive(clap::Subcommand, Debug)]
+enum Cmd {
+    /// Record expert drives as Bench2Drive-layout clips.
+    Gen(GenArgs),
+    /// Evaluate a policy closed loop on the synthetic route set.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct GenArgs {
+    /// Output folder (one sub-folder per clip).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of clips (clip k has scenario type k mod 8).
+    #[arg(long, default_value_t = 8)]
+    clips: usize,
+    /// Master seed (same seed → same bytes).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Image width (Bench2Drive: 1600).
+    #[arg(long, default_value_t = 400)]
+    width: u32,
+    /// Image height (Bench2Drive: 900).
+    #[arg(long, default_value_t = 225)]
+    height: u32,
+    /// Frame cap per clip (default: until the route ends).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum PolicyKind {
+    /// The privileged rule-based expert.
+    Expert,
+    /// A TCP model from bkd-tcp.
+    Tcp,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalArgs {
+    /// Which policy drives.
+    #[arg(long, value_enum, default_value_t = PolicyKind::Expert)]
+    policy: PolicyKind,
+    /// TCP model preset (with --policy tcp).
+    #[arg(long)]
+    model: Option<String>,
+    /// TCP weights, safetensors (with --policy tcp).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// TCP output fusion: only_traj, only_ctrl or merge.
+    #[arg(long, default_value = "only_traj")]
+    fusion: String,
+    /// Number of routes of the set to run (default: all 40).
+    #[arg(long)]
+    routes: Option<usize>,
+    /// Instances per scenario type in the route set.
+    #[arg(long, default_value_t = 5)]
+    per_type: usize,
+    /// Route-set seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder (resumes: finished routes are skipped).
+    #[arg(long)]
+    out: PathBuf,
+    /// Camera width for image policies.
+    #[arg(long, default_value_t = 1600)]
+    width: u32,
+    /// Camera height for image policies.
+    #[arg(long, default_value_t = 900)]
+    height: u32,
+    /// Skip the top-down PNGs.
+    #[arg(long)]
+    no_topdown: bool,
+    /// Device for learned policies (cpu, cuda, cuda:N).
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// Runs `bkd sim`.
+pub fn run(a: Args) -> Result<()> {
+    match a.cmd {
+        Cmd::Gen(g) => run_gen(g),
+        Cmd::Eval(e) => run_eval(e),
+    }
+}
+
+fn run_gen(g: GenArgs) -> Result<()> {
+    if g.width == 0 || g.height == 0 {
+        bail!("--width and --height must be positive");
+    }
+    let cfg = GenConfig {
+        out: g.out.clone(),
+        clips: g.clips,
+        seed: g.seed,
+        width: g.width,
+        height: g.height,
+        max_frames: g.frames,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(g.threads.unwrap_or(0))
+        .build()
+        .context("thread pool")?;
+    let tty = std::io::stderr().is_terminal();
+    let bar = tty.then(|| {
+        let b = indicatif::ProgressBar::new(g.clips as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} clips {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let report = |done: usize, total: usize, info: &ClipInfo| match &bar {
+        Some(b) => {
+            b.set_position(done as u64);
+            b.set_message(info.name.clone());
+        }
+        None => eprintln!(
+            "clip {done}/{total}: {} ({} frames, RC {:.1})",
+            info.name, info.frames, info.route_completion
+        ),
+    };
+    let t0 = std::time::Instant::now();
+    let infos = pool.install(|| generate(&cfg, &report))?;
+    if let Some(b) = &bar {
+        b.finish();
+    }
+    let frames: usize = infos.iter().map(|i| i.frames).sum();
+    println!(
+        "wrote {} clips, {} frames ({}×{}) to {} in {:.1} s",
+        infos.len(),
+        frames,
+        g.width,
+        g.height,
+        g.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
+    match e.policy {
+        PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
+        PolicyKind::Tcp => {
+            let model = e
+                .model
+                .as_deref()
+                .context("--policy tcp needs --model PRESET")?;
+            let weights = e
+                .weights
+                .as_deref()
+                .context("--policy tcp needs --weights FILE")?;
+            let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
+            let device = bkd_core::device::parse_device(&e.device)?;
+            Ok(Box::new(bkd_sim::tcp_policy::TcpPolicy::load(
+                model, weights, mode, device,
+            )?))
+        }
+    }
+}
+
+fn run_eval(e: EvalArgs) -> Result<()> {
+    let mut routes = route_set(e.per_type, e.seed);
+    if let Some(n) = e.routes {
+        routes.truncate(n);
+    }
+    let mut policy = make_policy(&e)?;
+    let cfg = EvalConfig {
+        out: e.out.clone(),
+        width: e.width,
+        height: e.height,
+        criteria: Criteria::default(),
+        topdown: !e.no_topdown,
+    };
+    let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
+        eprintln!(
+            "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1} ({:?}){}{}",
+            r.id,
+            r.scenario,
+            r.route_completion,
+            r.infraction_penalty,
+            r.score,
+            r.end_reason,
+            if resumed { " [resumed]" } else { "" },
+            r.error
+                .as_ref()
+                .map(|x| format!(" error: {x}"))
+                .unwrap_or_default()
+        );
+    };
+    let res = evaluate(&routes, policy.as_mut(), &cfg, &mut progress)?;
+    let s = &res.summary;
+    println!(
+        "{}: DS {:.2}  RC {:.2}  IS {:.3}  success {:.1}%  collisions/km {:.3}  infractions/km {:.3}  ({} routes) → {}",
+        res.policy,
+        s.driving_score,
+        s.route_completion,
+        s.infraction_score,
+        s.success_rate,
+        s.collisions_per_km,
+        s.infractions_per_km,
+        s.routes_total,
+        e.out.join("results.json").display()
+    );
+    Ok(())
 }

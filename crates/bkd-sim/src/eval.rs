@@ -1,0 +1,446 @@
+//! Closed-loop evaluation on the synthetic route set, scored as Bench2Drive
+//! does ([`crate::metrics`]): a [`Policy`] drives each route at 10 Hz; every
+//! route's result is written as soon as it finishes
+//! (`routes/route_NNN.json`), so an interrupted run resumes by skipping the
+//! finished routes; at the end `results.json` and `results.md` hold the
+//! aggregate metrics and a per-scenario table, and `topdown/route_NNN.png`
+//! shows each drive with its infractions.
+
+use crate::SimError;
+use crate::expert::Expert;
+use crate::geom::V2;
+use crate::metrics::{
+    Criteria, EndReason, EventKind, RouteMonitor, RouteResult, Summary, summarise,
+};
+use crate::render::topdown::{Marker, TopDownPlot, track_color};
+use crate::route::{Route, RoutePlanner};
+use crate::scenario::{RouteSpec, Scenario};
+use crate::sensors::Cameras;
+use crate::world::{Control, World};
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// What a policy sees at one step.
+#[derive(Debug, Clone)]
+pub struct SensorFrame {
+    /// (front_left, front, front_right) RGB images; empty (0×0) when the
+    /// policy does not want images.
+    pub images: [RgbImage; 3],
+    /// Forward speed, m/s.
+    pub speed: f64,
+    /// Target point in the ego frame (x forward, y right), metres.
+    pub target_point: [f64; 2],
+    /// The target point's command (CARLA RoadOption).
+    pub command: i64,
+    /// Step number.
+    pub frame: u64,
+}
+
+/// Route information given at reset.
+#[derive(Debug, Clone)]
+pub struct RouteInfo {
+    /// Route spec.
+    pub spec: RouteSpec,
+    /// The route (for privileged policies).
+    pub route: Route,
+}
+
+/// A driving policy evaluated closed loop.
+pub trait Policy {
+    /// A short name for reports.
+    fn name(&self) -> String;
+    /// Called before each route.
+    fn reset(&mut self, info: &RouteInfo) -> Result<(), SimError>;
+    /// Whether [`SensorFrame::images`] must be rendered (default true).
+    fn wants_images(&self) -> bool {
+        true
+    }
+    /// One control. `world` is privileged state: only the expert may read it.
+    fn act(&mut self, frame: &SensorFrame, world: &World) -> Result<Control, SimError>;
+}
+
+/// The privileged expert as a policy.
+#[derive(Debug, Clone, Default)]
+pub struct ExpertPolicy {
+    expert: Expert,
+    route: Option<Route>,
+}
+
+impl Policy for ExpertPolicy {
+    fn name(&self) -> String {
+        "expert".into()
+    }
+    fn reset(&mut self, info: &RouteInfo) -> Result<(), SimError> {
+        self.expert.reset();
+        self.route = Some(info.route.clone());
+        Ok(())
+    }
+    fn wants_images(&self) -> bool {
+        false
+    }
+    fn act(&mut self, _frame: &SensorFrame, world: &World) -> Result<Control, SimError> {
+        let route = self
+            .route
+            .as_ref()
+            .ok_or_else(|| SimError::Policy("expert used before reset".into()))?;
+        Ok(self.expert.act(world, route).control)
+    }
+}
+
+/// Evaluation settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalConfig {
+    /// Output folder.
+    pub out: PathBuf,
+    /// Camera resolution for policies that want images.
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+    /// Criteria thresholds.
+    pub criteria: Criteria,
+    /// Write a top-down PNG per route.
+    pub topdown: bool,
+}
+
+/// The ego frame of a world point (x forward, y right), as the TCP reader does.
+pub fn to_ego(world: &World, p: V2) -> [f64; 2] {
+    let d = p - world.ego.pos;
+    let f = V2::from_yaw(world.ego.yaw);
+    [d.dot(f), d.dot(f.right())]
+}
+
+/// Tracks of a drive, for the top-down plot.
+#[derive(Debug, Clone, Default)]
+pub struct Tracks {
+    /// Ego positions.
+    pub ego: Vec<[f32; 2]>,
+    /// Other agents' positions by (class, id).
+    pub others: BTreeMap<(String, u32), Vec<[f32; 2]>>,
+}
+
+impl Tracks {
+    fn record(&mut self, w: &World) {
+        self.ego.push(w.ego.pos.f32());
+        for v in &w.vehicles {
+            self.others
+                .entry(("vehicle".into(), v.id))
+                .or_default()
+                .push(w.vehicle_pose(v).0.f32());
+        }
+        for wk in &w.walkers {
+            self.others
+                .entry(("walker".into(), wk.id))
+                .or_default()
+                .push(wk.pos().f32());
+        }
+    }
+}
+
+/// Drives one route with `policy`; never fails: a policy error or NaN
+/// control ends the route with score 0 and the reason.
+pub fn run_route(
+    spec: &RouteSpec,
+    policy: &mut dyn Policy,
+    cfg: &EvalConfig,
+) -> (RouteResult, Option<(World, Route, Tracks)>) {
+    let sc = match Scenario::build(spec.kind, spec.seed) {
+        Ok(s) => s,
+        Err(e) => {
+            return (
+                RouteResult::failed(spec.id, spec.kind.name(), spec.seed, 0.0, e.to_string()),
+                None,
+            );
+        }
+    };
+    let route = sc.route.clone();
+    let mut world = sc.world.clone();
+    let name = spec.kind.name();
+    if let Err(e) = policy.reset(&RouteInfo {
+        spec: *spec,
+        route: route.clone(),
+    }) {
+        return (
+            RouteResult::failed(
+                spec.id,
+                name,
+                spec.seed,
+                route.length(),
+                format!("reset: {e}"),
+            ),
+            None,
+        );
+    }
+    let mut mon = RouteMonitor::new(&route, sc.zone, cfg.criteria, world.ego.pos);
+    let mut far = RoutePlanner::new(&route.plan, 4.0, 50.0);
+    let mut cams = policy
+        .wants_images()
+        .then(|| Cameras::new(cfg.width, cfg.height));
+    let mut tracks = Tracks::default();
+    tracks.record(&world);
+    let empty = || RgbImage::new(0, 0);
+    let end = loop {
+        let (tp, cmd) = far.run_step(world.ego.pos);
+        let images = match cams.as_mut() {
+            Some(c) => c.render(&world),
+            None => [empty(), empty(), empty()],
+        };
+        let frame = SensorFrame {
+            images,
+            speed: world.ego.speed,
+            target_point: to_ego(&world, tp),
+            command: cmd,
+            frame: world.frame,
+        };
+        let control = match policy.act(&frame, &world) {
+            Ok(c) if c.is_finite() => c,
+            Ok(c) => {
+                let mut r = RouteResult::failed(
+                    spec.id,
+                    name,
+                    spec.seed,
+                    route.length(),
+                    format!("non-finite control {c:?} at frame {}", world.frame),
+                );
+                r.frames = world.frame;
+                return (r, Some((world, route, tracks)));
+            }
+            Err(e) => {
+                let mut r = RouteResult::failed(
+                    spec.id,
+                    name,
+                    spec.seed,
+                    route.length(),
+                    format!("frame {}: {e}", world.frame),
+                );
+                r.frames = world.frame;
+                return (r, Some((world, route, tracks)));
+            }
+        };
+        world.step(&control);
+        tracks.record(&world);
+        if let Some(r) = mon.update(&world) {
+            break r;
+        }
+    };
+    let (rc, pen) = mon.finish(&world);
+    let res = RouteResult::new(
+        spec.id,
+        name,
+        spec.seed,
+        route.length(),
+        rc,
+        pen,
+        end,
+        &mon,
+        world.frame,
+    );
+    (res, Some((world, route, tracks)))
+}
+
+/// Draws a route's top-down PNG: ground, the route, the ego's path, other
+/// agents' tracks and a marker per infraction.
+pub fn save_topdown(
+    path: &Path,
+    world: &World,
+    route: &Route,
+    tracks: &Tracks,
+    res: &RouteResult,
+) -> Result<(), SimError> {
+    let pts: Vec<[f32; 2]> = route
+        .path
+        .pts
+        .iter()
+        .map(|p| p.f32())
+        .chain(tracks.ego.iter().copied())
+        .collect();
+    let bounds = TopDownPlot::bounds_of(&pts, 25.0);
+    let mut plot = TopDownPlot::new(bounds, 4.0).map_err(|e| SimError::Image {
+        path: path.into(),
+        detail: e.to_string(),
+    })?;
+    let scene = world.render_scene(true);
+    plot.ground(&scene);
+    let rp: Vec<[f32; 2]> = route.path.pts.iter().map(|p| p.f32()).collect();
+    plot.path(&rp, [150, 200, 150], 5.0);
+    for ((class, _), tr) in &tracks.others {
+        plot.path(tr, track_color(class), 1.5);
+    }
+    plot.footprints(&scene);
+    plot.path(&tracks.ego, track_color("ego_vehicle"), 2.5);
+    plot.marker(rp[0], Marker::Start);
+    plot.marker(*rp.last().unwrap_or(&rp[0]), Marker::Goal);
+    for e in &res.events {
+        let m = match e.kind {
+            k if k.is_collision() => Marker::Collision,
+            EventKind::RedLight => Marker::RedLight,
+            EventKind::StopSign => Marker::StopSign,
+            EventKind::OutsideRouteLanes => Marker::OffRoad,
+            _ => Marker::Custom('!', [60, 60, 60]),
+        };
+        plot.marker([e.x as f32, e.y as f32], m);
+    }
+    plot.label(
+        [bounds[0] + 2.0, bounds[1] + 3.0],
+        &format!(
+            "{} #{} RC {:.1} score {:.1}",
+            res.scenario, res.id, res.route_completion, res.score
+        ),
+        [0, 0, 0],
+        2,
+    );
+    plot.save_png(path).map_err(|e| SimError::Image {
+        path: path.into(),
+        detail: e.to_string(),
+    })
+}
+
+/// The aggregate results file.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalResults {
+    /// Policy name.
+    pub policy: String,
+    /// Aggregates.
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// Per-scenario aggregates.
+    pub per_scenario: BTreeMap<String, Summary>,
+    /// Every route's result, by id.
+    pub routes: Vec<RouteResult>,
+}
+
+fn route_file(out: &Path, id: usize) -> PathBuf {
+    out.join("routes").join(format!("route_{id:03}.json"))
+}
+
+/// Runs `routes` with `policy` (skipping routes with a result file already
+/// in `cfg.out/routes/`), then writes `results.json` and `results.md`.
+/// `progress(done, total, result, resumed)` is called per route.
+pub fn evaluate(
+    routes: &[RouteSpec],
+    policy: &mut dyn Policy,
+    cfg: &EvalConfig,
+    progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
+) -> Result<EvalResults, SimError> {
+    let rdir = cfg.out.join("routes");
+    std::fs::create_dir_all(&rdir).map_err(|e| SimError::io(&rdir, e))?;
+    if cfg.topdown {
+        let t = cfg.out.join("topdown");
+        std::fs::create_dir_all(&t).map_err(|e| SimError::io(&t, e))?;
+    }
+    let mut results = vec![];
+    for (k, spec) in routes.iter().enumerate() {
+        let f = route_file(&cfg.out, spec.id);
+        if let Ok(text) = std::fs::read(&f)
+            && let Ok(r) = serde_json::from_slice::<RouteResult>(&text)
+            && r.id == spec.id
+            && r.seed == spec.seed
+        {
+            progress(k + 1, routes.len(), &r, true);
+            results.push(r);
+            continue;
+        }
+        let (res, drive) = run_route(spec, policy, cfg);
+        if cfg.topdown
+            && let Some((w, route, tracks)) = &drive
+        {
+            let p = cfg
+                .out
+                .join("topdown")
+                .join(format!("route_{:03}.png", spec.id));
+            save_topdown(&p, w, route, tracks, &res)?;
+        }
+        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::Json {
+            path: f.clone(),
+            detail: e.to_string(),
+        })?;
+        let tmp = f.with_extension("json.tmp");
+        std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
+        std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
+        progress(k + 1, routes.len(), &res, false);
+        results.push(res);
+    }
+    let summary = summarise(&results, routes.len());
+    let mut per: BTreeMap<String, Vec<RouteResult>> = BTreeMap::new();
+    for (spec, r) in routes.iter().zip(&results) {
+        per.entry(spec.kind.name().to_string())
+            .or_default()
+            .push(r.clone());
+    }
+    let per_scenario = per
+        .iter()
+        .map(|(k, v)| (k.clone(), summarise(v, v.len())))
+        .collect();
+    let out = EvalResults {
+        policy: policy.name(),
+        summary,
+        per_scenario,
+        routes: results,
+    };
+    let f = cfg.out.join("results.json");
+    let text = serde_json::to_vec_pretty(&out).map_err(|e| SimError::Json {
+        path: f.clone(),
+        detail: e.to_string(),
+    })?;
+    std::fs::write(&f, text).map_err(|e| SimError::io(&f, e))?;
+    let f = cfg.out.join("results.md");
+    std::fs::write(&f, results_markdown(&out)).map_err(|e| SimError::io(&f, e))?;
+    Ok(out)
+}
+
+/// The human-readable report.
+pub fn results_markdown(r: &EvalResults) -> String {
+    let s = &r.summary;
+    let mut t = format!(
+        "# Closed-loop results: {}\n\nSynthetic bkd-sim route set (a stand-in for CARLA/Bench2Drive, not the official benchmark).\n\n\
+| metric | value |\n|---|---|\n| driving score | {:.2} |\n| route completion | {:.2} |\n| infraction score | {:.3} |\n\
+| success rate | {:.1} % |\n| collisions / km | {:.3} |\n| infractions / km | {:.3} |\n| km driven | {:.3} |\n| routes run | {} / {} |\n\n\
+## Per scenario\n\n| scenario | DS | RC | IS | success % | coll/km | infr/km |\n|---|---|---|---|---|---|---|\n",
+        r.policy,
+        s.driving_score,
+        s.route_completion,
+        s.infraction_score,
+        s.success_rate,
+        s.collisions_per_km,
+        s.infractions_per_km,
+        s.km_driven,
+        s.routes_run,
+        s.routes_total
+    );
+    for (k, v) in &r.per_scenario {
+        t += &format!(
+            "| {k} | {:.2} | {:.2} | {:.3} | {:.1} | {:.3} | {:.3} |\n",
+            v.driving_score,
+            v.route_completion,
+            v.infraction_score,
+            v.success_rate,
+            v.collisions_per_km,
+            v.infractions_per_km
+        );
+    }
+    t += "\n## Routes\n\n| id | scenario | RC | penalty | score | end | events |\n|---|---|---|---|---|---|---|\n";
+    for x in &r.routes {
+        let ev: Vec<String> = x.events.iter().map(|e| format!("{:?}", e.kind)).collect();
+        t += &format!(
+            "| {} | {} | {:.1} | {:.3} | {:.1} | {:?} | {}{} |\n",
+            x.id,
+            x.scenario,
+            x.route_completion,
+            x.infraction_penalty,
+            x.score,
+            x.end_reason,
+            ev.join(", "),
+            x.error
+                .as_ref()
+                .map(|e| format!(" error: {e}"))
+                .unwrap_or_default()
+        );
+    }
+    t
+}
+
+/// True when a route ended at its goal.
+pub fn completed(r: &RouteResult) -> bool {
+    r.end_reason == EndReason::Completed
+}

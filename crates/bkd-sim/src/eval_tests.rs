@@ -1,0 +1,373 @@
+//! Closed-loop scoring tests with scripted policies on tiny routes: each
+//! infraction is detected and penalised exactly, route completion on a
+//! half-driven route, the expert's score, failure handling and resume, and
+//! byte-identical clips for one seed.
+
+use crate::SimError;
+use crate::eval::{EvalConfig, ExpertPolicy, Policy, RouteInfo, SensorFrame, evaluate, run_route};
+use crate::geom::V2;
+use crate::map::{Layout, Map};
+use crate::metrics::{Criteria, EndReason, EventKind, RouteMonitor};
+use crate::route::Route;
+use crate::scenario::{RouteSpec, ScenarioKind, route_set};
+use crate::world::{Control, EgoParams, SignalTiming, World};
+
+/// A world on the cross map with the ego on the west arm's eastbound right
+/// lane at arc length `s0`, no drag, and a straight `len` m route.
+fn tiny(s0: f64, len: f64) -> (World, Route) {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = map.road_lane(0, 0, 1).unwrap();
+    let route = Route::follow(&map, lane, s0, &[], &[], len).unwrap();
+    let p = map.lanes[lane].line.point_at(s0);
+    let mut w = World::new(map, p, 0.0);
+    w.ego_params = EgoParams {
+        rolling: 0.0,
+        drag: 0.0,
+        ..Default::default()
+    };
+    // lights never red for the ego unless a test says so
+    w.timing[0] = Some(SignalTiming {
+        offset: 0.0,
+        green: 1000.0,
+        yellow: 3.0,
+        all_red: 2.0,
+    });
+    (w, route)
+}
+
+/// Drives `w` with `f(step, world)` until the monitor ends the route.
+fn drive(
+    w: &mut World,
+    route: &Route,
+    crit: Criteria,
+    f: impl Fn(u64, &World) -> Control,
+) -> (RouteMonitor, EndReason) {
+    let mut mon = RouteMonitor::new(route, (0.0, 0.0), crit, w.ego.pos);
+    for k in 0..5000 {
+        let c = f(k, w);
+        w.step(&c);
+        if let Some(r) = mon.update(w) {
+            mon.finish(w);
+            return (mon, r);
+        }
+    }
+    panic!("route did not end");
+}
+
+const COAST: Control = Control {
+    throttle: 0.0,
+    steer: 0.0,
+    brake: 0.0,
+};
+const BRAKE: Control = Control {
+    throttle: 0.0,
+    steer: 0.0,
+    brake: 1.0,
+};
+
+#[test]
+fn route_completion_half_driven() {
+    let (mut w, route) = tiny(15.0, 100.0);
+    let mut mon = RouteMonitor::new(&route, (0.0, 0.0), Criteria::default(), w.ego.pos);
+    let start = w.ego.pos;
+    for k in 1..=101 {
+        // 0.5 m per step up to 50.5 m along the route
+        w.ego.pos = start + V2::new(0.5 * k as f64, 0.0);
+        w.ego.speed = 5.0;
+        assert!(mon.update(&w).is_none());
+    }
+    // points every 1 m: the last one passed is at 50 m of 100 m
+    assert!((mon.completion - 50.0).abs() < 1e-9, "{}", mon.completion);
+}
+
+#[test]
+fn vehicle_collision_penalised_once() {
+    let (mut w, route) = tiny(15.0, 100.0);
+    let lane = w.map.road_lane(0, 0, 1).unwrap();
+    let pc = w.map.lanes[lane].line.point_at(40.0);
+    w.add_parked(pc, 0.0);
+    w.ego.speed = 8.0;
+    let crit = Criteria {
+        blocked_s: 3.0,
+        ..Default::default()
+    };
+    let (mon, end) = drive(&mut w, &route, crit, |_, _| Control {
+        throttle: 0.3,
+        ..COAST
+    });
+    let coll: Vec<_> = mon
+        .events
+        .iter()
+        .filter(|e| e.kind.is_collision())
+        .collect();
+    assert_eq!(coll.len(), 1, "{:?}", mon.events);
+    assert_eq!(coll[0].kind, EventKind::CollisionVehicle);
+    assert_eq!(end, EndReason::AgentBlocked);
+    assert!((mon.penalty() - 0.6).abs() < 1e-12);
+    // the ego's front (2.45 m) met the parked car's rear (2.3 m) 25 m ahead
+    assert!(
+        (mon.completion - 20.0).abs() <= 1.0 + 1e-9,
+        "{}",
+        mon.completion
+    );
+}
+
+#[test]
+fn red_light_run_penalised() {
+    // start 40 m before the junction box; route straight across it
+    let (mut w, route) = tiny(148.0, 90.0);
+    // the ego's group (0) is red for the first 105 s
+    w.timing[0] = Some(SignalTiming {
+        offset: 105.0,
+        green: 100.0,
+        yellow: 3.0,
+        all_red: 2.0,
+    });
+    assert_eq!(w.light_state(0), crate::world::LightState::Red);
+    w.ego.speed = 8.0;
+    let (mon, end) = drive(&mut w, &route, Criteria::default(), |_, _| COAST);
+    assert_eq!(end, EndReason::Completed);
+    let kinds: Vec<_> = mon.events.iter().map(|e| e.kind).collect();
+    assert_eq!(kinds, vec![EventKind::RedLight], "{:?}", mon.events);
+    assert!((mon.penalty() - 0.7).abs() < 1e-12);
+    assert_eq!(mon.completion, 100.0);
+}
+
+#[test]
+fn off_road_share_penalised_exactly() {
+    // the ego drives parallel to a 100 m route, 6 m to its right (on the grass)
+    let (mut w, route) = tiny(15.0, 100.0);
+    w.ego.pos = w.ego.pos + V2::new(0.0, 6.0);
+    w.ego.speed = 10.0;
+    let crit = Criteria {
+        blocked_s: 1.0,
+        ..Default::default()
+    };
+    let (mon, end) = drive(
+        &mut w,
+        &route,
+        crit,
+        |k, _| if k < 30 { COAST } else { BRAKE },
+    );
+    assert_eq!(end, EndReason::AgentBlocked);
+    // 30 steps of 1 m, then v = 10 − 0.8 k for k = 0..12 at 0.1 s each
+    let braking: f64 = (0..13).map(|k| (10.0 - 0.8 * k as f64) * 0.1).sum();
+    let driven = 30.0 + braking;
+    assert!(
+        (mon.outside_distance - driven).abs() < 1e-9,
+        "{} vs {driven}",
+        mon.outside_distance
+    );
+    let ev = mon
+        .events
+        .iter()
+        .find(|e| e.kind == EventKind::OutsideRouteLanes)
+        .unwrap();
+    assert!((ev.value.unwrap() - driven).abs() < 1e-9);
+    assert!((mon.penalty() - (1.0 - driven / 100.0)).abs() < 1e-9);
+    assert!((mon.completion - driven.floor()).abs() < 1e-9);
+}
+
+#[test]
+fn on_lane_driving_is_not_outside() {
+    let (mut w, route) = tiny(15.0, 60.0);
+    w.ego.speed = 8.0;
+    let (mon, end) = drive(&mut w, &route, Criteria::default(), |_, _| COAST);
+    assert_eq!(end, EndReason::Completed);
+    assert!(mon.events.is_empty(), "{:?}", mon.events);
+    assert_eq!(mon.penalty(), 1.0);
+}
+
+fn cfg(dir: &std::path::Path) -> EvalConfig {
+    EvalConfig {
+        out: dir.to_path_buf(),
+        width: 32,
+        height: 18,
+        criteria: Criteria::default(),
+        topdown: false,
+    }
+}
+
+#[test]
+fn expert_scores_high_on_short_routes() {
+    let set = route_set(1, 0);
+    let mut pol = ExpertPolicy::default();
+    let dir = tempfile::tempdir().unwrap();
+    for kind in [
+        ScenarioKind::SignalizedJunctionLeftTurn,
+        ScenarioKind::PedestrianCrossing,
+        ScenarioKind::HighwayCutIn,
+    ] {
+        let spec = set.iter().find(|s| s.kind == kind).unwrap();
+        let (r, _) = run_route(spec, &mut pol, &cfg(dir.path()));
+        assert!(r.score >= 90.0, "{}: {:?}", kind.name(), r);
+        assert!(r.events.iter().all(|e| !e.kind.is_collision()));
+    }
+}
+
+/// Returns NaN on route 0 and errors on route 1; coasts otherwise.
+struct Faulty {
+    route: usize,
+}
+
+impl Policy for Faulty {
+    fn name(&self) -> String {
+        "faulty".into()
+    }
+    fn reset(&mut self, info: &RouteInfo) -> Result<(), SimError> {
+        self.route = info.spec.id;
+        Ok(())
+    }
+    fn wants_images(&self) -> bool {
+        true
+    }
+    fn act(&mut self, f: &SensorFrame, _w: &World) -> Result<Control, SimError> {
+        assert_eq!(f.images[1].width(), 32);
+        match self.route {
+            0 => Ok(Control {
+                throttle: f64::NAN,
+                ..COAST
+            }),
+            1 if f.frame == 3 => Err(SimError::Policy("boom".into())),
+            _ => Ok(BRAKE),
+        }
+    }
+}
+
+/// Fails the test if it is ever asked to drive.
+struct MustNotRun;
+
+impl Policy for MustNotRun {
+    fn name(&self) -> String {
+        "must-not-run".into()
+    }
+    fn reset(&mut self, _: &RouteInfo) -> Result<(), SimError> {
+        Err(SimError::Policy("a finished route was run again".into()))
+    }
+    fn act(&mut self, _: &SensorFrame, _: &World) -> Result<Control, SimError> {
+        Err(SimError::Policy("a finished route was run again".into()))
+    }
+}
+
+#[test]
+fn failures_score_zero_and_runs_resume() {
+    let dir = tempfile::tempdir().unwrap();
+    let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(2).collect();
+    let c = Criteria {
+        blocked_s: 0.5,
+        ..Default::default()
+    };
+    let cfg = EvalConfig {
+        criteria: c,
+        ..cfg(dir.path())
+    };
+    let res = evaluate(
+        &routes,
+        &mut Faulty { route: 0 },
+        &cfg,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap();
+    assert_eq!(res.routes.len(), 2);
+    assert!(
+        res.routes
+            .iter()
+            .all(|r| r.score == 0.0 && r.end_reason == EndReason::PolicyError)
+    );
+    assert!(res.routes[0].error.as_ref().unwrap().contains("non-finite"));
+    assert!(res.routes[1].error.as_ref().unwrap().contains("boom"));
+    assert_eq!(res.summary.driving_score, 0.0);
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("results.json")).unwrap()).unwrap();
+    for k in [
+        "driving_score",
+        "route_completion",
+        "infraction_score",
+        "success_rate",
+        "collisions_per_km",
+        "infractions_per_km",
+        "routes",
+    ] {
+        assert!(json.get(k).is_some(), "results.json lacks {k}");
+    }
+    let mut resumed = 0;
+    let again = evaluate(&routes, &mut MustNotRun, &cfg, &mut |_, _, _, r| {
+        resumed += r as usize
+    })
+    .unwrap();
+    assert_eq!(resumed, 2);
+    assert_eq!(again.routes, res.routes);
+}
+
+#[test]
+fn same_seed_same_bytes() {
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let spec = crate::clip::clip_spec(3, 42);
+    let ia = crate::clip::write_clip(&spec, a.path(), 48, 27, Some(30)).unwrap();
+    let ib = crate::clip::write_clip(&spec, b.path(), 48, 27, Some(30)).unwrap();
+    assert_eq!(ia, ib);
+    assert_eq!(ia.frames, 30);
+    let mut files = vec![];
+    fn walk(d: &std::path::Path, base: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        let mut es: Vec<_> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        es.sort();
+        for p in es {
+            if p.is_dir() {
+                walk(&p, base, out);
+            } else {
+                out.push(p.strip_prefix(base).unwrap().to_path_buf());
+            }
+        }
+    }
+    walk(a.path(), a.path(), &mut files);
+    assert_eq!(files.len(), 30 * 4 + 1);
+    for f in &files {
+        assert_eq!(
+            std::fs::read(a.path().join(f)).unwrap(),
+            std::fs::read(b.path().join(f)).unwrap(),
+            "{}",
+            f.display()
+        );
+    }
+    // a frame's annotation has the fields a Bench2Drive reader uses
+    let dir = a.path().join(&ia.name);
+    let gz = std::fs::read(dir.join("anno/00010.json.gz")).unwrap();
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut text).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for k in [
+        "x",
+        "y",
+        "theta",
+        "speed",
+        "throttle",
+        "steer",
+        "brake",
+        "x_target",
+        "y_target",
+        "next_command",
+        "command_near",
+        "command_far",
+        "sensors",
+        "junction",
+    ] {
+        assert!(v.get(k).is_some(), "annotation lacks {k}");
+    }
+    assert_eq!(v["bounding_boxes"][0]["class"], "ego_vehicle");
+    assert!(
+        v["sensors"]["CAM_FRONT"]["intrinsic"][0][0]
+            .as_f64()
+            .unwrap()
+            > 0.0
+    );
+    let walkers: Vec<_> = v["bounding_boxes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|b| b["class"] == "walker")
+        .collect();
+    assert!(!walkers.is_empty() && walkers.iter().all(|b| b["speed"] == 0.0));
+}

@@ -1,0 +1,289 @@
+//! The privileged rule-based expert (a stand-in for Think2Drive): pure
+//! pursuit on the route, IDM car following against anything in its path
+//! corridor (vehicles, parked cars, pedestrians and their short-term
+//! prediction), stopping for red / stoppable yellow lights, and gap
+//! acceptance at junctions (it waits at the junction entry while a
+//! predicted conflict with crossing or oncoming traffic exists).
+//!
+//! Pure pursuit: `δ = atan(2 L sin α / L_d)`; IDM as in [`crate::world::idm`].
+
+use crate::geom::{Polyline, V2, wrap_angle};
+use crate::map::LaneKind;
+use crate::route::Route;
+use crate::world::{Control, EGO_ID, World};
+
+/// Expert parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpertParams {
+    /// Cruise speed, m/s.
+    pub cruise: f64,
+    /// Lateral acceleration limit in curves, m/s².
+    pub lat_accel: f64,
+    /// IDM maximum acceleration, m/s².
+    pub a_max: f64,
+    /// IDM comfortable deceleration, m/s².
+    pub b: f64,
+    /// IDM standstill gap, metres.
+    pub s0: f64,
+    /// IDM time headway, seconds.
+    pub headway: f64,
+}
+
+impl Default for ExpertParams {
+    fn default() -> Self {
+        Self {
+            cruise: 8.0,
+            lat_accel: 2.0,
+            a_max: 2.5,
+            b: 3.0,
+            s0: 3.0,
+            headway: 1.4,
+        }
+    }
+}
+
+/// The expert's decision for one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpertOutput {
+    /// The control.
+    pub control: Control,
+    /// True when it brakes for a hazard (light, vehicle, pedestrian, conflict).
+    pub should_brake: bool,
+}
+
+/// The expert driver; keeps its progress along the route.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    /// Parameters.
+    pub params: ExpertParams,
+    s: f64,
+}
+
+impl Default for Expert {
+    fn default() -> Self {
+        Self::new(ExpertParams::default())
+    }
+}
+
+impl Expert {
+    /// A new expert.
+    pub fn new(params: ExpertParams) -> Self {
+        Self { params, s: 0.0 }
+    }
+
+    /// Forgets progress (new route).
+    pub fn reset(&mut self) {
+        self.s = 0.0;
+    }
+
+    fn idm(&self, v: f64, v0: f64, gap: Option<(f64, f64)>) -> f64 {
+        let p = &self.params;
+        let free = 1.0 - (v / v0.max(0.1)).powi(4);
+        match gap {
+            None => p.a_max * free,
+            Some((s, dv)) => {
+                let ss = p.s0 + (v * p.headway + v * dv / (2.0 * (p.a_max * p.b).sqrt())).max(0.0);
+                p.a_max * (free.min(1.0) - (ss / s.max(0.1)).powi(2))
+            }
+        }
+    }
+
+    /// The ego's predicted arc length `t` seconds ahead when it (re)starts.
+    fn ego_s_at(s: f64, v: f64, t: f64, v_go: f64) -> f64 {
+        let a = 2.0;
+        let t_acc = ((v_go - v) / a).max(0.0);
+        if t <= t_acc {
+            s + v * t + 0.5 * a * t * t
+        } else {
+            s + v * t_acc + 0.5 * a * t_acc * t_acc + v_go * (t - t_acc)
+        }
+    }
+
+    /// True when some vehicle is predicted to meet the ego on its path
+    /// through the next junction within 6 s.
+    fn junction_conflict(&self, w: &World, route: &Route, s_ego: f64) -> bool {
+        let ego_fwd = V2::from_yaw(w.ego.yaw);
+        let v = w.ego.speed;
+        let paths: Vec<(Polyline, f64, V2)> = w
+            .vehicles
+            .iter()
+            .filter_map(|nv| {
+                let (p, yaw) = w.vehicle_pose(nv);
+                let rel = p - w.ego.pos;
+                // same-direction traffic behind us is not a junction conflict
+                if V2::from_yaw(yaw).dot(ego_fwd) > 0.9 && rel.dot(ego_fwd) < 0.0 {
+                    return None;
+                }
+                if rel.norm() > 90.0 {
+                    return None;
+                }
+                Some((w.vehicle_path(nv, 70.0), nv.speed, p))
+            })
+            .collect();
+        let mut t = 0.0;
+        while t <= 6.0 {
+            let se = Self::ego_s_at(s_ego, v, t, 6.0).min(route.length());
+            let pe = route.path.point_at(se);
+            for (path, sp, _) in &paths {
+                for dt in [-1.0, -0.5, 0.0, 0.5, 1.0] {
+                    let tt: f64 = t + dt;
+                    if tt < 0.0 {
+                        continue;
+                    }
+                    let pn = path.point_at((sp * tt).min(path.length()));
+                    if pn.dist(pe) < 4.5 {
+                        return true;
+                    }
+                }
+            }
+            t += 0.25;
+        }
+        false
+    }
+
+    /// One decision with full access to the world.
+    pub fn act(&mut self, w: &World, route: &Route) -> ExpertOutput {
+        let p = self.params;
+        let ego = w.ego;
+        let half_len = w.ego_params.half[0];
+        let pr = route
+            .path
+            .project_window(ego.pos, self.s - 5.0, self.s + 25.0);
+        self.s = pr.s.max(self.s - 1.0);
+        let s = self.s;
+        let v = ego.speed;
+        // --- steering: pure pursuit
+        let ld = (2.5 + 0.6 * v).clamp(3.5, 10.0);
+        let target = route.path.point_at((s + ld).min(route.length() + 2.0));
+        let alpha = wrap_angle((target - ego.pos).yaw() - ego.yaw);
+        let delta = (2.0 * w.ego_params.wheelbase * alpha.sin() / ld).atan();
+        let steer = (delta / w.ego_params.max_steer_deg.to_radians()).clamp(-1.0, 1.0);
+        // --- speed limit from curvature ahead
+        let i0 = s.max(0.0) as usize;
+        let i1 = ((s + 6.0 + v * 2.0) as usize).min(route.curvature.len().saturating_sub(1));
+        let kappa = route
+            .curvature
+            .get(i0..=i1.max(i0))
+            .map_or(0.0, |c| c.iter().cloned().fold(0.0, f64::max));
+        let v0 = if kappa > 1e-3 {
+            (p.lat_accel / kappa).sqrt().min(p.cruise)
+        } else {
+            p.cruise
+        }
+        .max(3.0);
+        let mut a = self.idm(v, v0, None);
+        let mut hazard = false;
+        // remaining path as a polyline from the ego
+        let horizon = 45.0;
+        let ahead = sub_path(&route.path, s, (s + horizon).min(route.length()), ego.pos);
+        // stopping at the goal
+        let to_goal = route.length() - s;
+        if to_goal < 30.0 {
+            a = a.min(self.idm(v, v0, Some((to_goal + p.s0 - 0.5 + 3.0, v))));
+        }
+        // leaders in the corridor (vehicles, parked, walkers)
+        if let Some((d, vl)) = w.leader_on_path(&ahead, EGO_ID, w.ego_params.half[1] + 0.5, horizon)
+        {
+            let gap = (d - half_len).max(0.1);
+            let al = self.idm(v, v0, Some((gap, v - vl.max(0.0))));
+            if al < a {
+                a = al;
+                hazard |= al < -0.5;
+            }
+        }
+        // walkers about to enter the corridor
+        for wk in &w.walkers {
+            if wk.speed <= 0.0 {
+                continue;
+            }
+            for k in 1..=5 {
+                let q = wk.pos() + wk.velocity() * (0.5 * k as f64);
+                let pq = ahead.project(q);
+                if pq.s > 0.05 && pq.s < 35.0 && pq.dist < w.ego_params.half[1] + 1.2 {
+                    let gap = (pq.s - half_len - 0.5).max(0.1);
+                    let al = self.idm(v, v0, Some((gap, v)));
+                    if al < a {
+                        a = al;
+                        hazard = true;
+                    }
+                    break;
+                }
+            }
+        }
+        // red / yellow lights: stop 1 m before the stop line
+        if let Some(g) = w.red_light_gap(&ahead, v, horizon) {
+            let gap = (g - half_len - 1.0).max(0.0) + p.s0;
+            if g > half_len - 0.5 {
+                let al = self.idm(v, v0, Some((gap, v)));
+                if al < a {
+                    a = al;
+                    hazard |= al < -0.2 || v < 0.5;
+                }
+            }
+        }
+        // junction gap acceptance: hold before the junction entry
+        if let Some((j0, _)) = route.next_junction(s) {
+            let entry = j0 - 1.0;
+            let front = s + half_len;
+            if front < entry + 0.5 && entry - front < 20.0 {
+                let lanes_turn = route
+                    .lanes
+                    .iter()
+                    .any(|&l| matches!(w.map.lanes[l].kind, LaneKind::Junction { .. }));
+                if lanes_turn && self.junction_conflict(w, route, s) {
+                    let gap = (entry - front).max(0.0) + p.s0;
+                    let al = self.idm(v, v0, Some((gap, v)));
+                    if al < a {
+                        a = al;
+                        hazard = true;
+                    }
+                }
+            }
+        }
+        if to_goal < 0.5 {
+            a = -8.0;
+        }
+        let a = a.max(-w.ego_params.max_brake);
+        // invert the ego's longitudinal model
+        let ep = &w.ego_params;
+        let drag = if v > 0.0 {
+            ep.rolling + ep.drag * v * v
+        } else {
+            0.0
+        };
+        let (throttle, brake) = if a + drag >= 0.0 {
+            (((a + drag) / ep.max_accel).clamp(0.0, 1.0), 0.0)
+        } else {
+            (0.0, ((-a - drag) / ep.max_brake).clamp(0.0, 1.0))
+        };
+        let (throttle, brake) = if v < 0.05 && a < 0.05 {
+            (0.0, 1.0)
+        } else {
+            (throttle, brake)
+        };
+        ExpertOutput {
+            control: Control {
+                throttle,
+                steer,
+                brake,
+            },
+            should_brake: hazard,
+        }
+    }
+}
+
+/// The part of `path` between arc lengths `s0` and `s1`, starting at `from`.
+fn sub_path(path: &Polyline, s0: f64, s1: f64, from: V2) -> Polyline {
+    let mut pts = vec![from];
+    let first = path.point_at(s0);
+    if first.dist(from) > 0.3 {
+        pts.push(first);
+    }
+    for (i, &q) in path.pts.iter().enumerate() {
+        if path.cum[i] > s0 + 0.3 && path.cum[i] < s1 {
+            pts.push(q);
+        }
+    }
+    pts.push(path.point_at(s1 + 3.0));
+    Polyline::new(pts)
+}

@@ -1,0 +1,202 @@
+//! A bkd-tcp model as a closed-loop [`Policy`], as the reference TCP agent
+//! runs it (`reference/tcp-b2d.md`, `reference/bench2drive.md`, "Agent
+//! interface"): each camera frame is JPEG-encoded at quality 20 and decoded
+//! again; the image is prepared exactly as the training reader does, by
+//! bkd-data's own image function on those JPEG files (crop, join, bilinear
+//! resize, ImageNet normalisation); the 9-d state is
+//! `[speed/12, target_x, target_y, one-hot(command)]`; the waypoints and
+//! action logits go through bkd-tcp's controller and fusion.
+
+use crate::SimError;
+use crate::eval::{Policy, RouteInfo, SensorFrame};
+use crate::sensors::{CAMERA_DIRS, JPEG_QUALITY, encode_jpeg};
+use crate::world::{Control, World};
+use bkd_data::ImageConfig;
+use bkd_tcp::actions::NUM_ACTIONS;
+use bkd_tcp::weights::TcpModel;
+use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
+use std::path::{Path, PathBuf};
+use tch::{Device, Kind, Tensor};
+
+/// A TCP model driving.
+pub struct TcpPolicy {
+    model: TcpModel,
+    cfg: TcpConfig,
+    fusion: ControlFusion,
+    mode: FusionMode,
+    image: ImageConfig,
+    device: Device,
+    scratch: PathBuf,
+    name: String,
+}
+
+impl std::fmt::Debug for TcpPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TcpPolicy")
+            .field("name", &self.name)
+            .field("mode", &self.mode)
+            .finish()
+    }
+}
+
+/// Parses `only_traj`, `only_ctrl` or `merge`.
+pub fn parse_fusion(s: &str) -> Result<FusionMode, SimError> {
+    match s {
+        "only_traj" => Ok(FusionMode::OnlyTraj),
+        "only_ctrl" => Ok(FusionMode::OnlyCtrl),
+        "merge" | "merge_ctrl_traj" => Ok(FusionMode::Merge),
+        _ => Err(SimError::Config(format!(
+            "--fusion '{s}': use only_traj, only_ctrl or merge"
+        ))),
+    }
+}
+
+impl TcpPolicy {
+    /// Loads preset `preset` (e.g. `tcp-26.6m`) with weights `weights`
+    /// (safetensors, strict) on `device`.
+    pub fn load(
+        preset: &str,
+        weights: &Path,
+        mode: FusionMode,
+        device: Device,
+    ) -> Result<Self, SimError> {
+        let p: Preset = preset
+            .parse()
+            .map_err(|e| SimError::Config(format!("--model '{preset}': {e}")))?;
+        let cfg = p.config();
+        let model = TcpModel::load(&cfg, device, weights)
+            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let image = ImageConfig {
+            height: cfg.image_height as usize,
+            width: cfg.image_width as usize,
+            ..Default::default()
+        };
+        let scratch = std::env::temp_dir().join(format!("bkd-sim-tcp-{}", std::process::id()));
+        for d in CAMERA_DIRS {
+            let q = scratch.join(d);
+            std::fs::create_dir_all(&q).map_err(|e| SimError::io(&q, e))?;
+        }
+        Ok(Self {
+            model,
+            cfg,
+            fusion: ControlFusion::new(mode),
+            mode,
+            image,
+            device,
+            scratch,
+            name: format!("tcp {preset} ({mode:?})"),
+        })
+    }
+
+    /// The model's 3×H×W input for a frame, through JPEG q20 files and
+    /// bkd-data's image builder.
+    fn image_tensor(&self, frame: &SensorFrame) -> Result<Tensor, SimError> {
+        let mut paths = vec![];
+        for (img, d) in frame.images.iter().zip(CAMERA_DIRS) {
+            let p = self.scratch.join(d).join("frame.jpg");
+            std::fs::write(&p, encode_jpeg(img, JPEG_QUALITY)?).map_err(|e| SimError::io(&p, e))?;
+            paths.push(p);
+        }
+        let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+        let chw = bkd_data::image::build_image(&refs, &self.image)
+            .map_err(|e| SimError::Policy(format!("image: {e}")))?;
+        let (h, w) = (self.image.height as i64, self.image.width as i64);
+        Ok(Tensor::from_slice(&chw)
+            .view([1, 3, h, w])
+            .to_device(self.device))
+    }
+}
+
+impl Drop for TcpPolicy {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.scratch);
+    }
+}
+
+impl Policy for TcpPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+    fn reset(&mut self, _info: &RouteInfo) -> Result<(), SimError> {
+        self.fusion.reset();
+        Ok(())
+    }
+    fn act(&mut self, frame: &SensorFrame, _world: &World) -> Result<Control, SimError> {
+        let image = self.image_tensor(frame)?;
+        let tp = [frame.target_point[0] as f32, frame.target_point[1] as f32];
+        let state = bkd_tcp::input::state_vector(frame.speed as f32, tp, frame.command)
+            .ok_or_else(|| SimError::Policy(format!("invalid command {}", frame.command)))?;
+        let state = Tensor::from_slice(&state)
+            .view([1, bkd_tcp::input::STATE_DIM as i64])
+            .to_device(self.device);
+        let tpt = Tensor::from_slice(&tp).view([1, 2]).to_device(self.device);
+        let out = tch::no_grad(|| self.model.model.forward_t(&image, &state, &tpt, false));
+        let wp = out
+            .pred_wp
+            .to_kind(Kind::Float)
+            .to_device(Device::Cpu)
+            .view([-1]);
+        let wp: Vec<f32> =
+            Vec::<f32>::try_from(&wp).map_err(|e| SimError::Policy(format!("waypoints: {e}")))?;
+        let wps: Vec<[f32; 2]> = wp.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let lg = out
+            .action_index
+            .to_kind(Kind::Float)
+            .to_device(Device::Cpu)
+            .view([-1]);
+        let lg: Vec<f32> =
+            Vec::<f32>::try_from(&lg).map_err(|e| SimError::Policy(format!("logits: {e}")))?;
+        let logits: [f32; NUM_ACTIONS] = lg
+            .try_into()
+            .map_err(|_| SimError::Policy(format!("expected {NUM_ACTIONS} action logits")))?;
+        let _ = self.cfg.pred_len;
+        let c = self.fusion.step(&wps, &logits, frame.speed as f32, tp);
+        Ok(Control {
+            throttle: c.throttle as f64,
+            steer: c.steer as f64,
+            brake: c.brake as f64,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{Scenario, ScenarioKind};
+    use crate::sensors::Cameras;
+
+    #[test]
+    fn tcp_policy_drives_with_finite_controls() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = Preset::Tcp5m.config();
+        let w = dir.path().join("w.safetensors");
+        TcpModel::new(&cfg, Device::Cpu)
+            .unwrap()
+            .save(&w, bkd_core::checkpoint::StorageDtype::F32)
+            .unwrap();
+        let mut pol = TcpPolicy::load("tcp-5.4m", &w, FusionMode::Merge, Device::Cpu).unwrap();
+        let sc = Scenario::build(ScenarioKind::LaneFollowing, 1).unwrap();
+        let info = RouteInfo {
+            spec: crate::scenario::route_set(1, 0)[0],
+            route: sc.route.clone(),
+        };
+        pol.reset(&info).unwrap();
+        let mut cams = Cameras::new(160, 90);
+        let frame = SensorFrame {
+            images: cams.render(&sc.world),
+            speed: 3.0,
+            target_point: [20.0, 0.5],
+            command: 4,
+            frame: 0,
+        };
+        for _ in 0..2 {
+            let c = pol.act(&frame, &sc.world).unwrap();
+            assert!(
+                c.is_finite()
+                    && (0.0..=1.0).contains(&c.throttle)
+                    && (-1.0..=1.0).contains(&c.steer)
+            );
+        }
+        assert!(parse_fusion("bogus").is_err());
+    }
+}

@@ -1,0 +1,1013 @@
+//! The simulated world at 10 Hz: traffic-light cycles, the ego as a
+//! kinematic bicycle, lane-following vehicles with an IDM longitudinal
+//! model (they keep distance, obey lights and turn at junctions), walkers
+//! on sidewalks and crosswalks, parked vehicles, and contact detection.
+//! A stand-in for CARLA's physics and traffic manager, not a replacement.
+//!
+//! IDM: `a = a_max·(1 − (v/v0)^4 − (s*/s)^2)`, `s* = s0 + v·T + v·Δv/(2√(a_max·b))`
+//! (Treiber et al. 2000).
+
+use crate::geom::{Obb, Polyline, V2, wrap_angle};
+use crate::map::{LaneKind, Map, Turn};
+use crate::render::scene::{Box3, LightColor, RenderScene, Rgb, TrafficLightGfx};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Simulation step, seconds (Bench2Drive records at 10 Hz).
+pub const DT: f64 = 0.1;
+
+/// A traffic-light state (CARLA enum values in [`LightState::carla`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LightState {
+    /// Red (0).
+    Red,
+    /// Yellow (1).
+    Yellow,
+    /// Green (2).
+    Green,
+}
+
+impl LightState {
+    /// CARLA's `TrafficLightState` integer: Red 0, Yellow 1, Green 2.
+    pub fn carla(self) -> i64 {
+        match self {
+            LightState::Red => 0,
+            LightState::Yellow => 1,
+            LightState::Green => 2,
+        }
+    }
+}
+
+/// The cycle of a signalised junction: group 0 (east–west) is green in
+/// `[0, g)`, yellow in `[g, g+y)`; after an all-red `r`, group 1 runs the
+/// same; period `2(g+y+r)`; local time `t + offset`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalTiming {
+    /// Phase offset, seconds.
+    pub offset: f64,
+    /// Green, seconds.
+    pub green: f64,
+    /// Yellow, seconds.
+    pub yellow: f64,
+    /// All red, seconds.
+    pub all_red: f64,
+}
+
+impl SignalTiming {
+    /// The state of a phase group at time `t`.
+    pub fn state(&self, group: u8, t: f64) -> LightState {
+        let half = self.green + self.yellow + self.all_red;
+        let tau = (t + self.offset).rem_euclid(2.0 * half) - if group == 0 { 0.0 } else { half };
+        let tau = tau.rem_euclid(2.0 * half);
+        if tau < self.green {
+            LightState::Green
+        } else if tau < self.green + self.yellow {
+            LightState::Yellow
+        } else {
+            LightState::Red
+        }
+    }
+}
+
+/// A control command, as CARLA's `VehicleControl`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Control {
+    /// Throttle in `[0, 1]`.
+    pub throttle: f64,
+    /// Steering in `[−1, 1]`, positive to the right.
+    pub steer: f64,
+    /// Brake in `[0, 1]`.
+    pub brake: f64,
+}
+
+impl Control {
+    /// True when every field is finite.
+    pub fn is_finite(&self) -> bool {
+        self.throttle.is_finite() && self.steer.is_finite() && self.brake.is_finite()
+    }
+}
+
+/// Ego vehicle parameters (a mid-size sedan like CARLA's Lincoln MKZ).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EgoParams {
+    /// Wheelbase `L`, metres.
+    pub wheelbase: f64,
+    /// Steering angle at `steer = ±1`, degrees.
+    pub max_steer_deg: f64,
+    /// Acceleration at full throttle, m/s².
+    pub max_accel: f64,
+    /// Deceleration at full brake, m/s².
+    pub max_brake: f64,
+    /// Rolling resistance deceleration, m/s² (only while moving).
+    pub rolling: f64,
+    /// Aerodynamic drag coefficient: deceleration `c·v²`.
+    pub drag: f64,
+    /// Half sizes (length, width, height), metres.
+    pub half: [f64; 3],
+}
+
+impl Default for EgoParams {
+    fn default() -> Self {
+        Self {
+            wheelbase: 2.9,
+            max_steer_deg: 35.0,
+            max_accel: 4.0,
+            max_brake: 8.0,
+            rolling: 0.1,
+            drag: 0.002,
+            half: [2.45, 1.05, 0.75],
+        }
+    }
+}
+
+/// The ego state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Ego {
+    /// Box centre on the ground, world metres.
+    pub pos: V2,
+    /// Heading, radians.
+    pub yaw: f64,
+    /// Forward speed, m/s (never negative: no reverse).
+    pub speed: f64,
+    /// Longitudinal acceleration of the last step, m/s².
+    pub accel: f64,
+    /// Yaw rate of the last step, rad/s (positive clockwise from above).
+    pub yaw_rate: f64,
+    /// The last applied control (clamped).
+    pub control: Control,
+}
+
+impl Ego {
+    /// One kinematic-bicycle step: `δ = steer·δ_max`; position and heading
+    /// advance with the speed at the start of the step
+    /// (`x += v cos ψ dt`, `y += v sin ψ dt`, `ψ += v tan δ / L dt`), then
+    /// `v ← max(0, v + (throttle·a_max − brake·b_max − drag(v)) dt)` with
+    /// `drag(v) = rolling + c·v²` while moving.
+    pub fn step(&mut self, c: &Control, p: &EgoParams, dt: f64) {
+        let c = Control {
+            throttle: c.throttle.clamp(0.0, 1.0),
+            steer: c.steer.clamp(-1.0, 1.0),
+            brake: c.brake.clamp(0.0, 1.0),
+        };
+        let delta = c.steer * p.max_steer_deg.to_radians();
+        let v = self.speed;
+        self.pos = self.pos + V2::from_yaw(self.yaw) * (v * dt);
+        self.yaw_rate = v * delta.tan() / p.wheelbase;
+        self.yaw = wrap_angle(self.yaw + self.yaw_rate * dt);
+        let drag = if v > 0.0 {
+            p.rolling + p.drag * v * v
+        } else {
+            0.0
+        };
+        let a = c.throttle * p.max_accel - c.brake * p.max_brake - drag;
+        let nv = (v + a * dt).max(0.0);
+        self.accel = (nv - v) / dt;
+        self.speed = nv;
+        self.control = c;
+    }
+    /// The footprint.
+    pub fn obb(&self, p: &EgoParams) -> Obb {
+        Obb {
+            c: self.pos,
+            yaw: self.yaw,
+            half: [p.half[0], p.half[1]],
+        }
+    }
+}
+
+/// Special behaviour of a scripted vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Behavior {
+    /// Plain lane following.
+    Normal,
+    /// Changes into `target_lane` over `duration` s once it is `gap` m
+    /// ahead of the ego.
+    CutIn {
+        /// Lane to cut into.
+        target_lane: usize,
+        /// Longitudinal lead over the ego that triggers it, metres.
+        gap: f64,
+        /// Lane-change duration, seconds.
+        duration: f64,
+    },
+    /// Brakes at `decel` m/s² to a stop at time `at`, waits `hold` s.
+    HardBrake {
+        /// Start time, seconds.
+        at: f64,
+        /// Deceleration, m/s².
+        decel: f64,
+        /// Standstill time, seconds.
+        hold: f64,
+    },
+}
+
+/// A lane-following vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Vehicle {
+    /// Actor id.
+    pub id: u32,
+    /// Current lane.
+    pub lane: usize,
+    /// Arc length on the lane.
+    pub s: f64,
+    /// Lateral offset from the lane centre (lane changes), metres.
+    pub offset: f64,
+    /// Rate of change of `offset`, m/s.
+    pub offset_rate: f64,
+    /// Speed, m/s.
+    pub speed: f64,
+    /// Desired speed, m/s.
+    pub v0: f64,
+    /// Half sizes, metres.
+    pub half: [f64; 3],
+    /// Colour.
+    pub color: Rgb,
+    /// Turns to take at the next junctions (default straight / first).
+    pub turns: Vec<Turn>,
+    /// True while braking.
+    pub braking: bool,
+    /// Scripted behaviour.
+    pub behavior: Behavior,
+    /// Time the lane change started (cut-in), if started.
+    pub change_start: Option<f64>,
+    /// Last acceleration, m/s².
+    pub accel: f64,
+}
+
+/// A parked (static) vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Parked {
+    /// Actor id.
+    pub id: u32,
+    /// Footprint.
+    pub obb: Obb,
+    /// Half height.
+    pub half_z: f64,
+    /// Colour.
+    pub color: Rgb,
+}
+
+/// When a walker starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WalkerStart {
+    /// At simulation time `t`.
+    At(f64),
+    /// When the ego comes within `r` metres of the walker.
+    EgoWithin(f64),
+}
+
+/// A pedestrian walking a polyline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Walker {
+    /// Actor id.
+    pub id: u32,
+    /// The path.
+    pub path: Polyline,
+    /// Progress, metres.
+    pub s: f64,
+    /// Walking speed, m/s.
+    pub walk_speed: f64,
+    /// Trigger.
+    pub start: WalkerStart,
+    /// Started walking.
+    pub started: bool,
+    /// Current speed, m/s.
+    pub speed: f64,
+}
+
+impl Walker {
+    /// Position.
+    pub fn pos(&self) -> V2 {
+        self.path.point_at(self.s.min(self.path.length()))
+    }
+    /// Heading, radians.
+    pub fn yaw(&self) -> f64 {
+        self.path.heading_at(self.s.min(self.path.length())).yaw()
+    }
+    /// Footprint.
+    pub fn obb(&self) -> Obb {
+        Obb {
+            c: self.pos(),
+            yaw: self.yaw(),
+            half: [0.3, 0.3],
+        }
+    }
+    /// Velocity, m/s.
+    pub fn velocity(&self) -> V2 {
+        self.path.heading_at(self.s.min(self.path.length())) * self.speed
+    }
+}
+
+/// Injects vehicles at a lane start with random headways.
+#[derive(Debug, Clone)]
+pub struct Spawner {
+    /// Lane to spawn on (at s = 0).
+    pub lane: usize,
+    /// Headway range, seconds.
+    pub headway: (f64, f64),
+    /// Desired-speed range, m/s.
+    pub speed: (f64, f64),
+    /// Turn preferences at junctions for spawned vehicles.
+    pub turns: Vec<Turn>,
+    /// Next spawn time.
+    pub next: f64,
+    /// Its random stream.
+    pub rng: ChaCha8Rng,
+}
+
+/// What the ego touched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ContactKind {
+    /// A vehicle (moving or parked).
+    Vehicle,
+    /// A pedestrian.
+    Walker,
+    /// Static layout (building, pole).
+    Static,
+}
+
+/// The world.
+#[derive(Debug, Clone)]
+pub struct World {
+    /// The road network.
+    pub map: Map,
+    /// Signal timing per node (None for unsignalised).
+    pub timing: Vec<Option<SignalTiming>>,
+    /// Simulation time, seconds.
+    pub t: f64,
+    /// Steps taken.
+    pub frame: u64,
+    /// The ego.
+    pub ego: Ego,
+    /// Ego parameters.
+    pub ego_params: EgoParams,
+    /// Moving vehicles.
+    pub vehicles: Vec<Vehicle>,
+    /// Parked vehicles.
+    pub parked: Vec<Parked>,
+    /// Walkers.
+    pub walkers: Vec<Walker>,
+    /// Traffic sources.
+    pub spawners: Vec<Spawner>,
+    /// Next free actor id.
+    pub next_id: u32,
+    /// Ids of actors the ego touches after the last step, sorted.
+    pub contacts: Vec<(ContactKind, u32)>,
+}
+
+/// Actor id of the ego.
+pub const EGO_ID: u32 = 1;
+/// Annotation id of traffic light `i` is `LIGHT_ID_BASE + i`.
+pub const LIGHT_ID_BASE: u32 = 90_000;
+/// Annotation id of static box `i` is `STATIC_ID_BASE + i`.
+pub const STATIC_ID_BASE: u32 = 80_000;
+
+const IDM_A: f64 = 2.0;
+const IDM_B: f64 = 3.0;
+const IDM_S0: f64 = 2.5;
+const IDM_T: f64 = 1.2;
+
+/// IDM acceleration toward desired speed `v0` behind a leader at bumper
+/// gap `gap` closing at `dv` (own speed − leader speed).
+pub fn idm(v: f64, v0: f64, gap: Option<(f64, f64)>) -> f64 {
+    let free = 1.0 - (v / v0.max(0.1)).powi(4);
+    match gap {
+        None => IDM_A * free,
+        Some((s, dv)) => {
+            let ss = IDM_S0 + (v * IDM_T + v * dv / (2.0 * (IDM_A * IDM_B).sqrt())).max(0.0);
+            IDM_A * (free - (ss / s.max(0.1)).powi(2))
+        }
+    }
+}
+
+impl World {
+    /// An empty world on a map with the ego at `pos`, heading `yaw`.
+    pub fn new(map: Map, pos: V2, yaw: f64) -> World {
+        let n = map.nodes.len();
+        World {
+            timing: map
+                .nodes
+                .iter()
+                .map(|nd| {
+                    nd.signalised.then_some(SignalTiming {
+                        offset: 0.0,
+                        green: 12.0,
+                        yellow: 3.0,
+                        all_red: 2.0,
+                    })
+                })
+                .collect(),
+            map,
+            t: 0.0,
+            frame: 0,
+            ego: Ego {
+                pos,
+                yaw,
+                ..Default::default()
+            },
+            ego_params: EgoParams::default(),
+            vehicles: vec![],
+            parked: vec![],
+            walkers: vec![],
+            spawners: vec![],
+            next_id: 100,
+            contacts: vec![],
+        }
+        .with_nodes(n)
+    }
+
+    fn with_nodes(self, _n: usize) -> World {
+        self
+    }
+
+    /// A fresh actor id.
+    pub fn alloc_id(&mut self) -> u32 {
+        self.next_id += 1;
+        self.next_id
+    }
+
+    /// State of traffic light `i` now.
+    pub fn light_state(&self, i: usize) -> LightState {
+        let l = &self.map.lights[i];
+        match self.timing[l.node] {
+            Some(tm) => tm.state(l.group, self.t),
+            None => LightState::Green,
+        }
+    }
+
+    /// Adds a vehicle on `lane` at `s`.
+    pub fn add_vehicle(
+        &mut self,
+        lane: usize,
+        s: f64,
+        speed: f64,
+        v0: f64,
+        turns: Vec<Turn>,
+    ) -> usize {
+        let id = self.alloc_id();
+        let colors: [Rgb; 6] = [
+            [180, 30, 30],
+            [30, 60, 160],
+            [200, 200, 200],
+            [30, 30, 30],
+            [200, 160, 40],
+            [60, 130, 80],
+        ];
+        self.vehicles.push(Vehicle {
+            id,
+            lane,
+            s,
+            offset: 0.0,
+            offset_rate: 0.0,
+            speed,
+            v0,
+            half: [2.3, 1.0, 0.75],
+            color: colors[id as usize % colors.len()],
+            turns,
+            braking: false,
+            behavior: Behavior::Normal,
+            change_start: None,
+            accel: 0.0,
+        });
+        self.vehicles.len() - 1
+    }
+
+    /// Adds a parked vehicle.
+    pub fn add_parked(&mut self, c: V2, yaw: f64) {
+        let id = self.alloc_id();
+        self.parked.push(Parked {
+            id,
+            obb: Obb {
+                c,
+                yaw,
+                half: [2.3, 1.0],
+            },
+            half_z: 0.75,
+            color: [120, 120, 130],
+        });
+    }
+
+    /// Adds a walker.
+    pub fn add_walker(&mut self, path: Vec<V2>, walk_speed: f64, start: WalkerStart) {
+        let id = self.alloc_id();
+        self.walkers.push(Walker {
+            id,
+            path: Polyline::new(path),
+            s: 0.0,
+            walk_speed,
+            start,
+            started: false,
+            speed: 0.0,
+        });
+    }
+
+    /// Pose of a vehicle: centre and yaw.
+    pub fn vehicle_pose(&self, v: &Vehicle) -> (V2, f64) {
+        let line = &self.map.lanes[v.lane].line;
+        let h = line.heading_at(v.s);
+        let p = line.point_at(v.s) + h.right() * v.offset;
+        let yaw = h.yaw() + (v.offset_rate / v.speed.max(1.0)).atan();
+        (p, yaw)
+    }
+
+    /// Footprint of a vehicle.
+    pub fn vehicle_obb(&self, v: &Vehicle) -> Obb {
+        let (c, yaw) = self.vehicle_pose(v);
+        Obb {
+            c,
+            yaw,
+            half: [v.half[0], v.half[1]],
+        }
+    }
+
+    /// The lane after `lane` for a vehicle preferring `turns[k]`.
+    pub fn next_lane(&self, lane: usize, turn: Option<Turn>) -> Option<usize> {
+        let l = &self.map.lanes[lane];
+        if l.succ.is_empty() {
+            return None;
+        }
+        if let Some(t) = turn
+            && let Some(n) = self.map.successor_with(lane, t)
+        {
+            return Some(n);
+        }
+        self.map
+            .successor_with(lane, Turn::Straight)
+            .or_else(|| l.succ.first().copied())
+    }
+
+    /// The path of vehicle `vi` ahead, up to `horizon` m, as a polyline
+    /// starting at its current position.
+    pub fn vehicle_path(&self, v: &Vehicle, horizon: f64) -> Polyline {
+        let mut pts = vec![];
+        let (p, _) = self.vehicle_pose(v);
+        pts.push(p);
+        let mut lane = v.lane;
+        let mut s = v.s;
+        let mut acc = 0.0;
+        let mut k = 0;
+        loop {
+            let line = &self.map.lanes[lane].line;
+            for (i, &q) in line.pts.iter().enumerate() {
+                if line.cum[i] > s + 0.5 {
+                    pts.push(q);
+                }
+            }
+            acc += line.length() - s;
+            if acc > horizon {
+                break;
+            }
+            let is_junction = matches!(self.map.lanes[lane].kind, LaneKind::Junction { .. });
+            let turn = if is_junction {
+                None
+            } else {
+                v.turns.get(k).copied()
+            };
+            match self.next_lane(lane, turn) {
+                Some(n) => {
+                    if !is_junction && matches!(self.map.lanes[n].kind, LaneKind::Junction { .. }) {
+                        k += 1;
+                    }
+                    lane = n;
+                    s = 0.0;
+                }
+                None => break,
+            }
+        }
+        Polyline::new(pts)
+    }
+
+    /// Every obstacle footprint except vehicle `skip` (by id), with velocity.
+    fn obstacles(&self, skip: u32) -> Vec<(Obb, V2)> {
+        let mut out = vec![];
+        if skip != EGO_ID {
+            out.push((
+                self.ego.obb(&self.ego_params),
+                V2::from_yaw(self.ego.yaw) * self.ego.speed,
+            ));
+        }
+        for v in &self.vehicles {
+            if v.id != skip {
+                let (_, yaw) = self.vehicle_pose(v);
+                out.push((self.vehicle_obb(v), V2::from_yaw(yaw) * v.speed));
+            }
+        }
+        for p in &self.parked {
+            out.push((p.obb, V2::default()));
+        }
+        for w in &self.walkers {
+            out.push((w.obb(), w.velocity()));
+        }
+        out
+    }
+
+    /// Gap to the nearest stop line with a red (or stoppable yellow) light
+    /// on `path`, metres along the path, for a vehicle at speed `v`.
+    pub fn red_light_gap(&self, path: &Polyline, v: f64, horizon: f64) -> Option<f64> {
+        let mut best: Option<f64> = None;
+        for (i, l) in self.map.lights.iter().enumerate() {
+            let st = self.light_state(i);
+            if st == LightState::Green {
+                continue;
+            }
+            let pr = path.project(l.stop_center);
+            if pr.dist > crate::map::ROAD_HALF / 2.0 + 0.5 || pr.s <= 0.0 || pr.s > horizon {
+                continue;
+            }
+            if path.heading_at(pr.s).dot(l.heading) < 0.7 {
+                continue;
+            }
+            if st == LightState::Yellow && pr.s < v * v / (2.0 * 3.5) + 2.0 {
+                continue;
+            }
+            best = Some(best.map_or(pr.s, |b: f64| b.min(pr.s)));
+        }
+        best
+    }
+
+    /// Nearest obstacle ahead along `path` within `corridor` m of it:
+    /// `(along-path distance of its centre, its speed along the path)`.
+    pub fn leader_on_path(
+        &self,
+        path: &Polyline,
+        skip: u32,
+        corridor: f64,
+        horizon: f64,
+    ) -> Option<(f64, f64)> {
+        let mut best: Option<(f64, f64)> = None;
+        for (obb, vel) in self.obstacles(skip) {
+            let mut hit: Option<f64> = None;
+            for c in std::iter::once(obb.c).chain(obb.corners()) {
+                let pr = path.project(c);
+                if pr.s > 0.05
+                    && pr.s < horizon
+                    && pr.lateral.abs() < corridor
+                    && pr.dist < corridor + 0.01
+                {
+                    hit = Some(hit.map_or(pr.s, |h: f64| h.min(pr.s)));
+                }
+            }
+            if let Some(s) = hit {
+                let h = path.heading_at(s);
+                if best.is_none_or(|b| s < b.0) {
+                    best = Some((s, vel.dot(h)));
+                }
+            }
+        }
+        best
+    }
+
+    fn step_vehicles(&mut self) {
+        let dt = DT;
+        let ego_pos = self.ego.pos;
+        let ego_fwd = V2::from_yaw(self.ego.yaw);
+        let mut accels = Vec::with_capacity(self.vehicles.len());
+        for v in &self.vehicles {
+            let path = self.vehicle_path(v, 60.0);
+            let mut a = match self.leader_on_path(&path, v.id, v.half[1] + 0.6, 60.0) {
+                Some((s, vl)) => idm(
+                    v.speed,
+                    v.v0,
+                    Some(((s - v.half[0]).max(0.1), v.speed - vl)),
+                ),
+                None => idm(v.speed, v.v0, None),
+            };
+            if let Some(g) = self.red_light_gap(&path, v.speed, 60.0) {
+                a = a.min(idm(
+                    v.speed,
+                    v.v0,
+                    Some(((g - v.half[0] - 0.5).max(0.1), v.speed)),
+                ));
+            }
+            if let Behavior::HardBrake { at, decel, hold } = v.behavior
+                && self.t >= at
+                && self.t < at + v.v0 / decel + hold + 1.0
+            {
+                a = a.min(-decel);
+            }
+            accels.push(a.max(-9.0));
+        }
+        let t = self.t;
+        let mut keep = vec![true; self.vehicles.len()];
+        for (i, a) in accels.into_iter().enumerate() {
+            let (pose, _) = self.vehicle_pose(&self.vehicles[i]);
+            let v = &mut self.vehicles[i];
+            // cut-in trigger
+            if let Behavior::CutIn {
+                target_lane,
+                gap,
+                duration,
+            } = v.behavior
+            {
+                if v.change_start.is_none() && (pose - ego_pos).dot(ego_fwd) > gap {
+                    v.change_start = Some(t);
+                    // lateral offset of the current position relative to the target lane
+                    let line = &self.map.lanes[target_lane].line;
+                    let pr = line.project(pose);
+                    v.lane = target_lane;
+                    v.s = pr.s;
+                    v.offset = pr.lateral;
+                }
+                if let Some(t0) = v.change_start {
+                    let u = ((t - t0) / duration).clamp(0.0, 1.0);
+                    let w = 1.0 - (3.0 * u * u - 2.0 * u * u * u);
+                    let before = v.offset;
+                    v.offset = if u >= 1.0 {
+                        0.0
+                    } else {
+                        v.offset.signum() * crate::map::LANE_WIDTH * w
+                    };
+                    v.offset_rate = (v.offset - before) / dt;
+                    if u >= 1.0 {
+                        v.offset_rate = 0.0;
+                    }
+                }
+            }
+            let nv = (v.speed + a * dt).max(0.0);
+            v.accel = (nv - v.speed) / dt;
+            v.braking = a < -0.5;
+            v.s += v.speed * dt;
+            v.speed = nv;
+            let mut guard = 0;
+            while v.s > self.map.lanes[v.lane].line.length() && guard < 4 {
+                guard += 1;
+                let is_j = matches!(self.map.lanes[v.lane].kind, LaneKind::Junction { .. });
+                let turn = if is_j { None } else { v.turns.first().copied() };
+                let nl = {
+                    let l = &self.map.lanes[v.lane];
+                    if l.succ.is_empty() {
+                        None
+                    } else {
+                        turn.and_then(|t| self.map.successor_with(v.lane, t))
+                            .or_else(|| self.map.successor_with(v.lane, Turn::Straight))
+                            .or_else(|| l.succ.first().copied())
+                    }
+                };
+                match nl {
+                    Some(n) => {
+                        v.s -= self.map.lanes[v.lane].line.length();
+                        if !is_j
+                            && matches!(self.map.lanes[n].kind, LaneKind::Junction { .. })
+                            && !v.turns.is_empty()
+                        {
+                            v.turns.remove(0);
+                        }
+                        v.lane = n;
+                    }
+                    None => {
+                        keep[i] = false;
+                        break;
+                    }
+                }
+            }
+        }
+        let mut k = 0;
+        self.vehicles.retain(|_| {
+            k += 1;
+            keep[k - 1]
+        });
+    }
+
+    fn step_spawners(&mut self) {
+        for si in 0..self.spawners.len() {
+            if self.t < self.spawners[si].next {
+                continue;
+            }
+            let lane = self.spawners[si].lane;
+            // keep the entry clear
+            let blocked = self.vehicles.iter().any(|v| v.lane == lane && v.s < 12.0);
+            let sp = &mut self.spawners[si];
+            if blocked {
+                sp.next = self.t + 0.5;
+                continue;
+            }
+            let (h0, h1) = sp.headway;
+            let (v0a, v0b) = sp.speed;
+            sp.next = self.t + sp.rng.gen_range(h0..h1);
+            let v0 = sp.rng.gen_range(v0a..v0b);
+            let turns = sp.turns.clone();
+            self.add_vehicle(lane, 0.0, v0, v0, turns);
+        }
+    }
+
+    fn step_walkers(&mut self) {
+        let ego = self.ego.pos;
+        let t = self.t;
+        for w in &mut self.walkers {
+            if !w.started {
+                w.started = match w.start {
+                    WalkerStart::At(t0) => t >= t0,
+                    WalkerStart::EgoWithin(r) => w.pos().dist(ego) <= r,
+                };
+            }
+            if w.started && w.s < w.path.length() {
+                w.speed = w.walk_speed;
+                w.s += w.speed * DT;
+            } else {
+                w.speed = 0.0;
+            }
+        }
+    }
+
+    /// Advances the world by one step with the ego control `c`.
+    pub fn step(&mut self, c: &Control) {
+        let p = self.ego_params;
+        self.ego.step(c, &p, DT);
+        self.step_vehicles();
+        self.step_walkers();
+        self.t += DT;
+        self.frame += 1;
+        self.step_spawners();
+        self.contacts = self.ego_contacts();
+        if self.contacts.iter().any(|c| c.0 != ContactKind::Walker) {
+            // a crude physical response: a crash stops the ego
+            self.ego.speed = 0.0;
+        }
+    }
+
+    /// Actors whose footprint overlaps the ego's, sorted.
+    pub fn ego_contacts(&self) -> Vec<(ContactKind, u32)> {
+        let e = self.ego.obb(&self.ego_params);
+        let mut out = vec![];
+        for v in &self.vehicles {
+            if e.overlaps(&self.vehicle_obb(v)) {
+                out.push((ContactKind::Vehicle, v.id));
+            }
+        }
+        for p in &self.parked {
+            if e.overlaps(&p.obb) {
+                out.push((ContactKind::Vehicle, p.id));
+            }
+        }
+        for w in &self.walkers {
+            if e.overlaps(&w.obb()) {
+                out.push((ContactKind::Walker, w.id));
+            }
+        }
+        for (i, s) in self.map.statics.iter().enumerate() {
+            if e.overlaps(&s.obb) {
+                out.push((ContactKind::Static, STATIC_ID_BASE + i as u32));
+            }
+        }
+        out.sort();
+        out
+    }
+
+    /// What the cameras see (the ego itself is left out unless `with_ego`).
+    pub fn render_scene(&self, with_ego: bool) -> RenderScene {
+        let mut boxes = self.map.static_boxes();
+        let bx = |c: V2, yaw: f64, h: [f64; 3], color: Rgb| Box3 {
+            center: [c.x as f32, c.y as f32, h[2] as f32],
+            half_extent: [h[0] as f32, h[1] as f32, h[2] as f32],
+            yaw: yaw as f32,
+            color,
+        };
+        if with_ego {
+            boxes.push(bx(
+                self.ego.pos,
+                self.ego.yaw,
+                self.ego_params.half,
+                [240, 240, 240],
+            ));
+        }
+        let _ = &bx;
+        use crate::render::shapes::{vehicle_boxes, walker_boxes};
+        let h32 = |h: [f64; 3]| [h[0] as f32, h[1] as f32, h[2] as f32];
+        for v in &self.vehicles {
+            let (c, yaw) = self.vehicle_pose(v);
+            boxes.extend(vehicle_boxes(c.f32(), yaw as f32, h32(v.half), v.color));
+        }
+        for p in &self.parked {
+            boxes.extend(vehicle_boxes(
+                p.obb.c.f32(),
+                p.obb.yaw as f32,
+                h32([p.obb.half[0], p.obb.half[1], p.half_z]),
+                p.color,
+            ));
+        }
+        for w in &self.walkers {
+            boxes.extend(walker_boxes(
+                w.pos().f32(),
+                w.yaw() as f32,
+                [0.25, 0.3, 0.9],
+                [200, 120, 90],
+            ));
+        }
+        let lights = (0..self.map.lights.len())
+            .map(|i| {
+                let l = &self.map.lights[i];
+                TrafficLightGfx {
+                    position: l.pole.f32(),
+                    yaw: (l.heading.yaw() + std::f64::consts::PI) as f32,
+                    height: 4.0,
+                    color: match self.light_state(i) {
+                        LightState::Red => LightColor::Red,
+                        LightState::Yellow => LightColor::Yellow,
+                        LightState::Green => LightColor::Green,
+                    },
+                }
+            })
+            .collect();
+        RenderScene {
+            ground: self.map.ground.clone(),
+            boxes,
+            lights,
+        }
+    }
+
+    /// A deterministic random stream for a spawner.
+    pub fn spawner_rng(seed: u64, k: u64) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(k))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bicycle_straight_and_circle() {
+        let p = EgoParams {
+            rolling: 0.0,
+            drag: 0.0,
+            ..Default::default()
+        };
+        let mut e = Ego {
+            speed: 10.0,
+            ..Default::default()
+        };
+        for _ in 0..10 {
+            e.step(&Control::default(), &p, 0.1);
+        }
+        assert!((e.pos.x - 10.0).abs() < 1e-9 && e.pos.y.abs() < 1e-12 && e.speed == 10.0);
+        // full right steer: yaw rate v·tan(35°)/2.9, clockwise (toward +y)
+        let mut e = Ego {
+            speed: 5.0,
+            ..Default::default()
+        };
+        e.step(
+            &Control {
+                steer: 1.0,
+                ..Default::default()
+            },
+            &p,
+            0.1,
+        );
+        let w = 5.0 * 35f64.to_radians().tan() / 2.9;
+        assert!((e.yaw_rate - w).abs() < 1e-12 && (e.yaw - 0.1 * w).abs() < 1e-12);
+        assert!((e.pos.x - 0.5).abs() < 1e-12);
+        e.step(&Control::default(), &p, 0.1);
+        assert!(e.pos.y > 0.0, "turning right moves toward +y (south)");
+        // throttle from rest: v = 0.4 after one step, no motion yet
+        let mut e = Ego::default();
+        e.step(
+            &Control {
+                throttle: 1.0,
+                ..Default::default()
+            },
+            &p,
+            0.1,
+        );
+        assert!((e.speed - 0.4).abs() < 1e-12 && e.pos.x == 0.0);
+        // braking never reverses
+        e.step(
+            &Control {
+                brake: 1.0,
+                ..Default::default()
+            },
+            &p,
+            0.1,
+        );
+        assert_eq!(e.speed, 0.0);
+        // drag: 10 m/s coasting with defaults loses (0.1 + 0.002·100)·0.1 m/s
+        let mut e = Ego {
+            speed: 10.0,
+            ..Default::default()
+        };
+        e.step(&Control::default(), &EgoParams::default(), 0.1);
+        assert!((e.speed - (10.0 - 0.03)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn signal_cycle() {
+        let tm = SignalTiming {
+            offset: 0.0,
+            green: 10.0,
+            yellow: 3.0,
+            all_red: 2.0,
+        };
+        assert_eq!(tm.state(0, 5.0), LightState::Green);
+        assert_eq!(tm.state(0, 11.0), LightState::Yellow);
+        assert_eq!(tm.state(1, 5.0), LightState::Red);
+        assert_eq!(tm.state(1, 16.0), LightState::Green);
+        assert_eq!(tm.state(0, 16.0), LightState::Red);
+        assert_eq!(tm.state(0, 30.0), LightState::Green);
+    }
+
+    #[test]
+    fn idm_free_and_following() {
+        assert!((idm(0.0, 8.0, None) - IDM_A).abs() < 1e-12);
+        assert!(idm(8.0, 8.0, None).abs() < 1e-12);
+        assert!(idm(8.0, 8.0, Some((5.0, 4.0))) < -5.0);
+    }
+}
