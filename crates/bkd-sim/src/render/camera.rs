@@ -1,0 +1,1094 @@
+//! A pinhole-camera rasteriser in plain Rust, and the Bench2Drive camera rig
+//! (`reference/bench2drive.md`: FRONT (0.80, 0, 1.60) yaw 0, FRONT_LEFT/RIGHT
+//! (0.27, ∓0.55, 1.60) yaw ∓55°, FOV 70°, principal point at the image
+//! centre, focal = width / (2·tan(FOV/2))).
+//!
+//! # Frames
+//! * World: CARLA's left-handed frame, x east, y south, z up (see
+//!   [`super::scene`]).
+//! * Ego: x forward, y right, z up, origin on the ground under the ego.
+//! * Camera: OpenCV's, x right, y down, z forward along the optical axis.
+//!   Pixel `(u, v)` (continuous; pixel `i` covers `[i, i+1)`, its centre is
+//!   `i + 0.5`) of camera point `(x, y, z)` is `u = cx + f·x/z`,
+//!   `v = cy + f·y/z` with `cx = width/2`, `cy = height/2`, i.e.
+//!   `[u v 1]ᵀ ∝ K·[x y z]ᵀ` with `K` from [`intrinsic`].
+//!
+//! # What is drawn, in order
+//! 1. Per row: sky (a gradient by elevation) above the horizon; below it each
+//!    pixel's ray is cut with the plane z = 0 (exact, no texture mapping), and
+//!    the ground point's colour comes from the topmost covering ground
+//!    polygon ([`GroundIndex`]) or the base ground colour, with a faint
+//!    world-anchored brightness jitter and distance fog. The ground's depth
+//!    seeds the z-buffer, so nothing below the ground shows.
+//! 2. Boxes (the scene's and the traffic lights' poles and heads): each
+//!    outward face that faces the camera is clipped against the near plane
+//!    (z = [`NEAR_PLANE_M`]), projected, scan-converted and depth-tested per
+//!    pixel with its exact inverse depth (from the face's plane equation),
+//!    flat-shaded by its normal against a fixed sun.
+//! 3. Lamps: each lamp facing the camera (within 60°, [`LAMP_MIN_COS`]) is
+//!    a screen-space ellipse of its projected radius (at least
+//!    [`RenderStyle::lamp_min_radius_px`] when lit, so that a lit lamp stays
+//!    visible far away), narrowed horizontally by the viewing angle;
+//!    depth-tested.
+//!
+//! Single-threaded and deterministic: the same input gives the same bytes.
+
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+
+use super::ground::GroundIndex;
+use super::scene::{Box3, CameraPose, GroundPolygon, RenderScene, Rgb};
+use super::shapes::{Lamp, light_parts};
+
+/// Distance of the near clipping plane in front of the camera, metres.
+pub const NEAR_PLANE_M: f32 = 0.05;
+
+/// Lamps seen more than 60° off their axis (horizontally) are not drawn.
+pub const LAMP_MIN_COS: f32 = 0.5;
+
+/// Bench2Drive's image size (width, height) in pixels.
+pub const BENCH2DRIVE_IMAGE: (u32, u32) = (1600, 900);
+
+/// One camera of a rig, mounted on the ego.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigCamera {
+    /// Bench2Drive's sensor name (`CAM_FRONT`, ...).
+    pub name: &'static str,
+    /// Optical centre in the ego frame (x forward, y right, z up), metres.
+    pub position: [f32; 3],
+    /// Yaw relative to the ego's heading, degrees, positive to the right.
+    pub yaw_deg: f32,
+    /// Horizontal field of view, degrees.
+    pub fov_deg: f32,
+}
+
+/// Bench2Drive's three front cameras, in the order (front_left, front,
+/// front_right).
+pub const BENCH2DRIVE_RIG: [RigCamera; 3] = [
+    RigCamera {
+        name: "CAM_FRONT_LEFT",
+        position: [0.27, -0.55, 1.60],
+        yaw_deg: -55.0,
+        fov_deg: 70.0,
+    },
+    RigCamera {
+        name: "CAM_FRONT",
+        position: [0.80, 0.0, 1.60],
+        yaw_deg: 0.0,
+        fov_deg: 70.0,
+    },
+    RigCamera {
+        name: "CAM_FRONT_RIGHT",
+        position: [0.27, 0.55, 1.60],
+        yaw_deg: 55.0,
+        fov_deg: 70.0,
+    },
+];
+
+impl RigCamera {
+    /// The camera's world pose for an ego at `ego_xy` (world metres, on the
+    /// ground) with heading `ego_yaw` (radians): position
+    /// `ego + x·forward + y·right`, height `z`, yaw `ego_yaw + yaw_deg`.
+    pub fn pose(&self, ego_xy: [f32; 2], ego_yaw: f32) -> CameraPose {
+        let (s, c) = ego_yaw.sin_cos();
+        let [x, y, z] = self.position;
+        CameraPose {
+            position: [ego_xy[0] + x * c - y * s, ego_xy[1] + x * s + y * c, z],
+            yaw: ego_yaw + self.yaw_deg.to_radians(),
+            pitch: 0.0,
+            fov_deg: self.fov_deg,
+        }
+    }
+
+    /// 4×4 homogeneous transform from this camera's frame (OpenCV: x right,
+    /// y down, z forward) to the ego frame (x forward, y right, z up):
+    /// `p_ego = cam2ego · [x y z 1]ᵀ`. Columns are the camera's right, down
+    /// and forward axes in the ego frame, then its position.
+    pub fn cam2ego(&self) -> [[f32; 4]; 4] {
+        let (s, c) = self.yaw_deg.to_radians().sin_cos();
+        let r = [-s, c, 0.0];
+        let d = [0.0, 0.0, -1.0];
+        let f = [c, s, 0.0];
+        let p = self.position;
+        [
+            [r[0], d[0], f[0], p[0]],
+            [r[1], d[1], f[1], p[1]],
+            [r[2], d[2], f[2], p[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    }
+}
+
+/// Poses of Bench2Drive's (front_left, front, front_right) cameras for an
+/// ego at `ego_xy` with heading `ego_yaw` (radians); see [`RigCamera::pose`].
+pub fn bench2drive_rig(ego_xy: [f32; 2], ego_yaw: f32) -> [CameraPose; 3] {
+    BENCH2DRIVE_RIG.map(|r| r.pose(ego_xy, ego_yaw))
+}
+
+/// Focal length in pixels for an image `width` pixels wide with horizontal
+/// field of view `fov_deg`: `width / (2·tan(fov/2))`. A field of view outside
+/// (0°, 180°) or NaN is replaced by 70°, clamped to [1°, 179°].
+pub fn focal_px(width: u32, fov_deg: f32) -> f32 {
+    let fov = if fov_deg.is_finite() && fov_deg > 0.0 && fov_deg < 180.0 {
+        fov_deg.clamp(1.0, 179.0)
+    } else {
+        70.0
+    };
+    width as f32 / (2.0 * (0.5 * fov).to_radians().tan())
+}
+
+/// The 3×3 intrinsic matrix `[[f, 0, w/2], [0, f, h/2], [0, 0, 1]]` (square
+/// pixels, principal point at the image centre, `f` from [`focal_px`]).
+pub fn intrinsic(width: u32, height: u32, fov_deg: f32) -> [[f32; 3]; 3] {
+    let f = focal_px(width, fov_deg);
+    [
+        [f, 0.0, width as f32 * 0.5],
+        [0.0, f, height as f32 * 0.5],
+        [0.0, 0.0, 1.0],
+    ]
+}
+
+/// The camera's axes in the world frame: (right, down, forward), unit.
+fn axes(cam: &CameraPose) -> ([f32; 3], [f32; 3], [f32; 3]) {
+    let (sy, cy) = cam.yaw.sin_cos();
+    let (sp, cp) = cam.pitch.sin_cos();
+    let f = [cy * cp, sy * cp, sp];
+    let r = [-sy, cy, 0.0];
+    let d = [cy * sp, sy * sp, -cp];
+    (r, d, f)
+}
+
+/// 4×4 homogeneous transform from the world frame to the camera frame
+/// (OpenCV: x right, y down, z forward): `p_cam = world2cam · [x y z 1]ᵀ`.
+/// Rows are the camera's right, down and forward axes in world coordinates,
+/// each with `−axis·position` as translation.
+pub fn world2cam(cam: &CameraPose) -> [[f32; 4]; 4] {
+    let (r, d, f) = axes(cam);
+    let c = cam.position;
+    let row = |a: [f32; 3]| [a[0], a[1], a[2], -dot(a, c)];
+    [row(r), row(d), row(f), [0.0, 0.0, 0.0, 1.0]]
+}
+
+/// Pixel `(u, v)` (continuous, see the module doc) of world point `p` in an
+/// image `width × height`, or `None` when `p` is not in front of the near
+/// plane. The pixel may lie outside the image.
+pub fn project(cam: &CameraPose, width: u32, height: u32, p: [f32; 3]) -> Option<[f32; 2]> {
+    let v = View::new(cam, width, height);
+    let q = v.world_to_cam(p);
+    (q[2] >= NEAR_PLANE_M).then(|| [v.cx + v.focal * q[0] / q[2], v.cy + v.focal * q[1] / q[2]])
+}
+
+/// Colours and lighting of the rasteriser. Serialised with serde; every
+/// field has the default shown on [`RenderStyle::default`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RenderStyle {
+    /// Sky colour at the horizon (also the fog colour). Default `[200, 214, 228]`.
+    pub sky_horizon: Rgb,
+    /// Sky colour straight up. Default `[84, 132, 206]`.
+    pub sky_zenith: Rgb,
+    /// Ground where no polygon lies (grass). Default `[88, 128, 62]`.
+    pub base_ground: Rgb,
+    /// Direction toward the sun, world frame (normalised on use).
+    /// Default `[0.35, 0.5, 0.8]` (high, to the south-east).
+    pub sun_dir: [f32; 3],
+    /// Share of a face's colour lit regardless of the sun, in [0, 1].
+    /// Default 0.55.
+    pub ambient: f32,
+    /// Fog: a surface at depth `z` keeps `exp(−z / fog_distance_m)` of its
+    /// colour and takes the rest from `sky_horizon`. 0 turns fog off.
+    /// Default 220 m.
+    pub fog_distance_m: f32,
+    /// Amplitude of the ground's brightness jitter (±share, on 0.5 m world
+    /// cells, faded out by 50 m) that gives the ground a texture. Default 0.025.
+    pub ground_texture: f32,
+    /// Smallest radius of a lit lamp's disc, pixels (big enough to keep its
+    /// colour through JPEG quality 20's chroma subsampling). Default 2.0.
+    pub lamp_min_radius_px: f32,
+    /// Ground farther than this (depth, metres) is drawn as fog. Default 1000.
+    pub max_ground_distance_m: f32,
+}
+
+impl Default for RenderStyle {
+    fn default() -> Self {
+        Self {
+            sky_horizon: [200, 214, 228],
+            sky_zenith: [84, 132, 206],
+            base_ground: [88, 128, 62],
+            sun_dir: [0.35, 0.5, 0.8],
+            ambient: 0.55,
+            fog_distance_m: 220.0,
+            ground_texture: 0.025,
+            lamp_min_radius_px: 2.0,
+            max_ground_distance_m: 1000.0,
+        }
+    }
+}
+
+/// A renderer that keeps the ground index of the last scene it drew, so that
+/// a static ground is indexed once rather than once per image.
+#[derive(Debug, Clone, Default)]
+pub struct Renderer {
+    style: RenderStyle,
+    cache: Option<(Vec<GroundPolygon>, GroundIndex)>,
+}
+
+impl Renderer {
+    /// A renderer with the given style.
+    pub fn new(style: RenderStyle) -> Self {
+        Self { style, cache: None }
+    }
+
+    /// The style it draws with.
+    pub fn style(&self) -> &RenderStyle {
+        &self.style
+    }
+
+    /// Renders `scene` from `cam` into a `width × height` image; rebuilds
+    /// the ground index only when `scene.ground` differs from the last call's.
+    pub fn render(
+        &mut self,
+        scene: &RenderScene,
+        cam: &CameraPose,
+        width: u32,
+        height: u32,
+    ) -> RgbImage {
+        let stale = self.cache.as_ref().is_none_or(|(g, _)| *g != scene.ground);
+        if stale {
+            self.cache = Some((scene.ground.clone(), GroundIndex::new(&scene.ground)));
+        }
+        match &self.cache {
+            Some((_, index)) => {
+                render_camera_indexed(scene, index, cam, width, height, &self.style)
+            }
+            None => RgbImage::new(width, height),
+        }
+    }
+
+    /// Renders Bench2Drive's (front_left, front, front_right) views for an
+    /// ego at `ego_xy` with heading `ego_yaw` ([`bench2drive_rig`]).
+    pub fn render_rig(
+        &mut self,
+        scene: &RenderScene,
+        ego_xy: [f32; 2],
+        ego_yaw: f32,
+        width: u32,
+        height: u32,
+    ) -> [RgbImage; 3] {
+        bench2drive_rig(ego_xy, ego_yaw).map(|cam| self.render(scene, &cam, width, height))
+    }
+}
+
+/// Renders `scene` from `cam` into a `width × height` image with the default
+/// style, indexing the ground on the way (use [`Renderer`] to reuse the
+/// index across frames).
+pub fn render_camera(scene: &RenderScene, cam: &CameraPose, width: u32, height: u32) -> RgbImage {
+    let index = GroundIndex::new(&scene.ground);
+    render_camera_indexed(scene, &index, cam, width, height, &RenderStyle::default())
+}
+
+/// Renders `scene` from `cam` with a prebuilt ground index (which must be
+/// built from `scene.ground`; the polygons themselves are not read again).
+pub fn render_camera_indexed(
+    scene: &RenderScene,
+    index: &GroundIndex,
+    cam: &CameraPose,
+    width: u32,
+    height: u32,
+    style: &RenderStyle,
+) -> RgbImage {
+    let mut img = RgbImage::new(width, height);
+    if width == 0 || height == 0 {
+        return img;
+    }
+    let view = View::new(cam, width, height);
+    let mut frame = Frame {
+        w: width as usize,
+        h: height as usize,
+        rgb: &mut img,
+        inv_z: vec![0.0; width as usize * height as usize],
+        view,
+        style,
+        sun: normalize(style.sun_dir),
+        inv_fog: if style.fog_distance_m > 0.0 {
+            1.0 / style.fog_distance_m
+        } else {
+            0.0
+        },
+        fog: [
+            style.sky_horizon[0] as f32,
+            style.sky_horizon[1] as f32,
+            style.sky_horizon[2] as f32,
+        ],
+    };
+    frame.sky_and_ground(index);
+    let mut boxes: Vec<&Box3> = scene.boxes.iter().collect();
+    let mut lamps = Vec::with_capacity(scene.lights.len() * 3);
+    let parts: Vec<_> = scene.lights.iter().map(light_parts).collect();
+    for p in &parts {
+        boxes.push(&p.pole);
+        boxes.push(&p.head);
+        lamps.extend(p.lamps);
+    }
+    // Front to back (by the nearest point of the bounding sphere), so that
+    // hidden surfaces fail the depth test instead of being shaded and
+    // overwritten; the z-buffer makes the image independent of this order.
+    let mut keyed: Vec<(f32, usize)> = boxes
+        .iter()
+        .enumerate()
+        .map(|(k, b)| {
+            let z = view.world_to_cam(b.center)[2] - dot(b.half_extent, b.half_extent).sqrt();
+            (if z.is_finite() { z } else { f32::INFINITY }, k)
+        })
+        .collect();
+    keyed.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    for (_, k) in keyed {
+        frame.draw_box(boxes[k]);
+    }
+    for l in &lamps {
+        frame.draw_lamp(l);
+    }
+    img
+}
+
+// ----- internals -----------------------------------------------------------
+
+#[inline]
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline]
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn normalize(a: [f32; 3]) -> [f32; 3] {
+    let n = dot(a, a).sqrt();
+    if n > 0.0 && n.is_finite() {
+        [a[0] / n, a[1] / n, a[2] / n]
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
+/// A camera ready for projection.
+#[derive(Debug, Clone, Copy)]
+struct View {
+    c: [f32; 3],
+    r: [f32; 3],
+    d: [f32; 3],
+    f: [f32; 3],
+    focal: f32,
+    cx: f32,
+    cy: f32,
+}
+
+impl View {
+    fn new(cam: &CameraPose, width: u32, height: u32) -> Self {
+        let (r, d, f) = axes(cam);
+        Self {
+            c: cam.position,
+            r,
+            d,
+            f,
+            focal: focal_px(width, cam.fov_deg),
+            cx: width as f32 * 0.5,
+            cy: height as f32 * 0.5,
+        }
+    }
+
+    #[inline]
+    fn world_to_cam(&self, p: [f32; 3]) -> [f32; 3] {
+        let q = sub(p, self.c);
+        [dot(self.r, q), dot(self.d, q), dot(self.f, q)]
+    }
+
+    #[inline]
+    fn dir_to_cam(&self, n: [f32; 3]) -> [f32; 3] {
+        [dot(self.r, n), dot(self.d, n), dot(self.f, n)]
+    }
+}
+
+/// Image, z-buffer (inverse camera depth, 0 = infinitely far) and settings
+/// of one render.
+struct Frame<'a> {
+    w: usize,
+    h: usize,
+    rgb: &'a mut [u8],
+    inv_z: Vec<f32>,
+    view: View,
+    style: &'a RenderStyle,
+    sun: [f32; 3],
+    inv_fog: f32,
+    fog: [f32; 3],
+}
+
+/// Cheap world-anchored hash in [−1, 1] for the ground texture.
+#[inline]
+fn jitter(x: f32, y: f32) -> f32 {
+    let ix = (x * 2.0).floor() as i32 as u32;
+    let iy = (y * 2.0).floor() as i32 as u32;
+    let mut h = ix.wrapping_mul(0x9E37_79B1) ^ iy.wrapping_mul(0x85EB_CA77);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x2C1B_3C6D);
+    h ^= h >> 12;
+    (h & 0xFFFF) as f32 * (2.0 / 65535.0) - 1.0
+}
+
+#[inline]
+fn to_u8(v: f32) -> u8 {
+    v.clamp(0.0, 255.0) as u8
+}
+
+/// Fog table resolution: entries per fog distance.
+const FOG_STEPS_PER_DIST: f32 = 128.0;
+/// `exp(−(k + 0.5)/128)` for k < 128·12 (beyond 12 fog distances: 0).
+static FOG_TABLE: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
+    (0..(12.0 * FOG_STEPS_PER_DIST) as usize)
+        .map(|k| (-(k as f32 + 0.5) / FOG_STEPS_PER_DIST).exp())
+        .collect()
+});
+
+/// Face corner indices (bit 0: +forward, bit 1: +right, bit 2: +up), in
+/// cyclic order, with the face's outward axis (0 forward, 1 right, 2 up) and
+/// sign.
+const FACES: [([usize; 4], usize, f32); 6] = [
+    ([1, 3, 7, 5], 0, 1.0),
+    ([0, 2, 6, 4], 0, -1.0),
+    ([2, 3, 7, 6], 1, 1.0),
+    ([0, 1, 5, 4], 1, -1.0),
+    ([4, 5, 7, 6], 2, 1.0),
+    ([0, 1, 3, 2], 2, -1.0),
+];
+
+impl Frame<'_> {
+    /// Share of a surface's colour left by the fog at camera depth `depth`:
+    /// `exp(−depth / fog_distance)`, from a table in steps of 1/128 of the
+    /// fog distance (an error under 0.4 %).
+    #[inline]
+    fn fog_keep(&self, depth: f32) -> f32 {
+        if self.inv_fog > 0.0 {
+            let k = (depth * self.inv_fog * FOG_STEPS_PER_DIST).max(0.0) as usize;
+            FOG_TABLE.get(k).copied().unwrap_or(0.0)
+        } else {
+            1.0
+        }
+    }
+
+    #[inline]
+    fn put(&mut self, idx: usize, c: [f32; 3]) {
+        let o = idx * 3;
+        self.rgb[o] = to_u8(c[0]);
+        self.rgb[o + 1] = to_u8(c[1]);
+        self.rgb[o + 2] = to_u8(c[2]);
+    }
+
+    /// Step 1: sky rows and ground rows.
+    fn sky_and_ground(&mut self, index: &GroundIndex) {
+        let v = self.view;
+        let st = self.style;
+        let hz = st.sky_horizon.map(|c| c as f32);
+        let zn = st.sky_zenith.map(|c| c as f32);
+        let base = st.base_ground.map(|c| c as f32);
+        let fog_px = self.fog.map(to_u8);
+        let w = self.w;
+        for j in 0..self.h {
+            let yn = (j as f32 + 0.5 - v.cy) / v.focal;
+            // World z of the (unnormalised) ray f + yn·d + xn·r; r has no z.
+            let dz = v.f[2] + yn * v.d[2];
+            let row = j * w;
+            let pixels = &mut self.rgb[row * 3..(row + w) * 3];
+            if dz < -1e-6 && v.c[2] > 0.0 {
+                let t = -v.c[2] / dz; // also the camera depth
+                self.inv_z[row..row + w].fill(1.0 / t);
+                if t > st.max_ground_distance_m || !t.is_finite() {
+                    for px in pixels.chunks_exact_mut(3) {
+                        px.copy_from_slice(&fog_px);
+                    }
+                    continue;
+                }
+                let keep = if self.inv_fog > 0.0 {
+                    (-t * self.inv_fog).exp()
+                } else {
+                    1.0
+                };
+                let haze = hz.map(|c| c * (1.0 - keep));
+                let tex = st.ground_texture * (1.0 - t / 50.0).max(0.0);
+                // Ground point at column i: p0 + (i + 0.5 − cx)/f · t·r.
+                let p0 = [
+                    v.c[0] + t * (v.f[0] + yn * v.d[0]),
+                    v.c[1] + t * (v.f[1] + yn * v.d[1]),
+                ];
+                let k = t / v.focal;
+                let step = [k * v.r[0], k * v.r[1]];
+                for (i, px) in pixels.chunks_exact_mut(3).enumerate() {
+                    let s = i as f32 + 0.5 - v.cx;
+                    let gx = p0[0] + s * step[0];
+                    let gy = p0[1] + s * step[1];
+                    let col = match index.lookup(gx, gy) {
+                        Some(c) => c.map(|c| c as f32),
+                        None => base,
+                    };
+                    let m = if tex > 0.0 {
+                        keep * (1.0 + tex * jitter(gx, gy))
+                    } else {
+                        keep
+                    };
+                    px[0] = to_u8(col[0] * m + haze[0]);
+                    px[1] = to_u8(col[1] * m + haze[1]);
+                    px[2] = to_u8(col[2] * m + haze[2]);
+                }
+            } else {
+                let norm = (1.0 + yn * yn).sqrt();
+                let s = (dz / norm).clamp(0.0, 1.0).sqrt();
+                let c = [0, 1, 2].map(|k| to_u8(hz[k] + (zn[k] - hz[k]) * s));
+                for px in pixels.chunks_exact_mut(3) {
+                    px.copy_from_slice(&c);
+                }
+            }
+        }
+    }
+
+    /// Step 2: one box.
+    fn draw_box(&mut self, b: &Box3) {
+        let finite =
+            b.center.iter().chain(&b.half_extent).all(|v| v.is_finite()) && b.yaw.is_finite();
+        if !finite || b.half_extent.iter().any(|&h| h <= 0.0) {
+            return;
+        }
+        let v = self.view;
+        // Cull by bounding sphere: behind the near plane or outside the
+        // frustum's side planes.
+        let cc = v.world_to_cam(b.center);
+        let rad = dot(b.half_extent, b.half_extent).sqrt();
+        if cc[2] + rad < NEAR_PLANE_M {
+            return;
+        }
+        let tx = v.cx / v.focal;
+        let ty = v.cy / v.focal;
+        if cc[0].abs() - tx * cc[2] > rad * (1.0 + tx * tx).sqrt()
+            || cc[1].abs() - ty * cc[2] > rad * (1.0 + ty * ty).sqrt()
+        {
+            return;
+        }
+        let (s, c) = b.yaw.sin_cos();
+        let axes_w = [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]];
+        let axes_c = axes_w.map(|a| v.dir_to_cam(a));
+        let mut corners = [[0.0f32; 3]; 8];
+        for (k, corner) in corners.iter_mut().enumerate() {
+            let mut p = cc;
+            for (a, ax) in axes_c.iter().enumerate() {
+                let sg = if k >> a & 1 == 1 { 1.0 } else { -1.0 };
+                let h = sg * b.half_extent[a];
+                p = [p[0] + h * ax[0], p[1] + h * ax[1], p[2] + h * ax[2]];
+            }
+            *corner = p;
+        }
+        let base = b.color.map(|c| c as f32);
+        for (idx, axis, sign) in FACES {
+            let n_c = axes_c[axis].map(|x| x * sign);
+            let p0 = corners[idx[0]];
+            let dpl = dot(n_c, p0);
+            if dpl >= -1e-6 {
+                continue; // back face (or edge-on)
+            }
+            let n_w = axes_w[axis].map(|x| x * sign);
+            let lit = self.style.ambient + (1.0 - self.style.ambient) * dot(n_w, self.sun).max(0.0);
+            let color = base.map(|c| c * lit);
+            self.draw_face(&idx.map(|i| corners[i]), n_c, dpl, color);
+        }
+    }
+
+    /// Clips a planar convex polygon (camera coordinates) against the near
+    /// plane, then scan-converts it with the plane's exact inverse depth.
+    fn draw_face(&mut self, poly: &[[f32; 3]; 4], n: [f32; 3], dpl: f32, color: [f32; 3]) {
+        // Sutherland–Hodgman against z >= NEAR.
+        let mut clipped = [[0.0f32; 3]; 8];
+        let mut m = 0;
+        for k in 0..4 {
+            let a = poly[k];
+            let b = poly[(k + 1) % 4];
+            let ina = a[2] >= NEAR_PLANE_M;
+            let inb = b[2] >= NEAR_PLANE_M;
+            if ina {
+                clipped[m] = a;
+                m += 1;
+            }
+            if ina != inb {
+                let t = (NEAR_PLANE_M - a[2]) / (b[2] - a[2]);
+                clipped[m] = [
+                    a[0] + t * (b[0] - a[0]),
+                    a[1] + t * (b[1] - a[1]),
+                    NEAR_PLANE_M,
+                ];
+                m += 1;
+            }
+        }
+        if m < 3 {
+            return;
+        }
+        let v = self.view;
+        let mut sp = [[0.0f32; 2]; 8];
+        let (mut ymin, mut ymax) = (f32::INFINITY, f32::NEG_INFINITY);
+        for k in 0..m {
+            let q = clipped[k];
+            sp[k] = [v.cx + v.focal * q[0] / q[2], v.cy + v.focal * q[1] / q[2]];
+            ymin = ymin.min(sp[k][1]);
+            ymax = ymax.max(sp[k][1]);
+        }
+        let hf = self.h as f32;
+        let wf = self.w as f32;
+        if !(ymax > 0.0 && ymin < hf) {
+            return;
+        }
+        let j0 = (ymin - 0.5).ceil().max(0.0) as usize;
+        let j1 = ((ymax - 0.5).ceil().min(hf)) as usize; // exclusive
+        // 1/z = (n · (xn, yn, 1)) / dpl, xn = (u − cx)/f, yn = (v − cy)/f.
+        let a_u = n[0] / (v.focal * dpl);
+        let c0 = (n[2] - n[0] * v.cx / v.focal) / dpl;
+        for j in j0..j1 {
+            let vc = j as f32 + 0.5;
+            let (mut xl, mut xr) = (f32::INFINITY, f32::NEG_INFINITY);
+            for k in 0..m {
+                let a = sp[k];
+                let b = sp[(k + 1) % m];
+                if (a[1] <= vc) != (b[1] <= vc) {
+                    let x = a[0] + (vc - a[1]) * (b[0] - a[0]) / (b[1] - a[1]);
+                    xl = xl.min(x);
+                    xr = xr.max(x);
+                }
+            }
+            if !(xr > 0.0 && xl < wf) {
+                continue;
+            }
+            let i0 = (xl - 0.5).ceil().max(0.0) as usize;
+            let i1 = ((xr - 0.5).ceil().min(wf)) as usize;
+            let row_c = c0 + n[1] * (vc - v.cy) / (v.focal * dpl);
+            let row = j * self.w;
+            for i in i0..i1 {
+                let iz = a_u * (i as f32 + 0.5) + row_c;
+                let idx = row + i;
+                if iz > self.inv_z[idx] {
+                    self.inv_z[idx] = iz;
+                    let keep = self.fog_keep(1.0 / iz);
+                    let c = [
+                        color[0] * keep + self.fog[0] * (1.0 - keep),
+                        color[1] * keep + self.fog[1] * (1.0 - keep),
+                        color[2] * keep + self.fog[2] * (1.0 - keep),
+                    ];
+                    self.put(idx, c);
+                }
+            }
+        }
+    }
+
+    /// Step 3: a lamp as a depth-tested screen-space disc.
+    fn draw_lamp(&mut self, l: &Lamp) {
+        if l.center.iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        let v = self.view;
+        let to_cam = sub(v.c, l.center);
+        let horiz = (to_cam[0] * to_cam[0] + to_cam[1] * to_cam[1]).sqrt();
+        // Cosine of the horizontal angle between the lamp's axis and the
+        // camera; lamps sit in a visor, so they go dark beyond 60° off axis.
+        let cos = (l.facing[0] * to_cam[0] + l.facing[1] * to_cam[1]) / horiz.max(1e-6);
+        if cos.is_nan() || cos < LAMP_MIN_COS {
+            return;
+        }
+        let q = v.world_to_cam(l.center);
+        if q[2] < NEAR_PLANE_M {
+            return;
+        }
+        let u = v.cx + v.focal * q[0] / q[2];
+        let vv = v.cy + v.focal * q[1] / q[2];
+        let mut r = v.focal * l.radius / q[2];
+        if l.lit {
+            r = r.max(self.style.lamp_min_radius_px);
+        }
+        // A disc seen off axis is an ellipse, narrower horizontally.
+        let rh = r * cos;
+        let (wf, hf) = (self.w as f32, self.h as f32);
+        if u + r < 0.0 || u - r > wf || vv + r < 0.0 || vv - r > hf {
+            return;
+        }
+        // Slightly in front of the lamp so it wins against its own housing.
+        let iz = 1.0 / (q[2] - 0.05).max(NEAR_PLANE_M);
+        let c = l.color.map(|c| c as f32);
+        let keep = if l.lit { 1.0 } else { self.fog_keep(q[2]) };
+        let col = [
+            c[0] * keep + self.fog[0] * (1.0 - keep),
+            c[1] * keep + self.fog[1] * (1.0 - keep),
+            c[2] * keep + self.fog[2] * (1.0 - keep),
+        ];
+        let j0 = (vv - r - 0.5).ceil().max(0.0) as usize;
+        let j1 = ((vv + r - 0.5).floor() + 1.0).clamp(0.0, hf) as usize;
+        let i0 = (u - rh - 0.5).ceil().max(0.0) as usize;
+        let i1 = ((u + rh - 0.5).floor() + 1.0).clamp(0.0, wf) as usize;
+        let (ih2, iv2) = (1.0 / (rh * rh), 1.0 / (r * r));
+        for j in j0..j1 {
+            let dy = j as f32 + 0.5 - vv;
+            for i in i0..i1 {
+                let dx = i as f32 + 0.5 - u;
+                let idx = j * self.w + i;
+                if dx * dx * ih2 + dy * dy * iv2 <= 1.0 && iz > self.inv_z[idx] {
+                    self.inv_z[idx] = iz;
+                    self.put(idx, col);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::bench::{BENCH_EGO_XY, BENCH_EGO_YAW, bench_scene};
+    use super::super::scene::{LightColor, TrafficLightGfx};
+    use super::*;
+    use std::f32::consts::FRAC_PI_2;
+
+    fn cam_at(x: f32, y: f32, yaw: f32) -> CameraPose {
+        CameraPose {
+            position: [x, y, 1.6],
+            yaw,
+            pitch: 0.0,
+            fov_deg: 70.0,
+        }
+    }
+
+    fn close(a: [f32; 2], b: [f32; 2]) -> bool {
+        (a[0] - b[0]).abs() < 1e-3 && (a[1] - b[1]).abs() < 1e-3
+    }
+
+    fn px(img: &RgbImage, u: f32, v: f32) -> [u8; 3] {
+        img.get_pixel(u as u32, v as u32).0
+    }
+
+    fn cube(center: [f32; 3], half: f32, color: Rgb) -> Box3 {
+        Box3 {
+            center,
+            half_extent: [half; 3],
+            yaw: 0.3,
+            color,
+        }
+    }
+
+    #[test]
+    fn intrinsics_of_bench2drive() {
+        let k = intrinsic(1600, 900, 70.0);
+        assert!((k[0][0] - 1142.5).abs() < 0.1, "{}", k[0][0]);
+        assert_eq!(k[1][1], k[0][0]);
+        assert_eq!([k[0][2], k[1][2]], [800.0, 450.0]);
+        assert_eq!(focal_px(400, f32::NAN), focal_px(400, 70.0));
+    }
+
+    #[test]
+    fn projection_by_hand() {
+        let f = focal_px(1600, 70.0);
+        // Facing east: 10 m ahead on the axis is the principal point.
+        let cam = cam_at(0.0, 0.0, 0.0);
+        assert!(close(
+            project(&cam, 1600, 900, [10.0, 0.0, 1.6]).unwrap(),
+            [800.0, 450.0]
+        ));
+        // 1 m right (south, +y), 1.6 m below.
+        let p = project(&cam, 1600, 900, [10.0, 1.0, 0.0]).unwrap();
+        assert!(close(p, [800.0 + f * 0.1, 450.0 + f * 0.16]), "{p:?}");
+        // Facing south (yaw +90°): ahead is +y, right is west (−x).
+        let cam = cam_at(5.0, 5.0, FRAC_PI_2);
+        let p = project(&cam, 1600, 900, [4.0, 15.0, 0.0]).unwrap();
+        assert!(close(p, [800.0 + f * 0.1, 450.0 + f * 0.16]), "{p:?}");
+        // Behind the camera: nothing.
+        assert!(project(&cam, 1600, 900, [5.0, 0.0, 1.6]).is_none());
+        // Pitched down onto a ground point 10 m ahead: it is the principal point.
+        let mut cam = cam_at(0.0, 0.0, 0.0);
+        cam.pitch = -(1.6f32 / 10.0).atan();
+        assert!(close(
+            project(&cam, 1600, 900, [10.0, 0.0, 0.0]).unwrap(),
+            [800.0, 450.0]
+        ));
+    }
+
+    #[test]
+    fn side_cameras_see_their_side() {
+        // Ego facing east: north (−y) is left. A point 10 m ahead-left at 55°
+        // is the centre of FRONT_LEFT and outside FRONT_RIGHT.
+        let [l, f, r] = bench2drive_rig([0.0, 0.0], 0.0);
+        let a = -55f32.to_radians();
+        let p = [
+            l.position[0] + 10.0 * a.cos(),
+            l.position[1] + 10.0 * a.sin(),
+            1.6,
+        ];
+        assert!(close(project(&l, 400, 225, p).unwrap(), [200.0, 112.5]));
+        let in_image =
+            |c: &CameraPose| project(c, 400, 225, p).is_some_and(|q| (0.0..400.0).contains(&q[0]));
+        assert!(!in_image(&r));
+        assert!(
+            project(&f, 400, 225, p).unwrap()[0] < 0.0,
+            "left of FRONT's view"
+        );
+    }
+
+    #[test]
+    fn pitched_camera_ground_is_exact() {
+        let scene = RenderScene {
+            ground: vec![GroundPolygon {
+                points: vec![[9.5, -0.5], [10.5, -0.5], [10.5, 0.5], [9.5, 0.5]],
+                color: [0, 0, 230],
+                layer: 0,
+            }],
+            ..Default::default()
+        };
+        let mut cam = cam_at(0.0, 0.0, 0.0);
+        cam.pitch = -(1.6f32 / 10.0).atan();
+        let img = render_camera(&scene, &cam, 400, 225);
+        let c = px(&img, 200.0, 112.5);
+        assert!(c[2] > 200 && c[0] < 20, "{c:?}");
+    }
+
+    #[test]
+    fn world2cam_matches_project_and_rig() {
+        let ego = ([12.0, -3.0], 0.7f32);
+        let w2e = {
+            let (s, c) = ego.1.sin_cos();
+            // world -> ego: R·(p − ego), R = [[c, s], [−s, c]].
+            [
+                [c, s, 0.0, -(c * ego.0[0] + s * ego.0[1])],
+                [-s, c, 0.0, s * ego.0[0] - c * ego.0[1]],
+                [0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        };
+        let p = [20.0f32, 4.0, 0.5, 1.0];
+        for rig in BENCH2DRIVE_RIG {
+            let pose = rig.pose(ego.0, ego.1);
+            let m = world2cam(&pose);
+            let q: Vec<f32> = (0..4)
+                .map(|r| (0..4).map(|k| m[r][k] * p[k]).sum())
+                .collect();
+            // cam2ego · world2cam · p must equal world2ego · p.
+            let e = rig.cam2ego();
+            let pe: Vec<f32> = (0..4)
+                .map(|r| (0..4).map(|k| e[r][k] * q[k]).sum())
+                .collect();
+            let want: Vec<f32> = (0..4)
+                .map(|r| (0..4).map(|k| w2e[r][k] * p[k]).sum())
+                .collect();
+            for k in 0..3 {
+                assert!(
+                    (pe[k] - want[k]).abs() < 1e-4,
+                    "{}: {pe:?} vs {want:?}",
+                    rig.name
+                );
+            }
+            if q[2] > NEAR_PLANE_M {
+                let k3 = intrinsic(1600, 900, 70.0);
+                let uv = [
+                    k3[0][0] * q[0] / q[2] + k3[0][2],
+                    k3[1][1] * q[1] / q[2] + k3[1][2],
+                ];
+                let pr = project(&pose, 1600, 900, [p[0], p[1], p[2]]).unwrap();
+                assert!((uv[0] - pr[0]).abs() < 1e-2 && (uv[1] - pr[1]).abs() < 1e-2);
+            }
+        }
+    }
+
+    #[test]
+    fn rig_poses() {
+        let yaw = 0.4f32;
+        let [l, f, r] = bench2drive_rig([10.0, 20.0], yaw);
+        assert!((l.yaw - (yaw - 55f32.to_radians())).abs() < 1e-6);
+        assert!((r.yaw - (yaw + 55f32.to_radians())).abs() < 1e-6);
+        assert_eq!(f.yaw, yaw);
+        // Facing south: forward +y, left is east (+x).
+        let [l, f, _] = bench2drive_rig([10.0, 20.0], FRAC_PI_2);
+        assert!(close([f.position[0], f.position[1]], [10.0, 20.8]));
+        assert!(close([l.position[0], l.position[1]], [10.55, 20.27]));
+        assert_eq!(l.position[2], 1.6);
+    }
+
+    #[test]
+    fn ground_polygon_under_a_pixel() {
+        let scene = RenderScene {
+            ground: vec![GroundPolygon {
+                points: vec![[8.0, -2.0], [12.0, -2.0], [12.0, 2.0], [8.0, 2.0]],
+                color: [220, 10, 10],
+                layer: 1,
+            }],
+            ..Default::default()
+        };
+        let style = RenderStyle {
+            ground_texture: 0.0,
+            fog_distance_m: 0.0,
+            ..Default::default()
+        };
+        let index = GroundIndex::new(&scene.ground);
+        let cam = cam_at(0.0, 0.0, 0.0);
+        let img = render_camera_indexed(&scene, &index, &cam, 400, 225, &style);
+        let f = focal_px(400, 70.0);
+        // The ground point 10 m ahead on the axis.
+        assert_eq!(px(&img, 200.0, 112.5 + f * 0.16), [220, 10, 10]);
+        // 10 m ahead, 4 m right: grass.
+        assert_eq!(
+            px(&img, 200.0 + f * 0.4, 112.5 + f * 0.16),
+            style.base_ground
+        );
+        // Above the horizon: sky, bluer than the ground.
+        let sky = px(&img, 200.0, 10.0);
+        assert!(sky[2] > 150 && sky[2] > sky[1]);
+    }
+
+    #[test]
+    fn near_box_hides_far_box_in_either_order() {
+        let cam = cam_at(0.0, 0.0, 0.0);
+        let near = cube([10.0, 0.0, 1.6], 0.5, [0, 0, 250]);
+        let far = cube([20.0, 0.0, 1.6], 2.0, [250, 0, 0]);
+        for boxes in [
+            vec![near.clone(), far.clone()],
+            vec![far.clone(), near.clone()],
+        ] {
+            let scene = RenderScene {
+                boxes,
+                ..Default::default()
+            };
+            let img = render_camera(&scene, &cam, 400, 225);
+            let c = px(&img, 200.0, 112.0);
+            assert!(c[2] > 100 && c[0] < 30, "near box at centre: {c:?}");
+            // Beside the near box, the far one shows.
+            let c = px(&img, 200.0 + 0.08 * focal_px(400, 70.0) + 3.0, 112.0);
+            assert!(c[0] > 100 && c[2] < 30, "far box beside: {c:?}");
+        }
+    }
+
+    #[test]
+    fn boxes_behind_or_around_the_camera() {
+        let cam = cam_at(0.0, 0.0, 0.0);
+        let empty = render_camera(&RenderScene::default(), &cam, 200, 120);
+        // Behind: nothing.
+        let behind = RenderScene {
+            boxes: vec![cube([-10.0, 0.0, 1.6], 1.0, [255, 0, 255])],
+            ..Default::default()
+        };
+        assert_eq!(render_camera(&behind, &cam, 200, 120), empty);
+        // Camera inside a box: only back faces, nothing drawn.
+        let inside = RenderScene {
+            boxes: vec![cube([0.5, 0.2, 1.5], 3.0, [255, 0, 255])],
+            ..Default::default()
+        };
+        assert_eq!(render_camera(&inside, &cam, 200, 120), empty);
+        // A wall 3 m to the right running from behind to ahead: it fills
+        // part of the right half only, never the left half.
+        let wall = RenderScene {
+            boxes: vec![Box3 {
+                center: [0.0, 3.0, 1.5],
+                half_extent: [20.0, 0.2, 1.5],
+                yaw: 0.0,
+                color: [255, 0, 255],
+            }],
+            ..Default::default()
+        };
+        let img = render_camera(&wall, &cam, 200, 120);
+        let magenta = |p: &image::Rgb<u8>| p.0[0] > 100 && p.0[1] < 60 && p.0[2] > 100;
+        let (mut left, mut right) = (0, 0);
+        for (x, _, p) in img.enumerate_pixels() {
+            if magenta(p) {
+                if x < 100 { left += 1 } else { right += 1 }
+            }
+        }
+        assert_eq!(left, 0);
+        assert!(right > 500, "{right}");
+        // Near the right edge at mid-height, the wall is there.
+        assert!(magenta(img.get_pixel(199, 60)));
+    }
+
+    #[test]
+    fn lamp_colour_visible_at_35_m() {
+        let cam = cam_at(0.0, 0.0, 0.0);
+        for (state, want) in [
+            (LightColor::Red, [true, false, false]),
+            (LightColor::Green, [false, true, false]),
+            (LightColor::Yellow, [true, true, false]),
+        ] {
+            let light = TrafficLightGfx {
+                position: [35.0, 4.0],
+                yaw: std::f32::consts::PI,
+                height: 4.5,
+                color: state,
+            };
+            let scene = RenderScene {
+                lights: vec![light.clone()],
+                ..Default::default()
+            };
+            let img = render_camera(&scene, &cam, 400, 225);
+            let bright = img.pixels().any(|p| {
+                let c = p.0.map(|v| v > 180);
+                let dark = p.0.map(|v| v < 110);
+                (0..3).all(|k| if want[k] { c[k] } else { dark[k] })
+            });
+            assert!(bright, "{state:?} lamp not seen");
+            // Seen 83° off axis, the lamp does not show.
+            let side = RenderScene {
+                lights: vec![TrafficLightGfx {
+                    yaw: -FRAC_PI_2,
+                    ..light.clone()
+                }],
+                ..Default::default()
+            };
+            let img = render_camera(&side, &cam, 400, 225);
+            assert!(
+                !img.pixels().any(|p| p.0.iter().any(|&v| v > 240)),
+                "{state:?} seen from the side"
+            );
+            // Seen from behind (facing away), the lit lamp does not show.
+            let back = RenderScene {
+                lights: vec![TrafficLightGfx { yaw: 0.0, ..light }],
+                ..Default::default()
+            };
+            let img = render_camera(&back, &cam, 400, 225);
+            assert!(!img.pixels().any(|p| p.0[0] > 240 && p.0[2] < 60));
+        }
+    }
+
+    #[test]
+    fn bench_scene_lead_car_centred_and_deterministic() {
+        let scene = bench_scene();
+        let [_, front, _] = bench2drive_rig(BENCH_EGO_XY, BENCH_EGO_YAW);
+        let a = render_camera(&scene, &front, 400, 225);
+        let b = Renderer::default().render(&scene, &front, 400, 225);
+        assert_eq!(a.as_raw(), b.as_raw(), "deterministic, cached index equal");
+        // The lead car (red) is 20 m ahead in the ego lane: centred.
+        let lead = BENCH_EGO_XY[0] + 20.0;
+        let uv = project(&front, 400, 225, [lead - 2.3, BENCH_EGO_XY[1], 0.45]).unwrap();
+        assert!((uv[0] - 200.0).abs() < 1.0, "{uv:?}");
+        let c = px(&a, uv[0], uv[1]);
+        assert!(c[0] > 90 && c[0] > 2 * c[1] && c[0] > 2 * c[2], "{c:?}");
+        // The same scene facing the other way differs.
+        let back = bench2drive_rig(BENCH_EGO_XY, BENCH_EGO_YAW + 3.0)[1];
+        assert_ne!(render_camera(&scene, &back, 400, 225).as_raw(), a.as_raw());
+    }
+
+    #[test]
+    fn bad_input_does_not_panic() {
+        let scene = RenderScene {
+            boxes: vec![
+                cube([f32::NAN, 0.0, 0.0], 1.0, [1, 2, 3]),
+                Box3 {
+                    center: [5.0, 0.0, 1.0],
+                    half_extent: [-1.0, 1.0, 1.0],
+                    yaw: 0.0,
+                    color: [1, 2, 3],
+                },
+            ],
+            ..Default::default()
+        };
+        let mut cam = cam_at(0.0, 0.0, 0.0);
+        assert_eq!(render_camera(&scene, &cam, 0, 10).len(), 0);
+        cam.position[2] = -1.0;
+        let _ = render_camera(&scene, &cam, 16, 9);
+        cam.fov_deg = f32::NAN;
+        cam.yaw = f32::NAN;
+        let _ = render_camera(&bench_scene(), &cam, 16, 9);
+    }
+}
