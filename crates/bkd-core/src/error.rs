@@ -22,6 +22,58 @@ pub enum Error {
     /// CUDA was asked for but libtorch sees no GPU.
     #[error("device '{0}' asked for, but libtorch sees no CUDA device")]
     NoCuda(String),
+    /// The tensors given to a loss term (`losses::ib`, `losses::swd`,
+    /// `losses::task`) have shapes or dtypes that do not fit together.
+    #[error("loss term '{term}': {detail}")]
+    BadLossInput {
+        /// The loss term (e.g. `vib`, `l_z`, `task.action`).
+        term: &'static str,
+        /// What does not fit (expected vs got shapes).
+        detail: String,
+    },
+    /// A checkpoint's keys or shapes differ from the model's (every key listed).
+    #[error("{}", crate::checkpoint::describe_mismatch(path, missing, unexpected, mis_shaped))]
+    CheckpointMismatch {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// Model keys absent from the file.
+        missing: Vec<String>,
+        /// File keys the model does not have.
+        unexpected: Vec<String>,
+        /// Keys present on both sides with different shapes.
+        mis_shaped: Vec<crate::checkpoint::ShapeMismatch>,
+    },
+    /// The loss terms given to `objective::objective` do not fit the variant
+    /// (a term it needs is missing, or one it must not use is given).
+    #[error("objective, variant '{variant}': term '{term}' {problem}")]
+    ObjectiveTerm {
+        /// The variant's name (`none`, `plankd`, `bucketkd`, …).
+        variant: &'static str,
+        /// The term (`l_w`, `l_ib`, …).
+        term: &'static str,
+        /// `is required but missing` or `must not be given`.
+        problem: &'static str,
+    },
+    /// A distillation variant name that is not one of
+    /// `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
+    #[error("unknown variant '{0}': use none, plankd, bucketkd, bucketkd-m1 or bucketkd-m2")]
+    UnknownVariant(String),
+    /// An objective weight (`alpha_z`, `alpha_r`, `alpha_e`) that is not finite and ≥ 0.
+    #[error("objective weight '{field}': must be finite and >= 0, got {value}")]
+    BadWeight {
+        /// The field, as spelled in the TOML.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+    },
+    /// The same key twice in tensors to be saved.
+    #[error("{path}: key '{key}' given twice")]
+    DuplicateKey {
+        /// The checkpoint file being written.
+        path: PathBuf,
+        /// The repeated key.
+        key: String,
+    },
 }
 
 /// `Result` with [`Error`].

@@ -1,1 +1,526 @@
-//! (being written)
+//! The composite distillation objective and its variants
+//! (`reference/method.md`, "Objective" and "Variants"; paper §Optimization):
+//!
+//! `L = L_w + L_w* + L_IB + α_z L_z + α_r L_rank + α_e L_e + L_task`,
+//! α_z = 0.1, α_r = 0.1, α_e = 0.005 (PlanKD's values). `L_IB` is the
+//! minimised form (the paper's `−L_IB`); `L_task` is the student's TCP
+//! objective *without* its waypoint term (which `L_w*` replaces), except for
+//! the `none` variant, where `L = L_task` and the caller computes `L_task`
+//! *with* its waypoint term ([`VariantSpec::task_waypoint_term`]).
+//!
+//! | variant | M1 (`L_IB`, `L_z`) | M2 (`L_rank`, `L_e`) | `L_w`, `L_w*` | states | ψ | margin |
+//! |---|---|---|---|---|---|---|
+//! | `none` | – | – | – | – | – | – |
+//! | `plankd` | ✓ | ✓ | ✓ | `plankd` | `distance` | 0.1 |
+//! | `bucketkd` | ✓ | ✓ | ✓ | `bucketkd` | `ttc` | 0 |
+//! | `bucketkd-m1` | ✓ | – (a_i = 1/T) | ✓ | `bucketkd` | – | – |
+//! | `bucketkd-m2` | – | ✓ | ✓ | – | `ttc` | 0 |
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::error::{Error, Result};
+
+/// Which distillation recipe a run uses (one config switch, method.md
+/// "Variants that must all run from one config switch").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Variant {
+    /// The student trained alone on expert labels (`L = L_task` with its
+    /// waypoint term).
+    #[serde(rename = "none")]
+    None,
+    /// PlanKD: binary planning states, distance-only ψ, margin 0.1.
+    #[serde(rename = "plankd")]
+    Plankd,
+    /// BucketKD: bucket planning states (M1) and TTC-based ψ (M2).
+    #[serde(rename = "bucketkd")]
+    Bucketkd,
+    /// Ablation: M1 only; uniform attention a_i = 1/T, no `L_rank`, `L_e`.
+    #[serde(rename = "bucketkd-m1")]
+    BucketkdM1,
+    /// Ablation: M2 only; no `L_IB`, `L_z`.
+    #[serde(rename = "bucketkd-m2")]
+    BucketkdM2,
+}
+
+/// What a [`Variant`] uses, for the distillation engine to build the right
+/// modules and compute the right terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VariantSpec {
+    /// M1 (BPFD): the IB module, `L_IB` and `L_z`.
+    pub m1: bool,
+    /// M2 (SWD): the learned waypoint attention, `L_rank` and `L_e`.
+    pub m2: bool,
+    /// A teacher is used: `L_w` (vs the teacher) and `L_w*` (vs the expert).
+    pub distill: bool,
+    /// `L_w` and `L_w*` use a_i = 1/T instead of a learned attention.
+    pub uniform_attention: bool,
+    /// The planning-state preset of `bkd-buckets` (`"bucketkd"` / `"plankd"`).
+    pub states: Option<&'static str>,
+    /// The safety kernel of `bkd-swd` (its `kernel` config value:
+    /// `"ttc"` / `"distance"`).
+    pub psi_kernel: Option<&'static str>,
+    /// The ranking margin m.
+    pub margin: Option<f64>,
+    /// `L_task` includes the waypoint L1 (only when no `L_w*` replaces it).
+    pub task_waypoint_term: bool,
+}
+
+impl Variant {
+    /// Every variant, in table order.
+    pub const ALL: [Variant; 5] = [
+        Variant::None,
+        Variant::Plankd,
+        Variant::Bucketkd,
+        Variant::BucketkdM1,
+        Variant::BucketkdM2,
+    ];
+
+    /// The config / CLI name (`none`, `plankd`, `bucketkd`, `bucketkd-m1`,
+    /// `bucketkd-m2`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::None => "none",
+            Variant::Plankd => "plankd",
+            Variant::Bucketkd => "bucketkd",
+            Variant::BucketkdM1 => "bucketkd-m1",
+            Variant::BucketkdM2 => "bucketkd-m2",
+        }
+    }
+
+    /// What the variant uses (method.md's table).
+    pub fn spec(self) -> VariantSpec {
+        let off = VariantSpec {
+            m1: false,
+            m2: false,
+            distill: false,
+            uniform_attention: false,
+            states: None,
+            psi_kernel: None,
+            margin: None,
+            task_waypoint_term: true,
+        };
+        let full = VariantSpec {
+            m1: true,
+            m2: true,
+            distill: true,
+            task_waypoint_term: false,
+            states: Some("bucketkd"),
+            psi_kernel: Some("ttc"),
+            margin: Some(0.0),
+            ..off
+        };
+        match self {
+            Variant::None => off,
+            Variant::Plankd => VariantSpec {
+                states: Some("plankd"),
+                psi_kernel: Some("distance"),
+                margin: Some(0.1),
+                ..full
+            },
+            Variant::Bucketkd => full,
+            Variant::BucketkdM1 => VariantSpec {
+                m2: false,
+                uniform_attention: true,
+                psi_kernel: None,
+                margin: None,
+                ..full
+            },
+            Variant::BucketkdM2 => VariantSpec {
+                m1: false,
+                states: None,
+                ..full
+            },
+        }
+    }
+}
+
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Variant {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self> {
+        Variant::ALL
+            .into_iter()
+            .find(|v| v.name() == s)
+            .ok_or_else(|| Error::UnknownVariant(s.to_string()))
+    }
+}
+
+/// The weights α of the objective.
+///
+/// TOML (all optional; defaults shown):
+/// ```text
+/// alpha_z = 0.1
+/// alpha_r = 0.1
+/// alpha_e = 0.005
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectiveWeights {
+    /// α_z, the weight of `L_z` (default 0.1).
+    pub alpha_z: f64,
+    /// α_r, the weight of `L_rank` (default 0.1).
+    pub alpha_r: f64,
+    /// α_e, the weight of `L_e` (default 0.005).
+    pub alpha_e: f64,
+}
+
+impl Default for ObjectiveWeights {
+    fn default() -> Self {
+        Self {
+            alpha_z: 0.1,
+            alpha_r: 0.1,
+            alpha_e: 0.005,
+        }
+    }
+}
+
+impl ObjectiveWeights {
+    /// Checks that every weight is finite and ≥ 0.
+    pub fn validate(&self) -> Result<()> {
+        for (field, value) in [
+            ("alpha_z", self.alpha_z),
+            ("alpha_r", self.alpha_r),
+            ("alpha_e", self.alpha_e),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(Error::BadWeight { field, value });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The loss terms of one step, each a scalar tensor, `None` when not computed.
+#[derive(Debug, Default)]
+pub struct KdTerms {
+    /// `L_w`, attention-weighted L1 to the teacher's waypoints.
+    pub l_w: Option<Tensor>,
+    /// `L_w*`, attention-weighted L1 to the expert's waypoints.
+    pub l_w_star: Option<Tensor>,
+    /// `L_IB`, the minimised variational IB loss (M1).
+    pub l_ib: Option<Tensor>,
+    /// `L_z = mean |z^T − z^S|` (M1).
+    pub l_z: Option<Tensor>,
+    /// `L_rank`, the ranking loss (M2).
+    pub l_rank: Option<Tensor>,
+    /// `L_e`, the attention's negative entropy (M2).
+    pub l_e: Option<Tensor>,
+    /// `L_task`, the student's TCP objective (without its waypoint term
+    /// except for `none`).
+    pub l_task: Option<Tensor>,
+}
+
+/// One named term of an [`Objective`], for logging.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectivePart {
+    /// The term (`l_w`, `l_w_star`, `l_ib`, `l_z`, `l_rank`, `l_e`, `l_task`).
+    pub name: &'static str,
+    /// Its weight in the total (1 or α).
+    pub weight: f64,
+    /// Its unweighted value.
+    pub value: f64,
+}
+
+/// The assembled objective.
+#[derive(Debug)]
+pub struct Objective {
+    /// `L`, the scalar to call `backward` on.
+    pub total: Tensor,
+    terms: Vec<(&'static str, f64, Tensor)>,
+}
+
+impl Objective {
+    /// The value of `L` and of every used term, read back in one transfer
+    /// (a device sync: call it after `backward`, not before, on CUDA).
+    /// The first part is `total` (weight 1).
+    pub fn parts(&self) -> Result<Vec<ObjectivePart>> {
+        let mut scalars: Vec<Tensor> = vec![self.total.detach().to_kind(Kind::Double)];
+        scalars.extend(self.terms.iter().map(|(_, _, t)| t.to_kind(Kind::Double)));
+        let values =
+            Vec::<f64>::try_from(Tensor::f_stack(&scalars, 0)?.f_to_device(tch::Device::Cpu)?)?;
+        let mut names = vec![("total", 1.0)];
+        names.extend(self.terms.iter().map(|(n, w, _)| (*n, *w)));
+        Ok(names
+            .into_iter()
+            .zip(values)
+            .map(|((name, weight), value)| ObjectivePart {
+                name,
+                weight,
+                value,
+            })
+            .collect())
+    }
+}
+
+/// Assembles `L = L_w + L_w* + L_IB + α_z L_z + α_r L_rank + α_e L_e + L_task`
+/// from the terms the variant uses.
+///
+/// Errors ([`Error::ObjectiveTerm`]) when a term the variant needs is
+/// missing or a term it must not use is given (e.g. `L_rank` for
+/// `bucketkd-m1`, `L_IB` for `bucketkd-m2`, anything but `L_task` for
+/// `none`); [`Error::BadLossInput`] when a term is not a scalar;
+/// [`Error::BadWeight`] for a negative or non-finite weight.
+pub fn objective(
+    variant: Variant,
+    weights: &ObjectiveWeights,
+    terms: &KdTerms,
+) -> Result<Objective> {
+    weights.validate()?;
+    let spec = variant.spec();
+    let table: [(&'static str, f64, bool, &Option<Tensor>); 7] = [
+        ("l_w", 1.0, spec.distill, &terms.l_w),
+        ("l_w_star", 1.0, spec.distill, &terms.l_w_star),
+        ("l_ib", 1.0, spec.m1, &terms.l_ib),
+        ("l_z", weights.alpha_z, spec.m1, &terms.l_z),
+        ("l_rank", weights.alpha_r, spec.m2, &terms.l_rank),
+        ("l_e", weights.alpha_e, spec.m2, &terms.l_e),
+        ("l_task", 1.0, true, &terms.l_task),
+    ];
+    let mut used = Vec::new();
+    let mut total: Option<Tensor> = None;
+    for (term, weight, needed, value) in table {
+        match (needed, value) {
+            (true, None) => {
+                return Err(Error::ObjectiveTerm {
+                    variant: variant.name(),
+                    term,
+                    problem: "is required but missing",
+                });
+            }
+            (false, Some(_)) => {
+                return Err(Error::ObjectiveTerm {
+                    variant: variant.name(),
+                    term,
+                    problem: "must not be given",
+                });
+            }
+            (false, None) => {}
+            (true, Some(t)) => {
+                if t.numel() != 1 {
+                    return Err(Error::BadLossInput {
+                        term,
+                        detail: format!("expected a scalar, got shape {:?}", t.size()),
+                    });
+                }
+                let t = t.f_reshape([])?;
+                let weighted = if weight == 1.0 {
+                    t.shallow_clone()
+                } else {
+                    t.f_mul_scalar(weight)?
+                };
+                total = Some(match total {
+                    None => weighted,
+                    Some(acc) => acc.f_add(&weighted)?,
+                });
+                used.push((term, weight, t.detach()));
+            }
+        }
+    }
+    // l_task is always required, so `total` is set here.
+    let total = total.ok_or(Error::ObjectiveTerm {
+        variant: variant.name(),
+        term: "l_task",
+        problem: "is required but missing",
+    })?;
+    Ok(Objective { total, terms: used })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(x: f32) -> Option<Tensor> {
+        Some(Tensor::from(x).set_requires_grad(true))
+    }
+
+    fn all_terms() -> KdTerms {
+        KdTerms {
+            l_w: s(1.0),
+            l_w_star: s(2.0),
+            l_ib: s(3.0),
+            l_z: s(4.0),
+            l_rank: s(5.0),
+            l_e: s(-6.0),
+            l_task: s(7.0),
+        }
+    }
+
+    fn total(v: Variant, t: &KdTerms) -> f64 {
+        objective(v, &ObjectiveWeights::default(), t)
+            .unwrap()
+            .total
+            .double_value(&[])
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-5
+    }
+
+    #[test]
+    fn names_round_trip() {
+        for v in Variant::ALL {
+            assert_eq!(v.name().parse::<Variant>().unwrap(), v);
+            assert_eq!(v.to_string(), v.name());
+            #[derive(Deserialize)]
+            struct W {
+                v: Variant,
+            }
+            let w: W = toml::from_str(&format!("v = \"{}\"", v.name())).unwrap();
+            assert_eq!(w.v, v);
+        }
+        let e = "bucketkd_m1".parse::<Variant>().unwrap_err();
+        assert!(e.to_string().contains("bucketkd_m1"));
+    }
+
+    #[test]
+    fn specs_follow_method_table() {
+        let p = Variant::Plankd.spec();
+        assert_eq!(
+            (p.states, p.psi_kernel, p.margin),
+            (Some("plankd"), Some("distance"), Some(0.1))
+        );
+        let b = Variant::Bucketkd.spec();
+        assert_eq!(
+            (b.states, b.psi_kernel, b.margin),
+            (Some("bucketkd"), Some("ttc"), Some(0.0))
+        );
+        assert!(b.m1 && b.m2 && !b.uniform_attention && !b.task_waypoint_term);
+        let m1 = Variant::BucketkdM1.spec();
+        assert!(m1.m1 && !m1.m2 && m1.uniform_attention && m1.psi_kernel.is_none());
+        let m2 = Variant::BucketkdM2.spec();
+        assert!(!m2.m1 && m2.m2 && m2.states.is_none() && m2.psi_kernel == Some("ttc"));
+        let n = Variant::None.spec();
+        assert!(!n.distill && n.task_waypoint_term);
+    }
+
+    #[test]
+    fn assembles_terms_per_variant() {
+        // Full: 1 + 2 + 3 + 0.1·4 + 0.1·5 + 0.005·(−6) + 7.
+        let full = 1.0 + 2.0 + 3.0 + 0.4 + 0.5 - 0.03 + 7.0;
+        assert!(close(total(Variant::Bucketkd, &all_terms()), full));
+        assert!(close(total(Variant::Plankd, &all_terms()), full));
+        let m1 = KdTerms {
+            l_rank: None,
+            l_e: None,
+            ..all_terms()
+        };
+        assert!(close(
+            total(Variant::BucketkdM1, &m1),
+            1.0 + 2.0 + 3.0 + 0.4 + 7.0
+        ));
+        let m2 = KdTerms {
+            l_ib: None,
+            l_z: None,
+            ..all_terms()
+        };
+        assert!(close(
+            total(Variant::BucketkdM2, &m2),
+            1.0 + 2.0 + 0.5 - 0.03 + 7.0
+        ));
+        let none = KdTerms {
+            l_task: s(7.0),
+            ..Default::default()
+        };
+        assert!(close(total(Variant::None, &none), 7.0));
+        // Custom weights.
+        let w = ObjectiveWeights {
+            alpha_z: 1.0,
+            alpha_r: 0.0,
+            alpha_e: 1.0,
+        };
+        let o = objective(Variant::Bucketkd, &w, &all_terms()).unwrap();
+        assert!(close(
+            o.total.double_value(&[]),
+            1.0 + 2.0 + 3.0 + 4.0 - 6.0 + 7.0
+        ));
+    }
+
+    #[test]
+    fn parts_and_gradients() {
+        let t = all_terms();
+        let o = objective(Variant::Bucketkd, &ObjectiveWeights::default(), &t).unwrap();
+        let parts = o.parts().unwrap();
+        let names: Vec<_> = parts.iter().map(|p| p.name).collect();
+        assert_eq!(
+            names,
+            [
+                "total", "l_w", "l_w_star", "l_ib", "l_z", "l_rank", "l_e", "l_task"
+            ]
+        );
+        assert_eq!(parts[4].weight, 0.1);
+        assert!(close(parts[4].value, 4.0));
+        assert!(close(parts[0].value, o.total.double_value(&[])));
+        o.total.backward();
+        let g = |x: &Option<Tensor>| x.as_ref().unwrap().grad().double_value(&[]);
+        assert!(close(g(&t.l_z), 0.1) && close(g(&t.l_e), 0.005) && close(g(&t.l_w), 1.0));
+    }
+
+    #[test]
+    fn rejects_missing_and_forbidden() {
+        let w = ObjectiveWeights::default();
+        let missing = KdTerms {
+            l_rank: None,
+            ..all_terms()
+        };
+        let e = objective(Variant::Bucketkd, &w, &missing)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("l_rank") && e.contains("missing") && e.contains("bucketkd"),
+            "{e}"
+        );
+        let e = objective(Variant::BucketkdM1, &w, &all_terms())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_rank") && e.contains("must not"), "{e}");
+        let m2 = KdTerms {
+            l_z: None,
+            ..all_terms()
+        };
+        let e = objective(Variant::BucketkdM2, &w, &m2)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_ib") && e.contains("must not"), "{e}");
+        let e = objective(Variant::None, &w, &all_terms())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_w") && e.contains("must not"), "{e}");
+        let e = objective(Variant::None, &w, &KdTerms::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_task") && e.contains("missing"), "{e}");
+        let bad = KdTerms {
+            l_task: Some(Tensor::zeros([2], (Kind::Float, tch::Device::Cpu))),
+            ..Default::default()
+        };
+        assert!(objective(Variant::None, &w, &bad).is_err());
+        let neg = ObjectiveWeights { alpha_e: -1.0, ..w };
+        let e = objective(Variant::Bucketkd, &neg, &all_terms())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("alpha_e"), "{e}");
+    }
+
+    #[test]
+    fn weights_toml() {
+        let w: ObjectiveWeights = toml::from_str("alpha_r = 0.5").unwrap();
+        assert_eq!(
+            w,
+            ObjectiveWeights {
+                alpha_r: 0.5,
+                ..Default::default()
+            }
+        );
+        assert!(toml::from_str::<ObjectiveWeights>("alpha_x = 0.5").is_err());
+    }
+}

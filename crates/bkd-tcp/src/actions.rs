@@ -19,7 +19,12 @@ pub struct Action {
 pub const NUM_ACTIONS: usize = 39;
 
 const fn a(throttle: f32, steer: f32, brake: f32, reverse: bool) -> Action {
-    Action { throttle, steer, brake, reverse }
+    Action {
+        throttle,
+        steer,
+        brake,
+        reverse,
+    }
 }
 
 /// The table, index → action.

@@ -2,8 +2,29 @@
 //! trained on Bench2Drive, weight-compatible with the PyTorch reference
 //! (`reference/tcp-b2d.md`).
 //!
+//! - [`config`]: [`TcpConfig`], the four [`Preset`]s and model cards.
+//! - [`model`]: [`Tcp`] (`new`, `forward_t` → [`TcpOutput`]).
+//! - [`resnet`], [`layers`]: torchvision-layout ResNet, Sequential-indexed
+//!   MLPs and `GRUCell` with PyTorch key names.
+//! - [`controller`]: the two-PID trajectory controller.
+//! - [`fusion`]: Bench2Drive's `only_traj` / `only_ctrl` / `merge` modes.
+//! - [`weights`]: strict load / save of a model's safetensors.
 //! - [`input`]: the 9-d measurement vector and the command one-hot.
 //! - [`actions`]: the 39-entry discrete action table.
 
 pub mod actions;
+pub mod config;
+pub mod controller;
+pub mod error;
+pub mod fusion;
 pub mod input;
+pub mod layers;
+pub mod model;
+pub mod resnet;
+pub mod weights;
+
+pub use config::{ModelCard, Preset, TcpConfig};
+pub use controller::{Control, TrajectoryController};
+pub use error::{Error, Result};
+pub use fusion::{ControlFusion, FusionMode};
+pub use model::{Tcp, TcpOutput, parameter_count};

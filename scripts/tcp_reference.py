@@ -1,0 +1,333 @@
+#!/usr/bin/env python3
+"""Plain-PyTorch TCP (Bench2Drive variant), written from
+/work/shared/reference/tcp-b2d.md, with the reference's state-dict keys
+(torchvision ResNet layout written out here: torchvision is not needed).
+
+Used by bkd-tcp's parity test and by `bkd bench models` as the PyTorch-eager
+baseline. Modes:
+
+  --parity OUT_DIR --preset P --height H --width W [--seed S] [--batch B]
+      builds the preset at H×W with a fixed seed, randomises BatchNorm
+      statistics, writes OUT_DIR/weights.safetensors (state_dict),
+      OUT_DIR/inputs.safetensors (image, state, target_point) and
+      OUT_DIR/outputs.safetensors (eval-mode outputs, float32).
+  --bench --preset P [--iters N] [--warmup N] [--threads T] [--height H --width W]
+      prints one JSON line: median batch-1 eval latency (fp32, bf16
+      autocast, bf16 channels-last) and train-step time per sample at batch 4.
+  --count --preset P   prints the parameter count.
+
+Presets mirror crates/bkd-tcp/src/config.rs.
+"""
+import argparse
+import ctypes
+import json
+import math
+import os
+import statistics
+import struct
+import sys
+import time
+import warnings
+
+warnings.filterwarnings("ignore", message="Failed to initialize NumPy")
+import torch  # noqa: E402
+import torch.nn as nn  # noqa: E402
+
+PRESETS = {
+    "tcp-26.6m": dict(blocks=[3, 4, 6, 3], width=64, fc=1000, m=128, j=512, h=256),
+    "tcp-16.6m": dict(blocks=[2, 2, 2, 2], width=64, fc=1000, m=128, j=512, h=256),
+    "tcp-10.3m": dict(blocks=[1, 1, 1, 1], width=64, fc=1000, m=128, j=512, h=256),
+    "tcp-5.4m": dict(blocks=[2, 2, 2, 2], width=40, fc=1000, m=32, j=128, h=64),
+}
+FEATURE_DIM = 1536
+NUM_ACTIONS = 39
+PRED_LEN = 4
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin, cout, stride):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = None
+        if stride != 1 or cin != cout:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout)
+            )
+
+    def forward(self, x):
+        y = self.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        s = x if self.downsample is None else self.downsample(x)
+        return self.relu(y + s)
+
+
+class ResNet(nn.Module):
+    """torchvision ResNet (BasicBlock) keys; forward returns (fc, layer4)."""
+
+    def __init__(self, blocks, width, fc):
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, width, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        cin = width
+        for s, n in enumerate(blocks):
+            c = width * 2**s
+            layers = []
+            for i in range(n):
+                layers.append(BasicBlock(cin, c, 2 if (s > 0 and i == 0) else 1))
+                cin = c
+            setattr(self, f"layer{s + 1}", nn.Sequential(*layers))
+        self.avgpool = nn.AdaptiveAvgPool2d((1, 1))
+        self.fc = nn.Linear(cin, fc)
+
+    def forward(self, x):
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
+        return self.fc(torch.flatten(self.avgpool(x), 1)), x
+
+
+def relu_mlp(*dims):
+    mods = []
+    for a, b in zip(dims[:-1], dims[1:]):
+        mods += [nn.Linear(a, b), nn.ReLU(inplace=True)]
+    return nn.Sequential(*mods)
+
+
+class TCP(nn.Module):
+    def __init__(self, p, height, width):
+        super().__init__()
+        m, j, h, fc = p["m"], p["j"], p["h"], p["fc"]
+        c4 = p["width"] * 8
+        self.gh, self.gw = math.ceil(height / 32), math.ceil(width / 32)
+        g = self.gh * self.gw
+        self.h = h
+        self.perception = ResNet(p["blocks"], p["width"], fc)
+        self.measurements = relu_mlp(9, m, m)
+        self.join_traj = relu_mlp(fc + m, j, j, h)
+        self.join_ctrl = relu_mlp(c4 + m, j, j, h)
+
+        def branch(i):
+            return nn.Sequential(
+                nn.Linear(i, h), nn.ReLU(inplace=True), nn.Linear(h, h),
+                nn.Dropout(p=0.5),
+                nn.ReLU(inplace=True), nn.Linear(h, 1),
+            )
+
+        self.speed_branch = branch(fc)
+        self.value_branch_traj = branch(h)
+        self.value_branch_ctrl = branch(h)
+        self.feature_branch_traj = relu_mlp(h, FEATURE_DIM)
+        self.feature_branch_ctrl = relu_mlp(h, FEATURE_DIM)
+        self.policy_head = nn.Sequential(
+            nn.Linear(h, h), nn.ReLU(inplace=True), nn.Linear(h, h),
+            nn.Dropout(p=0.5), nn.ReLU(inplace=True),
+        )
+        self.decoder_ctrl = nn.GRUCell(h + NUM_ACTIONS, h)
+        self.output_ctrl = relu_mlp(h, h, h)
+        self.action_head = nn.Linear(h, NUM_ACTIONS)
+        self.decoder_traj = nn.GRUCell(4, h)
+        self.output_traj = nn.Linear(h, 2)
+        self.init_att = nn.Sequential(
+            nn.Linear(m, h), nn.ReLU(inplace=True), nn.Linear(h, g), nn.Softmax(1)
+        )
+        self.wp_att = nn.Sequential(
+            nn.Linear(2 * h, h), nn.ReLU(inplace=True), nn.Linear(h, g), nn.Softmax(1)
+        )
+        self.merge = relu_mlp(h + c4, j, h)
+
+    def forward(self, img, state, target_point):
+        out = {}
+        feature_emb, cnn = self.perception(img)
+        out["pred_speed"] = self.speed_branch(feature_emb)
+        mf = self.measurements(state)
+        j_traj = self.join_traj(torch.cat([feature_emb, mf], 1))
+        out["pred_value_traj"] = self.value_branch_traj(j_traj)
+        out["pred_features_traj"] = self.feature_branch_traj(j_traj)
+        z = j_traj
+        x = torch.zeros(z.shape[0], 2, dtype=z.dtype, device=z.device)
+        wps, hidden = [], []
+        for _ in range(PRED_LEN):
+            z = self.decoder_traj(torch.cat([x, target_point], 1), z)
+            hidden.append(z)
+            x = x + self.output_traj(z)
+            wps.append(x)
+        out["pred_wp"] = torch.stack(wps, 1)
+        att = self.init_att(mf).view(-1, 1, self.gh, self.gw)
+        pooled = torch.sum(cnn * att, dim=(2, 3))
+        j_ctrl = self.join_ctrl(torch.cat([pooled, mf], 1))
+        out["pred_value_ctrl"] = self.value_branch_ctrl(j_ctrl)
+        out["pred_features_ctrl"] = self.feature_branch_ctrl(j_ctrl)
+        logits = self.action_head(self.policy_head(j_ctrl))
+        out["action_index"] = logits
+        x = j_ctrl
+        hc = torch.zeros(x.shape[0], self.h, dtype=x.dtype, device=x.device)
+        fl, ff = [], []
+        for t in range(PRED_LEN):
+            hc = self.decoder_ctrl(torch.cat([x, logits], 1), hc)
+            att = self.wp_att(torch.cat([hc, hidden[t]], 1)).view(-1, 1, self.gh, self.gw)
+            pooled = torch.sum(cnn * att, dim=(2, 3))
+            x = x + self.output_ctrl(self.merge(torch.cat([hc, pooled], 1)))
+            logits = self.action_head(self.policy_head(x))
+            ff.append(self.feature_branch_ctrl(x))
+            fl.append(logits)
+        out["future_action_index"] = torch.stack(fl, 1)
+        out["future_feature"] = torch.stack(ff, 1)
+        return out
+
+
+# ---------------------------------------------------------------- safetensors
+_DT = {
+    torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16",
+    torch.float64: "F64", torch.int64: "I64", torch.int32: "I32",
+    torch.int16: "I16", torch.int8: "I8", torch.uint8: "U8", torch.bool: "BOOL",
+}
+
+
+def tensor_bytes(t):
+    """Raw little-endian bytes of a contiguous CPU tensor (no numpy needed)."""
+    t = t.detach().cpu().contiguous()
+    n = t.numel() * t.element_size()
+    return ctypes.string_at(t.data_ptr(), n) if n else b""
+
+
+def write_safetensors(tensors, path):
+    """Writes {name: tensor} in the safetensors format: u64-LE header length,
+    JSON header {name: {dtype, shape, data_offsets}}, then the raw bytes
+    (little-endian, C order). Atomic: temp file, fsync, rename."""
+    header, blobs, off = {}, [], 0
+    for name in sorted(tensors):
+        t = tensors[name]
+        raw = tensor_bytes(t)
+        header[name] = {"dtype": _DT[t.dtype], "shape": list(t.shape),
+                        "data_offsets": [off, off + len(raw)]}
+        blobs.append(raw)
+        off += len(raw)
+    h = json.dumps(header, separators=(",", ":")).encode()
+    h += b" " * ((8 - len(h) % 8) % 8)
+    tmp = os.path.join(os.path.dirname(os.path.abspath(path)),
+                       f".{os.path.basename(path)}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(struct.pack("<Q", len(h)))
+        f.write(h)
+        for b in blobs:
+            f.write(b)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def build(preset, height, width):
+    return TCP(PRESETS[preset], height, width)
+
+
+def parity(a):
+    torch.manual_seed(a.seed)
+    model = build(a.preset, a.height, a.width)
+    # Non-trivial BatchNorm statistics, so eval mode is really tested.
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, nn.BatchNorm2d):
+                mod.running_mean.uniform_(-0.2, 0.2)
+                mod.running_var.uniform_(0.5, 1.5)
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.uniform_(-0.2, 0.2)
+    model.eval()
+    b = a.batch
+    img = torch.randn(b, 3, a.height, a.width)
+    state = torch.zeros(b, 9)
+    state[:, 0] = torch.rand(b)
+    state[:, 1:3] = torch.randn(b, 2) * 5
+    state[torch.arange(b), 3 + torch.randint(0, 6, (b,))] = 1.0
+    tp = state[:, 1:3].clone()
+    with torch.no_grad():
+        out = model(img, state, tp)
+    os.makedirs(a.parity, exist_ok=True)
+    write_safetensors(model.state_dict(), os.path.join(a.parity, "weights.safetensors"))
+    write_safetensors({"image": img, "state": state, "target_point": tp},
+                               os.path.join(a.parity, "inputs.safetensors"))
+    write_safetensors(out, os.path.join(a.parity, "outputs.safetensors"))
+
+
+def _median_time(fn, iters, warmup):
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def bench(a):
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(0)
+    model = build(a.preset, a.height, a.width)
+    res = {"preset": a.preset, "threads": torch.get_num_threads(),
+           "torch": torch.__version__}
+
+    def inputs(b, dtype=torch.float32):
+        s = torch.zeros(b, 9, dtype=dtype)
+        s[:, 3] = 1
+        return (torch.randn(b, 3, a.height, a.width, dtype=dtype), s,
+                torch.randn(b, 2, dtype=dtype))
+
+    model.eval()
+    x1 = inputs(1)
+    with torch.no_grad():
+        res["infer_fp32_ms"] = 1e3 * _median_time(lambda: model(*x1), a.iters, a.warmup)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            res["infer_bf16_autocast_ms"] = 1e3 * _median_time(lambda: model(*x1), a.iters, a.warmup)
+        mb = build(a.preset, a.height, a.width).eval().to(torch.bfloat16)
+        mb = mb.to(memory_format=torch.channels_last)
+        xb = inputs(1, torch.bfloat16)
+        xb = (xb[0].contiguous(memory_format=torch.channels_last),) + xb[1:]
+        res["infer_bf16_cl_ms"] = 1e3 * _median_time(lambda: mb(*xb), a.iters, a.warmup)
+        del mb
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    x4 = inputs(4)
+
+    def step():
+        out = model(*x4)
+        loss = sum(v.float().abs().mean() for v in out.values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    res["train_step_per_sample_ms"] = 1e3 * _median_time(step, max(a.iters // 2, 2), 1) / 4
+    print(json.dumps(res))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="tcp-26.6m", choices=sorted(PRESETS))
+    ap.add_argument("--height", type=int, default=256)
+    ap.add_argument("--width", type=int, default=900)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument("--parity", metavar="OUT_DIR")
+    ap.add_argument("--bench", action="store_true")
+    ap.add_argument("--count", action="store_true")
+    ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    if a.parity:
+        torch.set_num_threads(a.threads)
+        parity(a)
+    elif a.bench:
+        bench(a)
+    elif a.count:
+        print(sum(p.numel() for p in build(a.preset, a.height, a.width).parameters()))
+    else:
+        ap.error("give --parity, --bench or --count")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
