@@ -1,12 +1,161 @@
-//! PLACEHOLDER: `data` is being built; this file is replaced by its owner.
+//! `bkd data ...`: Bench2Drive-format data (docs/data.md): `index` counts
+//! clips, frames and samples and checks every sample's files; `dump` writes
+//! one sample's tensors as safetensors; `show` draws one sample (camera
+//! image with projected expert waypoints, BEV raster with obstacles).
 
-use anyhow::Result;
+use std::path::PathBuf;
 
-/// Arguments (placeholder).
+use anyhow::{Context, Result};
+use bkd_data::{DataConfig, Dataset, ImagePath, collate};
+
+/// Arguments of `bkd data`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
 
-/// Runs the command (placeholder).
-pub fn run(_a: Args) -> Result<()> {
-    anyhow::bail!("data: not built yet")
+/// Reader options shared by the subcommands.
+#[derive(clap::Args, Debug)]
+struct Common {
+    /// A folder of clips (folders holding anno/), one clip, or a list file.
+    root: PathBuf,
+    /// Reader options as TOML (`bkd_data::DataConfig`: [image], [bev], …).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Image path: exact (reference bit-exact resize) or fast (reduced DCT).
+    #[arg(long, value_enum)]
+    image_path: Option<PathChoice>,
+    /// Turn skipped bad input into errors naming the file and field.
+    #[arg(long)]
+    strict: bool,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum PathChoice {
+    Exact,
+    Fast,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Cmd {
+    /// Count clips, frames, samples; check every sample; skips by reason.
+    Index(Common),
+    /// Write sample K's tensors (image, state, waypoints, …) as safetensors.
+    Dump {
+        #[command(flatten)]
+        common: Common,
+        /// Sample number, counted over the clips in sorted order.
+        #[arg(long)]
+        sample: usize,
+        /// Output .safetensors file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Draw sample K: camera image with projected waypoints beside the BEV.
+    Show {
+        #[command(flatten)]
+        common: Common,
+        /// Sample number, counted over the clips in sorted order.
+        #[arg(long)]
+        sample: usize,
+        /// Output .png file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn open(c: &Common) -> Result<Dataset> {
+    let mut cfg = match &c.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
+            toml::from_str::<DataConfig>(&text).with_context(|| format!("{}", p.display()))?
+        }
+        None => DataConfig::default(),
+    };
+    if let Some(p) = c.image_path {
+        cfg.image.image_path = match p {
+            PathChoice::Exact => ImagePath::Exact,
+            PathChoice::Fast => ImagePath::Fast,
+        };
+    }
+    cfg.strict |= c.strict;
+    Ok(Dataset::open(&c.root, cfg)?)
+}
+
+/// Runs `bkd data`.
+pub fn run(a: Args) -> Result<()> {
+    match a.cmd {
+        Cmd::Index(c) => {
+            let ds = open(&c)?;
+            println!("root: {}", c.root.display());
+            println!("clips: {} (indexed)", ds.clips.len());
+            println!("frames: {}", ds.frames());
+            println!("samples: {}", ds.len());
+            let report = ds.check_all()?;
+            println!("checked: {} ok, {} skipped", report.ok, report.skipped());
+            for (reason, n) in &report.counts {
+                println!("  {reason}: {n}");
+                for (p, what) in report.examples.get(reason).into_iter().flatten() {
+                    println!("    {}: {what}", p.display());
+                }
+            }
+            Ok(())
+        }
+        Cmd::Dump {
+            common,
+            sample,
+            out,
+        } => {
+            let ds = open(&common)?;
+            let s = ds.get(sample)?;
+            let b = collate(std::slice::from_ref(&s), ds.cfg.max_obstacles)?;
+            let t: Vec<(&str, tch::Tensor)> = vec![
+                ("image", b.image.squeeze_dim(0)),
+                ("state", b.state.squeeze_dim(0)),
+                ("target_point", b.target_point.squeeze_dim(0)),
+                ("waypoints", b.waypoints.squeeze_dim(0)),
+                ("action_index", b.action_index.squeeze_dim(0)),
+                ("future_action_index", b.future_action_index.squeeze_dim(0)),
+                ("speed", b.speed.squeeze_dim(0)),
+                ("controls", b.controls.squeeze_dim(0)),
+                ("has_expert", b.has_expert.squeeze_dim(0)),
+                ("expert_value", b.expert_value.squeeze_dim(0)),
+                ("obstacle_pos", b.obstacle_pos.squeeze_dim(0)),
+                ("obstacle_vel", b.obstacle_vel.squeeze_dim(0)),
+                ("obstacle_extent", b.obstacle_extent.squeeze_dim(0)),
+                ("obstacle_class", b.obstacle_class.squeeze_dim(0)),
+                ("obstacle_mask", b.obstacle_mask.squeeze_dim(0)),
+                ("bev", b.bev.squeeze_dim(0)),
+            ];
+            tch::Tensor::write_safetensors(&t, &out)
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "sample {sample} = {} frame {} → {} ({} tensors)",
+                s.id.clip,
+                s.id.frame,
+                out.display(),
+                t.len()
+            );
+            Ok(())
+        }
+        Cmd::Show {
+            common,
+            sample,
+            out,
+        } => {
+            let ds = open(&common)?;
+            let s = ds.get(sample)?;
+            let (w, h) = ds.camera_size(sample)?;
+            bkd_data::viz::write_png(&s, w, h, &out)?;
+            println!(
+                "sample {sample} = {} frame {}: {} obstacles → {}",
+                s.id.clip,
+                s.id.frame,
+                s.obstacles.len(),
+                out.display()
+            );
+            Ok(())
+        }
+    }
 }

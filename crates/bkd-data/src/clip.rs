@@ -1,0 +1,258 @@
+//! Clips on disk (`reference/bench2drive.md`, "A clip on disk"): discovery
+//! under a root (folders holding `anno/`) or from a list file, the sample
+//! index of the reference, and the validation split by clip.
+
+use std::path::{Path, PathBuf};
+
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Future frame offsets of the labels: 0.5, 1.0, 1.5, 2.0 s at 10 Hz.
+pub const FUTURE_OFFSETS: [usize; 4] = [5, 10, 15, 20];
+
+/// One clip folder and its annotation frame count.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clip {
+    /// The clip folder.
+    pub dir: PathBuf,
+    /// Folder name (`{Scenario}_{TownXX}_Route{N}_Weather{M}`).
+    pub name: String,
+    /// N: the number of frames, one past the highest `anno/NNNNN.json.gz`
+    /// number (missing numbers below it are gaps, reported per sample).
+    pub frames: usize,
+    /// Frame numbers that have an annotation file, ascending.
+    pub present: Vec<usize>,
+    /// Optional `meta.json` content (scenario, seed, …), unknown keys kept.
+    pub meta: Option<serde_json::Value>,
+}
+
+impl Clip {
+    /// Reads a clip folder's `anno/` listing and optional `meta.json`.
+    pub fn open(dir: &Path) -> Result<Clip> {
+        let anno = dir.join("anno");
+        let rd = std::fs::read_dir(&anno).map_err(|e| Error::Io {
+            path: anno.clone(),
+            source: e,
+        })?;
+        let mut present = Vec::new();
+        for e in rd.flatten() {
+            let n = e.file_name();
+            let Some(n) = n.to_str() else { continue };
+            if let Some(num) = n.strip_suffix(".json.gz")
+                && num.len() == 5
+                && let Ok(k) = num.parse::<usize>()
+            {
+                present.push(k);
+            }
+        }
+        present.sort_unstable();
+        let frames = present.last().map_or(0, |k| k + 1);
+        let meta = std::fs::read(dir.join("meta.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        Ok(Clip {
+            name: dir
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            dir: dir.to_path_buf(),
+            frames,
+            present,
+            meta,
+        })
+    }
+
+    /// `anno/NNNNN.json.gz` of a frame.
+    pub fn anno_path(&self, frame: usize) -> PathBuf {
+        self.dir.join("anno").join(format!("{frame:05}.json.gz"))
+    }
+
+    /// `camera/<cam>/NNNNN.jpg` of a frame.
+    pub fn image_path(&self, cam: &str, frame: usize) -> PathBuf {
+        self.dir
+            .join("camera")
+            .join(cam)
+            .join(format!("{frame:05}.jpg"))
+    }
+
+    /// `expert_assessment/NNNNN.npz` of a frame.
+    pub fn expert_path(&self, frame: usize) -> PathBuf {
+        self.dir
+            .join("expert_assessment")
+            .join(format!("{frame:05}.npz"))
+    }
+
+    /// The sample frames of the reference's index: [`sample_frames`] of N.
+    pub fn sample_frames(&self) -> std::ops::Range<usize> {
+        sample_frames(self.frames)
+    }
+}
+
+/// The reference's sample index for a clip of `n` annotation files: the
+/// last frame is dropped (L = n − 1); L < 21 gives none; else the frames
+/// `0 ..= L − 26` (i < L − 25), each with futures at +5/+10/+15/+20.
+pub fn sample_frames(n: usize) -> std::ops::Range<usize> {
+    let l = n.saturating_sub(1);
+    if l < 21 {
+        return 0..0;
+    }
+    0..l.saturating_sub(25)
+}
+
+/// Clip folders under `root` (any depth; a clip is a folder holding
+/// `anno/`), sorted by path. The root itself may be a clip.
+pub fn discover(root: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    if !root.is_dir() {
+        return Err(Error::Io {
+            path: root.to_path_buf(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder"),
+        });
+    }
+    while let Some(d) = stack.pop() {
+        if d.join("anno").is_dir() {
+            out.push(d);
+            continue;
+        }
+        let Ok(rd) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    out.sort();
+    if out.is_empty() {
+        return Err(Error::NoClips(root.to_path_buf()));
+    }
+    Ok(out)
+}
+
+/// Clip folders from a list file: one path a line (relative paths are
+/// relative to the list's folder; `#` comments and blank lines skipped).
+pub fn read_list(list: &Path) -> Result<Vec<PathBuf>> {
+    let text = std::fs::read_to_string(list).map_err(|e| Error::Io {
+        path: list.to_path_buf(),
+        source: e,
+    })?;
+    let base = list.parent().unwrap_or(Path::new("."));
+    Ok(text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|l| {
+            let p = PathBuf::from(l);
+            if p.is_absolute() { p } else { base.join(p) }
+        })
+        .collect())
+}
+
+/// How the validation clips are chosen. Default: a held-out fraction 0.05
+/// of the clips, seed 0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SplitConfig {
+    /// A list file of validation clips (names or paths, one a line); when
+    /// set, `val_fraction` is ignored.
+    pub val_list: Option<PathBuf>,
+    /// Fraction of clips held out for validation (default 0.05; at least
+    /// one clip when > 0 and there are ≥ 2 clips).
+    pub val_fraction: f64,
+    /// Seed of the held-out draw (default 0).
+    pub seed: u64,
+}
+
+impl Default for SplitConfig {
+    fn default() -> Self {
+        SplitConfig {
+            val_list: None,
+            val_fraction: 0.05,
+            seed: 0,
+        }
+    }
+}
+
+/// Splits clip folders into (train, validation) by clip.
+pub fn split_clips(clips: &[PathBuf], cfg: &SplitConfig) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
+    let name = |p: &Path| {
+        p.file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    if let Some(list) = &cfg.val_list {
+        let val = read_list(list)?;
+        let val_names: std::collections::HashSet<String> = val.iter().map(|p| name(p)).collect();
+        let (v, t): (Vec<PathBuf>, Vec<PathBuf>) = clips
+            .iter()
+            .cloned()
+            .partition(|p| val_names.contains(&name(p)));
+        return Ok((t, v));
+    }
+    if !(0.0..=1.0).contains(&cfg.val_fraction) {
+        return Err(Error::Config(format!(
+            "val_fraction {} not in [0, 1]",
+            cfg.val_fraction
+        )));
+    }
+    let mut order: Vec<usize> = (0..clips.len()).collect();
+    order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed));
+    let mut k = (clips.len() as f64 * cfg.val_fraction).round() as usize;
+    if cfg.val_fraction > 0.0 && k == 0 && clips.len() >= 2 {
+        k = 1;
+    }
+    let mut is_val = vec![false; clips.len()];
+    for &i in &order[..k.min(clips.len())] {
+        is_val[i] = true;
+    }
+    let (mut t, mut v) = (Vec::new(), Vec::new());
+    for (p, val) in clips.iter().zip(is_val) {
+        if val {
+            v.push(p.clone())
+        } else {
+            t.push(p.clone())
+        }
+    }
+    Ok((t, v))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn index_counts() {
+        assert_eq!(sample_frames(46), 0..20);
+        assert_eq!(sample_frames(46).len(), 20);
+        assert_eq!(sample_frames(27), 0..1);
+        assert_eq!(sample_frames(26).len(), 0);
+        assert_eq!(sample_frames(22).len(), 0); // L = 21 ≥ 21 but L − 25 < 0
+        assert_eq!(sample_frames(0).len(), 0);
+        // The last sample's +20 future is inside the kept frames.
+        let n = 46;
+        assert!(sample_frames(n).end - 1 + 20 < n - 1);
+    }
+
+    #[test]
+    fn split_is_by_clip_and_seeded() {
+        let clips: Vec<PathBuf> = (0..20).map(|i| PathBuf::from(format!("c{i:02}"))).collect();
+        let cfg = SplitConfig {
+            val_fraction: 0.25,
+            seed: 3,
+            ..Default::default()
+        };
+        let (t, v) = split_clips(&clips, &cfg).unwrap();
+        assert_eq!((t.len(), v.len()), (15, 5));
+        assert_eq!(split_clips(&clips, &cfg).unwrap().1, v);
+        let other = split_clips(&clips, &SplitConfig { seed: 4, ..cfg })
+            .unwrap()
+            .1;
+        assert_ne!(other, v);
+    }
+}

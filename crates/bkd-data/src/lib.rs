@@ -1,0 +1,32 @@
+//! `bkd-data`: Bench2Drive clips → TCP training samples, and a fast batch
+//! loader (`reference/bench2drive.md`; KD extras from `reference/method.md`).
+//!
+//! - [`clip`]: clip discovery, the reference's sample index, the split.
+//! - [`anno`]: typed per-frame annotations (NaN/null tolerant).
+//! - [`npz`]: expert assessments (`arr_0` of an npz).
+//! - [`geometry`]: the ego frame.
+//! - [`image`]: the three-camera join, exact and fast resize paths.
+//! - [`scene`]: obstacles, scene facts, the BEV raster.
+//! - [`sample`]: one sample, the [`Dataset`] index.
+//! - [`loader`]: the multi-threaded loader and tensor [`Batch`].
+//! - [`viz`]: a picture of a sample for people.
+//! - [`error`]: errors, skip reasons and the skip report.
+
+pub mod anno;
+pub mod clip;
+pub mod error;
+#[doc(hidden)]
+pub mod fixtures;
+pub mod geometry;
+pub mod image;
+pub mod loader;
+pub mod npz;
+pub mod sample;
+pub mod scene;
+pub mod viz;
+
+pub use error::{Error, Result, SkipReason, SkipReport};
+pub use image::{ImageConfig, ImagePath};
+pub use loader::{Batch, Loader, LoaderConfig, collate};
+pub use sample::{DataConfig, Dataset, Sample, SampleId};
+pub use scene::BevConfig;
