@@ -10,6 +10,7 @@ mod bench_kd;
 mod bench_models;
 mod bench_sim;
 mod data;
+mod demo;
 mod env;
 mod models;
 mod predict;
@@ -39,6 +40,8 @@ enum Cmd {
     Sim(sim::Args),
     /// Benchmarks (models, data, KD modules, simulator).
     Bench(bench::Args),
+    /// End-to-end demo on the synthetic world: record, read, forward, evaluate.
+    Demo(demo::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -50,5 +53,6 @@ fn main() -> anyhow::Result<()> {
         Cmd::Data(a) => data::run(a),
         Cmd::Sim(a) => sim::run(a),
         Cmd::Bench(a) => bench::run(a),
+        Cmd::Demo(a) => demo::run(a),
     }
 }
