@@ -29,8 +29,13 @@ fn sim_clips_read_back_without_skips() -> anyhow::Result<()> {
         saw_obstacle |= !s.obstacles.is_empty();
         // Independent ego-frame transform of the future ego positions.
         let clip = dir.path().join(&s.id.clip);
-        let (x0, y0, th) = bkd_tests::raw_pose(&clip.join(format!("anno/{:05}.json.gz", s.id.frame)))?;
-        let psi = if th.is_nan() { 0.0 } else { th - std::f64::consts::FRAC_PI_2 };
+        let (x0, y0, th) =
+            bkd_tests::raw_pose(&clip.join(format!("anno/{:05}.json.gz", s.id.frame)))?;
+        let psi = if th.is_nan() {
+            0.0
+        } else {
+            th - std::f64::consts::FRAC_PI_2
+        };
         for (t, wp) in s.waypoints.iter().enumerate() {
             let f = s.id.frame + 5 * (t + 1);
             let (x, y, _) = bkd_tests::raw_pose(&clip.join(format!("anno/{f:05}.json.gz")))?;
@@ -67,7 +72,11 @@ fn same_seed_same_clips() -> anyhow::Result<()> {
     let clips = bkd_data::clip::discover(a.path())?;
     assert_eq!(clips.len(), 1);
     let name = clips[0].file_name().unwrap();
-    for f in ["anno/00029.json.gz", "camera/rgb_front/00017.jpg", "meta.json"] {
+    for f in [
+        "anno/00029.json.gz",
+        "camera/rgb_front/00017.jpg",
+        "meta.json",
+    ] {
         let x = std::fs::read(a.path().join(name).join(f))?;
         let y = std::fs::read(b.path().join(name).join(f))?;
         assert!(x == y, "{f} differs between two runs with one seed");

@@ -203,7 +203,10 @@ fn cached_or_install() -> Res<PathBuf> {
     }
     fs::create_dir_all(&cache)
         .map_err(|e| format!("cannot create the cache folder {}: {e}", cache.display()))?;
-    let partial = cache.join(format!("torch-{TORCH_VERSION}.partial-{}", std::process::id()));
+    let partial = cache.join(format!(
+        "torch-{TORCH_VERSION}.partial-{}",
+        std::process::id()
+    ));
     let _ = fs::remove_dir_all(&partial);
     fs::create_dir_all(&partial)
         .map_err(|e| format!("cannot create {}: {e}", partial.display()))?;
@@ -214,7 +217,13 @@ fn cached_or_install() -> Res<PathBuf> {
     let t = Instant::now();
     let python = find_python()?;
     let status = Command::new(&python)
-        .args(["-m", "pip", "install", "--no-input", "--disable-pip-version-check"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--no-input",
+            "--disable-pip-version-check",
+        ])
         .args(["--no-warn-script-location", "--target"])
         .arg(partial.join("site"))
         .arg(format!("torch=={TORCH_VERSION}"))
@@ -248,7 +257,10 @@ fn cached_or_install() -> Res<PathBuf> {
         }
         Err(e) => return Err(format!("cannot move the install into place: {e}")),
     }
-    eprintln!("xtask: torch installed in {:.0} s", t.elapsed().as_secs_f64());
+    eprintln!(
+        "xtask: torch installed in {:.0} s",
+        t.elapsed().as_secs_f64()
+    );
     Ok(torch_dir)
 }
 
@@ -274,7 +286,10 @@ fn python_torch_dir(python: &Path, site: Option<&Path>) -> Res<PathBuf> {
         cmd.env("PYTHONPATH", site).env("PYTHONNOUSERSITE", "1");
     }
     let out = cmd
-        .args(["-c", "import os, torch; print(os.path.dirname(torch.__file__))"])
+        .args([
+            "-c",
+            "import os, torch; print(os.path.dirname(torch.__file__))",
+        ])
         .output()
         .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
     if !out.status.success() {
@@ -330,15 +345,16 @@ fn point_link(link: &Path, target: &Path) -> Res<()> {
         }
     }
     if link.symlink_metadata().is_ok() {
-        fs::remove_file(link).map_err(|e| {
-            format!(
-                "cannot replace {} (remove it by hand): {e}",
-                link.display()
-            )
-        })?;
+        fs::remove_file(link)
+            .map_err(|e| format!("cannot replace {} (remove it by hand): {e}", link.display()))?;
     }
-    std::os::unix::fs::symlink(&target, link)
-        .map_err(|e| format!("cannot link {} -> {}: {e}", link.display(), target.display()))
+    std::os::unix::fs::symlink(&target, link).map_err(|e| {
+        format!(
+            "cannot link {} -> {}: {e}",
+            link.display(),
+            target.display()
+        )
+    })
 }
 
 #[cfg(test)]

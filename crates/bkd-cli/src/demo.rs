@@ -69,7 +69,10 @@ pub fn run(a: Args) -> Result<()> {
         max_frames: Some(a.frames),
     };
     let infos = generate(&gen_cfg, &|done, total, info| {
-        eprintln!("  clip {done}/{total}: {} ({} frames)", info.name, info.frames)
+        eprintln!(
+            "  clip {done}/{total}: {} ({} frames)",
+            info.name, info.frames
+        )
     })?;
     let frames: usize = infos.iter().map(|i| i.frames).sum();
     println!(
@@ -130,10 +133,7 @@ pub fn run(a: Args) -> Result<()> {
         }));
     }
 
-    let routes: Vec<_> = route_set(5, a.seed)
-        .into_iter()
-        .take(a.routes)
-        .collect();
+    let routes: Vec<_> = route_set(5, a.seed).into_iter().take(a.routes).collect();
     let eval_dir = a.out.join("eval_expert");
     let cfg = EvalConfig {
         out: eval_dir.clone(),
@@ -143,7 +143,12 @@ pub fn run(a: Args) -> Result<()> {
         topdown: true,
     };
     let t = Instant::now();
-    let res = evaluate(&routes, &mut ExpertPolicy::default(), &cfg, &mut |_, _, _, _| {})?;
+    let res = evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &cfg,
+        &mut |_, _, _, _| {},
+    )?;
     let s = &res.summary;
     println!(
         "[4/4] expert closed loop on {} routes in {:.1} s: DS {:.2}  RC {:.2}  IS {:.3}  \

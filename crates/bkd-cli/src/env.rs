@@ -135,13 +135,19 @@ fn forward_backward_check(d: tch::Device) -> Result<(bool, String)> {
             .conv2d(&wd, None::<Tensor>, [1, 1], [1, 1], [1, 1], 1);
         let loss = y.relu().mean(Kind::Float);
         loss.backward();
-        (loss.to_device(tch::Device::Cpu), wd.grad().to_device(tch::Device::Cpu))
+        (
+            loss.to_device(tch::Device::Cpu),
+            wd.grad().to_device(tch::Device::Cpu),
+        )
     };
     let (l0, g0) = run(tch::Device::Cpu);
     let (l1, g1) = run(d);
     let dl = (l0 - l1).abs().double_value(&[]);
     let dg = (g0 - g1).abs().max().double_value(&[]);
-    Ok((dl < 1e-4 && dg < 1e-4, format!("|dloss| {dl:.2e}, max|dgrad| {dg:.2e}")))
+    Ok((
+        dl < 1e-4 && dg < 1e-4,
+        format!("|dloss| {dl:.2e}, max|dgrad| {dg:.2e}"),
+    ))
 }
 
 /// The folder of the libtorch_cpu.so mapped into this process.

@@ -18,9 +18,10 @@ mod sim;
 
 use clap::{Parser, Subcommand};
 
-/// Train, distill (BucketKD / PlanKD), evaluate and export TCP driving planners.
+/// TCP driving planners on Bench2Drive-format data: the model zoo, the data
+/// reader, the synthetic world with closed-loop scoring, and benchmarks.
 #[derive(Parser, Debug)]
-#[command(name = "bkd", version, about, long_about = None)]
+#[command(name = "bkd", version)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -34,7 +35,7 @@ enum Cmd {
     Models(models::Args),
     /// Eval-mode TCP forward on tensors from a safetensors file (parity checks).
     Predict(predict::Args),
-    /// Bench2Drive-format data: index, dump and show samples, prepare caches.
+    /// Bench2Drive-format data: index, dump and show samples.
     Data(data::Args),
     /// The synthetic world: generate clips, evaluate planners closed loop.
     Sim(sim::Args),
