@@ -266,10 +266,10 @@ fn cached_or_install() -> Res<PathBuf> {
 
 fn find_python() -> Res<PathBuf> {
     for cand in ["python3", "python"] {
-        if let Ok(out) = Command::new(cand).args(["-m", "pip", "--version"]).output() {
-            if out.status.success() {
-                return Ok(PathBuf::from(cand));
-            }
+        if let Ok(out) = Command::new(cand).args(["-m", "pip", "--version"]).output()
+            && out.status.success()
+        {
+            return Ok(PathBuf::from(cand));
         }
     }
     Err(format!(
@@ -339,10 +339,10 @@ fn check_version(dir: &Path) -> Res<()> {
 fn point_link(link: &Path, target: &Path) -> Res<()> {
     let target = fs::canonicalize(target)
         .map_err(|e| format!("cannot resolve {}: {e}", target.display()))?;
-    if let Ok(cur) = fs::read_link(link) {
-        if cur == target {
-            return Ok(());
-        }
+    if let Ok(cur) = fs::read_link(link)
+        && cur == target
+    {
+        return Ok(());
     }
     if link.symlink_metadata().is_ok() {
         fs::remove_file(link)

@@ -32,7 +32,10 @@ pub enum Error {
         detail: String,
     },
     /// A checkpoint's keys or shapes differ from the model's (every key listed).
-    #[error("{}", crate::checkpoint::describe_mismatch(path, missing, unexpected, mis_shaped))]
+    #[error(
+        "{}",
+        crate::checkpoint::describe_mismatch(path, missing, unexpected, mis_shaped)
+    )]
     CheckpointMismatch {
         /// The checkpoint file.
         path: PathBuf,
