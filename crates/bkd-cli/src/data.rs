@@ -1,12 +1,14 @@
 //! `bkd data ...`: Bench2Drive-format data (docs/data.md): `index` counts
 //! clips, frames and samples and checks every sample's files; `dump` writes
 //! one sample's tensors as safetensors; `show` draws one sample (camera
-//! image with projected expert waypoints, BEV raster with obstacles).
+//! image with projected expert waypoints, BEV raster with obstacles);
+//! `prepare` writes the resized u8 image caches read by `--image-path
+//! cached` (`bkd_data::cache`).
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use bkd_data::{DataConfig, Dataset, ImagePath, collate};
+use bkd_data::{DataConfig, Dataset, ImageConfig, ImagePath, collate};
 
 /// Arguments of `bkd data`.
 #[derive(clap::Args, Debug)]
@@ -23,7 +25,9 @@ struct Common {
     /// Reader options as TOML (`bkd_data::DataConfig`: [image], [bev], …).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Image path: exact (reference bit-exact resize) or fast (reduced DCT).
+    /// Image path: exact (reference bit-exact resize), fast (reduced DCT) or
+    /// cached (`bkd data prepare` files, same tensor as exact; falls back to
+    /// exact when a file is missing/stale/corrupt).
     #[arg(long, value_enum)]
     image_path: Option<PathChoice>,
     /// Turn skipped bad input into errors naming the file and field.
@@ -35,10 +39,28 @@ struct Common {
 enum PathChoice {
     Exact,
     Fast,
+    Cached,
 }
 
 #[derive(clap::Subcommand, Debug)]
 enum Cmd {
+    /// Write resized u8 image caches (exact path) to <clip>/cache/rgb_HxW[_front]/.
+    Prepare {
+        /// A folder of clips, one clip, or a list file.
+        root: PathBuf,
+        /// Output height.
+        #[arg(long, default_value_t = 256)]
+        height: usize,
+        /// Output width.
+        #[arg(long, default_value_t = 900)]
+        width: usize,
+        /// Whole front camera only, instead of the three-camera join.
+        #[arg(long)]
+        front_only: bool,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Count clips, frames, samples; check every sample; skips by reason.
     Index(Common),
     /// Write sample K's tensors (image, state, waypoints, …) as safetensors.
@@ -77,15 +99,85 @@ fn open(c: &Common) -> Result<Dataset> {
         cfg.image.image_path = match p {
             PathChoice::Exact => ImagePath::Exact,
             PathChoice::Fast => ImagePath::Fast,
+            PathChoice::Cached => ImagePath::Cached,
         };
     }
     cfg.strict |= c.strict;
     Ok(Dataset::open(&c.root, cfg)?)
 }
 
+/// With `--image-path cached`, says whether the image came from the cache.
+fn cache_note(ds: &Dataset) {
+    if ds.cfg.image.image_path == ImagePath::Cached {
+        let c = bkd_data::cache::counters();
+        println!(
+            "image cache: {} hit, {} fell back to exact (missing {}, stale {}, corrupt {})",
+            c.hits,
+            c.fallbacks(),
+            c.missing,
+            c.stale,
+            c.corrupt
+        );
+    }
+}
+
 /// Runs `bkd data`.
 pub fn run(a: Args) -> Result<()> {
     match a.cmd {
+        Cmd::Prepare {
+            root,
+            height,
+            width,
+            front_only,
+            threads,
+        } => {
+            let cfg = ImageConfig {
+                height,
+                width,
+                front_only,
+                image_path: ImagePath::Exact,
+            };
+            let mut pool = rayon::ThreadPoolBuilder::new();
+            if let Some(n) = threads {
+                pool = pool.num_threads(n.max(1));
+            }
+            let pool = pool.build()?;
+            let progress = |done: usize, total: usize| {
+                eprint!("\rclips {done}/{total}");
+                if done == total {
+                    eprintln!();
+                }
+            };
+            let rep = pool.install(|| bkd_data::cache::prepare(&root, &cfg, &progress))?;
+            println!(
+                "prepared {} ({}×{}{}, {} threads): {} clips, {} frames",
+                root.display(),
+                height,
+                width,
+                if front_only { ", front only" } else { "" },
+                pool.current_num_threads(),
+                rep.clips,
+                rep.frames
+            );
+            println!(
+                "written: {}, already valid: {}, skipped: {}",
+                rep.written,
+                rep.fresh,
+                rep.skips.skipped()
+            );
+            for (reason, n) in &rep.skips.counts {
+                println!("  {reason}: {n}");
+                for (p, what) in rep.skips.examples.get(reason).into_iter().flatten() {
+                    println!("    {}: {what}", p.display());
+                }
+            }
+            println!(
+                "seconds: {:.2} ({:.2} ms per written frame)",
+                rep.seconds,
+                1e3 * rep.seconds / rep.written.max(1) as f64
+            );
+            Ok(())
+        }
         Cmd::Index(c) => {
             let ds = open(&c)?;
             println!("root: {}", c.root.display());
@@ -109,6 +201,7 @@ pub fn run(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
+            cache_note(&ds);
             let b = collate(std::slice::from_ref(&s), ds.cfg.max_obstacles)?;
             let t: Vec<(&str, tch::Tensor)> = vec![
                 ("image", b.image.squeeze_dim(0)),
@@ -146,6 +239,7 @@ pub fn run(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
+            cache_note(&ds);
             let (w, h) = ds.camera_size(sample)?;
             bkd_data::viz::write_png(&s, w, h, &out)?;
             println!(

@@ -10,7 +10,9 @@
 //! smallest reduced-DCT scale (1/8, 1/4, 1/2, 1) that keeps at least the
 //! output resolution in both axes, and resizes from there with the same
 //! kernel. Neither path copies the crop or the join: the resize reads the
-//! three decoded buffers through a per-column table.
+//! three decoded buffers through a per-column table. A third, `cached`,
+//! reads the exact path's u8 image from `bkd data prepare`'s files
+//! ([`crate::cache`]).
 
 use std::path::Path;
 
@@ -35,6 +37,11 @@ pub enum ImagePath {
     /// Reduced-DCT decode (≥ output resolution) + the same resize. Default.
     #[default]
     Fast,
+    /// The `bkd data prepare` cache (`<clip>/cache/rgb_{H}x{W}/NNNNN.u8`,
+    /// [`crate::cache`]): the exact path's u8 image, read and normalised;
+    /// falls back to `exact` when the file is missing, stale or corrupt
+    /// (counted in [`crate::cache::counters`]). Same tensor as `exact`.
+    Cached,
 }
 
 /// Image options. Defaults: 256×900 (H×W), three cameras, `fast`.
@@ -47,7 +54,7 @@ pub struct ImageConfig {
     pub width: usize,
     /// Use the whole front camera only, instead of the three-camera join (default false).
     pub front_only: bool,
-    /// `exact` or `fast` (default `fast`).
+    /// `exact`, `fast` or `cached` (default `fast`).
     pub image_path: ImagePath,
 }
 
@@ -343,8 +350,12 @@ pub fn fast_scale(_w: usize, h: usize, joined_w: usize, out_h: usize, out_w: usi
 }
 
 /// Builds the normalised 3×H×W image of one frame from the camera JPEG
-/// files (`paths` in [`ImageConfig::cameras`] order).
+/// files (`paths` in [`ImageConfig::cameras`] order). `cached` reads the
+/// prepared cache ([`crate::cache::build_image_cached`], lenient).
 pub fn build_image(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<f32>> {
+    if cfg.image_path == ImagePath::Cached {
+        return crate::cache::build_image_cached(paths, cfg, false);
+    }
     with_segments(paths, cfg, |segs| {
         resize_segments_normalised(segs, cfg.height, cfg.width)
     })
@@ -352,6 +363,9 @@ pub fn build_image(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<f32>> {
 
 /// [`build_image`] before normalisation: planar u8 CHW.
 pub fn build_image_u8(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<u8>> {
+    if cfg.image_path == ImagePath::Cached {
+        return crate::cache::build_image_u8_cached(paths, cfg, false);
+    }
     with_segments(paths, cfg, |segs| {
         resize_segments(segs, cfg.height, cfg.width)
     })
@@ -391,7 +405,7 @@ fn with_segments<T>(
     };
     let joined: usize = crops_full.iter().map(|(a, b)| b - a).sum();
     let k = match cfg.image_path {
-        ImagePath::Exact => 8,
+        ImagePath::Exact | ImagePath::Cached => 8,
         ImagePath::Fast => fast_scale(w, h, joined, cfg.height, cfg.width),
     };
     let imgs = bytes

@@ -6,6 +6,7 @@
 //! - [`npz`]: expert assessments (`arr_0` of an npz).
 //! - [`geometry`]: the ego frame.
 //! - [`image`]: the three-camera join, exact and fast resize paths.
+//! - [`cache`]: `bkd data prepare`'s resized u8 image caches (the `cached` path).
 //! - [`scene`]: obstacles, scene facts, the BEV raster.
 //! - [`sample`]: one sample, the [`Dataset`] index.
 //! - [`loader`]: the multi-threaded loader and tensor [`Batch`].
@@ -13,6 +14,7 @@
 //! - [`error`]: errors, skip reasons and the skip report.
 
 pub mod anno;
+pub mod cache;
 pub mod clip;
 pub mod error;
 #[doc(hidden)]

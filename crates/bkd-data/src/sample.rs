@@ -363,7 +363,11 @@ impl Dataset {
             .collect();
         let cam_refs: Vec<&Path> = cams.iter().map(PathBuf::as_path).collect();
         let (image, image_hw, obstacles, bev, facts) = if decode {
-            let image = build_image(&cam_refs, &cfg.image)?;
+            let image = if cfg.image.image_path == crate::image::ImagePath::Cached {
+                crate::cache::build_image_cached(&cam_refs, &cfg.image, cfg.strict)?
+            } else {
+                build_image(&cam_refs, &cfg.image)?
+            };
             let all = all_obstacles(&cur, &ego, prev.as_ref());
             let obstacles = nearest_obstacles(&all, cfg.obstacle_radius, cfg.max_obstacles);
             let ego_ext = cur

@@ -1,0 +1,673 @@
+//! Resized image caches (`bkd data prepare`): per clip and frame, the
+//! final joined + resized u8 image of the `exact` path
+//! (`reference/bench2drive.md`, "Image"; `reference/perf-notes.md`: the
+//! image pipeline dominates a sample's cost), so training reads 3·H·W bytes
+//! and normalises instead of decoding three 1600×900 JPEGs.
+//!
+//! File: `<clip>/cache/rgb_{H}x{W}[_front]/NNNNN.u8`, little-endian:
+//!
+//! | offset | bytes | field |
+//! |---|---|---|
+//! | 0 | 4 | magic `BKDC` |
+//! | 4 | 4 | version (1) |
+//! | 8 | 4·3 | H, W, C (C = 3) |
+//! | 20 | 1 | layout (0 = planar CHW) |
+//! | 21 | 1 | front_only (0/1) |
+//! | 22 | 2 | number of source JPEGs n |
+//! | 24 | 16·n | per source (camera order): byte length u64, FNV-1a 64 of its length, first and last 4 KiB |
+//! | 24 + 16n | C·H·W | the u8 image, planar CHW |
+//!
+//! A cache file is used only when the header matches the configuration,
+//! the file length is exactly header + C·H·W, and every source JPEG's
+//! signature ([`source_signature`]: two 4 KiB reads, no decode) matches;
+//! otherwise the reader falls back to the exact path and counts why
+//! ([`counters`]). Files are written to a temp name and renamed (atomic on
+//! one file system), so a reader never sees a half-written file under the
+//! final name.
+
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::clip::{discover, read_list};
+use crate::error::{Error, Result, SkipReason, SkipReport};
+use crate::image::{ImageConfig, ImagePath, build_image, build_image_u8, normalise};
+
+/// Magic bytes of a cache file.
+pub const MAGIC: [u8; 4] = *b"BKDC";
+/// Cache format version.
+pub const VERSION: u32 = 1;
+/// Bytes hashed at each end of a source JPEG.
+pub const SIGNATURE_SPAN: usize = 4096;
+/// Fixed header bytes before the per-source signatures.
+const FIXED_HEADER: usize = 24;
+
+/// The cache folder of a clip for an image configuration:
+/// `<clip>/cache/rgb_{H}x{W}` (+ `_front` for `front_only`).
+pub fn cache_dir(clip_dir: &Path, cfg: &ImageConfig) -> PathBuf {
+    let front = if cfg.front_only { "_front" } else { "" };
+    clip_dir
+        .join("cache")
+        .join(format!("rgb_{}x{}{front}", cfg.height, cfg.width))
+}
+
+/// The cache file of one frame: `<cache_dir>/NNNNN.u8`.
+pub fn cache_file(clip_dir: &Path, frame: usize, cfg: &ImageConfig) -> PathBuf {
+    cache_dir(clip_dir, cfg).join(format!("{frame:05}.u8"))
+}
+
+/// The cache file for camera JPEGs laid out as
+/// `<clip>/camera/<cam>/NNNNN.jpg` (the first path decides); `None` when
+/// the path does not have that shape.
+pub fn cache_file_for(cams: &[&Path], cfg: &ImageConfig) -> Option<PathBuf> {
+    let p = cams.first()?;
+    let stem = p.file_stem()?.to_str()?;
+    let frame: usize = stem.parse().ok()?;
+    let cam_dir = p.parent()?;
+    let camera = cam_dir.parent()?;
+    if camera.file_name()? != "camera" {
+        return None;
+    }
+    Some(cache_file(camera.parent()?, frame, cfg))
+}
+
+fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// A source file's cheap content check: `(byte length, FNV-1a 64 of the
+/// length and the first and last` [`SIGNATURE_SPAN`] `bytes)`. Detects a
+/// rewritten or truncated JPEG without decoding it (not a cryptographic
+/// check; mtimes are not used, so copied datasets keep their caches).
+pub fn source_signature(path: &Path) -> Result<(u64, u64)> {
+    let io = |e: std::io::Error| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            Error::invalid(SkipReason::ImageMissing, path, "file", "not found")
+        } else {
+            Error::Io {
+                path: path.to_path_buf(),
+                source: e,
+            }
+        }
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let len = f.metadata().map_err(io)?.len();
+    let span = (SIGNATURE_SPAN as u64).min(len) as usize;
+    let mut buf = vec![0u8; span];
+    f.read_exact(&mut buf).map_err(io)?;
+    let mut h = fnv1a(0xcbf2_9ce4_8422_2325, &len.to_le_bytes());
+    h = fnv1a(h, &buf);
+    f.seek(SeekFrom::Start(len - span as u64)).map_err(io)?;
+    f.read_exact(&mut buf).map_err(io)?;
+    h = fnv1a(h, &buf);
+    Ok((len, h))
+}
+
+fn header(cfg: &ImageConfig, sigs: &[(u64, u64)]) -> Vec<u8> {
+    let mut h = Vec::with_capacity(FIXED_HEADER + 16 * sigs.len());
+    h.extend_from_slice(&MAGIC);
+    h.extend_from_slice(&VERSION.to_le_bytes());
+    for v in [cfg.height, cfg.width, 3] {
+        h.extend_from_slice(&(v as u32).to_le_bytes());
+    }
+    h.push(0);
+    h.push(cfg.front_only as u8);
+    h.extend_from_slice(&(sigs.len() as u16).to_le_bytes());
+    for (len, hash) in sigs {
+        h.extend_from_slice(&len.to_le_bytes());
+        h.extend_from_slice(&hash.to_le_bytes());
+    }
+    h
+}
+
+/// Why a cache file was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MissKind {
+    /// No cache file (never prepared), or the camera paths are not in the
+    /// clip layout.
+    Missing,
+    /// A source JPEG changed since the file was written, or the header is
+    /// for another configuration.
+    Stale,
+    /// Bad magic/version, or the wrong length (truncated).
+    Corrupt,
+}
+
+/// A cache file not used: why, which file, what was wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CacheMiss {
+    /// Why.
+    pub kind: MissKind,
+    /// The cache file (empty when the layout gave none).
+    pub path: PathBuf,
+    /// What was wrong.
+    pub detail: String,
+}
+
+/// Loads the cached u8 CHW image (`3 × H × W`) for these cameras, checking
+/// the header against `cfg` and the sources' signatures.
+pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>, CacheMiss> {
+    let Some(path) = cache_file_for(cams, cfg) else {
+        return Err(CacheMiss {
+            kind: MissKind::Missing,
+            path: PathBuf::new(),
+            detail: "camera paths are not <clip>/camera/<cam>/NNNNN.jpg".into(),
+        });
+    };
+    let miss = |kind, detail: String| CacheMiss {
+        kind,
+        path: path.clone(),
+        detail,
+    };
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(miss(MissKind::Missing, "not prepared".into()));
+        }
+        Err(e) => return Err(miss(MissKind::Corrupt, e.to_string())),
+    };
+    if bytes.len() < FIXED_HEADER || bytes[..4] != MAGIC {
+        return Err(miss(
+            MissKind::Corrupt,
+            "bad magic (not a BKDC file)".into(),
+        ));
+    }
+    let u32_at =
+        |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+    let version = u32_at(4);
+    if version != VERSION {
+        return Err(miss(
+            MissKind::Corrupt,
+            format!("version {version}, expected {VERSION}"),
+        ));
+    }
+    let (h, w, c) = (u32_at(8) as usize, u32_at(12) as usize, u32_at(16) as usize);
+    let n = u16::from_le_bytes([bytes[22], bytes[23]]) as usize;
+    let head_len = FIXED_HEADER + 16 * n;
+    let want = head_len + c * h * w;
+    if bytes.len() != want {
+        return Err(miss(
+            MissKind::Corrupt,
+            format!(
+                "{} bytes, header says {want} ({h}×{w}×{c}, {n} sources): truncated?",
+                bytes.len()
+            ),
+        ));
+    }
+    if (h, w, c, bytes[20], bytes[21] != 0, n)
+        != (cfg.height, cfg.width, 3, 0, cfg.front_only, cams.len())
+    {
+        return Err(miss(
+            MissKind::Stale,
+            format!(
+                "header {h}×{w}×{c} front_only={} for {n} sources does not match the configuration",
+                bytes[21]
+            ),
+        ));
+    }
+    let mut sigs = Vec::with_capacity(n);
+    for p in cams {
+        match source_signature(p) {
+            Ok(s) => sigs.push(s),
+            Err(e) => return Err(miss(MissKind::Stale, format!("source: {e}"))),
+        }
+    }
+    if header(cfg, &sigs) != bytes[..head_len] {
+        return Err(miss(
+            MissKind::Stale,
+            "a source JPEG changed since the cache was written".into(),
+        ));
+    }
+    let mut bytes = bytes;
+    bytes.drain(..head_len);
+    Ok(bytes)
+}
+
+/// Process-wide counts of cached-path lookups (all threads, since start or
+/// the last [`reset_counters`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CacheCounters {
+    /// Images read from the cache.
+    pub hits: u64,
+    /// Fallbacks to the exact path: no cache file.
+    pub missing: u64,
+    /// Fallbacks: a source changed or the header is for another config.
+    pub stale: u64,
+    /// Fallbacks (lenient) or errors (strict): a corrupt cache file.
+    pub corrupt: u64,
+}
+
+impl CacheCounters {
+    /// All fallbacks to the exact path.
+    pub fn fallbacks(&self) -> u64 {
+        self.missing + self.stale + self.corrupt
+    }
+}
+
+static HITS: AtomicU64 = AtomicU64::new(0);
+static MISSING: AtomicU64 = AtomicU64::new(0);
+static STALE: AtomicU64 = AtomicU64::new(0);
+static CORRUPT: AtomicU64 = AtomicU64::new(0);
+
+/// The current [`CacheCounters`].
+pub fn counters() -> CacheCounters {
+    CacheCounters {
+        hits: HITS.load(Ordering::Relaxed),
+        missing: MISSING.load(Ordering::Relaxed),
+        stale: STALE.load(Ordering::Relaxed),
+        corrupt: CORRUPT.load(Ordering::Relaxed),
+    }
+}
+
+/// Sets every counter to 0.
+pub fn reset_counters() {
+    for c in [&HITS, &MISSING, &STALE, &CORRUPT] {
+        c.store(0, Ordering::Relaxed);
+    }
+}
+
+fn exact(cfg: &ImageConfig) -> ImageConfig {
+    ImageConfig {
+        image_path: ImagePath::Exact,
+        ..cfg.clone()
+    }
+}
+
+/// The cached u8 CHW image, else the exact path's (counted in
+/// [`counters`]). `strict`: a corrupt cache file is an
+/// `Error::Invalid { reason: image_corrupt, path: <cache file>, field: "cache" }`
+/// instead of a fallback (missing or stale files always fall back).
+pub fn build_image_u8_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) -> Result<Vec<u8>> {
+    match load_u8(cams, cfg) {
+        Ok(v) => {
+            HITS.fetch_add(1, Ordering::Relaxed);
+            Ok(v)
+        }
+        Err(m) => {
+            match m.kind {
+                MissKind::Missing => MISSING.fetch_add(1, Ordering::Relaxed),
+                MissKind::Stale => STALE.fetch_add(1, Ordering::Relaxed),
+                MissKind::Corrupt => CORRUPT.fetch_add(1, Ordering::Relaxed),
+            };
+            if strict && m.kind == MissKind::Corrupt {
+                return Err(Error::invalid(
+                    SkipReason::ImageCorrupt,
+                    &m.path,
+                    "cache",
+                    m.detail,
+                ));
+            }
+            build_image_u8(cams, &exact(cfg))
+        }
+    }
+}
+
+/// [`build_image_u8_cached`], ImageNet-normalised: 3×H×W `f32`, equal bit
+/// for bit to the exact path's [`build_image`].
+pub fn build_image_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) -> Result<Vec<f32>> {
+    match load_u8(cams, cfg) {
+        Ok(v) => {
+            HITS.fetch_add(1, Ordering::Relaxed);
+            Ok(normalise(&v))
+        }
+        Err(m) => {
+            match m.kind {
+                MissKind::Missing => MISSING.fetch_add(1, Ordering::Relaxed),
+                MissKind::Stale => STALE.fetch_add(1, Ordering::Relaxed),
+                MissKind::Corrupt => CORRUPT.fetch_add(1, Ordering::Relaxed),
+            };
+            if strict && m.kind == MissKind::Corrupt {
+                return Err(Error::invalid(
+                    SkipReason::ImageCorrupt,
+                    &m.path,
+                    "cache",
+                    m.detail,
+                ));
+            }
+            build_image(cams, &exact(cfg))
+        }
+    }
+}
+
+static TMP_SEQ: AtomicU64 = AtomicU64::new(0);
+
+/// Builds the exact-path u8 image of these cameras and writes it to
+/// `path` atomically (temp file in the same folder, then rename).
+pub fn write_cache(cams: &[&Path], cfg: &ImageConfig, path: &Path) -> Result<()> {
+    let sigs = cams
+        .iter()
+        .map(|p| source_signature(p))
+        .collect::<Result<Vec<_>>>()?;
+    let img = build_image_u8(cams, &exact(cfg))?;
+    let mut bytes = header(cfg, &sigs);
+    bytes.extend_from_slice(&img);
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let io = |p: &Path, e: std::io::Error| Error::Io {
+        path: p.to_path_buf(),
+        source: e,
+    };
+    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    let name = path.file_name().map(|s| s.to_string_lossy().into_owned());
+    let tmp = dir.join(format!(
+        ".{}.tmp{}-{}",
+        name.unwrap_or_default(),
+        std::process::id(),
+        TMP_SEQ.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::write(&tmp, &bytes).map_err(|e| io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(path, e)
+    })
+}
+
+/// What [`prepare`] did.
+#[derive(Debug, Clone, Default)]
+pub struct PrepareReport {
+    /// Clips visited.
+    pub clips: usize,
+    /// Frames seen (a JPEG in the first camera's folder).
+    pub frames: usize,
+    /// Cache files written.
+    pub written: usize,
+    /// Frames whose cache file was already valid (not rewritten).
+    pub fresh: usize,
+    /// Frames not written, by reason (`image_missing`: another camera's
+    /// JPEG absent; `image_corrupt`: a JPEG does not decode). `ok` counts
+    /// written + fresh.
+    pub skips: SkipReport,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+/// Frame numbers of the `NNNNN.jpg` files in a folder, ascending.
+fn jpeg_frames(dir: &Path) -> Vec<usize> {
+    let mut v: Vec<usize> = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let n = e.file_name();
+            let n = n.to_str()?;
+            let s = n.strip_suffix(".jpg")?;
+            (s.len() == 5).then(|| s.parse().ok()).flatten()
+        })
+        .collect();
+    v.sort_unstable();
+    v
+}
+
+/// Writes the caches of every clip under `root` (or of a list file's
+/// clips): [`prepare_dirs`].
+pub fn prepare(
+    root: &Path,
+    cfg: &ImageConfig,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<PrepareReport> {
+    let dirs = if root.is_file() {
+        read_list(root)?
+    } else {
+        discover(root)?
+    };
+    prepare_dirs(&dirs, cfg, progress)
+}
+
+/// Writes, for each clip and each frame with a JPEG in the first needed
+/// camera folder, the exact-path u8 image to [`cache_file`] (in parallel
+/// over frames, on the current rayon pool). Valid existing files are kept;
+/// frames with a missing or corrupt JPEG are skipped and counted, never a
+/// panic. `progress(done, total)` is called after each clip. Errors only on
+/// I/O failures writing the cache.
+pub fn prepare_dirs(
+    dirs: &[PathBuf],
+    cfg: &ImageConfig,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<PrepareReport> {
+    cfg.validate()?;
+    let t = Instant::now();
+    let mut rep = PrepareReport::default();
+    for (k, d) in dirs.iter().enumerate() {
+        let cam_dirs: Vec<PathBuf> = cfg
+            .cameras()
+            .iter()
+            .map(|c| d.join("camera").join(c))
+            .collect();
+        let frames = jpeg_frames(&cam_dirs[0]);
+        enum Done {
+            Written,
+            Fresh,
+            Skipped(Error),
+        }
+        let results: Vec<Result<Done>> = frames
+            .par_iter()
+            .map(|&f| {
+                let cams: Vec<PathBuf> = cam_dirs
+                    .iter()
+                    .map(|c| c.join(format!("{f:05}.jpg")))
+                    .collect();
+                let refs: Vec<&Path> = cams.iter().map(PathBuf::as_path).collect();
+                if load_u8(&refs, cfg).is_ok() {
+                    return Ok(Done::Fresh);
+                }
+                match write_cache(&refs, cfg, &cache_file(d, f, cfg)) {
+                    Ok(()) => Ok(Done::Written),
+                    Err(e) if e.skip_reason().is_some() => Ok(Done::Skipped(e)),
+                    Err(e) => Err(e),
+                }
+            })
+            .collect();
+        rep.clips += 1;
+        rep.frames += frames.len();
+        for r in results {
+            match r? {
+                Done::Written => rep.written += 1,
+                Done::Fresh => rep.fresh += 1,
+                Done::Skipped(e) => {
+                    rep.skips.record(&e);
+                }
+            }
+        }
+        progress(k + 1, dirs.len());
+    }
+    rep.skips.ok = rep.written + rep.fresh;
+    rep.seconds = t.elapsed().as_secs_f64();
+    Ok(rep)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixtures::{ClipSpec, write_clip};
+
+    fn cams(clip: &Path, f: usize) -> Vec<PathBuf> {
+        crate::image::CAMERAS
+            .iter()
+            .map(|c| clip.join("camera").join(c).join(format!("{f:05}.jpg")))
+            .collect()
+    }
+
+    fn cfg() -> ImageConfig {
+        ImageConfig {
+            height: 32,
+            width: 96,
+            image_path: ImagePath::Cached,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn paths_follow_the_layout() {
+        let c = cfg();
+        let p = cams(Path::new("/d/Clip1"), 7);
+        let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
+        assert_eq!(
+            cache_file_for(&r, &c).unwrap(),
+            PathBuf::from("/d/Clip1/cache/rgb_32x96/00007.u8")
+        );
+        let front = ImageConfig {
+            front_only: true,
+            ..c.clone()
+        };
+        assert_eq!(
+            cache_dir(Path::new("/d/C"), &front),
+            PathBuf::from("/d/C/cache/rgb_32x96_front")
+        );
+        assert!(cache_file_for(&[Path::new("/x/00001.jpg")], &c).is_none());
+    }
+
+    #[test]
+    fn prepare_then_read_is_exact_and_checks_sources() {
+        let t = tempfile::tempdir().unwrap();
+        let clip = write_clip(
+            t.path(),
+            "C",
+            &ClipSpec {
+                frames: 3,
+                width: 160,
+                height: 90,
+                seed: 4,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let c = cfg();
+        let rep = prepare(t.path(), &c, &|_, _| {}).unwrap();
+        assert_eq!((rep.clips, rep.frames, rep.written), (1, 3, 3));
+        assert_eq!(rep.skips.skipped(), 0);
+        // A second run keeps the valid files.
+        let again = prepare(t.path(), &c, &|_, _| {}).unwrap();
+        assert_eq!((again.written, again.fresh), (0, 3));
+        for f in 0..3 {
+            let p = cams(&clip, f);
+            let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
+            let cached = load_u8(&r, &c).unwrap();
+            assert_eq!(cached, build_image_u8(&r, &exact(&c)).unwrap());
+            let a = build_image_cached(&r, &c, true).unwrap();
+            let b = build_image(&r, &exact(&c)).unwrap();
+            assert_eq!(a.len(), b.len());
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+        // Another configuration does not use these files.
+        let other = ImageConfig {
+            width: 64,
+            ..c.clone()
+        };
+        let p = cams(&clip, 0);
+        let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
+        assert_eq!(load_u8(&r, &other).unwrap_err().kind, MissKind::Missing);
+        // A rewritten source JPEG makes the file stale.
+        std::fs::copy(&cams(&clip, 1)[1], &p[1]).unwrap();
+        let m = load_u8(&r, &c).unwrap_err();
+        assert_eq!(m.kind, MissKind::Stale, "{m:?}");
+        let fell_back = build_image_u8_cached(&r, &c, true).unwrap();
+        assert_eq!(fell_back, build_image_u8(&r, &exact(&c)).unwrap());
+        // Same length, one byte changed in the tail: still detected.
+        let p2 = cams(&clip, 2);
+        let r2: Vec<&Path> = p2.iter().map(PathBuf::as_path).collect();
+        let mut b = std::fs::read(&p2[0]).unwrap();
+        let n = b.len();
+        b[n - 3] ^= 1;
+        std::fs::write(&p2[0], &b).unwrap();
+        assert_eq!(load_u8(&r2, &c).unwrap_err().kind, MissKind::Stale);
+    }
+
+    #[test]
+    fn truncated_cache_is_detected() {
+        let t = tempfile::tempdir().unwrap();
+        let clip = write_clip(
+            t.path(),
+            "C",
+            &ClipSpec {
+                frames: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let c = cfg();
+        prepare(t.path(), &c, &|_, _| {}).unwrap();
+        let file = cache_file(&clip, 0, &c);
+        let b = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &b[..b.len() - 100]).unwrap();
+        let p = cams(&clip, 0);
+        let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
+        assert_eq!(load_u8(&r, &c).unwrap_err().kind, MissKind::Corrupt);
+        // Lenient: the exact image; strict: an error naming the cache file.
+        assert_eq!(
+            build_image_u8_cached(&r, &c, false).unwrap(),
+            build_image_u8(&r, &exact(&c)).unwrap()
+        );
+        let e = build_image_cached(&r, &c, true).unwrap_err();
+        assert_eq!(e.skip_reason(), Some(SkipReason::ImageCorrupt));
+        assert!(e.to_string().contains("00000.u8"), "{e}");
+        // Bad magic too.
+        std::fs::write(&file, b"JUNKJUNKJUNKJUNKJUNKJUNKJUNK").unwrap();
+        assert_eq!(load_u8(&r, &c).unwrap_err().kind, MissKind::Corrupt);
+        // prepare rewrites it.
+        let rep = prepare(t.path(), &c, &|_, _| {}).unwrap();
+        assert_eq!(rep.written, 1);
+        assert!(load_u8(&r, &c).is_ok());
+    }
+
+    #[test]
+    fn corrupt_jpeg_is_skipped_and_counted() {
+        let t = tempfile::tempdir().unwrap();
+        let clip = write_clip(
+            t.path(),
+            "C",
+            &ClipSpec {
+                frames: 3,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let p = cams(&clip, 1);
+        let b = std::fs::read(&p[2]).unwrap();
+        std::fs::write(&p[2], &b[..b.len() / 3]).unwrap();
+        std::fs::remove_file(&cams(&clip, 2)[1]).unwrap();
+        let rep = prepare(t.path(), &cfg(), &|_, _| {}).unwrap();
+        assert_eq!(rep.written, 1);
+        assert_eq!(rep.skips.count(SkipReason::ImageCorrupt), 1);
+        assert_eq!(rep.skips.count(SkipReason::ImageMissing), 1);
+        assert_eq!(rep.skips.ok, 1);
+        assert!(!cache_file(&clip, 1, &cfg()).exists());
+        // No temp files left behind.
+        let left: Vec<_> = std::fs::read_dir(cache_dir(&clip, &cfg()))
+            .unwrap()
+            .flatten()
+            .collect();
+        assert_eq!(left.len(), 1);
+    }
+
+    #[test]
+    fn dataset_cached_equals_exact() {
+        let t = tempfile::tempdir().unwrap();
+        write_clip(t.path(), "C", &ClipSpec::default()).unwrap();
+        let mk = |p| crate::sample::DataConfig {
+            image: ImageConfig {
+                image_path: p,
+                ..cfg()
+            },
+            ..Default::default()
+        };
+        prepare(t.path(), &cfg(), &|_, _| {}).unwrap();
+        let ex = crate::Dataset::open(t.path(), mk(ImagePath::Exact)).unwrap();
+        let ca = crate::Dataset::open(t.path(), mk(ImagePath::Cached)).unwrap();
+        for k in [0, ex.len() - 1] {
+            let (a, b) = (ex.get(k).unwrap(), ca.get(k).unwrap());
+            assert!(
+                a.image
+                    .iter()
+                    .zip(&b.image)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+            assert_eq!(a, b);
+        }
+    }
+}
