@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Plain-PyTorch TCP (Bench2Drive variant), written from
-/work/shared/reference/tcp-b2d.md, with the reference's state-dict keys
+reference/tcp-b2d.md (shared/ beside the project), with the reference's state-dict keys
 (torchvision ResNet layout written out here: torchvision is not needed).
 
 Used by bkd-tcp's parity test and by `bkd bench models` as the PyTorch-eager

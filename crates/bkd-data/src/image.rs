@@ -371,6 +371,40 @@ pub fn build_image_u8(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<u8>> {
     })
 }
 
+/// [`build_image`] from JPEG bytes already in memory (a closed-loop agent's
+/// camera frames, JPEG-encoded as the dataset's are). `names` label each
+/// camera in errors. The `cached` path has no cache for in-memory frames and
+/// decodes exactly, as the cache was written.
+pub fn build_image_from_jpegs(
+    jpegs: &[&[u8]],
+    names: &[&Path],
+    cfg: &ImageConfig,
+) -> Result<Vec<f32>> {
+    if jpegs.len() != names.len() || jpegs.len() != cfg.cameras().len() {
+        return Err(Error::invalid(
+            SkipReason::CameraMissing,
+            names.first().copied().unwrap_or(Path::new("<memory>")),
+            "cameras",
+            format!(
+                "{} JPEGs for {} names, {} cameras expected",
+                jpegs.len(),
+                names.len(),
+                cfg.cameras().len()
+            ),
+        ));
+    }
+    let cfg = match cfg.image_path {
+        ImagePath::Cached => ImageConfig {
+            image_path: ImagePath::Exact,
+            ..cfg.clone()
+        },
+        _ => cfg.clone(),
+    };
+    segments_of(jpegs, names, &cfg, |segs| {
+        resize_segments_normalised(segs, cfg.height, cfg.width)
+    })
+}
+
 /// Reads and decodes the cameras and hands the crop segments to `f`.
 fn with_segments<T>(
     paths: &[&Path],
@@ -381,6 +415,17 @@ fn with_segments<T>(
         .iter()
         .map(|p| read_bytes(p))
         .collect::<Result<Vec<_>>>()?;
+    let refs: Vec<&[u8]> = bytes.iter().map(|b| b.as_slice()).collect();
+    segments_of(&refs, paths, cfg, f)
+}
+
+/// Decodes the cameras' JPEG bytes and hands the crop segments to `f`.
+fn segments_of<T>(
+    bytes: &[&[u8]],
+    paths: &[&Path],
+    cfg: &ImageConfig,
+    f: impl FnOnce(&[Segment<'_>]) -> T,
+) -> Result<T> {
     let (w, h) = jpeg_size(&bytes[0], paths[0])?;
     for (b, p) in bytes.iter().zip(paths).skip(1) {
         let s = jpeg_size(b, p)?;
@@ -508,5 +553,37 @@ mod tests {
             c1: 7,
         }];
         assert_eq!(resize_segments_normalised(&seg, 3, 4), n);
+    }
+
+    #[test]
+    fn in_memory_jpegs_give_the_file_paths_image() {
+        use crate::fixtures::{encode_jpeg, synthetic_image};
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (160, 90);
+        let jpegs: Vec<Vec<u8>> = (0..3)
+            .map(|cam| encode_jpeg(&synthetic_image(w, h, 0, cam, 5), w, h, 20).unwrap())
+            .collect();
+        let paths: Vec<std::path::PathBuf> = (0..3)
+            .map(|cam| {
+                let p = dir.path().join(format!("cam{cam}.jpg"));
+                std::fs::write(&p, &jpegs[cam]).unwrap();
+                p
+            })
+            .collect();
+        let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+        let bytes: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();
+        for image_path in [ImagePath::Exact, ImagePath::Fast] {
+            let cfg = ImageConfig {
+                height: 64,
+                width: 224,
+                image_path,
+                ..ImageConfig::default()
+            };
+            let from_files = build_image(&refs, &cfg).unwrap();
+            let from_memory = build_image_from_jpegs(&bytes, &refs, &cfg).unwrap();
+            assert_eq!(from_files, from_memory, "{image_path:?}");
+        }
+        let cfg = ImageConfig::default();
+        assert!(build_image_from_jpegs(&bytes[..2], &refs[..2], &cfg).is_err());
     }
 }

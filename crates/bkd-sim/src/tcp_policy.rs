@@ -15,7 +15,7 @@ use bkd_data::ImageConfig;
 use bkd_tcp::actions::NUM_ACTIONS;
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
 /// A TCP model driving.
@@ -26,7 +26,6 @@ pub struct TcpPolicy {
     mode: FusionMode,
     image: ImageConfig,
     device: Device,
-    scratch: PathBuf,
     name: String,
 }
 
@@ -71,11 +70,6 @@ impl TcpPolicy {
             width: cfg.image_width as usize,
             ..Default::default()
         };
-        let scratch = std::env::temp_dir().join(format!("bkd-sim-tcp-{}", std::process::id()));
-        for d in CAMERA_DIRS {
-            let q = scratch.join(d);
-            std::fs::create_dir_all(&q).map_err(|e| SimError::io(&q, e))?;
-        }
         Ok(Self {
             model,
             cfg,
@@ -83,33 +77,27 @@ impl TcpPolicy {
             mode,
             image,
             device,
-            scratch,
             name: format!("tcp {preset} ({mode:?})"),
         })
     }
 
-    /// The model's 3×H×W input for a frame, through JPEG q20 files and
-    /// bkd-data's image builder.
+    /// The model's 3×H×W input for a frame: each camera JPEG-encoded at
+    /// q20 and decoded again (as the reference agent does, so closed-loop
+    /// images match the training data), then bkd-data's image builder.
     fn image_tensor(&self, frame: &SensorFrame) -> Result<Tensor, SimError> {
-        let mut paths = vec![];
-        for (img, d) in frame.images.iter().zip(CAMERA_DIRS) {
-            let p = self.scratch.join(d).join("frame.jpg");
-            std::fs::write(&p, encode_jpeg(img, JPEG_QUALITY)?).map_err(|e| SimError::io(&p, e))?;
-            paths.push(p);
-        }
-        let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
-        let chw = bkd_data::image::build_image(&refs, &self.image)
+        let jpegs = frame
+            .images
+            .iter()
+            .map(|img| encode_jpeg(img, JPEG_QUALITY))
+            .collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();
+        let names: Vec<&Path> = CAMERA_DIRS.iter().map(Path::new).collect();
+        let chw = bkd_data::image::build_image_from_jpegs(&refs, &names, &self.image)
             .map_err(|e| SimError::Policy(format!("image: {e}")))?;
         let (h, w) = (self.image.height as i64, self.image.width as i64);
         Ok(Tensor::from_slice(&chw)
             .view([1, 3, h, w])
             .to_device(self.device))
-    }
-}
-
-impl Drop for TcpPolicy {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.scratch);
     }
 }
 
