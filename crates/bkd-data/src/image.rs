@@ -426,7 +426,7 @@ fn segments_of<T>(
     cfg: &ImageConfig,
     f: impl FnOnce(&[Segment<'_>]) -> T,
 ) -> Result<T> {
-    let (w, h) = jpeg_size(&bytes[0], paths[0])?;
+    let (w, h) = jpeg_size(bytes[0], paths[0])?;
     for (b, p) in bytes.iter().zip(paths).skip(1) {
         let s = jpeg_size(b, p)?;
         if s != (w, h) {
