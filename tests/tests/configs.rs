@@ -51,9 +51,18 @@ fn planning_state_presets() {
 
 #[test]
 fn method_and_data_defaults() {
-    check("swd/safety-kernel-bucketkd.toml", SafetyKernelConfig::bucketkd());
-    check("swd/safety-kernel-plankd.toml", SafetyKernelConfig::plankd());
-    check("swd/waypoint-attention.toml", WaypointAttentionConfig::default());
+    check(
+        "swd/safety-kernel-bucketkd.toml",
+        SafetyKernelConfig::bucketkd(),
+    );
+    check(
+        "swd/safety-kernel-plankd.toml",
+        SafetyKernelConfig::plankd(),
+    );
+    check(
+        "swd/waypoint-attention.toml",
+        WaypointAttentionConfig::default(),
+    );
     check("objective-weights.toml", ObjectiveWeights::default());
     check("data/default.toml", DataConfig::default());
 }

@@ -151,16 +151,10 @@ pub fn run(a: Args) -> Result<()> {
     )?;
     let s = &res.summary;
     println!(
-        "[4/4] expert closed loop on {} routes in {:.1} s: DS {:.2}  RC {:.2}  IS {:.3}  \
-         success {:.1}%  collisions/km {:.3}  infractions/km {:.3} -> {}",
+        "[4/4] expert closed loop on {} routes in {:.1} s: {} -> {}",
         routes.len(),
         t.elapsed().as_secs_f64(),
-        s.driving_score,
-        s.route_completion,
-        s.infraction_score,
-        s.success_rate,
-        s.collisions_per_km,
-        s.infractions_per_km,
+        s.one_line(),
         eval_dir.join("results.json").display()
     );
     let summary = serde_json::json!({

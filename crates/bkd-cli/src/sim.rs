@@ -215,14 +215,9 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     let res = evaluate(&routes, policy.as_mut(), &cfg, &mut progress)?;
     let s = &res.summary;
     println!(
-        "{}: DS {:.2}  RC {:.2}  IS {:.3}  success {:.1}%  collisions/km {:.3}  infractions/km {:.3}  ({} routes) → {}",
+        "{}: {}  ({} routes) → {}",
         res.policy,
-        s.driving_score,
-        s.route_completion,
-        s.infraction_score,
-        s.success_rate,
-        s.collisions_per_km,
-        s.infractions_per_km,
+        s.one_line(),
         s.routes_total,
         e.out.join("results.json").display()
     );

@@ -87,16 +87,7 @@ fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
 /// rewritten or truncated JPEG without decoding it (not a cryptographic
 /// check; mtimes are not used, so copied datasets keep their caches).
 pub fn source_signature(path: &Path) -> Result<(u64, u64)> {
-    let io = |e: std::io::Error| {
-        if e.kind() == std::io::ErrorKind::NotFound {
-            Error::invalid(SkipReason::ImageMissing, path, "file", "not found")
-        } else {
-            Error::Io {
-                path: path.to_path_buf(),
-                source: e,
-            }
-        }
-    };
+    let io = |e: std::io::Error| Error::image_io(path, e);
     let mut f = std::fs::File::open(path).map_err(io)?;
     let len = f.metadata().map_err(io)?.len();
     let span = (SIGNATURE_SPAN as u64).min(len) as usize;

@@ -116,6 +116,19 @@ pub enum Error {
 }
 
 impl Error {
+    /// An I/O error on `path`; a missing file is the skip reason
+    /// `image_missing` (the reader only opens image files through this).
+    pub fn image_io(path: &Path, e: std::io::Error) -> Error {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            Error::invalid(SkipReason::ImageMissing, path, "file", "not found")
+        } else {
+            Error::Io {
+                path: path.to_path_buf(),
+                source: e,
+            }
+        }
+    }
+
     /// Builds an [`Error::Invalid`].
     pub fn invalid(
         reason: SkipReason,

@@ -282,16 +282,7 @@ pub fn denormalise(chw: &[f32]) -> Vec<u8> {
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::NotFound {
-            Error::invalid(SkipReason::ImageMissing, path, "file", "not found")
-        } else {
-            Error::Io {
-                path: path.to_path_buf(),
-                source: e,
-            }
-        }
-    })
+    std::fs::read(path).map_err(|e| Error::image_io(path, e))
 }
 
 /// JPEG header size `(width, height)` without decoding.

@@ -513,6 +513,21 @@ pub struct Summary {
     pub routes_run: usize,
 }
 
+impl Summary {
+    /// The headline metrics on one line (DS, RC, IS, success, rates).
+    pub fn one_line(&self) -> String {
+        format!(
+            "DS {:.2}  RC {:.2}  IS {:.3}  success {:.1}%  collisions/km {:.3}  infractions/km {:.3}",
+            self.driving_score,
+            self.route_completion,
+            self.infraction_score,
+            self.success_rate,
+            self.collisions_per_km,
+            self.infractions_per_km
+        )
+    }
+}
+
 /// Aggregates route results over a set of `total` routes.
 pub fn summarise(results: &[RouteResult], total: usize) -> Summary {
     let n = total.max(1) as f64;
