@@ -545,13 +545,11 @@ pub fn summarise(results: &[RouteResult], total: usize) -> Summary {
     };
     let per_km = |c: f64| if km > 0.0 { c / km } else { 0.0 };
     let ran = results.len();
-    let missing = total.saturating_sub(ran) as f64;
     Summary {
         driving_score: results.iter().map(|r| r.score).sum::<f64>() / n,
         route_completion: results.iter().map(|r| r.route_completion).sum::<f64>() / n,
-        infraction_score: (results.iter().map(|r| r.infraction_penalty).sum::<f64>()
-            + missing * 0.0)
-            / n,
+        // Routes that did not run count 0 here too (divided by `total`).
+        infraction_score: results.iter().map(|r| r.infraction_penalty).sum::<f64>() / n,
         success_rate: results.iter().filter(|r| r.success).count() as f64 / n * 100.0,
         collisions_per_km: per_km(count(EventKind::is_collision)),
         infractions_per_km: per_km(count(EventKind::is_rule_violation)),
