@@ -34,7 +34,7 @@ use rayon::prelude::*;
 
 use crate::clip::{discover, read_list};
 use crate::error::{Error, Result, SkipReason, SkipReport};
-use crate::image::{ImageConfig, ImagePath, build_image, build_image_u8, normalise};
+use crate::image::{ImageConfig, ImagePath, build_image_u8, normalise};
 
 /// Magic bytes of a cache file.
 pub const MAGIC: [u8; 4] = *b"BKDC";
@@ -303,28 +303,7 @@ pub fn build_image_u8_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) ->
 /// [`build_image_u8_cached`], ImageNet-normalised: 3×H×W `f32`, equal bit
 /// for bit to the exact path's [`build_image`].
 pub fn build_image_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) -> Result<Vec<f32>> {
-    match load_u8(cams, cfg) {
-        Ok(v) => {
-            HITS.fetch_add(1, Ordering::Relaxed);
-            Ok(normalise(&v))
-        }
-        Err(m) => {
-            match m.kind {
-                MissKind::Missing => MISSING.fetch_add(1, Ordering::Relaxed),
-                MissKind::Stale => STALE.fetch_add(1, Ordering::Relaxed),
-                MissKind::Corrupt => CORRUPT.fetch_add(1, Ordering::Relaxed),
-            };
-            if strict && m.kind == MissKind::Corrupt {
-                return Err(Error::invalid(
-                    SkipReason::ImageCorrupt,
-                    &m.path,
-                    "cache",
-                    m.detail,
-                ));
-            }
-            build_image(cams, &exact(cfg))
-        }
-    }
+    build_image_u8_cached(cams, cfg, strict).map(|v| normalise(&v))
 }
 
 static TMP_SEQ: AtomicU64 = AtomicU64::new(0);
