@@ -455,6 +455,7 @@ pub fn prepare_dirs(
 mod tests {
     use super::*;
     use crate::fixtures::{ClipSpec, write_clip};
+    use crate::image::build_image;
 
     fn cams(clip: &Path, f: usize) -> Vec<PathBuf> {
         crate::image::CAMERAS
