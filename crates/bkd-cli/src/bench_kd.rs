@@ -16,6 +16,7 @@
 //! written as JSON), never asserted. The teacher's forward pass, which
 //! distillation also needs, is not part of "the KD modules" and not timed.
 
+use crate::bench::median_ms;
 use anyhow::{Context, Result};
 use bkd_buckets::{IbConfig, InformationBottleneck, PlanningStates};
 use bkd_core::losses::ib::{IB_BETA, l_z, vib_loss};
@@ -29,7 +30,7 @@ use bkd_swd::{
 use bkd_tcp::{Preset, Tcp};
 use std::path::PathBuf;
 use std::time::Instant;
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
 /// Arguments of `bkd bench kd`.
 #[derive(clap::Args, Debug)]
@@ -88,37 +89,6 @@ struct Report {
     kd_ratio_f32: f64,
     kd_ratio_bf16: f64,
     ib_input_dim: i64,
-}
-
-fn median_ms(
-    device: Device,
-    iters: usize,
-    warmup: usize,
-    mut f: impl FnMut() -> Result<()>,
-) -> Result<f64> {
-    let sync = || {
-        if let Device::Cuda(i) = device {
-            tch::Cuda::synchronize(i as i64);
-        }
-    };
-    for _ in 0..warmup {
-        f()?;
-    }
-    sync();
-    let mut ts = Vec::with_capacity(iters.max(1));
-    for _ in 0..iters.max(1) {
-        let t = Instant::now();
-        f()?;
-        sync();
-        ts.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    ts.sort_by(|a, b| a.total_cmp(b));
-    let n = ts.len();
-    Ok(if n % 2 == 1 {
-        ts[n / 2]
-    } else {
-        0.5 * (ts[n / 2 - 1] + ts[n / 2])
-    })
 }
 
 fn zero_grads(vars: &[Tensor]) {
@@ -337,9 +307,7 @@ pub fn run(a: Args) -> Result<()> {
     let once = |f: &dyn Fn() -> Result<()>| -> Result<f64> {
         let t = Instant::now();
         f()?;
-        if let Device::Cuda(i) = device {
-            tch::Cuda::synchronize(i as i64);
-        }
+        crate::bench::sync(device);
         Ok(t.elapsed().as_secs_f64() * 1e3)
     };
     let (mut r32, mut r16) = (Vec::new(), Vec::new());

@@ -6,12 +6,12 @@
 //! channels-last via `permute(0,2,3,1).contiguous().permute(0,3,1,2)` on
 //! the input and every 4-D weight). Timings are printed, never asserted.
 
+use crate::bench::median_ms;
 use crate::models::PresetArg;
 use anyhow::{Context, Result};
 use bkd_tcp::weights::{TcpModel, channels_last, to_channels_last};
 use bkd_tcp::{Preset, Tcp};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
 /// Arguments of `bkd bench models`.
@@ -42,26 +42,6 @@ pub struct Args {
     /// Also write the results as a JSON array to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
-}
-
-fn median_ms(iters: usize, warmup: usize, mut f: impl FnMut()) -> f64 {
-    for _ in 0..warmup {
-        f();
-    }
-    let mut ts: Vec<f64> = (0..iters.max(1))
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    ts.sort_by(|a, b| a.total_cmp(b));
-    let n = ts.len();
-    if n % 2 == 1 {
-        ts[n / 2]
-    } else {
-        0.5 * (ts[n / 2 - 1] + ts[n / 2])
-    }
 }
 
 fn inputs(b: i64, h: i64, w: i64, kind: Kind) -> (Tensor, Tensor, Tensor) {
@@ -95,17 +75,26 @@ fn bench_rust(p: Preset, a: &Args) -> Result<Row> {
     tch::manual_seed(0);
     let mut m = TcpModel::new(&cfg, Device::Cpu)?;
     let x = inputs(1, a.height, a.width, Kind::Float);
-    let fp32 = median_ms(a.iters, a.warmup, || infer(&m.model, &x));
+    let fp32 = median_ms(Device::Cpu, a.iters, a.warmup, || {
+        infer(&m.model, &x);
+        Ok(())
+    })?;
     m.vs.bfloat16();
     let xb = inputs(1, a.height, a.width, Kind::BFloat16);
-    let bf16 = median_ms(a.iters, a.warmup, || infer(&m.model, &xb));
+    let bf16 = median_ms(Device::Cpu, a.iters, a.warmup, || {
+        infer(&m.model, &xb);
+        Ok(())
+    })?;
     to_channels_last(&m.vs);
     let xc = (
         channels_last(&xb.0),
         xb.1.shallow_clone(),
         xb.2.shallow_clone(),
     );
-    let bf16_cl = median_ms(a.iters, a.warmup, || infer(&m.model, &xc));
+    let bf16_cl = median_ms(Device::Cpu, a.iters, a.warmup, || {
+        infer(&m.model, &xc);
+        Ok(())
+    })?;
     drop(m);
 
     // Train step, fp32, batch 4: forward, Σ mean|output| as the loss
@@ -113,7 +102,7 @@ fn bench_rust(p: Preset, a: &Args) -> Result<Row> {
     let m = TcpModel::new(&cfg, Device::Cpu)?;
     let mut opt = nn::Adam::default().build(&m.vs, 1e-4)?;
     let x4 = inputs(4, a.height, a.width, Kind::Float);
-    let step = median_ms((a.iters / 2).max(2), 1, || {
+    let step = median_ms(Device::Cpu, (a.iters / 2).max(2), 1, || {
         let o = m.model.forward_t(&x4.0, &x4.1, &x4.2, true);
         let loss = o
             .predictions()
@@ -121,7 +110,8 @@ fn bench_rust(p: Preset, a: &Args) -> Result<Row> {
             .map(|(_, t)| t.abs().mean(Kind::Float))
             .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |s, t| s + t);
         opt.backward_step(&loss);
-    }) / 4.0;
+        Ok(())
+    })? / 4.0;
     Ok(Row {
         preset: p.name().into(),
         rust_infer_fp32_ms: fp32,
