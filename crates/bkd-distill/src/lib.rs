@@ -1,0 +1,30 @@
+//! `bkd-distill`: the training engine of bucketkd-rs.
+//!
+//! One loop trains a TCP alone (variant `none`, the teacher included) or
+//! distils a student with any variant (`plankd`, `bucketkd`, `bucketkd-m1`,
+//! `bucketkd-m2`); see `docs/training.md`.
+//!
+//! - [`step`]: one step of every variant as library code (student, KD
+//!   modules, frozen teacher → the objective's terms).
+//! - [`train`]: the loop (budgets, validation, checkpoints, resume, logging).
+//! - [`optim`], [`schedule`]: Adam/AdamW on tensors with saved state; StepLR,
+//!   cosine with warm-up.
+//! - [`state`]: checkpoints and the run state (atomic writes, resume).
+//! - [`log`], [`curves`]: JSONL logs and PNG curves.
+//! - [`guard`]: the non-finite loss/gradient guard.
+//! - [`cache`]: the teacher-output cache.
+//! - [`metrics`]: open-loop validation metrics.
+
+pub mod cache;
+pub mod curves;
+pub mod error;
+pub mod guard;
+pub mod log;
+pub mod metrics;
+pub mod optim;
+pub mod schedule;
+pub mod state;
+pub mod step;
+pub mod train;
+
+pub use error::{Error, Result};
