@@ -15,6 +15,9 @@ baseline. Modes:
       prints one JSON line: median batch-1 eval latency (fp32, bf16
       autocast, bf16 channels-last) and train-step time per sample at batch 4.
   --count --preset P   prints the parameter count.
+  --modules --preset P prints the heads' leaf modules (perception excluded)
+      as a JSON list of [name, repr], for comparison with upstream's
+      (crates/bkd-tcp/tests/upstream.rs).
 
 Presets mirror crates/bkd-tcp/src/config.rs.
 """
@@ -138,7 +141,11 @@ class TCP(nn.Module):
         self.wp_att = nn.Sequential(
             nn.Linear(2 * h, h), nn.ReLU(inplace=True), nn.Linear(h, g), nn.Softmax(1)
         )
-        self.merge = relu_mlp(h + c4, j, h)
+        # Linear, ReLU, Linear: no ReLU after the last Linear (upstream
+        # TCP/model.py; checked by tests/fixtures/upstream_tcp.json).
+        self.merge = nn.Sequential(
+            nn.Linear(h + c4, j), nn.ReLU(inplace=True), nn.Linear(j, h)
+        )
 
     def forward(self, img, state, target_point):
         out = {}
@@ -314,6 +321,7 @@ def main():
     ap.add_argument("--parity", metavar="OUT_DIR")
     ap.add_argument("--bench", action="store_true")
     ap.add_argument("--count", action="store_true")
+    ap.add_argument("--modules", action="store_true")
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
@@ -323,10 +331,14 @@ def main():
         parity(a)
     elif a.bench:
         bench(a)
+    elif a.modules:
+        m = build(a.preset, a.height, a.width)
+        print(json.dumps([[n, repr(x)] for n, x in m.named_modules()
+                          if n and not n.startswith("perception") and not list(x.children())]))
     elif a.count:
         print(sum(p.numel() for p in build(a.preset, a.height, a.width).parameters()))
     else:
-        ap.error("give --parity, --bench or --count")
+        ap.error("give --parity, --bench, --count or --modules")
 
 
 if __name__ == "__main__":

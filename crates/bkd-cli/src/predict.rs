@@ -1,6 +1,6 @@
 //! `bkd predict`: one eval-mode TCP forward on tensors read from a
 //! safetensors file, outputs written with the reference's names (for parity
-//! checks against PyTorch; `reference/tcp-b2d.md`, "Forward data flow").
+//! checks against PyTorch; `docs/models.md`, "Bad input" for what is refused).
 
 use crate::models::PresetArg;
 use anyhow::{Context, Result, bail};
@@ -33,9 +33,21 @@ pub struct Args {
     pub device: String,
 }
 
-/// Runs `bkd predict`.
+/// Runs `bkd predict`. Refused, before any output is written: a missing
+/// `--out` folder, a malformed inputs or weights file, inputs of the wrong
+/// shape or with NaN / infinite values (the tensor named), weights made for
+/// another image size (both sizes named), bad weight values.
 pub fn run(a: Args) -> Result<()> {
     let device = bkd_core::device::parse_device(&a.device)?;
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        bail!(
+            "--out {}: folder '{}' does not exist",
+            a.out.display(),
+            dir.display()
+        );
+    }
     let mut inputs: HashMap<String, Tensor> =
         checkpoint::read_tensors(&a.inputs)?.into_iter().collect();
     let mut take = |name: &str| {
@@ -55,11 +67,21 @@ pub fn run(a: Args) -> Result<()> {
         );
     }
     let cfg = a.model.0.config().with_input(size[2], size[3]);
-    let m = TcpModel::new(&cfg, device)?;
-    bkd_tcp::weights::load(&m.vs, &a.weights)?;
+    let m = TcpModel::load(&cfg, device, &a.weights).with_context(|| {
+        format!(
+            "--weights for {} with the {}×{} image of {}",
+            a.model.0,
+            size[2],
+            size[3],
+            a.inputs.display()
+        )
+    })?;
     m.model
         .check_inputs(&image, &state, &tp)
         .with_context(|| a.inputs.display().to_string())?;
+    for (name, t) in [("image", &image), ("state", &state), ("target_point", &tp)] {
+        bkd_tcp::checks::check_finite(name, t).with_context(|| a.inputs.display().to_string())?;
+    }
     let (image, state, tp) = (
         image.to_device(device),
         state.to_device(device),

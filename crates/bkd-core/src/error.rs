@@ -69,6 +69,42 @@ pub enum Error {
         /// The value given.
         value: f64,
     },
+    /// A file that is not a valid safetensors file (truncated, bad header,
+    /// offsets that do not fit); `reason` says what is wrong.
+    #[error("{path}: not a valid safetensors file: {reason}")]
+    BadSafetensors {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (e.g. `header says 812 bytes, file has 300 after the length`).
+        reason: String,
+    },
+    /// A checkpoint whose keys and shapes fit but whose values do not: a
+    /// non-floating-point tensor for a floating-point variable (not cast),
+    /// NaN / infinite values, a negative BatchNorm `running_var`. Every
+    /// bad key is listed.
+    #[error("{}", crate::checkpoint::describe_bad_values(path, problems))]
+    CheckpointValues {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// One entry per bad key.
+        problems: Vec<crate::checkpoint::ValueProblem>,
+    },
+    /// libtorch failed on a named file.
+    #[error("{path}: {source}")]
+    TorchFile {
+        /// The file.
+        path: PathBuf,
+        /// libtorch's error.
+        source: tch::TchError,
+    },
+    /// A file cannot be written because its folder does not exist.
+    #[error("{path}: cannot write: folder '{}' does not exist", folder.display())]
+    NoFolder {
+        /// The file to be written.
+        path: PathBuf,
+        /// Its missing parent folder.
+        folder: PathBuf,
+    },
     /// The same key twice in tensors to be saved.
     #[error("{path}: key '{key}' given twice")]
     DuplicateKey {

@@ -24,6 +24,16 @@ pub enum Error {
     /// A preset name that is not one of the four.
     #[error("unknown TCP preset '{0}': use tcp-26.6m, tcp-16.6m, tcp-10.3m or tcp-5.4m")]
     UnknownPreset(String),
+    /// A name (fusion mode, post-process, …) that is not one of the known ones.
+    #[error("unknown {what} '{name}': use {expected}")]
+    UnknownName {
+        /// What was being named (`fusion mode`, `post-process`).
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The accepted names.
+        expected: &'static str,
+    },
     /// A model-card or config TOML file could not be parsed.
     #[error("{path}: {reason}")]
     Toml {
@@ -31,6 +41,29 @@ pub enum Error {
         path: PathBuf,
         /// The parser's message (names the field).
         reason: String,
+    },
+    /// Weights whose attention grid (`init_att.2` / `wp_att.2`, the only
+    /// size-dependent keys) is for another input size than the model's.
+    #[error(
+        "{}: weights are for a {cells}-cell attention grid, i.e. {grids}; this model is built for a {height}×{width} image, whose grid is {}×{} = {} cells: give images of the size the weights were made for",
+        path.display(), grid.0, grid.1, grid.0 * grid.1
+    )]
+    WeightsInputSize {
+        /// The weights file.
+        path: PathBuf,
+        /// Grid cells in the file (`init_att.2.bias` length).
+        cells: i64,
+        /// The grids with that many cells and their image sizes, as text.
+        grids: String,
+        /// The model's image height.
+        height: i64,
+        /// The model's image width.
+        width: i64,
+        /// The model's grid (gh, gw).
+        grid: (i64, i64),
+        /// The key-by-key mismatch.
+        #[source]
+        source: Box<Error>,
     },
     /// Checkpoint I/O or another `bkd-core` failure.
     #[error(transparent)]

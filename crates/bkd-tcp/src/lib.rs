@@ -7,12 +7,15 @@
 //! - [`resnet`], [`layers`]: torchvision-layout ResNet, Sequential-indexed
 //!   MLPs and `GRUCell` with PyTorch key names.
 //! - [`controller`]: the two-PID trajectory controller.
-//! - [`fusion`]: Bench2Drive's `only_traj` / `only_ctrl` / `merge` modes.
+//! - [`fusion`]: Bench2Drive's `only_traj` / `only_ctrl` / `merge` modes and
+//!   the agent's limits after them ([`AgentLimits`], [`PostProcess`]).
 //! - [`weights`]: strict load / save of a model's safetensors.
+//! - [`checks`]: non-finite inputs, weights made for another input size.
 //! - [`input`]: the 9-d measurement vector and the command one-hot.
 //! - [`actions`]: the 39-entry discrete action table.
 
 pub mod actions;
+pub mod checks;
 pub mod config;
 pub mod controller;
 pub mod error;
@@ -26,5 +29,5 @@ pub mod weights;
 pub use config::{ModelCard, Preset, TcpConfig};
 pub use controller::{Control, TrajectoryController};
 pub use error::{Error, Result};
-pub use fusion::{ControlFusion, FusionMode};
+pub use fusion::{AgentLimits, ControlFusion, FusionMode, PostProcess};
 pub use model::{Tcp, TcpOutput, parameter_count};

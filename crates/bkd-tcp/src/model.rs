@@ -167,7 +167,8 @@ impl Tcp {
             output_traj: linear(&p / "output_traj", h, 2),
             init_att: Sequential::new(&p / "init_att", &[L(m, h), Relu, L(h, grid), Softmax]),
             wp_att: Sequential::new(&p / "wp_att", &[L(2 * h, h), Relu, L(h, grid), Softmax]),
-            merge: Sequential::relu_mlp(&p / "merge", &[h + c4, j, h]),
+            // No ReLU after the last Linear (upstream `TCP/model.py`).
+            merge: Sequential::new(&p / "merge", &[L(h + c4, j), Relu, L(j, h)]),
         })
     }
 

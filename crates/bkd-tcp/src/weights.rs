@@ -27,10 +27,13 @@ impl TcpModel {
         Ok(TcpModel { vs, model })
     }
 
-    /// Builds a model and loads `path` into it strictly.
+    /// Builds a model and loads `path` into it strictly. Weights made for
+    /// another input size fail with [`Error::WeightsInputSize`] (naming
+    /// both sizes), other mismatches and bad values with `bkd-core`'s
+    /// errors (every key listed).
     pub fn load(cfg: &TcpConfig, device: Device, path: &Path) -> Result<Self> {
         let m = Self::new(cfg, device)?;
-        load(&m.vs, path)?;
+        load(&m.vs, path).map_err(|e| crate::checks::explain_input_size(e, cfg, path))?;
         Ok(m)
     }
 
@@ -41,7 +44,10 @@ impl TcpModel {
 }
 
 /// Loads `path` into `vs` strictly: every missing, unexpected and
-/// mis-shaped key is reported in one error; values take the model's dtype.
+/// mis-shaped key is reported in one error, then every bad value (a
+/// non-float tensor, NaN / infinite values, a negative `running_var`);
+/// values take the model's dtype. [`TcpModel::load`] also names the input
+/// size when only the attention grid differs.
 pub fn load(vs: &nn::VarStore, path: &Path) -> Result<()> {
     checkpoint::load_varstore(vs, path).map_err(Error::from)
 }
