@@ -38,7 +38,7 @@ impl Case {
         edit: impl FnOnce(&mut Vec<(String, Tensor)>),
     ) {
         tch::manual_seed(0);
-        let mut state = Tensor::zeros([1, 9], (Kind::Float, Device::Cpu));
+        let state = Tensor::zeros([1, 9], (Kind::Float, Device::Cpu));
         let _ = state.get(0).get(3).fill_(1.0);
         let mut t = vec![
             (

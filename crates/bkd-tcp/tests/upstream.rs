@@ -73,18 +73,15 @@ fn teacher_keys_and_shapes_are_upstreams() {
         .as_array()
         .unwrap()
         .iter()
+        .filter(|r| !r[0].as_str().unwrap().ends_with("num_batches_tracked"))
         .map(|r| {
             assert_eq!(r[2], "float32", "{r}");
+            let shape = r[1].as_array().unwrap().iter();
             (
                 r[0].as_str().unwrap().to_string(),
-                r[1].as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|d| d.as_i64().unwrap())
-                    .collect(),
+                shape.map(|d| d.as_i64().unwrap()).collect(),
             )
         })
-        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
         .collect();
     let ours = TcpModel::new(&Preset::Tcp26m.config(), Device::Cpu).unwrap();
     let got = key_shapes(&ours.vs);
