@@ -9,7 +9,10 @@ Steps: torch.load(map_location='cpu', weights_only=True) (with
 Lightning files holding pickled hyper-parameters); take ckpt['state_dict']
 when present (Lightning), else the dict itself; strip the 'model.' prefix
 the Lightning module adds; drop 'num_batches_tracked' buffers (no weights);
-cast floating tensors to float32 (unless --dtype keep); write safetensors
+cast floating tensors to float32 (unless --dtype keep); refuse NaN /
+infinite values (also those a cast to float32 makes) and negative
+running_var, naming the key (integer tensors are written as they are, and
+bkd's loader refuses one where the model has a float); write safetensors
 atomically. Prints the number of tensors and parameters written.
 """
 import argparse
@@ -40,6 +43,13 @@ def convert(ckpt, keep_dtype=False):
             raise SystemExit(f"key '{k}' appears twice after stripping 'model.'")
         if v.is_floating_point() and not keep_dtype:
             v = v.float()
+        if v.is_floating_point():
+            bad = int((~torch.isfinite(v)).sum())
+            if bad:
+                raise SystemExit(f"state_dict entry '{k}': {bad} of {v.numel()} values are "
+                                 f"NaN or infinite (as {str(v.dtype).replace('torch.', '')})")
+            if k.endswith("running_var") and bool((v < 0).any()):
+                raise SystemExit(f"state_dict entry '{k}': negative BatchNorm variance")
         out[k] = v.contiguous()
     return out
 

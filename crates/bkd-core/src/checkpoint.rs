@@ -15,7 +15,7 @@
 //! - [`read_tensors`] first checks the safetensors layout itself
 //!   ([`check_safetensors`]: header length vs file size, JSON header, known
 //!   dtypes, each tensor's byte span vs its shape, spans tiling the data
-//!   section) → [`Error::BadSafetensors`];
+//!   section) → [`Error::BadSafetensors`] / [`Error::SafetensorsHeader`];
 //! - [`load_into`], after keys and shapes match, checks values
 //!   ([`Error::CheckpointValues`], every bad key listed): a floating-point
 //!   variable needs a floating-point tensor (an integer or bool tensor is
@@ -177,8 +177,11 @@ pub fn check_safetensors(path: &Path) -> Result<()> {
     }
     let mut header = vec![0u8; n as usize];
     f.read_exact(&mut header).map_err(io)?;
-    let json: serde_json::Value = serde_json::from_slice(&header)
-        .map_err(|e| bad(format!("header is not valid JSON: {e}")))?;
+    let json: serde_json::Value =
+        serde_json::from_slice(&header).map_err(|source| Error::SafetensorsHeader {
+            path: path.to_path_buf(),
+            source,
+        })?;
     let obj = json
         .as_object()
         .ok_or_else(|| bad("header is not a JSON object".into()))?;
@@ -630,7 +633,13 @@ mod tests {
         let mut b = bytes.clone();
         b[8] = b'!';
         let p = write("json.safetensors", &b);
-        assert!(bad_reason(read_tensors(&p).unwrap_err()).starts_with("header is not valid JSON"));
+        let e = read_tensors(&p).unwrap_err();
+        assert!(matches!(e, Error::SafetensorsHeader { .. }), "{e}");
+        assert!(
+            e.to_string().contains(
+                "json.safetensors: not a valid safetensors file: header is not valid JSON"
+            )
+        );
         // Trailing bytes.
         let mut b = bytes.clone();
         b.extend_from_slice(&[0; 4]);

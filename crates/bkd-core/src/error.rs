@@ -78,6 +78,14 @@ pub enum Error {
         /// What is wrong (e.g. `header says 812 bytes, file has 300 after the length`).
         reason: String,
     },
+    /// A safetensors file whose header is not valid JSON.
+    #[error("{path}: not a valid safetensors file: header is not valid JSON: {source}")]
+    SafetensorsHeader {
+        /// The file.
+        path: PathBuf,
+        /// The JSON parser's error.
+        source: serde_json::Error,
+    },
     /// A checkpoint whose keys and shapes fit but whose values do not: a
     /// non-floating-point tensor for a floating-point variable (not cast),
     /// NaN / infinite values, a negative BatchNorm `running_var`. Every

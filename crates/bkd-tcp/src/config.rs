@@ -188,7 +188,7 @@ impl TcpConfig {
         })?;
         let cfg: TcpConfig = toml::from_str(&text).map_err(|e| Error::Toml {
             path: path.into(),
-            reason: e.to_string(),
+            source: e,
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -309,7 +309,7 @@ impl ModelCard {
         })?;
         let card: ModelCard = toml::from_str(&text).map_err(|e| Error::Toml {
             path: path.into(),
-            reason: e.to_string(),
+            source: e,
         })?;
         card.config.validate()?;
         Ok(card)

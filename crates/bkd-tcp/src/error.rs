@@ -35,12 +35,12 @@ pub enum Error {
         expected: &'static str,
     },
     /// A model-card or config TOML file could not be parsed.
-    #[error("{path}: {reason}")]
+    #[error("{}: {source}", path.display())]
     Toml {
         /// The file.
         path: PathBuf,
-        /// The parser's message (names the field).
-        reason: String,
+        /// The parser's error (its message names the field and line).
+        source: toml::de::Error,
     },
     /// Weights whose attention grid (`init_att.2` / `wp_att.2`, the only
     /// size-dependent keys) is for another input size than the model's.

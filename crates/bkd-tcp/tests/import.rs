@@ -69,4 +69,29 @@ fn lightning_checkpoint_imports_and_loads_strictly() {
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("junk.ckpt"));
+    // A checkpoint with a NaN weight or an F64 value beyond F32 is refused,
+    // the key named.
+    let nan = dir.path().join("nan.ckpt");
+    py(&[
+        "-c",
+        &format!(
+            "import torch; torch.save({{'state_dict': {{'model.a.weight': torch.tensor([1.0, float('nan')]), \
+             'model.b.bias': torch.tensor([1e300], dtype=torch.float64)}}}}, {:?})",
+            nan.to_str().unwrap()
+        ),
+    ]);
+    let o = bkd_core::pytorch::python_command()
+        .args([
+            script.to_str().unwrap(),
+            nan.to_str().unwrap(),
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("'a.weight': 1 of 2 values are NaN or infinite"),
+        "{err}"
+    );
 }
