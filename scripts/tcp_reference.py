@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Plain-PyTorch TCP (Bench2Drive variant), written from
-reference/tcp-b2d.md (shared/ beside the project), with the reference's state-dict keys
-(torchvision ResNet layout written out here: torchvision is not needed).
+"""Plain-PyTorch TCP (Bench2Drive variant) after upstream's TCP/model.py
+(Bench2DriveZoo, branch tcp/admlp), parametrised by preset and input size,
+with upstream's state-dict keys (torchvision ResNet layout written out here:
+torchvision is not needed). Its head modules are checked against upstream's
+own by crates/bkd-tcp/tests/upstream.rs (docs/models.md, "Parity").
 
 Used by bkd-tcp's parity test and by `bkd bench models` as the PyTorch-eager
 baseline. Modes:

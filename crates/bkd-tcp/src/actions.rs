@@ -1,5 +1,6 @@
-//! The discrete action table of Bench2Drive's TCP (`reference/tcp-b2d.md`,
-//! "Discrete action table"): 39 (throttle, steer, brake, reverse) entries.
+//! The discrete action table of Bench2Drive's TCP (upstream's
+//! `Discrete_Actions_DICT`, Bench2DriveZoo `tcp/admlp`, `TCP/model.py`): 39
+//! (throttle, steer, brake, reverse) entries.
 //! The control branch predicts logits over these; its action is the argmax.
 
 /// One discrete action.

@@ -1,4 +1,4 @@
-//! TCP configuration and the four model-zoo presets (`reference/tcp-b2d.md`;
+//! TCP configuration and the four model-zoo presets (`docs/models.md`;
 //! the students are derived as PlanKD does: a smaller ResNet and hidden widths
 //! divided by a ratio, keeping the head structure and key scheme).
 //!

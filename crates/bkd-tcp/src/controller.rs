@@ -1,6 +1,8 @@
 //! TCP's trajectory controller: predicted waypoints → (throttle, steer,
-//! brake) with two PID controllers (`reference/tcp-b2d.md`, "Trajectory
-//! controller"). Stateful: each PID keeps a window of its last 40 errors.
+//! brake) with two PID controllers, as upstream's `TCP.control_pid` and
+//! `PIDController` (Bench2DriveZoo `tcp/admlp`, `TCP/model.py`; constants
+//! from `TCP/config.py`). Stateful: each PID keeps a window of its last 40
+//! errors.
 
 use std::collections::VecDeque;
 
