@@ -20,11 +20,18 @@ pub struct Args {
     /// Clips to read (default: a generated 1600×900 q20 clip).
     #[arg(long)]
     root: Option<PathBuf>,
-    /// Frames timed per path (default 20).
-    #[arg(long, default_value_t = 20)]
-    frames: usize,
+    /// Frames timed per path (default 20, at least 1).
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+    frames: u64,
     /// Write the figures as JSON here.
     #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// [`Args`] with `frames` as a count.
+struct ArgsN {
+    root: Option<PathBuf>,
+    frames: usize,
     json: Option<PathBuf>,
 }
 
@@ -110,6 +117,11 @@ fn time_samples(ds: &Dataset, frames: usize) -> Result<(usize, f64)> {
 
 /// Runs `bkd bench data`.
 pub fn run(a: Args) -> Result<()> {
+    let a = ArgsN {
+        root: a.root,
+        frames: a.frames as usize,
+        json: a.json,
+    };
     let _tmp;
     let root = match &a.root {
         Some(r) => r.clone(),

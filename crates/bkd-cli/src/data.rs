@@ -5,10 +5,20 @@
 //! `prepare` writes the resized u8 image caches read by `--image-path
 //! cached` (`bkd_data::cache`).
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use bkd_data::{DataConfig, Dataset, ImageConfig, ImagePath, collate};
+
+/// `println!` that returns an error instead of panicking when stdout is
+/// closed (`bkd data index ROOT | head -1`); [`run`] turns a broken pipe
+/// into a normal exit.
+macro_rules! out {
+    ($($t:tt)*) => {
+        writeln!(std::io::stdout().lock(), $($t)*).context("writing to stdout")?
+    };
+}
 
 /// Arguments of `bkd data`.
 #[derive(clap::Args, Debug)]
@@ -25,9 +35,10 @@ struct Common {
     /// Reader options as TOML (`bkd_data::DataConfig`: [image], [bev], …).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Image path: exact (reference bit-exact resize), fast (reduced DCT) or
-    /// cached (`bkd data prepare` files, same tensor as exact; falls back to
-    /// exact when a file is missing/stale/corrupt).
+    /// Image path: exact (default: the reference's decode and resize), fast
+    /// (reduced-DCT decode, opt-in, mean error 0.021 normalised units against
+    /// upstream) or cached (`bkd data prepare` files, same tensor as exact;
+    /// falls back to exact when a file is missing/stale/corrupt).
     #[arg(long, value_enum)]
     image_path: Option<PathChoice>,
     /// Turn skipped bad input into errors naming the file and field.
@@ -89,10 +100,7 @@ enum Cmd {
 
 fn open(c: &Common) -> Result<Dataset> {
     let mut cfg = match &c.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
-            toml::from_str::<DataConfig>(&text).with_context(|| format!("{}", p.display()))?
-        }
+        Some(p) => DataConfig::from_toml_file(p)?,
         None => DataConfig::default(),
     };
     if let Some(p) = c.image_path {
@@ -107,10 +115,10 @@ fn open(c: &Common) -> Result<Dataset> {
 }
 
 /// With `--image-path cached`, says whether the image came from the cache.
-fn cache_note(ds: &Dataset) {
+fn cache_note(ds: &Dataset) -> Result<()> {
     if ds.cfg.image.image_path == ImagePath::Cached {
         let c = bkd_data::cache::counters();
-        println!(
+        out!(
             "image cache: {} hit, {} fell back to exact (missing {}, stale {}, corrupt {})",
             c.hits,
             c.fallbacks(),
@@ -119,10 +127,36 @@ fn cache_note(ds: &Dataset) {
             c.corrupt
         );
     }
+    Ok(())
 }
 
-/// Runs `bkd data`.
+/// Runs `bkd data`. A closed stdout (a pipe into `head`) ends it quietly
+/// with success, as Unix tools do.
 pub fn run(a: Args) -> Result<()> {
+    match run_inner(a) {
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            Ok(())
+        }
+        r => r,
+    }
+}
+
+fn print_report(r: &bkd_data::SkipReport) -> Result<()> {
+    for (reason, n) in &r.counts {
+        out!("  {reason}: {n}");
+        for (p, what) in r.examples.get(reason).into_iter().flatten() {
+            out!("    {}: {what}", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn run_inner(a: Args) -> Result<()> {
     match a.cmd {
         Cmd::Prepare {
             root,
@@ -149,7 +183,7 @@ pub fn run(a: Args) -> Result<()> {
                 }
             };
             let rep = pool.install(|| bkd_data::cache::prepare(&root, &cfg, &progress))?;
-            println!(
+            out!(
                 "prepared {} ({}×{}{}, {} threads): {} clips, {} frames",
                 root.display(),
                 height,
@@ -159,19 +193,14 @@ pub fn run(a: Args) -> Result<()> {
                 rep.clips,
                 rep.frames
             );
-            println!(
+            out!(
                 "written: {}, already valid: {}, skipped: {}",
                 rep.written,
                 rep.fresh,
                 rep.skips.skipped()
             );
-            for (reason, n) in &rep.skips.counts {
-                println!("  {reason}: {n}");
-                for (p, what) in rep.skips.examples.get(reason).into_iter().flatten() {
-                    println!("    {}: {what}", p.display());
-                }
-            }
-            println!(
+            print_report(&rep.skips)?;
+            out!(
                 "seconds: {:.2} ({:.2} ms per written frame)",
                 rep.seconds,
                 1e3 * rep.seconds / rep.written.max(1) as f64
@@ -180,17 +209,27 @@ pub fn run(a: Args) -> Result<()> {
         }
         Cmd::Index(c) => {
             let ds = open(&c)?;
-            println!("root: {}", c.root.display());
-            println!("clips: {} (indexed)", ds.clips.len());
-            println!("frames: {}", ds.frames());
-            println!("samples: {}", ds.len());
+            out!("root: {}", c.root.display());
+            out!("clips: {} (indexed)", ds.clips.len());
+            out!("frames: {}", ds.frames());
+            out!("samples: {}", ds.len());
             let report = ds.check_all()?;
-            println!("checked: {} ok, {} skipped", report.ok, report.skipped());
-            for (reason, n) in &report.counts {
-                println!("  {reason}: {n}");
-                for (p, what) in report.examples.get(reason).into_iter().flatten() {
-                    println!("    {}: {what}", p.display());
-                }
+            out!("checked: {} ok, {} skipped", report.ok, report.skipped());
+            print_report(&report)?;
+            // Counted events that do not skip a sample, per clip: boxes
+            // placed by `location`, null speeds, and frames where the
+            // trigger-volume test contradicts `affects_ego` (docs/data.md).
+            for name in [
+                "center_fallback",
+                "speed_null",
+                "stop_flag_disagrees",
+                "light_flag_disagrees",
+            ] {
+                out!("{name}: {} samples/boxes", report.noted(name));
+            }
+            for (clip, notes) in &report.clip_notes {
+                let parts: Vec<String> = notes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+                out!("  {clip}: {}", parts.join(", "));
             }
             Ok(())
         }
@@ -201,7 +240,7 @@ pub fn run(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
-            cache_note(&ds);
+            cache_note(&ds)?;
             let b = collate(std::slice::from_ref(&s), ds.cfg.max_obstacles)?;
             let t: Vec<(&str, tch::Tensor)> = vec![
                 ("image", b.image.squeeze_dim(0)),
@@ -223,7 +262,7 @@ pub fn run(a: Args) -> Result<()> {
             ];
             tch::Tensor::write_safetensors(&t, &out)
                 .with_context(|| format!("writing {}", out.display()))?;
-            println!(
+            out!(
                 "sample {sample} = {} frame {} → {} ({} tensors)",
                 s.id.clip,
                 s.id.frame,
@@ -239,14 +278,19 @@ pub fn run(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
-            cache_note(&ds);
+            cache_note(&ds)?;
             let (w, h) = ds.camera_size(sample)?;
             bkd_data::viz::write_png(&s, w, h, &out)?;
-            println!(
-                "sample {sample} = {} frame {}: {} obstacles → {}",
+            out!(
+                "sample {sample} = {} frame {}: {} obstacles, projected with {} → {}",
                 s.id.clip,
                 s.id.frame,
                 s.obstacles.len(),
+                if s.cameras.is_empty() {
+                    "the standard front rig (no sensors matrices in the frame)"
+                } else {
+                    "the frame's sensors matrices"
+                },
                 out.display()
             );
             Ok(())

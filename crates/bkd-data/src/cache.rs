@@ -9,23 +9,25 @@
 //! | offset | bytes | field |
 //! |---|---|---|
 //! | 0 | 4 | magic `BKDC` |
-//! | 4 | 4 | version (1) |
+//! | 4 | 4 | version (2) |
 //! | 8 | 4·3 | H, W, C (C = 3) |
 //! | 20 | 1 | layout (0 = planar CHW) |
 //! | 21 | 1 | front_only (0/1) |
 //! | 22 | 2 | number of source JPEGs n |
-//! | 24 | 16·n | per source (camera order): byte length u64, FNV-1a 64 of its length, first and last 4 KiB |
-//! | 24 + 16n | C·H·W | the u8 image, planar CHW |
+//! | 24 | 16·n | per source (camera order): byte length u64, XXH3-64 of the whole file |
+//! | 24 + 16n | 8 | XXH3-64 of the payload (the C·H·W bytes below) |
+//! | 32 + 16n | C·H·W | the u8 image, planar CHW |
 //!
 //! A cache file is used only when the header matches the configuration,
-//! the file length is exactly header + C·H·W, and every source JPEG's
-//! signature ([`source_signature`]: two 4 KiB reads, no decode) matches;
+//! the file length is exactly header + C·H·W, the payload's checksum
+//! matches (flipped or overwritten cache bytes are `corrupt`), and every
+//! source JPEG's signature ([`source_signature`]: its length and the XXH3-64
+//! of all its bytes, no decode; any edit of a source is `stale`) matches;
 //! otherwise the reader falls back to the exact path and counts why
 //! ([`counters`]). Files are written to a temp name and renamed (atomic on
 //! one file system), so a reader never sees a half-written file under the
 //! final name.
 
-use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
@@ -39,9 +41,7 @@ use crate::image::{ImageConfig, ImagePath, build_image_u8, normalise};
 /// Magic bytes of a cache file.
 pub const MAGIC: [u8; 4] = *b"BKDC";
 /// Cache format version.
-pub const VERSION: u32 = 1;
-/// Bytes hashed at each end of a source JPEG.
-pub const SIGNATURE_SPAN: usize = 4096;
+pub const VERSION: u32 = 2;
 /// Fixed header bytes before the per-source signatures.
 const FIXED_HEADER: usize = 24;
 
@@ -74,35 +74,18 @@ pub fn cache_file_for(cams: &[&Path], cfg: &ImageConfig) -> Option<PathBuf> {
     Some(cache_file(camera.parent()?, frame, cfg))
 }
 
-fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
-/// A source file's cheap content check: `(byte length, FNV-1a 64 of the
-/// length and the first and last` [`SIGNATURE_SPAN`] `bytes)`. Detects a
-/// rewritten or truncated JPEG without decoding it (not a cryptographic
-/// check; mtimes are not used, so copied datasets keep their caches).
+/// A source file's content check: `(byte length, XXH3-64 of every byte)`.
+/// Detects any change of a JPEG (rewritten, truncated, a same-length edit
+/// anywhere) without decoding it; hashing runs at memory speed (≈ 0.1 ms
+/// for a 1600×900 q20 JPEG). Not cryptographic; mtimes are not used, so
+/// copied datasets keep their caches.
 pub fn source_signature(path: &Path) -> Result<(u64, u64)> {
-    let io = |e: std::io::Error| Error::image_io(path, e);
-    let mut f = std::fs::File::open(path).map_err(io)?;
-    let len = f.metadata().map_err(io)?.len();
-    let span = (SIGNATURE_SPAN as u64).min(len) as usize;
-    let mut buf = vec![0u8; span];
-    f.read_exact(&mut buf).map_err(io)?;
-    let mut h = fnv1a(0xcbf2_9ce4_8422_2325, &len.to_le_bytes());
-    h = fnv1a(h, &buf);
-    f.seek(SeekFrom::Start(len - span as u64)).map_err(io)?;
-    f.read_exact(&mut buf).map_err(io)?;
-    h = fnv1a(h, &buf);
-    Ok((len, h))
+    let bytes = std::fs::read(path).map_err(|e| Error::image_io(path, e))?;
+    Ok((bytes.len() as u64, xxhash_rust::xxh3::xxh3_64(&bytes)))
 }
 
-fn header(cfg: &ImageConfig, sigs: &[(u64, u64)]) -> Vec<u8> {
-    let mut h = Vec::with_capacity(FIXED_HEADER + 16 * sigs.len());
+fn header(cfg: &ImageConfig, sigs: &[(u64, u64)], payload_hash: u64) -> Vec<u8> {
+    let mut h = Vec::with_capacity(FIXED_HEADER + 16 * sigs.len() + 8);
     h.extend_from_slice(&MAGIC);
     h.extend_from_slice(&VERSION.to_le_bytes());
     for v in [cfg.height, cfg.width, 3] {
@@ -115,6 +98,7 @@ fn header(cfg: &ImageConfig, sigs: &[(u64, u64)]) -> Vec<u8> {
         h.extend_from_slice(&len.to_le_bytes());
         h.extend_from_slice(&hash.to_le_bytes());
     }
+    h.extend_from_slice(&payload_hash.to_le_bytes());
     h
 }
 
@@ -181,7 +165,7 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
     }
     let (h, w, c) = (u32_at(8) as usize, u32_at(12) as usize, u32_at(16) as usize);
     let n = u16::from_le_bytes([bytes[22], bytes[23]]) as usize;
-    let head_len = FIXED_HEADER + 16 * n;
+    let head_len = FIXED_HEADER + 16 * n + 8;
     let want = head_len + c * h * w;
     if bytes.len() != want {
         return Err(miss(
@@ -203,6 +187,14 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
             ),
         ));
     }
+    let stored = u64::from_le_bytes(bytes[head_len - 8..head_len].try_into().unwrap_or([0; 8]));
+    let payload_hash = xxhash_rust::xxh3::xxh3_64(&bytes[head_len..]);
+    if payload_hash != stored {
+        return Err(miss(
+            MissKind::Corrupt,
+            format!("payload checksum {payload_hash:016x} ≠ stored {stored:016x}: cache bytes damaged"),
+        ));
+    }
     let mut sigs = Vec::with_capacity(n);
     for p in cams {
         match source_signature(p) {
@@ -210,7 +202,7 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
             Err(e) => return Err(miss(MissKind::Stale, format!("source: {e}"))),
         }
     }
-    if header(cfg, &sigs) != bytes[..head_len] {
+    if header(cfg, &sigs, payload_hash) != bytes[..head_len] {
         return Err(miss(
             MissKind::Stale,
             "a source JPEG changed since the cache was written".into(),
@@ -316,7 +308,7 @@ pub fn write_cache(cams: &[&Path], cfg: &ImageConfig, path: &Path) -> Result<()>
         .map(|p| source_signature(p))
         .collect::<Result<Vec<_>>>()?;
     let img = build_image_u8(cams, &exact(cfg))?;
-    let mut bytes = header(cfg, &sigs);
+    let mut bytes = header(cfg, &sigs, xxhash_rust::xxh3::xxh3_64(&img));
     bytes.extend_from_slice(&img);
     let dir = path.parent().unwrap_or(Path::new("."));
     let io = |p: &Path, e: std::io::Error| Error::Io {
@@ -547,6 +539,54 @@ mod tests {
         b[n - 3] ^= 1;
         std::fs::write(&p2[0], &b).unwrap();
         assert_eq!(load_u8(&r2, &c).unwrap_err().kind, MissKind::Stale);
+        // Same length, one byte changed in the middle (the old signature
+        // read only the first and last 4 KiB): detected.
+        prepare(t.path(), &c, &|_, _| {}).unwrap();
+        assert!(load_u8(&r2, &c).is_ok());
+        let mut b = std::fs::read(&p2[1]).unwrap();
+        let mid = b.len() / 2;
+        b[mid] ^= 0x10;
+        std::fs::write(&p2[1], &b).unwrap();
+        assert_eq!(load_u8(&r2, &c).unwrap_err().kind, MissKind::Stale);
+    }
+
+    #[test]
+    fn flipped_cache_bytes_are_corrupt() {
+        let t = tempfile::tempdir().unwrap();
+        let clip = write_clip(
+            t.path(),
+            "C",
+            &ClipSpec {
+                frames: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let c = ImageConfig {
+            height: 256,
+            width: 900,
+            image_path: ImagePath::Cached,
+            ..Default::default()
+        };
+        prepare(t.path(), &c, &|_, _| {}).unwrap();
+        let file = cache_file(&clip, 0, &c);
+        let mut b = std::fs::read(&file).unwrap();
+        assert!(b.len() > 200_000);
+        // 100 KB of flipped payload bytes, length unchanged.
+        for v in &mut b[50_000..150_000] {
+            *v ^= 0xFF;
+        }
+        std::fs::write(&file, &b).unwrap();
+        let p = cams(&clip, 0);
+        let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
+        let m = load_u8(&r, &c).unwrap_err();
+        assert_eq!(m.kind, MissKind::Corrupt, "{m:?}");
+        assert!(m.detail.contains("checksum"), "{}", m.detail);
+        // Lenient: the exact image, not the damaged one.
+        assert_eq!(
+            build_image_u8_cached(&r, &c, false).unwrap(),
+            build_image_u8(&r, &exact(&c)).unwrap()
+        );
     }
 
     #[test]

@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SkipReason};
 
 /// Future frame offsets of the labels: 0.5, 1.0, 1.5, 2.0 s at 10 Hz.
 pub const FUTURE_OFFSETS: [usize; 4] = [5, 10, 15, 20];
@@ -31,12 +31,20 @@ pub struct Clip {
 
 impl Clip {
     /// Reads a clip folder's `anno/` listing and optional `meta.json`.
+    /// `anno` that is not a folder is `file_unreadable`; a `meta.json` that
+    /// is not a JSON object is `meta_corrupt` (both skip the clip).
     pub fn open(dir: &Path) -> Result<Clip> {
         let anno = dir.join("anno");
-        let rd = std::fs::read_dir(&anno).map_err(|e| Error::Io {
-            path: anno.clone(),
-            source: e,
-        })?;
+        if anno.exists() && !anno.is_dir() {
+            return Err(Error::invalid(
+                SkipReason::FileUnreadable,
+                &anno,
+                "anno",
+                "is a file, not a folder of NNNNN.json.gz",
+            ));
+        }
+        let rd = std::fs::read_dir(&anno)
+            .map_err(|e| Error::data_io(SkipReason::AnnoMissing, &anno, e))?;
         let mut present = Vec::new();
         for e in rd.flatten() {
             let n = e.file_name();
@@ -50,9 +58,30 @@ impl Clip {
         }
         present.sort_unstable();
         let frames = present.last().map_or(0, |k| k + 1);
-        let meta = std::fs::read(dir.join("meta.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
+        let meta_path = dir.join("meta.json");
+        let meta = match std::fs::read(&meta_path) {
+            Ok(b) => match serde_json::from_slice::<serde_json::Value>(&b) {
+                Ok(v) if v.is_object() => Some(v),
+                Ok(_) => {
+                    return Err(Error::invalid(
+                        SkipReason::MetaCorrupt,
+                        &meta_path,
+                        "json",
+                        "not a JSON object",
+                    ));
+                }
+                Err(e) => {
+                    return Err(Error::invalid(
+                        SkipReason::MetaCorrupt,
+                        &meta_path,
+                        "json",
+                        e.to_string(),
+                    ));
+                }
+            },
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => return Err(Error::data_io(SkipReason::MetaCorrupt, &meta_path, e)),
+        };
         Ok(Clip {
             name: dir
                 .file_name()
@@ -103,23 +132,42 @@ pub fn sample_frames(n: usize) -> std::ops::Range<usize> {
 }
 
 /// Clip folders under `root` (any depth; a clip is a folder holding
-/// `anno/`), sorted by path. The root itself may be a clip.
+/// `anno/`), sorted by path. The root itself may be a clip. Symbolic links
+/// are followed but each real folder is visited once (a link `root/loop →
+/// root` adds nothing). Folders whose `anno` is a file are returned too
+/// (opening them gives `file_unreadable`).
 pub fn discover(root: &Path) -> Result<Vec<PathBuf>> {
+    Ok(discover_checked(root)?.0)
+}
+
+/// [`discover`], also returning why folders were passed over (none today:
+/// kept for reporting; the list is empty unless a folder could not be read).
+pub fn discover_checked(root: &Path) -> Result<(Vec<PathBuf>, Vec<Error>)> {
     let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
+    let mut bad = Vec::new();
     if !root.is_dir() {
         return Err(Error::Io {
             path: root.to_path_buf(),
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder"),
         });
     }
+    let mut seen = std::collections::HashSet::new();
+    let mut stack = vec![root.to_path_buf()];
     while let Some(d) = stack.pop() {
-        if d.join("anno").is_dir() {
+        let real = std::fs::canonicalize(&d).unwrap_or_else(|_| d.clone());
+        if !seen.insert(real) {
+            continue;
+        }
+        if d.join("anno").exists() {
             out.push(d);
             continue;
         }
-        let Ok(rd) = std::fs::read_dir(&d) else {
-            continue;
+        let rd = match std::fs::read_dir(&d) {
+            Ok(rd) => rd,
+            Err(e) => {
+                bad.push(Error::data_io(SkipReason::FileUnreadable, &d, e));
+                continue;
+            }
         };
         for e in rd.flatten() {
             let p = e.path();
@@ -132,25 +180,67 @@ pub fn discover(root: &Path) -> Result<Vec<PathBuf>> {
     if out.is_empty() {
         return Err(Error::NoClips(root.to_path_buf()));
     }
-    Ok(out)
+    Ok((out, bad))
 }
 
 /// Clip folders from a list file: one path a line (relative paths are
 /// relative to the list's folder; `#` comments and blank lines skipped).
+/// A file that is not UTF-8 text, or a line that does not name a folder
+/// holding `anno/`, is an [`Error::List`] naming the list and the line.
 pub fn read_list(list: &Path) -> Result<Vec<PathBuf>> {
+    let bytes = std::fs::read(list).map_err(|e| Error::Io {
+        path: list.to_path_buf(),
+        source: e,
+    })?;
+    let text = String::from_utf8(bytes).map_err(|_| Error::List {
+        path: list.to_path_buf(),
+        line: 0,
+        detail: "not a text list of clip folders (not UTF-8)".into(),
+    })?;
+    let base = list.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (n, l) in text.lines().enumerate() {
+        let l = l.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let p = PathBuf::from(l);
+        let p = if p.is_absolute() { p } else { base.join(p) };
+        if !p.join("anno").exists() {
+            return Err(Error::List {
+                path: list.to_path_buf(),
+                line: n + 1,
+                detail: format!(
+                    "{} is not a clip folder (no anno/){}",
+                    p.display(),
+                    if p.exists() { "" } else { ": it does not exist" }
+                ),
+            });
+        }
+        out.push(p);
+    }
+    if out.is_empty() {
+        return Err(Error::List {
+            path: list.to_path_buf(),
+            line: 0,
+            detail: "names no clip".into(),
+        });
+    }
+    Ok(out)
+}
+
+/// Clip names from a validation list (names or paths, one a line; the
+/// clips need not exist here).
+fn read_names(list: &Path) -> Result<Vec<String>> {
     let text = std::fs::read_to_string(list).map_err(|e| Error::Io {
         path: list.to_path_buf(),
         source: e,
     })?;
-    let base = list.parent().unwrap_or(Path::new("."));
     Ok(text
         .lines()
         .map(str::trim)
         .filter(|l| !l.is_empty() && !l.starts_with('#'))
-        .map(|l| {
-            let p = PathBuf::from(l);
-            if p.is_absolute() { p } else { base.join(p) }
-        })
+        .filter_map(|l| Path::new(l).file_name().map(|s| s.to_string_lossy().into_owned()))
         .collect())
 }
 
@@ -187,8 +277,7 @@ pub fn split_clips(clips: &[PathBuf], cfg: &SplitConfig) -> Result<(Vec<PathBuf>
             .unwrap_or_default()
     };
     if let Some(list) = &cfg.val_list {
-        let val = read_list(list)?;
-        let val_names: std::collections::HashSet<String> = val.iter().map(|p| name(p)).collect();
+        let val_names: std::collections::HashSet<String> = read_names(list)?.into_iter().collect();
         let (v, t): (Vec<PathBuf>, Vec<PathBuf>) = clips
             .iter()
             .cloned()

@@ -30,13 +30,22 @@ pub enum SkipReason {
     /// A camera JPEG does not decode, or the cameras differ in size.
     ImageCorrupt,
     /// An `expert_assessment/*.npz` exists but is not a readable npz with
-    /// `arr_0` of ≥ 1538 floats and a valid action index.
+    /// `arr_0` of ≥ 1538 finite floats and a valid action index.
     ExpertCorrupt,
+    /// A value is not finite or is outside its documented range (a
+    /// coordinate of 1e300, a speed of 1e39, a NaN box centre, a throttle of
+    /// 3, …), in an annotation or in a tensor the sample would produce.
+    BadValue,
+    /// A path the reader needs is not a readable file (a folder where a
+    /// file should be, `anno` as a file, permission denied).
+    FileUnreadable,
+    /// A clip's `meta.json` exists but is not a JSON object.
+    MetaCorrupt,
 }
 
 impl SkipReason {
     /// Every reason, in report order.
-    pub const ALL: [SkipReason; 10] = [
+    pub const ALL: [SkipReason; 13] = [
         SkipReason::ClipTooShort,
         SkipReason::CameraMissing,
         SkipReason::AnnoMissing,
@@ -47,6 +56,9 @@ impl SkipReason {
         SkipReason::ImageMissing,
         SkipReason::ImageCorrupt,
         SkipReason::ExpertCorrupt,
+        SkipReason::BadValue,
+        SkipReason::FileUnreadable,
+        SkipReason::MetaCorrupt,
     ];
 
     /// A short snake_case name, as printed in reports.
@@ -62,6 +74,9 @@ impl SkipReason {
             SkipReason::ImageMissing => "image_missing",
             SkipReason::ImageCorrupt => "image_corrupt",
             SkipReason::ExpertCorrupt => "expert_corrupt",
+            SkipReason::BadValue => "bad_value",
+            SkipReason::FileUnreadable => "file_unreadable",
+            SkipReason::MetaCorrupt => "meta_corrupt",
         }
     }
 }
@@ -102,6 +117,17 @@ pub enum Error {
     /// A configuration value is out of range.
     #[error("config: {0}")]
     Config(String),
+    /// A clip list file names something that is not a clip, or is not a
+    /// text list at all.
+    #[error("{path}:{line}: {detail}")]
+    List {
+        /// The list file.
+        path: PathBuf,
+        /// 1-based line number (0: the file as a whole).
+        line: usize,
+        /// What is wrong.
+        detail: String,
+    },
     /// A sample index past the end.
     #[error("sample {index} out of range: the dataset has {len} samples")]
     OutOfRange {
@@ -116,16 +142,46 @@ pub enum Error {
 }
 
 impl Error {
-    /// An I/O error on `path`; a missing file is the skip reason
-    /// `image_missing` (the reader only opens image files through this).
+    /// An I/O error on an image file: a missing file is the skip reason
+    /// `image_missing`, anything else (a folder, permission denied) is
+    /// `file_unreadable` (a skip, never an abort of a lenient pass).
     pub fn image_io(path: &Path, e: std::io::Error) -> Error {
+        Error::data_io(SkipReason::ImageMissing, path, e)
+    }
+
+    /// An I/O error on a data file: `NotFound` is `missing` (the caller's
+    /// reason for an absent file), anything else `file_unreadable`.
+    pub fn data_io(missing: SkipReason, path: &Path, e: std::io::Error) -> Error {
         if e.kind() == std::io::ErrorKind::NotFound {
-            Error::invalid(SkipReason::ImageMissing, path, "file", "not found")
+            Error::invalid(missing, path, "file", "not found")
+        } else if path.is_dir() {
+            Error::invalid(
+                SkipReason::FileUnreadable,
+                path,
+                "file",
+                "is a folder, not a file",
+            )
         } else {
-            Error::Io {
-                path: path.to_path_buf(),
-                source: e,
-            }
+            Error::invalid(SkipReason::FileUnreadable, path, "file", e.to_string())
+        }
+    }
+
+    /// A copy of a bad-input error (`None` for other kinds, which hold an
+    /// `io::Error` and cannot be copied).
+    pub fn clone_invalid(&self) -> Option<Error> {
+        match self {
+            Error::Invalid {
+                reason,
+                path,
+                field,
+                detail,
+            } => Some(Error::Invalid {
+                reason: *reason,
+                path: path.clone(),
+                field: field.clone(),
+                detail: detail.clone(),
+            }),
+            _ => None,
         }
     }
 
@@ -168,6 +224,14 @@ pub struct SkipReport {
     pub counts: BTreeMap<SkipReason, usize>,
     /// Up to [`REPORT_EXAMPLES`] `(file, "field: detail")` per reason, first seen first.
     pub examples: BTreeMap<SkipReason, Vec<(PathBuf, String)>>,
+    /// Counted events that do not skip a sample, per name, over all clips
+    /// (`center_fallback`: a box without a finite `center` placed by its
+    /// `location`; `speed_null`: `speed` null/NaN read as 0;
+    /// `stop_flag_disagrees` / `light_flag_disagrees`: the trigger-volume
+    /// test and the `affects_ego` flag disagree, see docs/data.md).
+    pub notes: BTreeMap<String, usize>,
+    /// The same notes per clip name.
+    pub clip_notes: BTreeMap<String, BTreeMap<String, usize>>,
 }
 
 impl SkipReport {
@@ -197,6 +261,25 @@ impl SkipReport {
         }
     }
 
+    /// Counts `n` events `name` of clip `clip` (nothing when `n` is 0).
+    pub fn note(&mut self, clip: &str, name: &str, n: usize) {
+        if n == 0 {
+            return;
+        }
+        *self.notes.entry(name.to_string()).or_default() += n;
+        *self
+            .clip_notes
+            .entry(clip.to_string())
+            .or_default()
+            .entry(name.to_string())
+            .or_default() += n;
+    }
+
+    /// Count of note `name` over all clips.
+    pub fn noted(&self, name: &str) -> usize {
+        self.notes.get(name).copied().unwrap_or(0)
+    }
+
     /// Total skips over all reasons.
     pub fn skipped(&self) -> usize {
         self.counts.values().sum()
@@ -221,6 +304,11 @@ impl SkipReport {
                 }
             }
         }
+        for (clip, notes) in &other.clip_notes {
+            for (name, n) in notes {
+                self.note(clip, name, *n);
+            }
+        }
     }
 }
 
@@ -232,6 +320,9 @@ impl fmt::Display for SkipReport {
             for (p, what) in self.examples.get(r).into_iter().flatten() {
                 writeln!(f, "    {}: {what}", p.display())?;
             }
+        }
+        for (name, n) in &self.notes {
+            writeln!(f, "  note {name}: {n}")?;
         }
         Ok(())
     }

@@ -34,6 +34,20 @@ pub struct ClipSpec {
     pub null_speed: Vec<usize>,
     /// Seed of the scene (positions, textures).
     pub seed: u64,
+    /// Add road hazards: a `static.prop.constructioncone` 6 m ahead and
+    /// 1.5 m left, and a `static.prop.trafficwarning` trailer 15 m ahead
+    /// (`traffic_sign` boxes, as Bench2Drive files them).
+    pub hazards: bool,
+    /// Add a truck 10 m ahead in the right lane whose `location` (actor
+    /// origin) is 2 m behind its box `center`.
+    pub truck: bool,
+    /// Write a full Bench2Drive `sensors` block (six cameras and TOP_DOWN
+    /// with `intrinsic`/`world2cam`/`cam2ego` in Bench2Drive's convention,
+    /// five radars and the lidar without `intrinsic`) instead of the short one.
+    pub full_sensors: bool,
+    /// Give the stop sign a trigger volume 2 m ahead of the ego (its flag
+    /// stays false; with `hazards` the cone carries `affects_ego` instead).
+    pub stop_trigger_ahead: bool,
 }
 
 impl Default for ClipSpec {
@@ -49,6 +63,10 @@ impl Default for ClipSpec {
             nan_theta: vec![],
             null_speed: vec![],
             seed: 0,
+            hazards: false,
+            truck: false,
+            full_sensors: false,
+            stop_trigger_ahead: false,
         }
     }
 }
@@ -63,6 +81,89 @@ pub fn ego_pose(t: usize) -> (f64, f64, f64) {
         50.0 + ((k * s).cos() - 1.0) / k,
         -k * s,
     )
+}
+
+/// The fixture ego's IMU at every frame (constant speed 5 m/s on an arc of
+/// curvature 0.01/m turning left): accelerometer `[0, −0.25, 9.81]` m/s²
+/// (centripetal 0.25 m/s² to the left, gravity on z), gyroscope
+/// `[0, 0, −0.05]` rad/s (yaw decreasing).
+pub const FIXTURE_IMU: ([f64; 3], [f64; 3]) = ([0.0, -0.25, 9.81], [0.0, 0.0, -0.05]);
+
+fn m4(m: &crate::camera::Mat4) -> Value {
+    json!(m.iter().map(|r| r.to_vec()).collect::<Vec<_>>())
+}
+
+/// A Bench2Drive `sensors` block for an ego at world `(x, y, 0)` with yaw
+/// `yaw_deg` and cameras of `w × h` (docs/data.md, "(a)" and "(f)").
+pub fn sensors_json(x: f64, y: f64, yaw_deg: f64, w: usize, h: usize) -> Value {
+    use crate::camera::{carla_matrix, intrinsic, invert_rigid};
+    let ego = carla_matrix([x, y, 0.0], [0.0, 0.0, yaw_deg]);
+    let mul = |a: &crate::camera::Mat4, b: &crate::camera::Mat4| {
+        let mut o = [[0.0; 4]; 4];
+        for i in 0..4 {
+            for j in 0..4 {
+                o[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+            }
+        }
+        o
+    };
+    let mut out = serde_json::Map::new();
+    let cams: [(&str, [f64; 3], [f64; 3], f64); 7] = [
+        ("CAM_FRONT", [0.80, 0.0, 1.60], [0.0, 0.0, 0.0], 70.0),
+        ("CAM_FRONT_LEFT", [0.27, -0.55, 1.60], [0.0, 0.0, -55.0], 70.0),
+        ("CAM_FRONT_RIGHT", [0.27, 0.55, 1.60], [0.0, 0.0, 55.0], 70.0),
+        ("CAM_BACK", [-2.0, 0.0, 1.60], [0.0, 0.0, 180.0], 110.0),
+        ("CAM_BACK_LEFT", [-0.32, -0.55, 1.60], [0.0, 0.0, -110.0], 70.0),
+        ("CAM_BACK_RIGHT", [-0.32, 0.55, 1.60], [0.0, 0.0, 110.0], 70.0),
+        ("TOP_DOWN", [0.0, 0.0, 50.0], [-90.0, 0.0, 0.0], 110.0),
+    ];
+    for (name, pos, rot, fov) in cams {
+        let c2e = carla_matrix(pos, rot);
+        let world = mul(&ego, &c2e);
+        out.insert(
+            name.into(),
+            json!({
+                "location": [world[0][3], world[1][3], world[2][3]],
+                "rotation": [rot[0], rot[1], rot[2] + yaw_deg],
+                "intrinsic": intrinsic(w as f64, h as f64, fov).iter().map(|r| r.to_vec()).collect::<Vec<_>>(),
+                "world2cam": m4(&invert_rigid(&world)),
+                "cam2ego": m4(&c2e),
+                "fov": fov, "image_size_x": w, "image_size_y": h,
+            }),
+        );
+    }
+    let radars: [(&str, [f64; 3], f64); 5] = [
+        ("RADAR_FRONT", [2.27, 0.0, 0.48], 0.0),
+        ("RADAR_FRONT_LEFT", [1.21, -0.85, 0.74], -90.0),
+        ("RADAR_FRONT_RIGHT", [1.21, 0.85, 0.74], 90.0),
+        ("RADAR_BACK_LEFT", [-2.0, -0.67, 0.51], -90.0),
+        ("RADAR_BACK_RIGHT", [-2.0, 0.67, 0.51], -90.0),
+    ];
+    for (name, pos, yaw) in radars {
+        let r2e = carla_matrix(pos, [0.0, 0.0, yaw]);
+        let world = mul(&ego, &r2e);
+        out.insert(
+            name.into(),
+            json!({
+                "location": [world[0][3], world[1][3], world[2][3]],
+                "rotation": [0.0, 0.0, yaw + yaw_deg],
+                "world2radar": m4(&invert_rigid(&world)),
+                "radar2ego": m4(&r2e),
+            }),
+        );
+    }
+    let l2e = carla_matrix([-0.39, 0.0, 1.84], [0.0; 3]);
+    let world = mul(&ego, &l2e);
+    out.insert(
+        "LIDAR_TOP".into(),
+        json!({
+            "location": [world[0][3], world[1][3], world[2][3]],
+            "rotation": [0.0, 0.0, yaw_deg],
+            "world2lidar": m4(&invert_rigid(&world)),
+            "lidar2ego": m4(&l2e),
+        }),
+    );
+    Value::Object(out)
 }
 
 /// The annotation JSON of frame `t` (as text; may hold `NaN` tokens).
@@ -80,7 +181,7 @@ pub fn frame_json(spec: &ClipSpec, t: usize) -> String {
     // the world (not moving with the ego).
     let wk = [115.0, 54.0 - 0.12 * t as f64];
     let light = ahead(30.0, 2.0);
-    let v = json!({
+    let mut v = json!({
         "x": x, "y": y,
         "theta": if spec.nan_theta.contains(&t) { json!("__NAN__") } else { json!(theta) },
         "speed": if spec.null_speed.contains(&t) { Value::Null } else { json!(5.0) },
@@ -90,7 +191,7 @@ pub fn frame_json(spec: &ClipSpec, t: usize) -> String {
         "x_command_near": x, "y_command_near": y, "command_far": 4,
         "should_brake": false, "only_ap_brake": false,
         "weather": {"cloudiness": 10.0 + k},
-        "acceleration": [0.0, 0.0, 0.0], "angular_velocity": [0.0, 0.0, 0.0],
+        "acceleration": FIXTURE_IMU.0, "angular_velocity": FIXTURE_IMU.1,
         "junction": if t.is_multiple_of(2) { "no" } else { "approaching" },
         "sensors": {"CAM_FRONT": {"fov": 70, "image_size_x": spec.width, "image_size_y": spec.height}},
         "bounding_boxes": [
@@ -113,6 +214,39 @@ pub fn frame_json(spec: &ClipSpec, t: usize) -> String {
              "location": [light[0], light[1], 0.0]}
         ]
     });
+    let yd = yaw.to_degrees();
+    let boxes = v["bounding_boxes"].as_array_mut().expect("array");
+    if spec.stop_trigger_ahead {
+        let tv = ahead(2.0, 0.0);
+        let stop = &mut boxes[5];
+        stop["trigger_volume_location"] = json!([tv[0], tv[1], 0.0]);
+        stop["trigger_volume_rotation"] = json!([0.0, 0.0, yd]);
+        stop["trigger_volume_extent"] = json!([1.5, 1.8, 1.0]);
+    }
+    if spec.hazards {
+        let cone = ahead(6.0, -1.5);
+        boxes.push(json!({"class": "traffic_sign", "id": 50, "type_id": "static.prop.constructioncone",
+            "location": [cone[0], cone[1], 0.0], "center": [cone[0], cone[1], 0.3],
+            "rotation": [0.0, 0.0, yd], "extent": [0.2, 0.2, 0.3], "affects_ego": spec.stop_trigger_ahead,
+            "bbx_loc": [0.0, 0.0, 0.3], "distance": 6.2}));
+        let trailer = ahead(15.0, 0.0);
+        boxes.push(json!({"class": "traffic_sign", "id": 51, "type_id": "static.prop.trafficwarning",
+            "location": [trailer[0], trailer[1], 0.0], "center": [trailer[0], trailer[1], 1.2],
+            "rotation": [0.0, 0.0, yd + 90.0], "extent": [1.1, 1.6, 1.2], "affects_ego": false,
+            "distance": 15.0}));
+    }
+    if spec.truck {
+        let c = ahead(10.0, 3.5);
+        let origin = ahead(8.0, 3.5);
+        boxes.push(json!({"class": "vehicle", "state": "dynamic", "id": 60,
+            "type_id": "vehicle.carlamotors.carlacola",
+            "location": [origin[0], origin[1], 0.0], "center": [c[0], c[1], 1.3],
+            "rotation": [0.0, 0.0, yd], "extent": [2.6, 1.3, 1.3], "speed": 4.0,
+            "bbx_loc": [2.0, 0.0, 1.3], "distance": 10.6}));
+    }
+    if spec.full_sensors {
+        v["sensors"] = sensors_json(x, y, yd, spec.width, spec.height);
+    }
     v.to_string().replace("\"__NAN__\"", "NaN")
 }
 

@@ -28,14 +28,32 @@ pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Camera folders of the joined image, left to right.
 pub const CAMERAS: [&str; 3] = ["rgb_front_left", "rgb_front", "rgb_front_right"];
 
+/// The `sensors` key of a camera folder (`rgb_front_left` → `CAM_FRONT_LEFT`).
+pub fn sensor_key(folder: &str) -> Option<&'static str> {
+    Some(match folder {
+        "rgb_front_left" => "CAM_FRONT_LEFT",
+        "rgb_front" => "CAM_FRONT",
+        "rgb_front_right" => "CAM_FRONT_RIGHT",
+        "rgb_back_left" => "CAM_BACK_LEFT",
+        "rgb_back" => "CAM_BACK",
+        "rgb_back_right" => "CAM_BACK_RIGHT",
+        "rgb_top_down" => "TOP_DOWN",
+        _ => return None,
+    })
+}
+
 /// Which decode/resize path builds the image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ImagePath {
-    /// Full-size decode + the reference's resize, bit-exact given the same u8 pixels.
-    Exact,
-    /// Reduced-DCT decode (≥ output resolution) + the same resize. Default.
+    /// Full-size decode + the reference's resize, bit-exact given the same
+    /// u8 pixels. Default (upstream's image).
     #[default]
+    Exact,
+    /// Reduced-DCT decode (≥ output resolution) + the same resize. Opt-in:
+    /// against upstream's PIL decode + `F.interpolate` its mean difference
+    /// is 0.021 and 99th percentile 0.19 normalised units (`exact`:
+    /// 0.0018 / 0.034), see docs/data.md.
     Fast,
     /// The `bkd data prepare` cache (`<clip>/cache/rgb_{H}x{W}/NNNNN.u8`,
     /// [`crate::cache`]): the exact path's u8 image, read and normalised;
@@ -44,7 +62,7 @@ pub enum ImagePath {
     Cached,
 }
 
-/// Image options. Defaults: 256×900 (H×W), three cameras, `fast`.
+/// Image options. Defaults: 256×900 (H×W), three cameras, `exact`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ImageConfig {
@@ -54,7 +72,7 @@ pub struct ImageConfig {
     pub width: usize,
     /// Use the whole front camera only, instead of the three-camera join (default false).
     pub front_only: bool,
-    /// `exact`, `fast` or `cached` (default `fast`).
+    /// `exact`, `fast` or `cached` (default `exact`).
     pub image_path: ImagePath,
 }
 
@@ -64,7 +82,7 @@ impl Default for ImageConfig {
             height: 256,
             width: 900,
             front_only: false,
-            image_path: ImagePath::Fast,
+            image_path: ImagePath::Exact,
         }
     }
 }
@@ -341,12 +359,10 @@ pub fn fast_scale(_w: usize, h: usize, joined_w: usize, out_h: usize, out_w: usi
 }
 
 /// Builds the normalised 3×H×W image of one frame from the camera JPEG
-/// files (`paths` in [`ImageConfig::cameras`] order). `cached` reads the
-/// prepared cache ([`crate::cache::build_image_cached`], lenient).
+/// files (`paths` in [`ImageConfig::cameras`] order). This function only
+/// decodes: `cached` is decided by the caller ([`crate::cache`] reads the
+/// prepared files and falls back here), and is treated as `exact` here.
 pub fn build_image(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<f32>> {
-    if cfg.image_path == ImagePath::Cached {
-        return crate::cache::build_image_cached(paths, cfg, false);
-    }
     with_segments(paths, cfg, |segs| {
         resize_segments_normalised(segs, cfg.height, cfg.width)
     })
@@ -354,9 +370,6 @@ pub fn build_image(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<f32>> {
 
 /// [`build_image`] before normalisation: planar u8 CHW.
 pub fn build_image_u8(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<u8>> {
-    if cfg.image_path == ImagePath::Cached {
-        return crate::cache::build_image_u8_cached(paths, cfg, false);
-    }
     with_segments(paths, cfg, |segs| {
         resize_segments(segs, cfg.height, cfg.width)
     })

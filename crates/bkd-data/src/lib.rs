@@ -2,7 +2,11 @@
 //! loader (`reference/bench2drive.md`; KD extras from `reference/method.md`).
 //!
 //! - [`clip`]: clip discovery, the reference's sample index, the split.
-//! - [`anno`]: typed per-frame annotations (NaN/null tolerant).
+//! - [`anno`]: typed per-frame annotations (NaN/null tolerant, typed
+//!   errors naming the field, value ranges).
+//! - [`track`]: per-clip parsed annotations shared by workers and epochs.
+//! - [`camera`]: Bench2Drive's camera matrices and the one projection.
+//! - [`augment`]: optional photometric augmentation (upstream's `img_aug`).
 //! - [`npz`]: expert assessments (`arr_0` of an npz).
 //! - [`geometry`]: the ego frame.
 //! - [`image`]: the three-camera join, exact and fast resize paths.
@@ -14,7 +18,9 @@
 //! - [`error`]: errors, skip reasons and the skip report.
 
 pub mod anno;
+pub mod augment;
 pub mod cache;
+pub mod camera;
 pub mod clip;
 pub mod error;
 #[doc(hidden)]
@@ -25,10 +31,13 @@ pub mod loader;
 pub mod npz;
 pub mod sample;
 pub mod scene;
+pub mod track;
 pub mod viz;
 
 pub use error::{Error, Result, SkipReason, SkipReport};
 pub use image::{ImageConfig, ImagePath};
 pub use loader::{Batch, Loader, LoaderConfig, collate};
-pub use sample::{DataConfig, Dataset, Sample, SampleId};
+pub use augment::AugmentConfig;
+pub use camera::Camera;
+pub use sample::{DataConfig, Dataset, Sample, SampleId, SampleNotes};
 pub use scene::BevConfig;

@@ -70,7 +70,7 @@ impl Default for LoaderConfig {
 /// | expert_features | B×1536 | f32 |
 /// | future_features | B×4×1536 | f32 |
 /// | obstacle_pos / obstacle_vel / obstacle_extent | B×O×2 | f32 |
-/// | obstacle_class | B×O | i64 (0 vehicle, 1 walker) |
+/// | obstacle_class | B×O | i64 (0 vehicle, 1 walker, 2 static hazard) |
 /// | obstacle_mask | B×O | f32 (1 valid, 0 pad) |
 /// | bev | B×6×S×S | f32 |
 #[derive(Debug)]
@@ -269,8 +269,17 @@ pub struct Loader {
 impl Loader {
     /// A loader over a dataset.
     pub fn new(dataset: Arc<Dataset>, cfg: LoaderConfig) -> Result<Loader> {
-        if cfg.batch_size == 0 || cfg.workers == 0 {
-            return Err(Error::Config("batch_size and workers must be ≥ 1".into()));
+        if cfg.batch_size == 0 || cfg.workers == 0 || cfg.prefetch == 0 {
+            return Err(Error::Config(format!(
+                "batch_size ({}), workers ({}) and prefetch ({}) must be ≥ 1",
+                cfg.batch_size, cfg.workers, cfg.prefetch
+            )));
+        }
+        if cfg.workers > 1024 || cfg.batch_size > 1 << 20 || cfg.prefetch > 1 << 20 {
+            return Err(Error::Config(format!(
+                "batch_size {}, workers {}, prefetch {}: out of range",
+                cfg.batch_size, cfg.workers, cfg.prefetch
+            )));
         }
         Ok(Loader { dataset, cfg })
     }
@@ -295,7 +304,7 @@ impl Loader {
                 let tx: Sender<(usize, Result<Sample>)> = res_tx.clone();
                 std::thread::spawn(move || {
                     for (seq, k) in rx {
-                        if tx.send((seq, ds.get(k))).is_err() {
+                        if tx.send((seq, ds.get_for_epoch(k, epoch))).is_err() {
                             break;
                         }
                     }
@@ -394,6 +403,7 @@ impl Iterator for EpochIter {
                 None => break,
                 Some(Ok(s)) => {
                     self.report.ok += 1;
+                    s.notes.record(&s.id.clip, &mut self.report);
                     batch.push(s);
                 }
                 Some(Err(e)) => {

@@ -4,6 +4,7 @@
 //! obstacles, scene facts and the BEV raster. [`Dataset`] holds the index.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use bkd_buckets::facts::SceneFacts;
 use bkd_tcp::actions::nearest_action;
@@ -11,19 +12,22 @@ use bkd_tcp::input::{STATE_DIM, state_vector};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::anno::{read_boxes, read_frame, read_light_frame};
-use crate::clip::{Clip, FUTURE_OFFSETS, discover, read_list};
+use crate::anno::{MAX_SPEED, read_frame, validate_frame};
+use crate::augment::AugmentConfig;
+use crate::camera::Camera;
+use crate::clip::{Clip, FUTURE_OFFSETS, discover_checked, read_list};
 use crate::error::{Error, Result, SkipReason, SkipReport};
 use crate::geometry::EgoFrame;
-use crate::image::{ImageConfig, build_image, jpeg_size};
+use crate::image::{ImageConfig, ImagePath, build_image, build_image_u8, jpeg_size, normalise};
 use crate::npz::{FEATURE_DIM, read_expert};
 use crate::scene::{
-    BevConfig, Obstacle, all_obstacles, bev_raster, nearest_obstacles, scene_facts,
-    walker_positions,
+    BevConfig, Obstacle, TriggerRule, all_obstacles, bev_raster, nearest_obstacles, scene_facts,
 };
+use crate::track::TrackCache;
 
-/// Reader options. Defaults: image 256×900 fast path, BEV 180×180 at
-/// 0.25 m/px, 32 obstacles within 25 m, lenient (skip bad input).
+/// Reader options. Defaults: image 256×900 `exact` path, BEV 180×180 at
+/// 0.25 m/px, 32 obstacles within 25 m, trigger lookahead 4 m, no
+/// augmentation, lenient (skip bad input).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
@@ -37,6 +41,14 @@ pub struct DataConfig {
     pub obstacle_radius: f32,
     /// Turn skips into errors naming the file and field (default false).
     pub strict: bool,
+    /// Path length ahead of the ego tested against stop-sign and light
+    /// trigger volumes, metres (default 4, the leaderboard's stop test).
+    pub trigger_lookahead: f64,
+    /// Frames of per-clip parsed annotations kept in memory (default
+    /// 500000; [`crate::track`]).
+    pub track_cache_frames: usize,
+    /// Photometric augmentation (default off).
+    pub augment: AugmentConfig,
 }
 
 impl Default for DataConfig {
@@ -47,24 +59,61 @@ impl Default for DataConfig {
             max_obstacles: 32,
             obstacle_radius: 25.0,
             strict: false,
+            trigger_lookahead: 4.0,
+            track_cache_frames: 500_000,
+            augment: AugmentConfig::default(),
         }
     }
 }
 
+fn finite_in(name: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(Error::Config(format!("{name} = {v} must be finite and in [{lo}, {hi}]")))
+    }
+}
+
 impl DataConfig {
-    /// Checks the values.
+    /// Checks every numeric field: finite and in range (a NaN resolution or
+    /// a negative radius is an error naming the field).
     pub fn validate(&self) -> Result<()> {
         self.image.validate()?;
-        if self.bev.size == 0 || self.bev.size > 2048 || self.bev.resolution <= 0.0 {
+        if self.bev.size == 0 || self.bev.size > 2048 {
             return Err(Error::Config(format!(
-                "bev size {} / resolution {} out of range",
-                self.bev.size, self.bev.resolution
+                "bev.size = {} must be in [1, 2048]",
+                self.bev.size
             )));
         }
-        if self.max_obstacles == 0 {
-            return Err(Error::Config("max_obstacles must be ≥ 1".into()));
+        finite_in("bev.resolution", self.bev.resolution as f64, 1e-3, 10.0)?;
+        finite_in("bev.target_radius", self.bev.target_radius as f64, 0.0, 100.0)?;
+        if self.max_obstacles == 0 || self.max_obstacles > 4096 {
+            return Err(Error::Config(format!(
+                "max_obstacles = {} must be in [1, 4096]",
+                self.max_obstacles
+            )));
         }
+        finite_in("obstacle_radius", self.obstacle_radius as f64, 1e-3, 1000.0)?;
+        finite_in("trigger_lookahead", self.trigger_lookahead, 0.0, 100.0)?;
+        if self.track_cache_frames == 0 {
+            return Err(Error::Config("track_cache_frames must be ≥ 1".into()));
+        }
+        self.augment.validate()?;
         Ok(())
+    }
+
+    /// Reads a TOML file (unknown keys rejected) and validates it; errors
+    /// name the file.
+    pub fn from_toml_file(path: &Path) -> Result<DataConfig> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let cfg: DataConfig = toml::from_str(&text)
+            .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+        cfg.validate()
+            .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+        Ok(cfg)
     }
 }
 
@@ -95,7 +144,9 @@ pub struct Sample {
     pub waypoints: [[f32; 2]; 4],
     /// Ego speed, m/s.
     pub speed: f32,
-    /// Expert controls (throttle, steer, brake).
+    /// The expert's decision at this frame, (throttle, steer, brake): the
+    /// control recorded in the *next* frame's annotation (docs/data.md,
+    /// "(c) Control timing").
     pub controls: [f32; 3],
     /// Current action label (expert assessment, else nearest table entry).
     pub action_index: i64,
@@ -117,9 +168,39 @@ pub struct Sample {
     pub bev_size: usize,
     /// Planning-state facts of the current frame.
     pub facts: SceneFacts,
+    /// The joined cameras (FRONT_LEFT, FRONT, FRONT_RIGHT, or FRONT for
+    /// `front_only`) from the frame's `sensors` block; empty when absent.
+    pub cameras: Vec<Camera>,
+    /// Counted events of this sample (not skips): see [`SampleNotes`].
+    pub notes: SampleNotes,
 }
 
-/// A set of clips and the sample index over them.
+/// Events a sample counts without being skipped (summed in
+/// [`SkipReport::notes`] per clip).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SampleNotes {
+    /// Obstacle boxes placed by `location` for lack of a finite `center`.
+    pub center_fallbacks: usize,
+    /// `speed` was null/NaN and read as 0.
+    pub speed_null: bool,
+    /// The stop-sign trigger test disagreed with the flags.
+    pub stop_flag_disagrees: bool,
+    /// The light trigger test disagreed with the flags.
+    pub light_flag_disagrees: bool,
+}
+
+impl SampleNotes {
+    /// Adds these notes to a report under the sample's clip.
+    pub fn record(&self, clip: &str, r: &mut SkipReport) {
+        r.note(clip, "center_fallback", self.center_fallbacks);
+        r.note(clip, "speed_null", self.speed_null as usize);
+        r.note(clip, "stop_flag_disagrees", self.stop_flag_disagrees as usize);
+        r.note(clip, "light_flag_disagrees", self.light_flag_disagrees as usize);
+    }
+}
+
+/// A set of clips and the sample index over them. Clones share the
+/// per-clip annotation cache.
 #[derive(Debug, Clone)]
 pub struct Dataset {
     /// Clips with at least one sample, in sorted order.
@@ -130,18 +211,30 @@ pub struct Dataset {
     pub cfg: DataConfig,
     /// Clip-level skips found while indexing (counted per clip).
     pub index_report: SkipReport,
+    /// Parsed per-clip annotations, shared by workers and epochs.
+    pub tracks: Arc<TrackCache>,
 }
 
 impl Dataset {
     /// Indexes every clip under `root` (or the clips of a list file, when
     /// `root` is a file).
     pub fn open(root: &Path, cfg: DataConfig) -> Result<Dataset> {
-        let dirs = if root.is_file() {
-            read_list(root)?
-        } else {
-            discover(root)?
-        };
-        Dataset::from_dirs(&dirs, cfg)
+        if root.is_file() {
+            return Dataset::from_dirs(&read_list(root)?, cfg);
+        }
+        let (dirs, bad) = discover_checked(root)?;
+        if let Some(e) = bad.first()
+            && cfg.strict
+        {
+            return Err(e.clone_invalid().unwrap_or_else(|| Error::Config(e.to_string())));
+        }
+        let mut ds = Dataset::from_dirs(&dirs, cfg);
+        if let Ok(ds) = &mut ds {
+            for e in &bad {
+                ds.index_report.record(e);
+            }
+        }
+        ds
     }
 
     /// Indexes the given clip folders (sorted first). Clips that give no
@@ -155,7 +248,14 @@ impl Dataset {
         let mut index = Vec::new();
         let mut report = SkipReport::default();
         for d in &dirs {
-            let clip = Clip::open(d)?;
+            let clip = match Clip::open(d) {
+                Ok(c) => c,
+                Err(e) if e.skip_reason().is_some() && !cfg.strict => {
+                    report.record(&e);
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             let frames = clip.sample_frames();
             let err = if frames.is_empty() {
                 Some(Error::invalid(
@@ -191,11 +291,13 @@ impl Dataset {
         if clips.is_empty() && report.skipped() == 0 {
             return Err(Error::NoClips(dirs.first().cloned().unwrap_or_default()));
         }
+        let tracks = Arc::new(TrackCache::new(cfg.track_cache_frames));
         Ok(Dataset {
             clips,
             index,
             cfg,
             index_report: report,
+            tracks,
         })
     }
 
@@ -245,30 +347,43 @@ impl Dataset {
         jpeg_size(&b, &p)
     }
 
-    /// Builds sample `k`. A bad input gives `Err(Error::Invalid)` naming
-    /// the reason, file and field (the loader skips it unless strict).
+    /// Builds sample `k` (no augmentation). A bad input gives
+    /// `Err(Error::Invalid)` naming the reason, file and field (the loader
+    /// skips it unless strict).
     pub fn get(&self, k: usize) -> Result<Sample> {
-        self.build(k, true)
+        self.build(k, true, None)
+    }
+
+    /// Builds sample `k` for epoch `epoch`: with `augment.enabled`, the
+    /// image is augmented deterministically for (seed, epoch, k).
+    pub fn get_for_epoch(&self, k: usize, epoch: u64) -> Result<Sample> {
+        let aug = self.cfg.augment.enabled.then_some(epoch);
+        self.build(k, true, aug)
     }
 
     /// Checks sample `k`'s files without decoding images (annotations
-    /// parsed, JPEG headers read, expert files parsed).
-    pub fn check(&self, k: usize) -> Result<()> {
-        self.build(k, false).map(|_| ())
+    /// parsed and range-checked, JPEG headers read and compared, expert
+    /// files parsed); returns the sample's notes.
+    pub fn check(&self, k: usize) -> Result<SampleNotes> {
+        self.build(k, false, None).map(|s| s.notes)
     }
 
     /// Checks every sample in parallel; the report counts the clip-level
-    /// skips of the index plus every failing sample. Strict mode returns
+    /// skips of the index plus every failing sample, and the notes
+    /// (center fallbacks, flag disagreements) per clip. Strict mode returns
     /// the first failure (in sample order).
     pub fn check_all(&self) -> Result<SkipReport> {
-        let results: Vec<Result<()>> = (0..self.len())
+        let results: Vec<Result<SampleNotes>> = (0..self.len())
             .into_par_iter()
             .map(|k| self.check(k))
             .collect();
         let mut report = self.index_report.clone();
-        for r in results {
+        for (k, r) in results.into_iter().enumerate() {
             match r {
-                Ok(()) => report.ok += 1,
+                Ok(n) => {
+                    report.ok += 1;
+                    n.record(&self.clips[self.index[k].0].name, &mut report);
+                }
                 Err(e) if e.skip_reason().is_some() && !self.cfg.strict => {
                     report.record(&e);
                 }
@@ -278,7 +393,7 @@ impl Dataset {
         Ok(report)
     }
 
-    fn build(&self, k: usize, decode: bool) -> Result<Sample> {
+    fn build(&self, k: usize, decode: bool, aug_epoch: Option<u64>) -> Result<Sample> {
         let &(ci, i) = self.index.get(k).ok_or(Error::OutOfRange {
             index: k,
             len: self.len(),
@@ -287,6 +402,11 @@ impl Dataset {
         let cfg = &self.cfg;
         let cur_path = clip.anno_path(i);
         let cur = read_frame(&cur_path)?;
+        validate_frame(&cur, &cur_path)?;
+        let mut notes = SampleNotes {
+            speed_null: cur.speed.is_none_or(f64::is_nan),
+            ..Default::default()
+        };
         let ego = EgoFrame::new(cur.x, cur.y, cur.theta_or_zero());
         let target_point = ego.to_ego_f32([cur.x_target, cur.y_target]);
         let speed = cur.speed_or_zero() as f32;
@@ -298,22 +418,23 @@ impl Dataset {
                 format!("{} is not a CARLA RoadOption", cur.next_command),
             )
         })?;
-        let controls = cur.controls();
+        // The other frames this sample reads, from the clip's track.
+        let anno = |f: usize| clip.anno_path(f);
+        let track = self.tracks.get(ci, clip.frames, anno);
+        // The decision made at frame t is the control recorded at t + 1.
+        let decision = |t: usize| -> Result<([f32; 3], bool)> {
+            let r = track.row(t + 1, anno)?;
+            Ok((r.controls, r.reverse))
+        };
+        let (controls, reverse) = decision(i)?;
         let mut waypoints = [[0f32; 2]; 4];
-        let mut future_controls = [([0f32; 3], false); 4];
+        let mut future_decisions = [([0f32; 3], false); 4];
         for (j, off) in FUTURE_OFFSETS.iter().enumerate() {
-            let f = read_light_frame(&clip.anno_path(i + off))?;
-            waypoints[j] = ego.to_ego_f32([f.x, f.y]);
-            let g = |v: Option<f64>| v.filter(|v| v.is_finite()).unwrap_or(0.0) as f32;
-            future_controls[j] = (
-                [g(f.throttle), g(f.steer), g(f.brake)],
-                f.reverse.unwrap_or(false),
-            );
+            waypoints[j] = ego.to_ego_f32(track.row(i + off, anno)?.pos);
+            future_decisions[j] = decision(i + off)?;
         }
-        let prev = if i > 0 {
-            Some(walker_positions(
-                &read_boxes(&clip.anno_path(i - 1))?.bounding_boxes,
-            ))
+        let prev: Option<std::collections::HashMap<String, [f64; 2]>> = if i > 0 {
+            Some(track.row(i - 1, anno)?.walkers.iter().cloned().collect())
         } else {
             None
         };
@@ -326,19 +447,14 @@ impl Dataset {
         let has_expert = cur_expert.is_some() && fut_expert.iter().all(Option::is_some);
         let action_index = match &cur_expert {
             Some(e) => e.action_index,
-            None => nearest_action(
-                controls[0],
-                controls[1],
-                controls[2],
-                cur.reverse.unwrap_or(false),
-            ) as i64,
+            None => nearest_action(controls[0], controls[1], controls[2], reverse) as i64,
         };
         let mut future_action_index = [0i64; 4];
         for j in 0..4 {
             future_action_index[j] = match &fut_expert[j] {
                 Some(e) => e.action_index,
                 None => {
-                    let (c, rev) = future_controls[j];
+                    let (c, rev) = future_decisions[j];
                     nearest_action(c[0], c[1], c[2], rev) as i64
                 }
             };
@@ -354,6 +470,29 @@ impl Dataset {
         } else {
             (0.0, vec![0.0; FEATURE_DIM], vec![0.0; 4 * FEATURE_DIM])
         };
+        // Scene: obstacles (checked even without decoding), facts, cameras.
+        let (all, fallbacks) = all_obstacles(&cur, &ego, prev.as_ref(), &cur_path)?;
+        notes.center_fallbacks = fallbacks;
+        let rule = TriggerRule {
+            lookahead: cfg.trigger_lookahead,
+            ..TriggerRule::default()
+        };
+        let (facts, flags) = scene_facts(&cur, &ego, target_point, controls, &rule);
+        notes.stop_flag_disagrees = flags.stop_disagrees;
+        notes.light_flag_disagrees = flags.light_disagrees;
+        let cam_keys: &[&str] = if cfg.image.front_only {
+            &["CAM_FRONT"]
+        } else {
+            &["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"]
+        };
+        let mut cameras = Vec::new();
+        for key in cam_keys {
+            if let Some(e) = cur.sensors.get(*key)
+                && let Some(c) = Camera::from_entry(key, e, &cur_path)?
+            {
+                cameras.push(c);
+            }
+        }
         // Images last: the expensive part, after every cheap check passed.
         let cams: Vec<PathBuf> = cfg
             .image
@@ -362,47 +501,80 @@ impl Dataset {
             .map(|c| clip.image_path(c, i))
             .collect();
         let cam_refs: Vec<&Path> = cams.iter().map(PathBuf::as_path).collect();
-        let (image, image_hw, obstacles, bev, facts) = if decode {
-            let image = if cfg.image.image_path == crate::image::ImagePath::Cached {
-                crate::cache::build_image_cached(&cam_refs, &cfg.image, cfg.strict)?
-            } else {
-                build_image(&cam_refs, &cfg.image)?
+        let (image, image_hw, obstacles, bev) = if decode {
+            let image = match aug_epoch {
+                Some(epoch) => {
+                    let mut u8img = if cfg.image.image_path == ImagePath::Cached {
+                        crate::cache::build_image_u8_cached(&cam_refs, &cfg.image, cfg.strict)?
+                    } else {
+                        build_image_u8(&cam_refs, &cfg.image)?
+                    };
+                    crate::augment::augment(
+                        &mut u8img,
+                        cfg.image.height,
+                        cfg.image.width,
+                        &cfg.augment,
+                        epoch,
+                        k as u64,
+                        self.len() as u64,
+                    );
+                    normalise(&u8img)
+                }
+                None if cfg.image.image_path == ImagePath::Cached => {
+                    crate::cache::build_image_cached(&cam_refs, &cfg.image, cfg.strict)?
+                }
+                None => build_image(&cam_refs, &cfg.image)?,
             };
-            let all = all_obstacles(&cur, &ego, prev.as_ref());
             let obstacles = nearest_obstacles(&all, cfg.obstacle_radius, cfg.max_obstacles);
             let ego_ext = cur
                 .ego_box()
                 .map(|b| {
-                    let e = |j: usize| b.extent.get(j).copied().filter(|v| v.is_finite());
-                    [e(0).unwrap_or(2.45) as f32, e(1).unwrap_or(1.0) as f32]
+                    let e = |j: usize| {
+                        b.extent
+                            .get(j)
+                            .copied()
+                            .filter(|v| v.is_finite() && v.abs() <= crate::anno::MAX_EXTENT)
+                    };
+                    [e(0).unwrap_or(2.45).abs() as f32, e(1).unwrap_or(1.0).abs() as f32]
                 })
                 .unwrap_or([2.45, 1.0]);
             let bev = bev_raster(&cfg.bev, &obstacles, ego_ext, target_point);
-            let facts = scene_facts(&cur, &ego, target_point);
-            (
-                image,
-                (cfg.image.height, cfg.image.width),
-                obstacles,
-                bev,
-                facts,
-            )
+            (image, (cfg.image.height, cfg.image.width), obstacles, bev)
         } else {
-            for p in &cam_refs {
-                let b = std::fs::read(p).map_err(|e| {
-                    if e.kind() == std::io::ErrorKind::NotFound {
-                        Error::invalid(SkipReason::ImageMissing, p, "file", "not found")
-                    } else {
-                        Error::Io {
-                            path: p.to_path_buf(),
-                            source: e,
-                        }
+            let mut first: Option<((usize, usize), &Path)> = None;
+            for (p, key) in cam_refs.iter().zip(cfg.image.cameras()) {
+                let b = std::fs::read(p).map_err(|e| Error::image_io(p, e))?;
+                let size = jpeg_size(&b, p)?;
+                match first {
+                    None => first = Some((size, p)),
+                    Some((s0, p0)) if s0 != size => {
+                        return Err(Error::invalid(
+                            SkipReason::ImageCorrupt,
+                            p,
+                            "size",
+                            format!("{}×{} differs from {}: {}×{}", size.0, size.1, p0.display(), s0.0, s0.1),
+                        ));
                     }
-                })?;
-                jpeg_size(&b, p)?;
+                    _ => {}
+                }
+                let sensor = crate::image::sensor_key(key);
+                if let Some(c) = cameras.iter().find(|c| Some(c.name.as_str()) == sensor)
+                    && (c.width, c.height) != size
+                {
+                    return Err(Error::invalid(
+                        SkipReason::ImageCorrupt,
+                        p,
+                        "size",
+                        format!(
+                            "{}×{} but sensors.{}.image_size is {}×{}",
+                            size.0, size.1, c.name, c.width, c.height
+                        ),
+                    ));
+                }
             }
             Default::default()
         };
-        Ok(Sample {
+        let sample = Sample {
             id: SampleId {
                 clip: clip.name.clone(),
                 frame: i,
@@ -424,6 +596,57 @@ impl Dataset {
             bev,
             bev_size: cfg.bev.size,
             facts,
-        })
+            cameras,
+            notes,
+        };
+        check_sample(&sample, &cur_path, cfg)?;
+        Ok(sample)
     }
+}
+
+/// Largest |target point| / |waypoint| coordinate accepted, metres.
+pub const MAX_EGO_COORD: f32 = 1000.0;
+
+/// The rule "every tensor a sample produces is finite and every value in
+/// its documented range": state (speed/12 within ±[`MAX_SPEED`]/12, target
+/// within ±[`MAX_EGO_COORD`], one-hot 0/1), target_point and waypoints
+/// within ±[`MAX_EGO_COORD`] m, speed within ±[`MAX_SPEED`], controls in
+/// their ranges, action indices in [0, 39), expert value and features
+/// finite, obstacles within the radius with velocities ≤ [`MAX_SPEED`] and
+/// extents in [0, 50], BEV and image finite. A violation is a `bad_value`
+/// error naming the tensor (and the current frame's file).
+pub fn check_sample(s: &Sample, path: &Path, cfg: &DataConfig) -> Result<()> {
+    let bad = |field: &str, d: String| Error::invalid(SkipReason::BadValue, path, field, d);
+    let within = |field: &str, v: &[f32], lim: f32| -> Result<()> {
+        match v.iter().position(|x| !(x.is_finite() && x.abs() <= lim)) {
+            Some(j) => Err(bad(field, format!("element {j} = {} is not within ±{lim}", v[j]))),
+            None => Ok(()),
+        }
+    };
+    within("state", &s.state[..3], MAX_EGO_COORD)?;
+    within("target_point", &s.target_point, MAX_EGO_COORD)?;
+    let wp: Vec<f32> = s.waypoints.iter().flatten().copied().collect();
+    within("waypoints", &wp, MAX_EGO_COORD)?;
+    within("speed", &[s.speed], MAX_SPEED as f32)?;
+    within("controls", &s.controls, 1.0 + 1e-6)?;
+    let n = bkd_tcp::actions::NUM_ACTIONS as i64;
+    for (name, a) in std::iter::once(("action_index", s.action_index))
+        .chain(s.future_action_index.iter().map(|&a| ("future_action_index", a)))
+    {
+        if !(0..n).contains(&a) {
+            return Err(bad(name, format!("{a} is not in [0, {n})")));
+        }
+    }
+    within("expert_value", &[s.expert_value], f32::MAX)?;
+    within("expert_features", &s.expert_features, f32::MAX)?;
+    within("future_features", &s.future_features, f32::MAX)?;
+    for o in &s.obstacles {
+        within("obstacle_pos", &o.pos, cfg.obstacle_radius + 1e-3)?;
+        within("obstacle_vel", &o.vel, MAX_SPEED as f32)?;
+        within("obstacle_extent", &o.extent, crate::anno::MAX_EXTENT as f32)?;
+        within("obstacle_yaw", &[o.yaw], 1e4)?;
+    }
+    within("bev", &s.bev, f32::MAX)?;
+    within("image", &s.image, f32::MAX)?;
+    Ok(())
 }

@@ -1,47 +1,59 @@
 //! Per-frame scene extraction in the ego frame: obstacles for the SWD
-//! safety kernel and the BEV raster (`reference/method.md`, M2: vehicles and
-//! walkers within 25 m, at most 32, padded and masked; vehicle velocity
-//! from speed and yaw, walker velocity from the position change across
-//! frames) and the planning-state [`SceneFacts`] (M1).
+//! safety kernel and the BEV raster (`reference/method.md`, M2: obstacles
+//! within 25 m, at most 32, padded and masked; vehicle velocity from speed
+//! and yaw, walker velocity from the position change across frames; road
+//! hazards as static obstacles, docs/data.md "(d) Road hazards") and the
+//! planning-state [`SceneFacts`] (M1), with the stop-sign and light facts
+//! derived from trigger volumes where the `affects_ego` flag misses them.
 
 use std::collections::HashMap;
+use std::path::Path;
 
-use bkd_buckets::facts::SceneFacts;
+use bkd_buckets::facts::{LightState, SceneFacts};
 
-use crate::anno::{BoundingBox, Frame};
+use crate::anno::{BoundingBox, Frame, MAX_EXTENT, MAX_SPEED};
+use crate::error::{Error, Result, SkipReason};
 use crate::geometry::EgoFrame;
 
-/// Obstacle class: vehicle.
+/// Obstacle class: vehicle (dynamic or parked).
 pub const CLASS_VEHICLE: i64 = 0;
 /// Obstacle class: walker.
 pub const CLASS_WALKER: i64 = 1;
+/// Obstacle class: static road hazard (cone, warning trailer, accident
+/// warning, debris: a `traffic_sign` box with a `static.prop.*` type id).
+pub const CLASS_STATIC: i64 = 2;
 
 /// One obstacle in the ego frame at the current time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obstacle {
     /// Centre `[x, y]`, metres (x forward, y right).
     pub pos: [f32; 2],
-    /// Velocity `[vx, vy]`, m/s, world velocity in ego axes.
+    /// Velocity `[vx, vy]`, m/s, world velocity in ego axes (0 for static).
     pub vel: [f32; 2],
     /// Half-extents `[x, y]`, metres (along the obstacle's own axes).
     pub extent: [f32; 2],
     /// Yaw relative to the ego heading, radians.
     pub yaw: f32,
-    /// [`CLASS_VEHICLE`] or [`CLASS_WALKER`].
+    /// [`CLASS_VEHICLE`], [`CLASS_WALKER`] or [`CLASS_STATIC`].
     pub class: i64,
 }
 
-/// World `[x, y]` of a box: static vehicles use `center` when present
-/// (their `location` is unreliable), others `location`. `None` when
-/// missing or not finite.
-pub fn box_world_xy(b: &BoundingBox) -> Option<[f64; 2]> {
-    let is_static = b.state.as_ref().is_some_and(|s| s.is_static());
-    let v = if is_static && b.center.len() >= 2 {
-        &b.center
+/// World `[x, y]` of a box from its `center`, else (second value `true`,
+/// a counted fallback) its `location`; `None` when neither is finite.
+pub fn world_xy(center: &[f64], location: &[f64]) -> Option<([f64; 2], bool)> {
+    let ok = |v: &[f64]| v.len() >= 2 && v[0].is_finite() && v[1].is_finite();
+    if ok(center) {
+        Some(([center[0], center[1]], false))
+    } else if ok(location) {
+        Some(([location[0], location[1]], true))
     } else {
-        &b.location
-    };
-    (v.len() >= 2 && v[0].is_finite() && v[1].is_finite()).then(|| [v[0], v[1]])
+        None
+    }
+}
+
+/// World `[x, y]` of a box ([`world_xy`] of its `center` / `location`).
+pub fn box_world_xy(b: &BoundingBox) -> Option<[f64; 2]> {
+    world_xy(&b.center, &b.location).map(|(p, _)| p)
 }
 
 fn is_vehicle(b: &BoundingBox) -> bool {
@@ -51,77 +63,126 @@ fn is_walker(b: &BoundingBox) -> bool {
     b.class == "walker"
 }
 
-/// The non-ego boxes: every box but element 0 (the ego in Bench2Drive) and
-/// any of class `ego_vehicle`.
-fn others(f: &Frame) -> impl Iterator<Item = &BoundingBox> {
+/// A road hazard: a `traffic_sign` box whose `type_id` starts with
+/// `static.prop.` (the collector files cones, warning trailers, accident
+/// warnings and debris under `traffic_sign`; real signs are `traffic.*`).
+pub fn is_hazard(b: &BoundingBox) -> bool {
+    b.class == "traffic_sign"
+        && b
+            .type_id
+            .as_deref()
+            .is_some_and(|t| t.trim().to_ascii_lowercase().starts_with("static.prop."))
+}
+
+/// The obstacle class of a box, `None` for boxes that are not obstacles.
+pub fn obstacle_class(b: &BoundingBox) -> Option<i64> {
+    if is_vehicle(b) {
+        Some(CLASS_VEHICLE)
+    } else if is_walker(b) {
+        Some(CLASS_WALKER)
+    } else if is_hazard(b) {
+        Some(CLASS_STATIC)
+    } else {
+        None
+    }
+}
+
+/// The non-ego boxes with their index in `bounding_boxes`: every box but
+/// element 0 (the ego in Bench2Drive) and any of class `ego_vehicle`.
+fn others(f: &Frame) -> impl Iterator<Item = (usize, &BoundingBox)> {
     f.bounding_boxes
         .iter()
         .enumerate()
         .filter(|(i, b)| *i != 0 && b.class != "ego_vehicle")
-        .map(|(_, b)| b)
 }
 
-/// Walker world positions by id, from a frame's boxes (for velocities).
-pub fn walker_positions(boxes: &[BoundingBox]) -> HashMap<String, [f64; 2]> {
-    boxes
-        .iter()
-        .filter(|b| is_walker(b))
-        .filter_map(|b| Some((b.id.clone()?, box_world_xy(b)?)))
-        .collect()
-}
-
-/// All vehicles and walkers of the frame in the ego frame (unsorted, no
-/// radius limit). `prev_walkers`: walker world positions of the previous
-/// frame (10 Hz), `None` when unknown (frame 0) → zero walker velocity.
+/// All obstacles of a frame in the ego frame (unsorted, no radius limit),
+/// and how many boxes were placed by `location` for lack of a finite
+/// `center`. `prev_walkers`: walker world positions of the previous frame
+/// (10 Hz), `None` when unknown (frame 0) → zero walker velocity.
+///
+/// An obstacle box with no finite position, a non-finite or out-of-range
+/// extent (> [`MAX_EXTENT`]), yaw or vehicle speed (> [`MAX_SPEED`]) is a
+/// `bad_value` error naming `bounding_boxes[k].<field>` of `path`: the
+/// sample is skipped rather than built without the obstacle.
 pub fn all_obstacles(
     f: &Frame,
     ego: &EgoFrame,
     prev_walkers: Option<&HashMap<String, [f64; 2]>>,
-) -> Vec<Obstacle> {
+    path: &Path,
+) -> Result<(Vec<Obstacle>, usize)> {
     let mut out = Vec::new();
-    for b in others(f) {
-        let class = if is_vehicle(b) {
-            CLASS_VEHICLE
-        } else if is_walker(b) {
-            CLASS_WALKER
-        } else {
+    let mut fallbacks = 0;
+    let bad = |k: usize, field: &str, d: String| {
+        Error::invalid(
+            SkipReason::BadValue,
+            path,
+            format!("bounding_boxes[{k}].{field}"),
+            d,
+        )
+    };
+    for (k, b) in others(f) {
+        let Some(class) = obstacle_class(b) else {
             continue;
         };
-        let Some(p) = box_world_xy(b) else { continue };
-        let yaw_deg = b.rotation.get(2).copied().filter(|v| v.is_finite());
-        let yaw = yaw_deg.unwrap_or(0.0).to_radians();
-        let world_v = if class == CLASS_VEHICLE {
-            match (b.speed.filter(|s| s.is_finite()), yaw_deg) {
-                (Some(s), Some(_)) => [s * yaw.cos(), s * yaw.sin()],
+        let (p, fell_back) = world_xy(&b.center, &b.location)
+            .ok_or_else(|| bad(k, "center", "no finite center or location".into()))?;
+        fallbacks += fell_back as usize;
+        let yaw_deg = match b.rotation.get(2) {
+            Some(y) if y.is_finite() => *y,
+            Some(y) => return Err(bad(k, "rotation", format!("yaw {y} is not finite"))),
+            None => 0.0,
+        };
+        let yaw = yaw_deg.to_radians();
+        let world_v = match class {
+            CLASS_VEHICLE => match b.speed {
+                Some(s) if s.is_finite() && s.abs() <= MAX_SPEED => [s * yaw.cos(), s * yaw.sin()],
+                Some(s) if !s.is_nan() => {
+                    return Err(bad(k, "speed", format!("{s} is not in ±{MAX_SPEED} m/s")));
+                }
                 _ => [0.0, 0.0],
-            }
-        } else {
-            match (prev_walkers, b.id.as_ref()) {
+            },
+            CLASS_WALKER => match (prev_walkers, b.id.as_ref()) {
                 (Some(prev), Some(id)) => match prev.get(id) {
                     Some(q) => [(p[0] - q[0]) * 10.0, (p[1] - q[1]) * 10.0],
                     None => [0.0, 0.0],
                 },
                 _ => [0.0, 0.0],
-            }
+            },
+            _ => [0.0, 0.0],
         };
         let v = ego.rotate(world_v);
-        let ext = |i: usize| {
-            b.extent
-                .get(i)
-                .copied()
-                .filter(|v| v.is_finite())
-                .unwrap_or(if class == CLASS_WALKER { 0.3 } else { 1.0 })
-                .abs() as f32
+        if !(v[0].hypot(v[1]) <= MAX_SPEED) {
+            return Err(bad(
+                k,
+                "center",
+                format!("velocity {:?} m/s (position change across frames) is out of range", world_v),
+            ));
+        }
+        let default_ext = match class {
+            CLASS_WALKER => 0.3,
+            CLASS_STATIC => 0.3,
+            _ => 1.0,
         };
+        let mut ext = [0f32; 2];
+        for (j, e) in ext.iter_mut().enumerate() {
+            *e = match b.extent.get(j) {
+                Some(v) if v.is_finite() && v.abs() <= MAX_EXTENT => v.abs() as f32,
+                Some(v) => {
+                    return Err(bad(k, "extent", format!("{v} is not in ±{MAX_EXTENT} m")));
+                }
+                None => default_ext,
+            };
+        }
         out.push(Obstacle {
             pos: ego.to_ego_f32(p),
             vel: [v[0] as f32, v[1] as f32],
-            extent: [ext(0), ext(1)],
+            extent: ext,
             yaw: ego.relative_yaw(yaw) as f32,
             class,
         });
     }
-    out
+    Ok((out, fallbacks))
 }
 
 /// The nearest `max` obstacles within `radius` metres of the ego, nearest
@@ -136,14 +197,114 @@ pub fn nearest_obstacles(all: &[Obstacle], radius: f32, max: usize) -> Vec<Obsta
     v.into_iter().take(max).map(|(_, o)| o).collect()
 }
 
+/// The trigger-volume test (docs/data.md, "Derived stop sign / light"):
+/// `true` when a point of the ego's path — its position and the points
+/// ahead along its heading every 0.5 m up to `lookahead` metres — lies
+/// inside the box's trigger volume (centre `trigger_volume_location`,
+/// oriented by `trigger_volume_rotation`'s yaw, half sizes
+/// `trigger_volume_extent` × `multiplier`). `None` when the box has no
+/// finite trigger volume.
+pub fn ego_in_trigger(
+    b: &BoundingBox,
+    ego: &EgoFrame,
+    lookahead: f64,
+    multiplier: f64,
+) -> Option<bool> {
+    let loc = &b.trigger_volume_location;
+    let ext = &b.trigger_volume_extent;
+    if loc.len() < 2 || ext.len() < 2 || !loc[..2].iter().chain(&ext[..2]).all(|v| v.is_finite()) {
+        return None;
+    }
+    let yaw = b
+        .trigger_volume_rotation
+        .get(2)
+        .copied()
+        .filter(|v| v.is_finite())
+        .unwrap_or(0.0)
+        .to_radians();
+    let (sy, cy) = yaw.sin_cos();
+    let (sp, cp) = ego.psi.sin_cos();
+    let steps = (lookahead.max(0.0) / 0.5).floor() as usize;
+    Some((0..=steps).any(|k| {
+        let s = k as f64 * 0.5;
+        let (px, py) = (ego.origin[0] + s * cp, ego.origin[1] + s * sp);
+        let (dx, dy) = (px - loc[0], py - loc[1]);
+        let u = dx * cy + dy * sy;
+        let v = -dx * sy + dy * cy;
+        u.abs() <= multiplier * ext[0].abs() && v.abs() <= multiplier * ext[1].abs()
+    }))
+}
+
+/// Options of the derived stop-sign / light facts (docs/data.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriggerRule {
+    /// Path length ahead of the ego tested against trigger volumes, metres.
+    pub lookahead: f64,
+    /// Trigger extent multiplier for stop signs (leaderboard's `RunningStopTest`: 1.2).
+    pub stop_multiplier: f64,
+    /// Trigger extent multiplier for lights (the collector's: 1.5).
+    pub light_multiplier: f64,
+}
+
+impl Default for TriggerRule {
+    fn default() -> Self {
+        TriggerRule {
+            lookahead: 4.0,
+            stop_multiplier: 1.2,
+            light_multiplier: 1.5,
+        }
+    }
+}
+
+/// What [`scene_facts`] found besides the facts: whether the trigger-volume
+/// test contradicted the flags.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FlagCheck {
+    /// A stop sign's trigger volume holds the ego's path but no stop sign
+    /// carries `affects_ego: true`.
+    pub stop_disagrees: bool,
+    /// A light's trigger volume holds the ego's path but that light does
+    /// not carry `affects_ego: true` (none does, or another one does).
+    pub light_disagrees: bool,
+}
+
 /// Fills [`SceneFacts`] from the current frame. `target` is the ego-frame
-/// target point.
-pub fn scene_facts(f: &Frame, ego: &EgoFrame, target: [f32; 2]) -> SceneFacts {
+/// target point; `controls` the decision made at this frame (the next
+/// frame's recorded control, docs/data.md "(c) Control timing").
+///
+/// Traffic light: the flagged light (`affects_ego: true`, nearest if
+/// several), else the nearest light whose trigger volume holds the ego's
+/// path ([`ego_in_trigger`]). Stop sign: a `traffic.stop*` sign flagged
+/// `affects_ego`, or one whose trigger volume holds the ego's path.
+pub fn scene_facts(
+    f: &Frame,
+    ego: &EgoFrame,
+    target: [f32; 2],
+    controls: [f32; 3],
+    rule: &TriggerRule,
+) -> (SceneFacts, FlagCheck) {
     let mut vehicles = Vec::new();
     let mut walkers = Vec::new();
-    let mut light: Option<(f64, _)> = None;
-    let mut stop_sign = false;
-    for b in others(f) {
+    let mut flagged_light: Option<(f64, LightState)> = None;
+    let mut derived_light: Option<(f64, LightState, bool)> = None;
+    let mut flag_stop = false;
+    let mut derived_stop = false;
+    let dist = |b: &BoundingBox| {
+        let p = if b.trigger_volume_location.len() >= 2
+            && b.trigger_volume_location[..2].iter().all(|v| v.is_finite())
+        {
+            Some([b.trigger_volume_location[0], b.trigger_volume_location[1]])
+        } else {
+            box_world_xy(b)
+        };
+        p.map(|p| {
+            let q = ego.to_ego(p);
+            q[0].hypot(q[1])
+        })
+        .or(b.distance)
+        .unwrap_or(f64::INFINITY)
+    };
+    for (_, b) in others(f) {
         if is_vehicle(b) || is_walker(b) {
             if let Some(p) = box_world_xy(b) {
                 let q = ego.to_ego_f32(p);
@@ -153,46 +314,57 @@ pub fn scene_facts(f: &Frame, ego: &EgoFrame, target: [f32; 2]) -> SceneFacts {
                     walkers.push(q);
                 }
             }
-        } else if b.class == "traffic_light" && b.affects_ego == Some(true) {
-            let d = box_world_xy(b)
-                .map(|p| {
-                    let q = ego.to_ego(p);
-                    q[0].hypot(q[1])
-                })
-                .or(b.distance)
-                .unwrap_or(f64::INFINITY);
+        } else if b.class == "traffic_light" {
             let state = b
                 .state
                 .as_ref()
                 .and_then(|s| s.light_state())
-                .unwrap_or(bkd_buckets::facts::LightState::Unknown);
-            if light.is_none_or(|(dl, _)| d < dl) {
-                light = Some((d, state));
+                .unwrap_or(LightState::Unknown);
+            let d = dist(b);
+            let flagged = b.affects_ego == Some(true);
+            if flagged && flagged_light.is_none_or(|(dl, _)| d < dl) {
+                flagged_light = Some((d, state));
+            }
+            if ego_in_trigger(b, ego, rule.lookahead, rule.light_multiplier) == Some(true)
+                && derived_light.is_none_or(|(dl, _, _)| d < dl)
+            {
+                derived_light = Some((d, state, flagged));
             }
         } else if b.class == "traffic_sign"
-            && b.affects_ego == Some(true)
             && b.type_id
                 .as_ref()
-                .is_some_and(|t| t.to_ascii_lowercase().contains("stop"))
+                .is_some_and(|t| t.to_ascii_lowercase().contains("traffic.stop"))
         {
-            stop_sign = true;
+            flag_stop |= b.affects_ego == Some(true);
+            derived_stop |=
+                ego_in_trigger(b, ego, rule.lookahead, rule.stop_multiplier) == Some(true);
         }
     }
-    let [throttle, steer, brake] = f.controls();
-    SceneFacts {
-        vehicles,
-        walkers,
-        traffic_light: light.map(|(_, s)| s),
-        stop_sign,
-        junction: f.junction,
-        command_near: f.command_near.unwrap_or(-1),
-        next_command: f.next_command,
-        target_distance: target[0].hypot(target[1]),
-        throttle,
-        steer,
-        brake,
-        speed: f.speed_or_zero() as f32,
-    }
+    let check = FlagCheck {
+        stop_disagrees: derived_stop && !flag_stop,
+        light_disagrees: derived_light.is_some_and(|(_, _, flagged)| !flagged),
+    };
+    let light = flagged_light
+        .map(|(_, s)| s)
+        .or(derived_light.map(|(_, s, _)| s));
+    let [throttle, steer, brake] = controls;
+    (
+        SceneFacts {
+            vehicles,
+            walkers,
+            traffic_light: light,
+            stop_sign: flag_stop || derived_stop,
+            junction: f.junction,
+            command_near: f.command_near.unwrap_or(-1),
+            next_command: f.next_command,
+            target_distance: target[0].hypot(target[1]),
+            throttle,
+            steer,
+            brake,
+            speed: f.speed_or_zero() as f32,
+        },
+        check,
+    )
 }
 
 /// BEV raster options (`reference/method.md`, M2). Defaults: 180×180 at 0.25 m/px.
@@ -217,7 +389,8 @@ impl Default for BevConfig {
     }
 }
 
-/// Number of BEV channels: vehicles, walkers, ego, route/target, x, y.
+/// Number of BEV channels: vehicles (and static hazards), walkers, ego,
+/// route/target, x, y.
 pub const BEV_CHANNELS: usize = 6;
 
 impl BevConfig {
@@ -263,8 +436,8 @@ fn fill_box(plane: &mut [f32], cfg: &BevConfig, p: [f32; 2], e: [f32; 2], yaw: f
     }
 }
 
-/// The BEV raster B̃, `6 × S × S` row-major: channels [0 vehicles, 1 walkers,
-/// 2 ego, 3 route/target, 4 x metres, 5 y metres]. Boxes are filled
+/// The BEV raster B̃, `6 × S × S` row-major: channels [0 vehicles and
+/// static hazards, 1 walkers, 2 ego, 3 route/target, 4 x metres, 5 y metres]. Boxes are filled
 /// oriented rectangles (value 1); the route channel holds the segment from
 /// the ego to the target (pixels whose centre is within half a pixel
 /// diagonal of it) plus a disk of `target_radius` at the target.

@@ -1,87 +1,56 @@
 //! A picture of one sample for a person to look at: the joined camera image
-//! with the expert waypoints projected into it through the Bench2Drive
-//! camera rig (`reference/bench2drive.md`: FRONT at (0.80, 0, 1.60) yaw 0,
-//! FRONT_LEFT/RIGHT at (0.27, ∓0.55, 1.60) yaw ∓55, FOV 70, pinhole with
-//! focal = width / (2·tan(FOV/2))), beside the BEV raster with obstacles
-//! and their velocities as arrows (1 s long).
+//! with the expert waypoints (magenta) and the obstacles' ground points
+//! (vehicles blue, walkers red, static hazards orange) projected into it
+//! with [`Camera::project_ego`] — the sample's own `sensors` matrices when
+//! its frame has them, else Bench2Drive's front rig (docs/data.md, "(a)
+//! Camera matrices") — beside the BEV raster with obstacles and their
+//! velocities as arrows (1 s long).
 
 use std::path::Path;
 
+use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::image::{crop_columns, denormalise};
 use crate::sample::Sample;
 
-/// One camera of the rig: position in the ego frame (x fwd, y right, z up,
-/// metres), yaw in degrees (positive = to the right), horizontal FOV.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RigCamera {
-    /// Position `[x, y, z]`, metres.
-    pub pos: [f32; 3],
-    /// Yaw, degrees.
-    pub yaw_deg: f32,
-    /// Horizontal field of view, degrees.
-    pub fov_deg: f32,
-}
-
-/// The front rig, in join order: FRONT_LEFT, FRONT, FRONT_RIGHT.
-pub const RIG: [RigCamera; 3] = [
-    RigCamera {
-        pos: [0.27, -0.55, 1.60],
-        yaw_deg: -55.0,
-        fov_deg: 70.0,
-    },
-    RigCamera {
-        pos: [0.80, 0.0, 1.60],
-        yaw_deg: 0.0,
-        fov_deg: 70.0,
-    },
-    RigCamera {
-        pos: [0.27, 0.55, 1.60],
-        yaw_deg: 55.0,
-        fov_deg: 70.0,
-    },
-];
-
-impl RigCamera {
-    /// Projects an ego-frame point into a `w × h` image of this camera:
-    /// `(column, row)` in pixels, or `None` behind the camera or outside.
-    pub fn project(&self, p: [f32; 3], w: usize, h: usize) -> Option<(f32, f32)> {
-        let d = [p[0] - self.pos[0], p[1] - self.pos[1], p[2] - self.pos[2]];
-        let (s, c) = self.yaw_deg.to_radians().sin_cos();
-        let fwd = d[0] * c + d[1] * s;
-        let right = -d[0] * s + d[1] * c;
-        if fwd <= 0.1 {
-            return None;
-        }
-        let focal = w as f32 / (2.0 * (self.fov_deg.to_radians() / 2.0).tan());
-        let u = w as f32 / 2.0 + focal * right / fwd;
-        let v = h as f32 / 2.0 - focal * d[2] / fwd;
-        (u >= 0.0 && u < w as f32 && v >= 0.0 && v < h as f32).then_some((u, v))
-    }
-}
-
-/// Projects an ego-frame point into the resized joined image
-/// (`out_w × out_h`) of cameras `cam_w × cam_h`: the first camera (left to
-/// right) whose crop sees it. `(column, row)` in output pixels.
+/// Projects an ego-frame point `[x fwd, y right, z up]` (metres, origin on
+/// the ground) into the resized joined image (`out_w × out_h`) of cameras
+/// `cam_w × cam_h` (the JPEG size): the first camera, left to right, whose
+/// crop sees it. `cameras` in join order (empty: the standard rig);
+/// `(column, row)` in output pixels.
 pub fn project_joined(
     p: [f32; 3],
+    cameras: &[Camera],
     cam_w: usize,
     cam_h: usize,
     out_w: usize,
     out_h: usize,
 ) -> Option<(f32, f32)> {
-    let crops = crop_columns(cam_w);
+    let rig;
+    let cams = if cameras.is_empty() {
+        rig = Camera::front_rig(cam_w, cam_h);
+        &rig[..]
+    } else {
+        cameras
+    };
+    let crops: Vec<(usize, usize)> = if cams.len() == 1 {
+        vec![(0, cam_w)]
+    } else {
+        crop_columns(cam_w).to_vec()
+    };
     let joined: usize = crops.iter().map(|(a, b)| b - a).sum();
     let mut offset = 0usize;
-    for (cam, &(c0, c1)) in RIG.iter().zip(&crops) {
-        if let Some((u, v)) = cam.project(p, cam_w, cam_h)
-            && u >= c0 as f32
-            && u < c1 as f32
-        {
-            let jx = offset as f32 + (u - c0 as f32);
-            let sx = out_w as f32 / joined as f32;
-            let sy = out_h as f32 / cam_h as f32;
-            return Some(((jx + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5));
+    for (cam, &(c0, c1)) in cams.iter().zip(&crops) {
+        if let Some((u, v, _)) = cam.project_ego([p[0] as f64, p[1] as f64, p[2] as f64]) {
+            // The matrices' image size may differ from the JPEGs' (scaled copies).
+            let u = (u * cam_w as f64 / cam.width.max(1) as f64) as f32;
+            let v = (v * cam_h as f64 / cam.height.max(1) as f64) as f32;
+            if u >= c0 as f32 && u < c1 as f32 && v >= 0.0 && v < cam_h as f32 {
+                let jx = offset as f32 + (u - c0 as f32);
+                let sx = out_w as f32 / joined as f32;
+                let sy = out_h as f32 / cam_h as f32;
+                return Some(((jx + 0.5) * sx - 0.5, (v + 0.5) * sy - 0.5));
+            }
         }
         offset += c1 - c0;
     }
@@ -172,9 +141,24 @@ pub fn render(
             );
         }
     }
+    for o in &sample.obstacles {
+        let col = match o.class {
+            crate::scene::CLASS_WALKER => [255, 60, 60],
+            crate::scene::CLASS_STATIC => [255, 150, 0],
+            _ => [60, 120, 255],
+        };
+        if let Some(p) =
+            project_joined([o.pos[0], o.pos[1], 0.0], &sample.cameras, cam_w, cam_h, iw, ih)
+        {
+            cv.line((p.0 - 4.0, p.1), (p.0 + 4.0, p.1), col);
+            cv.line((p.0, p.1 - 4.0), (p.0, p.1 + 4.0), col);
+        }
+    }
     let mut prev: Option<(f32, f32)> = None;
     for wp in &sample.waypoints {
-        if let Some(p) = project_joined([wp[0], wp[1], 0.0], cam_w, cam_h, iw, ih) {
+        if let Some(p) =
+            project_joined([wp[0], wp[1], 0.0], &sample.cameras, cam_w, cam_h, iw, ih)
+        {
             if let Some(q) = prev {
                 cv.line(q, p, [255, 0, 255]);
             }
@@ -254,16 +238,20 @@ mod tests {
     fn projection_of_points_ahead() {
         // A ground point straight ahead lands on the front camera's centre
         // column, below the horizon.
-        let (u, v) = RIG[1].project([20.0, 0.0, 0.0], 1600, 900).unwrap();
-        assert!((u - 800.0).abs() < 1e-3);
-        let focal = 1600.0 / (2.0 * 35f32.to_radians().tan());
-        assert!((v - (450.0 + focal * 1.6 / 19.2)).abs() < 1e-2);
-        assert!(RIG[1].project([-5.0, 0.0, 0.0], 1600, 900).is_none());
+        let rig = Camera::front_rig(1600, 900);
+        let (u, v, _) = rig[1].project_ego([20.0, 0.0, 0.0]).unwrap();
+        assert!((u - 800.0).abs() < 1e-9);
+        let focal = 1600.0 / (2.0 * 35f64.to_radians().tan());
+        assert!((v - (450.0 + focal * 1.6 / 19.2)).abs() < 1e-6);
+        assert!(rig[1].project_ego([-5.0, 0.0, 0.0]).is_none());
         // Joined: the front crop starts at joined column 1400 − 200.
-        let (x, _) = project_joined([20.0, 0.0, 0.0], 1600, 900, 4000, 900).unwrap();
+        let (x, _) = project_joined([20.0, 0.0, 0.0], &[], 1600, 900, 4000, 900).unwrap();
         assert!((x - (1400.0 + 600.0)).abs() < 1e-2, "{x}");
         // A point far to the right falls in the right camera.
-        let (x, _) = project_joined([3.0, 8.0, 0.0], 1600, 900, 4000, 900).unwrap();
+        let (x, _) = project_joined([3.0, 8.0, 0.0], &[], 1600, 900, 4000, 900).unwrap();
         assert!(x > 2600.0, "{x}");
+        // The same rig given explicitly projects the same.
+        let (y, _) = project_joined([3.0, 8.0, 0.0], &rig, 1600, 900, 4000, 900).unwrap();
+        assert_eq!(x, y);
     }
 }

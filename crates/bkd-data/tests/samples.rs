@@ -222,15 +222,18 @@ fn skips_of(ds: &Dataset) -> bkd_data::SkipReport {
 
 #[test]
 fn every_corrupt_input_is_skipped_with_its_reason() {
-    // Samples of a 30-frame clip: frames 0..4 (L = 29, i < 4); frame 3 is
-    // the last sample's current frame and no other sample's past or future.
+    // Samples of a 30-frame clip: frames 0..4 (L = 29, i < 4). Frame 3's
+    // images and expert file belong to sample 3 only; its annotation is also
+    // sample 2's decision frame (the decision made at i is recorded at
+    // i + 1), so annotation cases corrupt frame 4: only sample 3 reads it
+    // (as its decision frame), and no sample's past or waypoint.
     type Corrupt = Box<dyn Fn(&Path)>;
     let cases: Vec<(&str, SkipReason, Corrupt)> = vec![
         (
             "truncated gzip",
             SkipReason::AnnoTruncated,
             Box::new(|c: &Path| {
-                let p = c.join("anno/00003.json.gz");
+                let p = c.join("anno/00004.json.gz");
                 let b = std::fs::read(&p).unwrap();
                 std::fs::write(&p, &b[..b.len() / 2]).unwrap();
             }),
@@ -239,7 +242,7 @@ fn every_corrupt_input_is_skipped_with_its_reason() {
             "not gzip",
             SkipReason::AnnoNotGzip,
             Box::new(|c: &Path| {
-                std::fs::write(c.join("anno/00003.json.gz"), b"{\"x\": 1}").unwrap()
+                std::fs::write(c.join("anno/00004.json.gz"), b"{\"x\": 1}").unwrap()
             }),
         ),
         (
@@ -247,7 +250,7 @@ fn every_corrupt_input_is_skipped_with_its_reason() {
             SkipReason::AnnoBadJson,
             Box::new(|c: &Path| {
                 let gz = bkd_data::fixtures::gzip(b"{\"x\": 1, \"y\": ").unwrap();
-                std::fs::write(c.join("anno/00003.json.gz"), gz).unwrap()
+                std::fs::write(c.join("anno/00004.json.gz"), gz).unwrap()
             }),
         ),
         (
@@ -256,7 +259,7 @@ fn every_corrupt_input_is_skipped_with_its_reason() {
             Box::new(|c: &Path| {
                 let gz =
                     bkd_data::fixtures::gzip(b"{\"x\": 1, \"y\": 2, \"next_command\": 4}").unwrap();
-                std::fs::write(c.join("anno/00003.json.gz"), gz).unwrap()
+                std::fs::write(c.join("anno/00004.json.gz"), gz).unwrap()
             }),
         ),
         (
@@ -311,13 +314,18 @@ fn every_corrupt_input_is_skipped_with_its_reason() {
         assert_eq!(r.skipped(), 1, "{name}: {r}");
         assert_eq!(r.ok, 3, "{name}");
         let ex = &r.examples[&reason][0];
-        assert!(ex.0.to_string_lossy().contains("00003"), "{name}: {ex:?}");
+        let frame = if name.contains("gzip") || name.contains("json") || name.contains("field") {
+            "00004"
+        } else {
+            "00003"
+        };
+        assert!(ex.0.to_string_lossy().contains(frame), "{name}: {ex:?}");
         // Strict: an error naming the file.
         let mut strict = ds.clone();
         strict.cfg.strict = true;
         let e = strict.get(3).unwrap_err();
         assert_eq!(e.skip_reason(), Some(reason), "{name}");
-        assert!(e.to_string().contains("00003"), "{name}: {e}");
+        assert!(e.to_string().contains(frame), "{name}: {e}");
         let loader = Loader::new(
             Arc::new(strict),
             LoaderConfig {
@@ -337,12 +345,13 @@ fn every_corrupt_input_is_skipped_with_its_reason() {
             assert_eq!(rc.count(reason), 1, "{name} (check): {rc}");
         }
     }
-    // A future frame missing: frame 22 is +20 of sample 2 (and +5.. of none else).
+    // A future frame missing: frame 22 is the +20 waypoint of sample 2 and
+    // the +20 decision frame (22 = 1 + 20 + 1) of sample 1.
     let (ds, _) = corrupt_one("gap", |c| {
         std::fs::remove_file(c.join("anno/00022.json.gz")).unwrap()
     });
     let r = skips_of(&ds);
-    assert_eq!(r.count(SkipReason::AnnoMissing), 1, "{r}");
+    assert_eq!(r.count(SkipReason::AnnoMissing), 2, "{r}");
     // A missing camera folder: the clip is skipped at indexing.
     let dir = tempfile::tempdir().unwrap();
     let c = write_clip(
