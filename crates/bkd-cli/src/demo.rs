@@ -25,7 +25,7 @@ pub struct Args {
     /// Output folder (clips, evaluation, demo.json).
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
-    /// Clips to record (clip k has scenario type k mod 8).
+    /// Clips to record (clip k has scenario type k mod 9).
     #[arg(long, default_value_t = 4)]
     clips: usize,
     /// Frames per clip (the reader needs at least 27 for one sample).
@@ -38,8 +38,8 @@ pub struct Args {
     #[arg(long, default_value_t = 225)]
     height: u32,
     /// Routes of the closed-loop set to run with the expert (one per
-    /// scenario type for 8).
-    #[arg(long, default_value_t = 8)]
+    /// scenario type for 9).
+    #[arg(long, default_value_t = 9)]
     routes: usize,
     /// Seed of the recorded clips and the route set.
     #[arg(long, default_value_t = 0)]
@@ -141,6 +141,16 @@ pub fn run(a: Args) -> Result<()> {
         height: a.height,
         criteria: Criteria::default(),
         topdown: true,
+        // the demo records fresh clips each time: its evaluation starts over too
+        record: bkd_sim::eval::RunRecord::plain(
+            "expert",
+            a.seed,
+            5,
+            routes.len(),
+            a.width,
+            a.height,
+        ),
+        restart: true,
     };
     let t = Instant::now();
     let res = evaluate(

@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use bkd_sim::clip::{ClipInfo, GenConfig, generate};
-use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, evaluate};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate, file_fnv1a64};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::route_set;
 use std::io::IsTerminal;
@@ -31,7 +31,7 @@ struct GenArgs {
     /// Output folder (one sub-folder per clip).
     #[arg(long)]
     out: PathBuf,
-    /// Number of clips (clip k has scenario type k mod 8).
+    /// Number of clips (clip k has scenario type k mod 9).
     #[arg(long, default_value_t = 8)]
     clips: usize,
     /// Master seed (same seed → same bytes).
@@ -57,6 +57,9 @@ enum PolicyKind {
     Expert,
     /// A TCP model from bkd-tcp.
     Tcp,
+    /// Privileged ceiling (a reference, never a baseline): perfect future
+    /// waypoints from an expert roll-out through TCP's controller and fusion.
+    Oracle,
 }
 
 #[derive(clap::Args, Debug)]
@@ -73,7 +76,7 @@ struct EvalArgs {
     /// TCP output fusion: only_traj, only_ctrl or merge.
     #[arg(long, default_value = "only_traj")]
     fusion: String,
-    /// Number of routes of the set to run (default: all 40).
+    /// Number of routes of the set to run (default: all 45).
     #[arg(long)]
     routes: Option<usize>,
     /// Instances per scenario type in the route set.
@@ -94,9 +97,12 @@ struct EvalArgs {
     /// Skip the top-down PNGs.
     #[arg(long)]
     no_topdown: bool,
-    /// Device for learned policies (cpu, cuda, cuda:N).
+    /// Device for learned policies (cpu, cuda, cuda:N); checked for every policy.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Discard the results already in --out (of another run) and start over.
+    #[arg(long)]
+    restart: bool,
 }
 
 /// Runs `bkd sim`.
@@ -110,6 +116,12 @@ pub fn run(a: Args) -> Result<()> {
 fn run_gen(g: GenArgs) -> Result<()> {
     if g.width == 0 || g.height == 0 {
         bail!("--width and --height must be positive");
+    }
+    if g.clips == 0 {
+        bail!("--clips 0: nothing to record (give at least 1)");
+    }
+    if g.frames == Some(0) {
+        bail!("--frames 0: a clip needs at least one frame (leave --frames out to record until the route ends)");
     }
     let cfg = GenConfig {
         out: g.out.clone(),
@@ -134,15 +146,27 @@ fn run_gen(g: GenArgs) -> Result<()> {
         );
         b
     });
-    let report = |done: usize, total: usize, info: &ClipInfo| match &bar {
-        Some(b) => {
-            b.set_position(done as u64);
-            b.set_message(info.name.clone());
+    let report = |done: usize, total: usize, info: &ClipInfo| {
+        if info.replaced {
+            let msg = format!(
+                "replaced the older clip {} (its frames were removed, not mixed with the new ones)",
+                g.out.join(&info.name).display()
+            );
+            match &bar {
+                Some(b) => b.println(msg),
+                None => eprintln!("{msg}"),
+            }
         }
-        None => eprintln!(
-            "clip {done}/{total}: {} ({} frames, RC {:.1})",
-            info.name, info.frames, info.route_completion
-        ),
+        match &bar {
+            Some(b) => {
+                b.set_position(done as u64);
+                b.set_message(info.name.clone());
+            }
+            None => eprintln!(
+                "clip {done}/{total}: {} ({} frames, RC {:.1})",
+                info.name, info.frames, info.route_completion
+            ),
+        }
     };
     let t0 = std::time::Instant::now();
     let infos = pool.install(|| generate(&cfg, &report))?;
@@ -163,8 +187,11 @@ fn run_gen(g: GenArgs) -> Result<()> {
 }
 
 fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
+    let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
+    let options = bkd_sim::tcp_policy::ControlOptions { mode };
     match e.policy {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
+        PolicyKind::Oracle => Ok(Box::new(bkd_sim::oracle::OraclePolicy::new(options))),
         PolicyKind::Tcp => {
             let model = e
                 .model
@@ -174,7 +201,6 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
                 .weights
                 .as_deref()
                 .context("--policy tcp needs --weights FILE")?;
-            let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
             let device = bkd_core::device::parse_device(&e.device)?;
             Ok(Box::new(bkd_sim::tcp_policy::TcpPolicy::load(
                 model, weights, mode, device,
@@ -183,9 +209,51 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
     }
 }
 
+/// What produced this run, for `run.json`.
+fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
+    let name = match e.policy {
+        PolicyKind::Expert => "expert",
+        PolicyKind::Tcp => "tcp",
+        PolicyKind::Oracle => "oracle",
+    };
+    let mut r = RunRecord::plain(name, e.seed, e.per_type, routes, e.width, e.height);
+    if e.policy != PolicyKind::Expert {
+        let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
+        r.fusion = Some(bkd_sim::tcp_policy::fusion_name(mode).into());
+    }
+    if e.policy == PolicyKind::Tcp {
+        r.model = e.model.clone();
+        if let Some(w) = &e.weights {
+            r.weights = Some(w.display().to_string());
+            r.weights_fnv1a64 = Some(file_fnv1a64(w)?);
+        }
+    }
+    Ok(r)
+}
+
 fn run_eval(e: EvalArgs) -> Result<()> {
+    if e.per_type == 0 {
+        bail!("--per-type 0: the route set would be empty (give at least 1)");
+    }
+    if e.routes == Some(0) {
+        bail!("--routes 0: nothing to evaluate (give at least 1, or leave it out for the whole set)");
+    }
+    if e.width == 0 || e.height == 0 {
+        bail!("--width and --height must be positive");
+    }
+    // the device is checked for every policy, also those that do not use it
+    bkd_core::device::parse_device(&e.device)
+        .with_context(|| format!("--device '{}'", e.device))?;
     let mut routes = route_set(e.per_type, e.seed);
     if let Some(n) = e.routes {
+        if n > routes.len() {
+            bail!(
+                "--routes {n}: the set has {} routes ({} per type × {} types)",
+                routes.len(),
+                e.per_type,
+                routes.len() / e.per_type
+            );
+        }
         routes.truncate(n);
     }
     let mut policy = make_policy(&e)?;
@@ -195,6 +263,8 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         height: e.height,
         criteria: Criteria::default(),
         topdown: !e.no_topdown,
+        record: run_record(&e, routes.len())?,
+        restart: e.restart,
     };
     let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
         eprintln!(

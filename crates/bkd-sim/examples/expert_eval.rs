@@ -1,31 +1,41 @@
-//! Runs the expert on the default route set and prints each route's result
-//! (a development aid; `bkd sim eval --policy expert` is the real command).
+//! Runs the expert (or the oracle) on the route set and prints each route's
+//! result (a development aid; `bkd sim eval` is the real command).
+//!
+//! `cargo run --release -p bkd-sim --example expert_eval -- [PER_TYPE] [SEED] [expert|oracle] [SCENARIO]`
 
-use bkd_sim::eval::{EvalConfig, ExpertPolicy, run_route};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, run_route};
 use bkd_sim::metrics::Criteria;
+use bkd_sim::oracle::OraclePolicy;
 use bkd_sim::scenario::route_set;
+use bkd_sim::tcp_policy::ControlOptions;
 
 fn main() {
-    let per: usize = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(5);
-    let only: Option<String> = std::env::args().nth(2);
+    let arg = |i: usize| std::env::args().nth(i);
+    let per: usize = arg(1).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let seed: u64 = arg(2).and_then(|s| s.parse().ok()).unwrap_or(0);
+    let oracle = arg(3).as_deref() == Some("oracle");
+    let only: Option<String> = arg(4);
     let cfg = EvalConfig {
         out: "/tmp/x".into(),
         width: 64,
         height: 36,
         criteria: Criteria::default(),
         topdown: false,
+        record: RunRecord::plain("dev", seed, per, 0, 64, 36),
+        restart: false,
     };
-    let mut pol = ExpertPolicy::default();
+    let mut pol: Box<dyn Policy> = if oracle {
+        Box::new(OraclePolicy::new(ControlOptions::default()))
+    } else {
+        Box::new(ExpertPolicy::default())
+    };
     let mut tot = 0.0;
     let mut n = 0;
-    for spec in route_set(per, 0) {
+    for spec in route_set(per, seed) {
         if only.as_deref().is_some_and(|o| o != spec.kind.name()) {
             continue;
         }
-        let (r, _) = run_route(&spec, &mut pol, &cfg);
+        let (r, _) = run_route(&spec, pol.as_mut(), &cfg);
         tot += r.score;
         n += 1;
         let ev: Vec<String> = r

@@ -13,7 +13,7 @@ use crate::map::LaneKind;
 use crate::metrics::{Criteria, EndReason, RouteMonitor};
 use crate::route::{Route, RoutePlanner};
 use crate::scenario::{RouteSpec, Scenario, ScenarioKind};
-use crate::sensors::{CAMERA_DIRS, Cameras, JPEG_QUALITY, encode_jpeg, sensors_json};
+use crate::sensors::{CAMERA_DIRS, Cameras, Imu, JPEG_QUALITY, encode_jpeg, sensors_json};
 use crate::world::{EGO_ID, LIGHT_ID_BASE, World};
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -51,10 +51,13 @@ pub struct ClipInfo {
     pub route_completion: f64,
     /// Why recording stopped.
     pub end_reason: EndReason,
+    /// True when an older clip of the same name was replaced (removed
+    /// whole: old and new frames are never mixed).
+    pub replaced: bool,
 }
 
 /// The route spec of clip `k` of a run with master seed `seed`: type
-/// `k mod 8`, instance seed mixed from both.
+/// `k mod 9`, instance seed mixed from both.
 pub fn clip_spec(k: usize, seed: u64) -> RouteSpec {
     let kind = ScenarioKind::ALL[k % ScenarioKind::ALL.len()];
     RouteSpec {
@@ -123,11 +126,16 @@ pub struct FrameCommands {
     pub s: f64,
 }
 
-/// The annotation JSON of the current world state and applied control.
+/// The annotation JSON of the current world state. As Bench2Drive's
+/// collector (`docs/sim.md`, "Clips"), the control written is the one
+/// applied during the last step (`world.ego.control`: the decision made at
+/// the previous frame, zero at frame 0), and `imu` is the IMU reading of
+/// this tick (`(acceleration m/s², angular_velocity rad/s)`, sensor frame).
 pub fn annotation(
     world: &World,
     route: &Route,
     cmds: &FrameCommands,
+    imu: ([f64; 3], [f64; 3]),
     weather: u32,
     width: u32,
     height: u32,
@@ -135,7 +143,6 @@ pub fn annotation(
     let e = &world.ego;
     let c = &e.control;
     let fwd = V2::from_yaw(e.yaw);
-    let acc = fwd * e.accel + fwd.right() * (e.speed * e.yaw_rate);
     let half = world.ego_params.half;
     let deg = |r: f64| r3(r.to_degrees());
     let mut boxes = vec![];
@@ -234,6 +241,28 @@ pub fn annotation(
             "type_id": "walker.pedestrian.synthetic",
         }));
     }
+    // road-hazard props as the collector writes them: class traffic_sign,
+    // a static.prop.* type id, the box centre and half extents, never the
+    // sign that "most affects" the ego here (no speed-limit / stop signs)
+    for p in &world.props {
+        let d = p.obb.c.dist(e.pos);
+        if d > ANNO_RADIUS_M {
+            continue;
+        }
+        boxes.push(json!({
+            "class": "traffic_sign",
+            "id": p.id,
+            "location": [r3(p.obb.c.x), r3(p.obb.c.y), 0.0],
+            "rotation": [0.0, 0.0, deg(p.obb.yaw)],
+            "center": [r3(p.obb.c.x), r3(p.obb.c.y), r3(p.half_z)],
+            "extent": [r3(p.obb.half[0]), r3(p.obb.half[1]), r3(p.half_z)],
+            "bbx_loc": [0.0, 0.0, r3(p.half_z)],
+            "type_id": p.type_id,
+            "distance": r3(d),
+            "affects_ego": false,
+            "world2sign": world2local(p.obb.c, p.obb.yaw),
+        }));
+    }
     for (i, l) in world.map.lights.iter().enumerate() {
         let d = l.stop_center.dist(e.pos);
         if d > ANNO_RADIUS_M {
@@ -278,8 +307,8 @@ pub fn annotation(
         "should_brake": cmds.should_brake,
         "only_ap_brake": false,
         "weather": weather_json(weather),
-        "acceleration": [r3(acc.x), r3(acc.y), 0.0],
-        "angular_velocity": [0.0, 0.0, deg(e.yaw_rate)],
+        "acceleration": imu.0.map(r3),
+        "angular_velocity": imu.1.map(r3),
         "sensors": sensors_json(world, width, height),
         "bounding_boxes": boxes,
         "junction": junction_state(world, route, cmds.s),
@@ -301,7 +330,11 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), SimError> {
     std::fs::write(path, bytes).map_err(|e| SimError::io(path, e))
 }
 
-/// Records one clip under `root`; returns what was written.
+/// Records one clip under `root`; returns what was written. The clip is
+/// written into `root/.{name}.partial` and renamed to `root/{name}` when
+/// complete, replacing an older clip of that name whole, so a folder never
+/// mixes frames of two recordings (and an interrupted run leaves no
+/// half-written clip under the real name).
 pub fn write_clip(
     spec: &RouteSpec,
     root: &Path,
@@ -311,7 +344,11 @@ pub fn write_clip(
 ) -> Result<ClipInfo, SimError> {
     let sc = Scenario::build(spec.kind, spec.seed)?;
     let name = sc.folder_name(spec.id);
-    let dir = root.join(&name);
+    let fin = root.join(&name);
+    let dir = root.join(format!(".{name}.partial"));
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| SimError::io(&dir, e))?;
+    }
     for sub in [
         "anno",
         "camera/rgb_front",
@@ -328,6 +365,7 @@ pub fn write_clip(
     let mut near = RoutePlanner::new(&route.plan_near, 4.0, 50.0);
     let mut far = RoutePlanner::new(&route.plan, 4.0, 50.0);
     let mut cams = Cameras::new(width, height);
+    let mut imu = Imu::default();
     let mut frames = 0usize;
     let cap = max_frames.unwrap_or(usize::MAX);
     let end = loop {
@@ -342,14 +380,10 @@ pub fn write_clip(
             should_brake: out.should_brake,
             s,
         };
-        // the annotation records the state and the control applied at this tick
-        let mut shown = world.clone();
-        shown.ego.control = crate::world::Control {
-            throttle: out.control.throttle.clamp(0.0, 1.0),
-            steer: out.control.steer.clamp(-1.0, 1.0),
-            brake: out.control.brake.clamp(0.0, 1.0),
-        };
-        let anno = annotation(&shown, route, &cmds, sc.weather, width, height);
+        // as the real collector: the state of this tick and the control
+        // applied during the last step (decided at the previous frame)
+        let reading = imu.measure(&world);
+        let anno = annotation(&world, route, &cmds, reading, sc.weather, width, height);
         let text = serde_json::to_vec(&anno).map_err(|e| SimError::Json {
             path: dir.clone(),
             detail: e.to_string(),
@@ -392,11 +426,17 @@ pub fn write_clip(
         detail: e.to_string(),
     })?;
     write(&dir.join("meta.json"), &text)?;
+    let replaced = fin.exists();
+    if replaced {
+        std::fs::remove_dir_all(&fin).map_err(|e| SimError::io(&fin, e))?;
+    }
+    std::fs::rename(&dir, &fin).map_err(|e| SimError::io(&fin, e))?;
     Ok(ClipInfo {
         name,
         frames,
         route_completion: rc,
         end_reason: end,
+        replaced,
     })
 }
 
@@ -424,4 +464,71 @@ pub fn generate(
         })
         .collect();
     res.into_iter().collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read_anno(dir: &Path, i: usize) -> Value {
+        let f = std::fs::File::open(dir.join(format!("anno/{i:05}.json.gz"))).unwrap();
+        serde_json::from_reader(flate2::read::GzDecoder::new(f)).unwrap()
+    }
+
+    #[test]
+    fn control_timing_props_and_replacing_an_older_clip() {
+        let root = tempfile::tempdir().unwrap();
+        let spec = RouteSpec {
+            id: 8,
+            kind: ScenarioKind::ConstructionObstacle,
+            seed: 5,
+        };
+        let info = write_clip(&spec, root.path(), 48, 27, Some(3)).unwrap();
+        assert!(!info.replaced);
+        let dir = root.path().join(&info.name);
+        // anno i holds the control applied between frames i−1 and i
+        let sc = Scenario::build(spec.kind, spec.seed).unwrap();
+        let mut ex = Expert::default();
+        let c0 = ex.act(&sc.world, &sc.route).control;
+        let a0 = read_anno(&dir, 0);
+        let a1 = read_anno(&dir, 1);
+        for k in ["throttle", "steer", "brake"] {
+            assert_eq!(a0[k].as_f64(), Some(0.0), "frame 0 {k}");
+        }
+        assert_eq!(a1["throttle"].as_f64(), Some(r3(c0.throttle.clamp(0.0, 1.0))));
+        assert_eq!(a1["brake"].as_f64(), Some(r3(c0.brake.clamp(0.0, 1.0))));
+        assert_eq!(a1["steer"].as_f64(), Some(r3(c0.steer.clamp(-1.0, 1.0))));
+        // IMU at rest on frame 0: gravity only; rad/s
+        assert_eq!(a0["acceleration"], json!([0.0, 0.0, 9.81]));
+        // the work zone: traffic_sign boxes with static.prop.* ids and extents
+        let boxes = a0["bounding_boxes"].as_array().unwrap();
+        let props: Vec<&Value> = boxes
+            .iter()
+            .filter(|b| b["class"] == "traffic_sign")
+            .collect();
+        assert!(props.len() >= 6, "{}", props.len());
+        assert!(props.iter().all(|b| {
+            b["type_id"].as_str().unwrap().starts_with("static.prop.")
+                && b["extent"][0].as_f64().unwrap() > 0.0
+                && b.get("center").is_some()
+        }));
+        assert!(
+            props
+                .iter()
+                .any(|b| b["type_id"] == "static.prop.constructioncone")
+        );
+        // a later frame left behind by an older, longer recording
+        let stale = dir.join("anno/00099.json.gz");
+        std::fs::write(&stale, b"old").unwrap();
+        let again = write_clip(&spec, root.path(), 48, 27, Some(2)).unwrap();
+        assert!(again.replaced && again.name == info.name);
+        assert!(!stale.exists());
+        assert!(!dir.join("anno/00002.json.gz").exists());
+        assert!(dir.join("anno/00001.json.gz").exists());
+        let names: Vec<_> = std::fs::read_dir(root.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 1, "no partial folder left: {names:?}");
+    }
 }

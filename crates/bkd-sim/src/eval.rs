@@ -102,6 +102,158 @@ pub struct EvalConfig {
     pub criteria: Criteria,
     /// Write a top-down PNG per route.
     pub topdown: bool,
+    /// What produces this run, kept in `run.json`: a folder holding another
+    /// run is refused unless `restart`.
+    pub record: RunRecord,
+    /// Discard a run folder's earlier results (routes, top-down images,
+    /// results files) instead of resuming.
+    pub restart: bool,
+}
+
+/// What produced a run folder (`run.json`): a resumed run must match it
+/// field for field (the weights by content hash, not by path).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Policy kind (`expert`, `tcp`, `oracle`).
+    pub policy: String,
+    /// Model preset (learned policies).
+    pub model: Option<String>,
+    /// Weights file as given (informative, not compared).
+    pub weights: Option<String>,
+    /// FNV-1a 64 of the whole weights file, hex ([`file_fnv1a64`]).
+    pub weights_fnv1a64: Option<String>,
+    /// Fusion mode (TCP-style policies).
+    pub fusion: Option<String>,
+    /// Bench2Drive agent limits after fusion (TCP-style policies).
+    pub agent_limits: Option<bool>,
+    /// Route-set seed.
+    pub route_seed: u64,
+    /// Instances per scenario type.
+    pub per_type: usize,
+    /// Routes run (a prefix of the set).
+    pub routes: usize,
+    /// Camera width.
+    pub width: u32,
+    /// Camera height.
+    pub height: u32,
+}
+
+impl RunRecord {
+    /// A record for the expert (or any policy without model options).
+    pub fn plain(policy: &str, route_seed: u64, per_type: usize, routes: usize, width: u32, height: u32) -> Self {
+        RunRecord {
+            policy: policy.into(),
+            model: None,
+            weights: None,
+            weights_fnv1a64: None,
+            fusion: None,
+            agent_limits: None,
+            route_seed,
+            per_type,
+            routes,
+            width,
+            height,
+        }
+    }
+
+    /// The fields in which `other` differs from `self` (the weights path
+    /// is not compared: the hash is).
+    pub fn differences(&self, other: &RunRecord) -> Vec<String> {
+        let a = serde_json::to_value(self).unwrap_or_default();
+        let b = serde_json::to_value(other).unwrap_or_default();
+        let mut out = vec![];
+        if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+            for (k, va) in a {
+                if k == "weights" {
+                    continue;
+                }
+                let vb = b.get(k).cloned().unwrap_or_default();
+                if *va != vb {
+                    out.push(format!("{k}: {va} there, {vb} now"));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// FNV-1a 64 of a file's whole content, as 16 hex digits.
+pub fn file_fnv1a64(path: &Path) -> Result<String, SimError> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| SimError::io(path, e))?;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf).map_err(|e| SimError::io(path, e))?;
+        if n == 0 {
+            break;
+        }
+        for &b in &buf[..n] {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    Ok(format!("{h:016x}"))
+}
+
+/// Checks `cfg.out/run.json` against `cfg.record` (or clears the folder's
+/// results with `cfg.restart`), then writes the record.
+fn prepare_run_folder(cfg: &EvalConfig) -> Result<(), SimError> {
+    let rec = cfg.out.join("run.json");
+    let routes = cfg.out.join("routes");
+    let old: Option<RunRecord> = match std::fs::read(&rec) {
+        Ok(b) => Some(serde_json::from_slice(&b).map_err(|e| SimError::Json {
+            path: rec.clone(),
+            detail: format!("{e} (use --restart to discard this run folder)"),
+        })?),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(SimError::io(&rec, e)),
+    };
+    let has_results = routes.is_dir()
+        && std::fs::read_dir(&routes)
+            .map_err(|e| SimError::io(&routes, e))?
+            .next()
+            .is_some();
+    if !cfg.restart {
+        match &old {
+            Some(o) => {
+                let d = o.differences(&cfg.record);
+                if !d.is_empty() {
+                    return Err(SimError::Config(format!(
+                        "{} holds a different run ({}); use --restart to discard it, or another --out",
+                        rec.display(),
+                        d.join("; ")
+                    )));
+                }
+            }
+            None if has_results => {
+                return Err(SimError::Config(format!(
+                    "{} holds route results but no run.json (what produced them is unknown); use --restart to discard them, or another --out",
+                    routes.display()
+                )));
+            }
+            None => {}
+        }
+    } else {
+        for d in ["routes", "topdown"] {
+            let p = cfg.out.join(d);
+            if p.exists() {
+                std::fs::remove_dir_all(&p).map_err(|e| SimError::io(&p, e))?;
+            }
+        }
+        for f in ["results.json", "results.md"] {
+            let p = cfg.out.join(f);
+            if p.exists() {
+                std::fs::remove_file(&p).map_err(|e| SimError::io(&p, e))?;
+            }
+        }
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|e| SimError::io(&cfg.out, e))?;
+    let text = serde_json::to_vec_pretty(&cfg.record).map_err(|e| SimError::Json {
+        path: rec.clone(),
+        detail: e.to_string(),
+    })?;
+    std::fs::write(&rec, text).map_err(|e| SimError::io(&rec, e))
 }
 
 /// The ego frame of a world point (x forward, y right), as the TCP reader does.
@@ -316,6 +468,10 @@ fn route_file(out: &Path, id: usize) -> PathBuf {
 
 /// Runs `routes` with `policy` (skipping routes with a result file already
 /// in `cfg.out/routes/`), then writes `results.json` and `results.md`.
+/// The folder's `run.json` must match `cfg.record` (else an error, unless
+/// `cfg.restart`). Route files hold exact values (serde_json's
+/// shortest round-trip floats, parsed back exactly), so a resumed run writes
+/// a `results.json` byte-identical to an uninterrupted one.
 /// `progress(done, total, result, resumed)` is called per route.
 pub fn evaluate(
     routes: &[RouteSpec],
@@ -323,6 +479,7 @@ pub fn evaluate(
     cfg: &EvalConfig,
     progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
 ) -> Result<EvalResults, SimError> {
+    prepare_run_folder(cfg)?;
     let rdir = cfg.out.join("routes");
     std::fs::create_dir_all(&rdir).map_err(|e| SimError::io(&rdir, e))?;
     if cfg.topdown {
@@ -336,6 +493,7 @@ pub fn evaluate(
             && let Ok(r) = serde_json::from_slice::<RouteResult>(&text)
             && r.id == spec.id
             && r.seed == spec.seed
+            && r.scenario == spec.kind.name()
         {
             progress(k + 1, routes.len(), &r, true);
             results.push(r);

@@ -81,17 +81,13 @@ fn route_completion_half_driven() {
 }
 
 #[test]
-fn vehicle_collision_penalised_once() {
+fn vehicle_collision_penalised_once_and_ego_drives_on() {
     let (mut w, route) = tiny(15.0, 100.0);
     let lane = w.map.road_lane(0, 0, 1).unwrap();
     let pc = w.map.lanes[lane].line.point_at(40.0);
     w.add_parked(pc, 0.0);
     w.ego.speed = 8.0;
-    let crit = Criteria {
-        blocked_s: 3.0,
-        ..Default::default()
-    };
-    let (mon, end) = drive(&mut w, &route, crit, |_, _| Control {
+    let (mon, end) = drive(&mut w, &route, Criteria::default(), |_, _| Control {
         throttle: 0.3,
         ..COAST
     });
@@ -100,16 +96,55 @@ fn vehicle_collision_penalised_once() {
         .iter()
         .filter(|e| e.kind.is_collision())
         .collect();
+    // the contact lasts several steps (and > 5 m): Bench2Drive's rule counts
+    // it once (same actor within 5 s)
     assert_eq!(coll.len(), 1, "{:?}", mon.events);
     assert_eq!(coll[0].kind, EventKind::CollisionVehicle);
-    assert_eq!(end, EndReason::AgentBlocked);
-    assert!((mon.penalty() - 0.6).abs() < 1e-12);
     // the ego's front (2.45 m) met the parked car's rear (2.3 m) 25 m ahead
-    assert!(
-        (mon.completion - 20.0).abs() <= 1.0 + 1e-9,
-        "{}",
-        mon.completion
-    );
+    let x0 = w.map.lanes[lane].line.point_at(15.0).x;
+    assert!((coll[0].x - x0 - 20.25).abs() < 1.0, "{:?}", coll[0]);
+    // not frozen: it drives on to the goal
+    assert_eq!(end, EndReason::Completed);
+    assert_eq!(mon.completion, 100.0);
+    assert!((mon.penalty() - 0.6).abs() < 1e-12);
+}
+
+#[test]
+fn collision_rule_radius_time_and_speed() {
+    use crate::world::ContactKind;
+    let (mut w, route) = tiny(15.0, 200.0);
+    let mut mon = RouteMonitor::new(&route, (0.0, 0.0), Criteria::default(), w.ego.pos);
+    let start = w.ego.pos;
+    let count = |mon: &mut RouteMonitor, w: &mut World, x: f64, t: f64, c: Vec<(ContactKind, u32)>| {
+        w.ego.pos = start + V2::new(x, 0.0);
+        w.t = t;
+        w.contacts = c;
+        mon.update(w);
+        mon.events.iter().filter(|e| e.kind.is_collision()).count()
+    };
+    w.ego.speed = 5.0;
+    let a = vec![(ContactKind::Vehicle, 7)];
+    let b = vec![(ContactKind::Vehicle, 8)];
+    assert_eq!(count(&mut mon, &mut w, 1.0, 0.1, a.clone()), 1);
+    // another actor within 5 m of the last counted collision: not counted
+    assert_eq!(count(&mut mon, &mut w, 4.0, 0.2, b.clone()), 1);
+    // the same actor 10 m on but within 5 s: not counted
+    assert_eq!(count(&mut mon, &mut w, 11.0, 1.0, a.clone()), 1);
+    // another actor 10 m on: counted
+    assert_eq!(count(&mut mon, &mut w, 12.0, 1.1, b.clone()), 2);
+    // the first actor again after 5 s and 5 m: counted
+    assert_eq!(count(&mut mon, &mut w, 20.0, 6.5, a.clone()), 3);
+    // standing still (< 0.1 m/s): not the ego's fault, not counted
+    w.ego.speed = 0.05;
+    assert_eq!(count(&mut mon, &mut w, 40.0, 20.0, b.clone()), 3);
+    // static layout (CARLA's actor 0) never blocks by id: counted once the
+    // ego is 5 m from the last collision
+    w.ego.speed = 5.0;
+    let s = vec![(ContactKind::Static, crate::world::STATIC_ID_BASE)];
+    assert_eq!(count(&mut mon, &mut w, 50.0, 21.0, s.clone()), 4);
+    assert_eq!(count(&mut mon, &mut w, 60.0, 21.5, s.clone()), 5);
+    let kinds: Vec<_> = mon.events.iter().map(|e| e.kind).collect();
+    assert_eq!(kinds[4], EventKind::CollisionStatic);
 }
 
 #[test]
@@ -185,7 +220,50 @@ fn cfg(dir: &std::path::Path) -> EvalConfig {
         height: 18,
         criteria: Criteria::default(),
         topdown: false,
+        record: crate::eval::RunRecord::plain("test", 0, 1, 2, 32, 18),
+        restart: false,
     }
+}
+
+#[test]
+fn oracle_drives_a_route_through_the_controller() {
+    use crate::oracle::OraclePolicy;
+    use crate::tcp_policy::ControlOptions;
+    let set = route_set(1, 0);
+    let spec = set
+        .iter()
+        .find(|s| s.kind == ScenarioKind::LaneFollowing)
+        .unwrap();
+    let mut pol = OraclePolicy::new(ControlOptions::default());
+    assert!(pol.name().contains("privileged reference"));
+    let dir = tempfile::tempdir().unwrap();
+    let (r, _) = run_route(spec, &mut pol, &cfg(dir.path()));
+    assert_eq!(r.end_reason, EndReason::Completed, "{r:?}");
+    assert!(r.score >= 90.0, "{r:?}");
+    assert!(r.events.iter().all(|e| !e.kind.is_collision()), "{r:?}");
+}
+
+#[test]
+fn oracle_waypoints_are_the_expert_rollout_in_the_ego_frame() {
+    use crate::oracle::OraclePolicy;
+    use crate::tcp_policy::ControlOptions;
+    let (mut w, route) = tiny(15.0, 100.0);
+    w.ego.speed = 8.0;
+    let mut pol = OraclePolicy::new(ControlOptions::default());
+    pol.reset(&RouteInfo {
+        spec: route_set(1, 0)[0],
+        route: route.clone(),
+    })
+    .unwrap();
+    let wps = pol.waypoints(&w, &route);
+    // straight road, about 8 m/s: 4, 8, 12, 16 m ahead, on the lane centre
+    for (k, p) in wps.iter().enumerate() {
+        let ahead = 4.0 * (k + 1) as f32;
+        assert!((p[0] - ahead).abs() < 1.0, "{wps:?}");
+        assert!(p[1].abs() < 0.05, "{wps:?}");
+    }
+    // the roll-out ran on a copy: the world did not move
+    assert_eq!(w.frame, 0);
 }
 
 #[test]
@@ -370,4 +448,56 @@ fn same_seed_same_bytes() {
         .filter(|b| b["class"] == "walker")
         .collect();
     assert!(!walkers.is_empty() && walkers.iter().all(|b| b["speed"] == 0.0));
+}
+
+#[test]
+fn run_folder_records_its_run_and_resumes_byte_identically() {
+    let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(2).collect();
+    let full = tempfile::tempdir().unwrap();
+    let c_full = cfg(full.path());
+    evaluate(&routes, &mut ExpertPolicy::default(), &c_full, &mut |_, _, _, _| {}).unwrap();
+    // interrupted after route 0: only its file exists, then resumed
+    let part = tempfile::tempdir().unwrap();
+    let c_part = cfg(part.path());
+    evaluate(&routes[..1], &mut ExpertPolicy::default(), &c_part, &mut |_, _, _, _| {}).unwrap();
+    std::fs::remove_file(part.path().join("results.json")).unwrap();
+    let mut resumed = 0;
+    evaluate(&routes, &mut ExpertPolicy::default(), &c_part, &mut |_, _, _, r| {
+        resumed += r as usize
+    })
+    .unwrap();
+    assert_eq!(resumed, 1);
+    let a = std::fs::read(full.path().join("results.json")).unwrap();
+    let b = std::fs::read(part.path().join("results.json")).unwrap();
+    assert!(a == b, "resumed results.json differs from the uninterrupted one");
+    // another run into the same folder is refused, naming what differs
+    let other = EvalConfig {
+        record: crate::eval::RunRecord {
+            policy: "tcp".into(),
+            route_seed: 3,
+            ..c_full.record.clone()
+        },
+        ..cfg(full.path())
+    };
+    let err = evaluate(&routes, &mut ExpertPolicy::default(), &other, &mut |_, _, _, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("run.json") && err.contains("policy") && err.contains("route_seed") && err.contains("--restart"), "{err}");
+    // ... unless asked to start over: every route runs again
+    let restart = EvalConfig {
+        restart: true,
+        ..other
+    };
+    let mut resumed = 0;
+    evaluate(&routes, &mut ExpertPolicy::default(), &restart, &mut |_, _, _, r| {
+        resumed += r as usize
+    })
+    .unwrap();
+    assert_eq!(resumed, 0);
+    // route results without a run.json (unknown origin) are refused too
+    std::fs::remove_file(full.path().join("run.json")).unwrap();
+    let err = evaluate(&routes, &mut ExpertPolicy::default(), &c_full, &mut |_, _, _, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no run.json"), "{err}");
 }

@@ -154,7 +154,10 @@ impl Expert {
         let v = ego.speed;
         // --- steering: pure pursuit
         let ld = (2.5 + 0.6 * v).clamp(3.5, 10.0);
-        let target = route.path.point_at((s + ld).min(route.length() + 2.0));
+        // past the goal the route's last segment is extended straight
+        // (Polyline::point_at extrapolates): the expert drives through the
+        // goal, as a Bench2Drive route simply ends when it is reached
+        let target = route.path.point_at(s + ld);
         let alpha = wrap_angle((target - ego.pos).yaw() - ego.yaw);
         let delta = (2.0 * w.ego_params.wheelbase * alpha.sin() / ld).atan();
         let steer = (delta / w.ego_params.max_steer_deg.to_radians()).clamp(-1.0, 1.0);
@@ -175,12 +178,7 @@ impl Expert {
         let mut hazard = false;
         // remaining path as a polyline from the ego
         let horizon = 45.0;
-        let ahead = sub_path(&route.path, s, (s + horizon).min(route.length()), ego.pos);
-        // stopping at the goal
-        let to_goal = route.length() - s;
-        if to_goal < 30.0 {
-            a = a.min(self.idm(v, v0, Some((to_goal + p.s0 - 0.5 + 3.0, v))));
-        }
+        let ahead = sub_path(&route.path, s, s + horizon, ego.pos);
         // leaders in the corridor (vehicles, parked, walkers)
         if let Some((d, vl)) = w.leader_on_path(&ahead, EGO_ID, w.ego_params.half[1] + 0.5, horizon)
         {
@@ -240,9 +238,6 @@ impl Expert {
                 }
             }
         }
-        if to_goal < 0.5 {
-            a = -8.0;
-        }
         let a = a.max(-w.ego_params.max_brake);
         // invert the ego's longitudinal model
         let ep = &w.ego_params;
@@ -272,7 +267,8 @@ impl Expert {
     }
 }
 
-/// The part of `path` between arc lengths `s0` and `s1`, starting at `from`.
+/// The part of `path` between arc lengths `s0` and `s1`, starting at `from`
+/// (beyond the end of `path` its last segment continues straight).
 fn sub_path(path: &Polyline, s0: f64, s1: f64, from: V2) -> Polyline {
     let mut pts = vec![from];
     let first = path.point_at(s0);
@@ -284,6 +280,7 @@ fn sub_path(path: &Polyline, s0: f64, s1: f64, from: V2) -> Polyline {
             pts.push(q);
         }
     }
+    // past the end of `path` this extends its last segment straight
     pts.push(path.point_at(s1 + 3.0));
     Polyline::new(pts)
 }

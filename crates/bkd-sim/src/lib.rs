@@ -10,6 +10,8 @@
 //! - [`clip`]: the Bench2Drive clip writer (`sim gen`).
 //! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the evaluator.
 //! - [`tcp_policy`]: a bkd-tcp model as a closed-loop policy.
+//! - [`oracle`]: the privileged ceiling policy (perfect waypoints through
+//!   TCP's controller), a reference, never a baseline.
 
 pub mod clip;
 pub mod eval;
@@ -17,6 +19,7 @@ pub mod expert;
 pub mod geom;
 pub mod map;
 pub mod metrics;
+pub mod oracle;
 pub mod render;
 pub mod route;
 pub mod scenario;

@@ -8,7 +8,6 @@ use crate::geom::V2;
 use crate::route::Route;
 use crate::world::{ContactKind, World};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 
 /// Kinds of route events.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
@@ -134,9 +133,16 @@ pub struct Criteria {
     pub scenario_timeout_s: f64,
     /// Completion window: how many route points ahead are checked per step.
     pub window: usize,
-    /// A repeated contact with one actor counts again only after this many
-    /// seconds apart.
-    pub recontact_s: f64,
+    /// Bench2Drive's `CollisionTest.COLLISION_RADIUS`: while the ego is
+    /// within this many metres of the last counted collision, a new contact
+    /// is not counted (5 m).
+    pub collision_radius_m: f64,
+    /// `CollisionTest.MAX_ID_TIME`: a contact with the actor of the last
+    /// counted collision is not counted until this many seconds after it (5 s).
+    pub collision_id_time_s: f64,
+    /// `CollisionTest.EPSILON`: a contact while the ego is slower than this
+    /// (m/s) is not its fault and not counted (0.1).
+    pub collision_min_speed: f64,
 }
 
 impl Default for Criteria {
@@ -149,7 +155,9 @@ impl Default for Criteria {
             timeout_per_m: 1.0,
             scenario_timeout_s: 60.0,
             window: 3,
-            recontact_s: 2.0,
+            collision_radius_m: 5.0,
+            collision_id_time_s: 5.0,
+            collision_min_speed: 0.1,
         }
     }
 }
@@ -168,7 +176,11 @@ pub struct RouteMonitor {
     /// Events so far.
     pub events: Vec<Event>,
     last_pos: V2,
-    last_contact: BTreeMap<(u8, u32), f64>,
+    /// The last counted collision's actor (none for static layout) and time.
+    collision_id: Option<((u8, u32), f64)>,
+    /// The ego position at the last counted collision, until it is more
+    /// than `collision_radius_m` away.
+    collision_location: Option<V2>,
     blocked_since: Option<f64>,
     zone: (f64, f64),
     zone_time: f64,
@@ -183,6 +195,7 @@ fn contact_code(k: ContactKind) -> u8 {
         ContactKind::Vehicle => 0,
         ContactKind::Walker => 1,
         ContactKind::Static => 2,
+        ContactKind::Prop => 3,
     }
 }
 
@@ -207,7 +220,8 @@ impl RouteMonitor {
             completion: 0.0,
             events: vec![],
             last_pos: start,
-            last_contact: BTreeMap::new(),
+            collision_id: None,
+            collision_location: None,
             blocked_since: None,
             zone,
             zone_time: 0.0,
@@ -255,23 +269,39 @@ impl RouteMonitor {
         if self.completion > 99.0 && pos.dist(*self.pts.last().unwrap_or(&pos)) < 10.0 {
             self.completion = 100.0;
         }
-        // collisions
+        // collisions, filtered as Bench2Drive's CollisionTest does
         let t = w.t;
+        if self
+            .collision_location
+            .is_some_and(|l| l.dist(pos) > self.crit.collision_radius_m)
+        {
+            self.collision_location = None;
+        }
+        if self
+            .collision_id
+            .is_some_and(|(_, t0)| t - t0 > self.crit.collision_id_time_s)
+        {
+            self.collision_id = None;
+        }
         for &(k, id) in &w.contacts {
             let key = (contact_code(k), id);
-            let fresh = self
-                .last_contact
-                .get(&key)
-                .is_none_or(|&t0| t - t0 > self.crit.recontact_s);
-            self.last_contact.insert(key, t);
-            if fresh {
-                let kind = match k {
-                    ContactKind::Vehicle => EventKind::CollisionVehicle,
-                    ContactKind::Walker => EventKind::CollisionPedestrian,
-                    ContactKind::Static => EventKind::CollisionStatic,
-                };
-                self.push(kind, w, Some(id), None, format!("contact with actor {id}"));
+            if self.collision_id.is_some_and(|(c, _)| c == key)
+                || self.collision_location.is_some()
+                || w.ego.speed < self.crit.collision_min_speed
+            {
+                continue;
             }
+            self.collision_location = Some(pos);
+            // static layout is CARLA's actor 0: it never becomes the last id
+            if k != ContactKind::Static {
+                self.collision_id = Some((key, t));
+            }
+            let kind = match k {
+                ContactKind::Vehicle => EventKind::CollisionVehicle,
+                ContactKind::Walker => EventKind::CollisionPedestrian,
+                ContactKind::Static | ContactKind::Prop => EventKind::CollisionStatic,
+            };
+            self.push(kind, w, Some(id), None, format!("contact with actor {id}"));
         }
         // red lights: the ego centre crossing a red stop line, heading with it
         for (i, l) in w.map.lights.iter().enumerate() {

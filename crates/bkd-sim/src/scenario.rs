@@ -1,8 +1,9 @@
 //! The scenario types, modelled on Bench2Drive's (lane following in
 //! traffic, a signalised turn meeting a red light, an unprotected left turn
 //! against oncoming flow, a pedestrian crossing, a parked obstacle needing
-//! a lane change, a cut-in, a hard-braking leader, a T-junction merge), each
-//! instanced from a seed, and the default route set (5 routes per type).
+//! a lane change, a cut-in, a hard-braking leader, a T-junction merge, a
+//! work zone of cones closing the lane), each instanced from a seed, and the
+//! default route set (5 routes per type).
 
 use crate::SimError;
 use crate::geom::V2;
@@ -31,11 +32,14 @@ pub enum ScenarioKind {
     HardBreakRoute,
     /// Turn from the stem of a T junction into main-road traffic.
     TJunctionMerge,
+    /// A work zone of cones and a warning sign closes the lane (Bench2Drive's
+    /// ConstructionObstacle): change lane left around it.
+    ConstructionObstacle,
 }
 
 impl ScenarioKind {
     /// All types, in route-set order.
-    pub const ALL: [ScenarioKind; 8] = [
+    pub const ALL: [ScenarioKind; 9] = [
         ScenarioKind::LaneFollowing,
         ScenarioKind::SignalizedJunctionRightTurn,
         ScenarioKind::SignalizedJunctionLeftTurn,
@@ -44,6 +48,7 @@ impl ScenarioKind {
         ScenarioKind::HighwayCutIn,
         ScenarioKind::HardBreakRoute,
         ScenarioKind::TJunctionMerge,
+        ScenarioKind::ConstructionObstacle,
     ];
     /// The name used in clip folders and reports (no underscores).
     pub fn name(self) -> &'static str {
@@ -56,6 +61,7 @@ impl ScenarioKind {
             ScenarioKind::HighwayCutIn => "HighwayCutIn",
             ScenarioKind::HardBreakRoute => "HardBreakRoute",
             ScenarioKind::TJunctionMerge => "TJunctionMerge",
+            ScenarioKind::ConstructionObstacle => "ConstructionObstacle",
         }
     }
     /// Parses a name.
@@ -158,6 +164,35 @@ fn populate(world: &mut World, rng: &mut ChaCha8Rng, lane: usize, s0: f64, s1: f
         let v0 = rng.gen_range(7.0..9.0);
         world.add_vehicle(lane, s, v0 * 0.8, v0, vec![]);
         s += gap * rng.gen_range(0.7..1.3);
+    }
+}
+
+/// CARLA's construction cone (`static.prop.constructioncone`), half sizes
+/// (length, width, height), metres (approximate).
+pub const CONE_HALF: [f64; 3] = [0.2, 0.2, 0.35];
+/// The construction warning sign (`static.prop.warningconstruction`), half
+/// sizes, metres (approximate).
+pub const WARNING_HALF: [f64; 3] = [0.3, 0.9, 0.9];
+
+/// A work zone closing lane `line` (its right lane): a warning sign in the
+/// lane centre at `s_sign`, a taper of cones from the right edge to 1.2 m
+/// left of the centre ending at `s_zone`, then cones every 3 m along that
+/// line for `len` metres.
+fn add_work_zone(w: &mut World, line: &crate::geom::Polyline, s_sign: f64, s_zone: f64, len: f64) {
+    let at = |s: f64, lat: f64| (line.point_at(s) + line.heading_at(s).right() * lat, line.heading_at(s).yaw());
+    let (p, yaw) = at(s_sign, 0.0);
+    w.add_prop("static.prop.warningconstruction", p, yaw, WARNING_HALF, [235, 190, 30]);
+    let cone = [235, 110, 20];
+    for k in 0..4 {
+        let u = k as f64 / 3.0;
+        let (p, yaw) = at(s_zone - 9.0 + 9.0 * u, 1.5 - 2.7 * u);
+        w.add_prop("static.prop.constructioncone", p, yaw, CONE_HALF, cone);
+    }
+    let mut s = s_zone + 3.0;
+    while s <= s_zone + len {
+        let (p, yaw) = at(s, -1.2);
+        w.add_prop("static.prop.constructioncone", p, yaw, CONE_HALF, cone);
+        s += 3.0;
     }
 }
 
@@ -326,6 +361,31 @@ impl Scenario {
                 }
                 (w, route, (s_park - s0 - 50.0, s_park - s0 + 10.0))
             }
+            ScenarioKind::ConstructionObstacle => {
+                let map = Map::build(Layout::Cross, &[]);
+                let lane = approach(&map, arm, 1)?;
+                let s0 = 15.0;
+                let s_zone = s0 + rng.gen_range(70.0..90.0);
+                let zone_len = rng.gen_range(15.0..25.0);
+                let s_sign = s_zone - 12.0;
+                let ch = LaneChange {
+                    lane,
+                    s: s_sign - 30.0,
+                    left: true,
+                };
+                let route = Route::follow(&map, lane, s0, &[], &[ch], ROUTE_LEN)?;
+                let line = map.lanes[lane].line.clone();
+                let mut w = ego_world(map, lane, s0);
+                add_work_zone(&mut w, &line, s_sign, s_zone, zone_len);
+                let l0 = approach(&w.map, arm, 0)?;
+                w.add_vehicle(l0, s0 + rng.gen_range(45.0..60.0), 8.0, 8.5, vec![]);
+                let mut r2 = rng.clone();
+                for i in 0..2 {
+                    let ol = leaving(&w.map, arm, i)?;
+                    populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
+                }
+                (w, route, (s_sign - s0 - 50.0, s_zone + zone_len - s0 + 10.0))
+            }
             ScenarioKind::HighwayCutIn => {
                 let map = Map::build(Layout::Cross, &[]);
                 let lane = approach(&map, arm, 1)?;
@@ -446,8 +506,9 @@ fn ser_kind<S: serde::Serializer>(k: &ScenarioKind, s: S) -> Result<S::Ok, S::Er
 }
 
 /// The default route set: `per_type` instances of every type, interleaved
-/// (route `i` has type `i mod 8`, instance `i / 8`), seeded from `seed`.
+/// (route `i` has type `i mod 9`, instance `i / 9`), seeded from `seed`.
 pub fn route_set(per_type: usize, seed: u64) -> Vec<RouteSpec> {
+    let n = ScenarioKind::ALL.len();
     let mut out = vec![];
     for inst in 0..per_type {
         for (k, &kind) in ScenarioKind::ALL.iter().enumerate() {
@@ -456,7 +517,7 @@ pub fn route_set(per_type: usize, seed: u64) -> Vec<RouteSpec> {
                 kind,
                 seed: seed
                     .wrapping_mul(7_654_321)
-                    .wrapping_add((inst * 8 + k) as u64 + 1000),
+                    .wrapping_add((inst * n + k) as u64 + 1000),
             });
         }
     }

@@ -4,13 +4,18 @@
 //! and the per-camera annotation entries (location, rotation, intrinsic,
 //! world2cam, cam2ego, fov, image size).
 //!
-//! Matrix conventions are the renderer's: `world2cam` maps world points to
-//! OpenCV camera axes (x right, y down, z forward), so that `K·world2cam·p`
-//! projects onto the written image; `cam2ego` maps those camera axes to the
-//! ego frame (x forward, y right, z up).
+//! Matrices follow Bench2Drive's collector (`docs/sim.md`, "Clips"):
+//! `world2cam` is the inverse of the camera's world transform, i.e. it maps
+//! world points to CARLA's camera axes (x forward, y right, z up), and
+//! `cam2ego` is CARLA's transform matrix of the camera's mounting
+//! (location, pitch/roll/yaw) on the ego. To project, swap the axes to
+//! `(y, −z, x)` before the intrinsic: `[u v 1]ᵀ ∝ K·(y, −z, x)` (see
+//! [`project_bench2drive`]). The `sensors` block also holds the radar and
+//! lidar entries real clips have (their poses only; no `intrinsic`).
 
 use crate::SimError;
-use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic, world2cam};
+use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic};
+use crate::geom::V2;
 use crate::world::World;
 use image::RgbImage;
 use serde_json::{Value, json};
@@ -93,35 +98,286 @@ pub fn jpeg_roundtrip(img: &RgbImage) -> Result<RgbImage, SimError> {
     decode_jpeg(&encode_jpeg(img, JPEG_QUALITY)?)
 }
 
-fn m4(m: [[f32; 4]; 4]) -> Value {
-    json!(
-        m.iter()
-            .map(|r| r.iter().map(|&v| v as f64).collect::<Vec<_>>())
-            .collect::<Vec<_>>()
-    )
+fn m4(m: &[[f64; 4]; 4]) -> Value {
+    json!(m.iter().map(|r| r.to_vec()).collect::<Vec<_>>())
 }
 
-/// The `sensors` object of an annotation: one entry per camera.
+/// CARLA's `Transform.get_matrix()` (Bench2Drive's `get_matrix`): the 4×4
+/// local → parent transform of a pose at `loc` (metres) with rotation
+/// `[pitch, roll, yaw]` (degrees), in CARLA's left-handed axes.
+pub fn carla_matrix(loc: [f64; 3], rot: [f64; 3]) -> [[f64; 4]; 4] {
+    let [pitch, roll, yaw] = rot.map(f64::to_radians);
+    let (sy, cy) = yaw.sin_cos();
+    let (sr, cr) = roll.sin_cos();
+    let (sp, cp) = pitch.sin_cos();
+    [
+        [cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr, loc[0]],
+        [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr, loc[1]],
+        [sp, -cp * sr, cp * cr, loc[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// The inverse of a rigid transform `[R t; 0 1]`: `[Rᵀ −Rᵀt; 0 1]` (CARLA's
+/// `get_inverse_matrix()` of the same pose).
+pub fn rigid_inverse(m: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = m[j][i];
+        }
+        out[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
+    }
+    out[3][3] = 1.0;
+    out
+}
+
+/// `a · b` for 4×4 matrices.
+pub fn matmul4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
+    let mut out = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            out[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    out
+}
+
+/// Pixel `(u, v)` of world point `p` (metres) with Bench2Drive's matrices:
+/// `q = world2cam·[p 1]`, then `[u v 1]ᵀ ∝ K·(q_y, −q_z, q_x)`; `None` when
+/// the point is not in front of the camera (`q_x ≤ 0`).
+pub fn project_bench2drive(
+    world2cam: &[[f64; 4]; 4],
+    k: &[[f64; 3]; 3],
+    p: [f64; 3],
+) -> Option<[f64; 2]> {
+    let q: Vec<f64> = (0..3)
+        .map(|i| (0..3).map(|j| world2cam[i][j] * p[j]).sum::<f64>() + world2cam[i][3])
+        .collect();
+    let c = [q[1], -q[2], q[0]];
+    if c[2] <= 0.0 {
+        return None;
+    }
+    let h: Vec<f64> = (0..3)
+        .map(|i| (0..3).map(|j| k[i][j] * c[j]).sum())
+        .collect();
+    Some([h[0] / h[2], h[1] / h[2]])
+}
+
+/// Bench2Drive's radar mountings on the ego (name, location m, yaw deg), as
+/// its collector configures them.
+pub const BENCH2DRIVE_RADARS: [(&str, [f64; 3], f64); 5] = [
+    ("RADAR_FRONT", [2.27, 0.0, 0.48], 0.0),
+    ("RADAR_FRONT_LEFT", [1.21, -0.85, 0.74], -90.0),
+    ("RADAR_FRONT_RIGHT", [1.21, 0.85, 0.74], 90.0),
+    ("RADAR_BACK_LEFT", [-2.0, -0.67, 0.51], -90.0),
+    ("RADAR_BACK_RIGHT", [-2.0, 0.67, 0.51], -90.0),
+];
+
+/// Bench2Drive's top lidar mounting on the ego (location m, yaw deg).
+pub const BENCH2DRIVE_LIDAR: ([f64; 3], f64) = ([-0.39, 0.0, 1.84], 0.0);
+
+/// Bench2Drive's IMU mounting on the ego (location m); yaw 0.
+pub const BENCH2DRIVE_IMU: [f64; 3] = [-1.4, 0.0, 0.0];
+
+/// The ego's world transform (CARLA's `get_matrix()` of the ego actor).
+pub fn ego_matrix(world: &World) -> [[f64; 4]; 4] {
+    let e = &world.ego;
+    carla_matrix([e.pos.x, e.pos.y, 0.0], [0.0, 0.0, e.yaw.to_degrees()])
+}
+
+/// World location and `[pitch, roll, yaw]` (deg) of a mounting `m2ego`.
+fn world_pose(ego: &[[f64; 4]; 4], m2ego: &[[f64; 4]; 4], yaw_deg: f64, ego_yaw_deg: f64) -> ([f64; 3], [f64; 3]) {
+    let w = matmul4(ego, m2ego);
+    ([w[0][3], w[1][3], w[2][3]], [0.0, 0.0, ego_yaw_deg + yaw_deg])
+}
+
+/// The `sensors` object of an annotation, as Bench2Drive's collector writes
+/// it: per camera `location`, `rotation` `[pitch, roll, yaw]` (world, deg),
+/// `intrinsic` 3×3, `world2cam` 4×4, `cam2ego` 4×4, `fov`, `image_size_x/y`;
+/// per radar `location`, `rotation`, `world2radar`, `radar2ego`; the lidar
+/// `location`, `rotation`, `world2lidar`, `lidar2ego`.
 pub fn sensors_json(world: &World, width: u32, height: u32) -> Value {
-    let xy = world.ego.pos.f32();
-    let yaw = world.ego.yaw as f32;
+    let ego = ego_matrix(world);
+    let ego_yaw = world.ego.yaw.to_degrees();
     let mut map = serde_json::Map::new();
+    let v3 = |a: [f64; 3]| json!(a.to_vec());
     for cam in BENCH2DRIVE_RIG {
-        let pose = cam.pose(xy, yaw);
+        let loc = cam.position.map(|v| v as f64);
+        let yaw = cam.yaw_deg as f64;
+        let cam2ego = carla_matrix(loc, [0.0, 0.0, yaw]);
+        let (wl, wr) = world_pose(&ego, &cam2ego, yaw, ego_yaw);
+        let world2cam = rigid_inverse(&matmul4(&ego, &cam2ego));
         let k = intrinsic(width, height, cam.fov_deg);
         map.insert(
             cam.name.to_string(),
             json!({
-                "location": [pose.position[0] as f64, pose.position[1] as f64, pose.position[2] as f64],
-                "rotation": [0.0, 0.0, (pose.yaw as f64).to_degrees()],
+                "location": v3(wl),
+                "rotation": v3(wr),
                 "intrinsic": k.iter().map(|r| r.iter().map(|&v| v as f64).collect::<Vec<_>>()).collect::<Vec<_>>(),
-                "world2cam": m4(world2cam(&pose)),
-                "cam2ego": m4(cam.cam2ego()),
+                "world2cam": m4(&world2cam),
+                "cam2ego": m4(&cam2ego),
                 "fov": cam.fov_deg as f64,
                 "image_size_x": width,
                 "image_size_y": height,
             }),
         );
     }
+    for (name, loc, yaw) in BENCH2DRIVE_RADARS {
+        let r2e = carla_matrix(loc, [0.0, 0.0, yaw]);
+        let (wl, wr) = world_pose(&ego, &r2e, yaw, ego_yaw);
+        map.insert(
+            name.to_string(),
+            json!({
+                "location": v3(wl),
+                "rotation": v3(wr),
+                "world2radar": m4(&rigid_inverse(&matmul4(&ego, &r2e))),
+                "radar2ego": m4(&r2e),
+            }),
+        );
+    }
+    let (loc, yaw) = BENCH2DRIVE_LIDAR;
+    let l2e = carla_matrix(loc, [0.0, 0.0, yaw]);
+    let (wl, wr) = world_pose(&ego, &l2e, yaw, ego_yaw);
+    map.insert(
+        "LIDAR_TOP".to_string(),
+        json!({
+            "location": v3(wl),
+            "rotation": v3(wr),
+            "world2lidar": m4(&rigid_inverse(&matmul4(&ego, &l2e))),
+            "lidar2ego": m4(&l2e),
+        }),
+    );
     Value::Object(map)
+}
+
+/// CARLA's IMU as Bench2Drive mounts it ([`BENCH2DRIVE_IMU`]): the
+/// accelerometer is the second difference of the sensor's world position
+/// over the last three ticks plus gravity (9.81 m/s²) on world z, rotated
+/// into the sensor frame (x forward, y right, z up), m/s²; the gyroscope is
+/// the body angular velocity, rad/s, z = the yaw rate (positive turning
+/// right, CARLA's yaw direction). No noise. The first two ticks use the
+/// start position for the missing history (a car at rest reads
+/// (0, 0, 9.81)).
+#[derive(Debug, Clone, Default)]
+pub struct Imu {
+    prev: Option<[V2; 2]>,
+}
+
+/// Gravity added by CARLA's accelerometer, m/s².
+pub const GRAVITY: f64 = 9.81;
+
+impl Imu {
+    /// The `(acceleration, angular_velocity)` reading of this tick.
+    pub fn measure(&mut self, world: &World) -> ([f64; 3], [f64; 3]) {
+        let e = &world.ego;
+        let f = V2::from_yaw(e.yaw);
+        let p0 = e.pos + f * BENCH2DRIVE_IMU[0] + f.right() * BENCH2DRIVE_IMU[1];
+        let [p2, p1] = self.prev.unwrap_or([p0, p0]);
+        self.prev = Some([p1, p0]);
+        let dt = crate::world::DT;
+        let a = (p0 - p1 * 2.0 + p2) * (1.0 / (dt * dt));
+        (
+            [a.dot(f), a.dot(f.right()), GRAVITY],
+            [0.0, 0.0, e.yaw_rate],
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::camera::project;
+    use crate::scenario::{Scenario, ScenarioKind};
+
+    fn mat4(v: &Value) -> [[f64; 4]; 4] {
+        let mut m = [[0.0; 4]; 4];
+        for (i, row) in m.iter_mut().enumerate() {
+            for (j, x) in row.iter_mut().enumerate() {
+                *x = v[i][j].as_f64().unwrap();
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn bench2drive_matrices_project_like_the_renderer() {
+        let mut sc = Scenario::build(ScenarioKind::LaneFollowing, 3).unwrap();
+        sc.world.ego.yaw = 0.7;
+        let (w, h) = (320, 180);
+        let s = sensors_json(&sc.world, w, h);
+        let ego = ego_matrix(&sc.world);
+        let world2ego = rigid_inverse(&ego);
+        for (cam, pose) in BENCH2DRIVE_RIG.iter().zip(
+            crate::render::camera::bench2drive_rig(sc.world.ego.pos.f32(), sc.world.ego.yaw as f32),
+        ) {
+            let e = &s[cam.name];
+            let w2c = mat4(&e["world2cam"]);
+            let c2e = mat4(&e["cam2ego"]);
+            // cam2ego · world2cam = world2ego (Bench2Drive's convention)
+            let prod = matmul4(&c2e, &w2c);
+            for i in 0..4 {
+                for j in 0..4 {
+                    assert!((prod[i][j] - world2ego[i][j]).abs() < 1e-9);
+                }
+            }
+            // camera axes: x forward, y right, z up
+            let fwd = [pose.yaw.cos() as f64, pose.yaw.sin() as f64];
+            assert!((w2c[0][0] - fwd[0]).abs() < 1e-6 && (w2c[0][1] - fwd[1]).abs() < 1e-6);
+            assert!((w2c[2][2] - 1.0).abs() < 1e-9);
+            let mut k = [[0.0; 3]; 3];
+            for (i, row) in k.iter_mut().enumerate() {
+                for (j, x) in row.iter_mut().enumerate() {
+                    *x = e["intrinsic"][i][j].as_f64().unwrap();
+                }
+            }
+            // a point 15 m ahead of the camera, 2 m right, 0.5 m up
+            let p = [
+                pose.position[0] as f64 + 15.0 * fwd[0] - 2.0 * fwd[1],
+                pose.position[1] as f64 + 15.0 * fwd[1] + 2.0 * fwd[0],
+                pose.position[2] as f64 + 0.5,
+            ];
+            let uv = project_bench2drive(&w2c, &k, p).unwrap();
+            let r = project(&pose, w, h, [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap();
+            assert!((uv[0] - r[0] as f64).abs() < 1e-2 && (uv[1] - r[1] as f64).abs() < 1e-2, "{uv:?} vs {r:?}");
+            assert!(uv[0] > w as f64 / 2.0 && uv[1] < h as f64 / 2.0, "right and up of centre");
+            // behind the camera: no pixel
+            let back = [pose.position[0] as f64 - fwd[0], pose.position[1] as f64 - fwd[1], 1.0];
+            assert!(project_bench2drive(&w2c, &k, back).is_none());
+        }
+        // the entry kinds real clips have, radars and lidar without intrinsic
+        for (name, _, _) in BENCH2DRIVE_RADARS {
+            assert!(s[name].get("world2radar").is_some() && s[name].get("intrinsic").is_none());
+        }
+        assert!(s["LIDAR_TOP"].get("lidar2ego").is_some());
+        let l = &s["LIDAR_TOP"]["location"];
+        assert!((l[2].as_f64().unwrap() - 1.84).abs() < 1e-9);
+    }
+
+    #[test]
+    fn imu_reads_gravity_at_rest_and_body_frame_acceleration() {
+        let mut sc = Scenario::build(ScenarioKind::LaneFollowing, 3).unwrap();
+        let w = &mut sc.world;
+        w.ego.yaw = 1.0;
+        w.ego.speed = 0.0;
+        let mut imu = Imu::default();
+        let (a, g) = imu.measure(w);
+        assert_eq!(a, [0.0, 0.0, GRAVITY]);
+        assert_eq!(g, [0.0, 0.0, 0.0]);
+        // constant forward acceleration of 2 m/s² along the heading
+        let f = V2::from_yaw(w.ego.yaw);
+        let mut imu = Imu::default();
+        let p0 = w.ego.pos;
+        for k in 0..3 {
+            let t = k as f64 * crate::world::DT;
+            w.ego.pos = p0 + f * (t * t);
+            imu.measure(w);
+        }
+        let t = 3.0 * crate::world::DT;
+        w.ego.pos = p0 + f * (t * t);
+        w.ego.yaw_rate = 0.25;
+        let (a, g) = imu.measure(w);
+        assert!((a[0] - 2.0).abs() < 1e-9 && a[1].abs() < 1e-9 && a[2] == GRAVITY, "{a:?}");
+        assert_eq!(g, [0.0, 0.0, 0.25]);
+    }
 }

@@ -18,11 +18,72 @@ use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
+/// How a closed-loop TCP-style policy turns waypoints and action logits
+/// into a control: the fusion mode (reference controller constants, α = 0.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ControlOptions {
+    /// Which branch drives.
+    pub mode: FusionMode,
+}
+
+impl ControlOptions {
+    /// A short description for reports and run records.
+    pub fn describe(&self) -> String {
+        fusion_name(self.mode).to_string()
+    }
+}
+
+/// The name of a fusion mode as `--fusion` takes it.
+pub fn fusion_name(m: FusionMode) -> &'static str {
+    match m {
+        FusionMode::OnlyTraj => "only_traj",
+        FusionMode::OnlyCtrl => "only_ctrl",
+        FusionMode::Merge => "merge",
+    }
+}
+
+/// Waypoints + action logits → control, shared by [`TcpPolicy`] and the
+/// oracle ([`crate::oracle::OraclePolicy`]) so both go through exactly the
+/// same controller, fusion and post-processing.
+#[derive(Debug, Clone)]
+pub struct ControlStage {
+    fusion: ControlFusion,
+}
+
+impl ControlStage {
+    /// A stage with the reference controller constants.
+    pub fn new(o: ControlOptions) -> Self {
+        Self {
+            fusion: ControlFusion::new(o.mode),
+        }
+    }
+    /// A new route: PIDs cleared.
+    pub fn reset(&mut self) {
+        self.fusion.reset();
+    }
+    /// One frame: waypoints (x forward, y right, m), logits, speed (m/s),
+    /// target point (m) → control.
+    pub fn control(
+        &mut self,
+        waypoints: &[[f32; 2]],
+        logits: &[f32; NUM_ACTIONS],
+        speed: f32,
+        target: [f32; 2],
+    ) -> Control {
+        let c = self.fusion.step(waypoints, logits, speed, target);
+        Control {
+            throttle: c.throttle as f64,
+            steer: c.steer as f64,
+            brake: c.brake as f64,
+        }
+    }
+}
+
 /// A TCP model driving.
 pub struct TcpPolicy {
     model: TcpModel,
     cfg: TcpConfig,
-    fusion: ControlFusion,
+    stage: ControlStage,
     mode: FusionMode,
     image: ImageConfig,
     device: Device,
@@ -73,7 +134,7 @@ impl TcpPolicy {
         Ok(Self {
             model,
             cfg,
-            fusion: ControlFusion::new(mode),
+            stage: ControlStage::new(ControlOptions { mode }),
             mode,
             image,
             device,
@@ -106,7 +167,7 @@ impl Policy for TcpPolicy {
         self.name.clone()
     }
     fn reset(&mut self, _info: &RouteInfo) -> Result<(), SimError> {
-        self.fusion.reset();
+        self.stage.reset();
         Ok(())
     }
     fn act(&mut self, frame: &SensorFrame, _world: &World) -> Result<Control, SimError> {
@@ -138,12 +199,7 @@ impl Policy for TcpPolicy {
             .try_into()
             .map_err(|_| SimError::Policy(format!("expected {NUM_ACTIONS} action logits")))?;
         let _ = self.cfg.pred_len;
-        let c = self.fusion.step(&wps, &logits, frame.speed as f32, tp);
-        Ok(Control {
-            throttle: c.throttle as f64,
-            steer: c.steer as f64,
-            brake: c.brake as f64,
-        })
+        Ok(self.stage.control(&wps, &logits, frame.speed as f32, tp))
     }
 }
 

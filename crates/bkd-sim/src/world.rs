@@ -87,13 +87,21 @@ impl Control {
     }
 }
 
-/// Ego vehicle parameters (a mid-size sedan like CARLA's Lincoln MKZ).
+/// Ego vehicle parameters, after CARLA's `vehicle.lincoln.mkz_2020`
+/// (Bench2Drive's ego; `docs/sim.md`, "Ego dynamics", says where each value
+/// comes from and what is approximated).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EgoParams {
-    /// Wheelbase `L`, metres.
+    /// Wheelbase `L`, metres (the Lincoln MKZ's 2.85 m).
     pub wheelbase: f64,
-    /// Steering angle at `steer = ±1`, degrees.
+    /// Front-wheel angle at `steer = ±1`, degrees: CARLA's wheel
+    /// `max_steer_angle` (70°, the default of `carla.WheelPhysicsControl`);
+    /// CARLA maps steer linearly onto it.
     pub max_steer_deg: f64,
+    /// Lateral acceleration the tyres can hold, m/s²: the yaw rate is capped
+    /// at `a_lat / v` (the kinematic model has no slip; at full lock and
+    /// speed a real car slides instead of turning tighter).
+    pub max_lat_accel: f64,
     /// Acceleration at full throttle, m/s².
     pub max_accel: f64,
     /// Deceleration at full brake, m/s².
@@ -109,8 +117,9 @@ pub struct EgoParams {
 impl Default for EgoParams {
     fn default() -> Self {
         Self {
-            wheelbase: 2.9,
-            max_steer_deg: 35.0,
+            wheelbase: 2.85,
+            max_steer_deg: 70.0,
+            max_lat_accel: 8.0,
             max_accel: 4.0,
             max_brake: 8.0,
             rolling: 0.1,
@@ -138,9 +147,10 @@ pub struct Ego {
 }
 
 impl Ego {
-    /// One kinematic-bicycle step: `δ = steer·δ_max`; position and heading
+    /// One kinematic-bicycle step: wheel angle `δ = steer·δ_max`; yaw rate
+    /// `ω = v tan δ / L`, capped at `|ω| ≤ a_lat / v`; position and heading
     /// advance with the speed at the start of the step
-    /// (`x += v cos ψ dt`, `y += v sin ψ dt`, `ψ += v tan δ / L dt`), then
+    /// (`x += v cos ψ dt`, `y += v sin ψ dt`, `ψ += ω dt`), then
     /// `v ← max(0, v + (throttle·a_max − brake·b_max − drag(v)) dt)` with
     /// `drag(v) = rolling + c·v²` while moving.
     pub fn step(&mut self, c: &Control, p: &EgoParams, dt: f64) {
@@ -152,7 +162,13 @@ impl Ego {
         let delta = c.steer * p.max_steer_deg.to_radians();
         let v = self.speed;
         self.pos = self.pos + V2::from_yaw(self.yaw) * (v * dt);
-        self.yaw_rate = v * delta.tan() / p.wheelbase;
+        let w = v * delta.tan() / p.wheelbase;
+        let w_max = if v > 1e-9 {
+            p.max_lat_accel / v
+        } else {
+            f64::INFINITY
+        };
+        self.yaw_rate = w.clamp(-w_max, w_max);
         self.yaw = wrap_angle(self.yaw + self.yaw_rate * dt);
         let drag = if v > 0.0 {
             p.rolling + p.drag * v * v
@@ -322,8 +338,28 @@ pub enum ContactKind {
     Vehicle,
     /// A pedestrian.
     Walker,
-    /// Static layout (building, pole).
+    /// Static layout (building, pole): CARLA's actor 0.
     Static,
+    /// A road-hazard prop (`static.prop.*`: cones, warning signs), an actor
+    /// with its own id; scored as a static collision.
+    Prop,
+}
+
+/// A road-hazard prop (a cone, a warning sign) standing on the road, as
+/// Bench2Drive's construction and hazard scenarios place them; annotated as
+/// a `traffic_sign` box with its `static.prop.*` type id.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prop {
+    /// Actor id.
+    pub id: u32,
+    /// CARLA blueprint id, e.g. `static.prop.constructioncone`.
+    pub type_id: &'static str,
+    /// Footprint.
+    pub obb: Obb,
+    /// Half height, metres.
+    pub half_z: f64,
+    /// Colour.
+    pub color: Rgb,
 }
 
 /// The world.
@@ -347,6 +383,8 @@ pub struct World {
     pub parked: Vec<Parked>,
     /// Walkers.
     pub walkers: Vec<Walker>,
+    /// Road-hazard props.
+    pub props: Vec<Prop>,
     /// Traffic sources.
     pub spawners: Vec<Spawner>,
     /// Next free actor id.
@@ -409,6 +447,7 @@ impl World {
             vehicles: vec![],
             parked: vec![],
             walkers: vec![],
+            props: vec![],
             spawners: vec![],
             next_id: 100,
             contacts: vec![],
@@ -484,6 +523,23 @@ impl World {
             },
             half_z: 0.75,
             color: [120, 120, 130],
+        });
+    }
+
+    /// Adds a road-hazard prop of blueprint `type_id` with half sizes
+    /// `half` (length, width, height), metres.
+    pub fn add_prop(&mut self, type_id: &'static str, c: V2, yaw: f64, half: [f64; 3], color: Rgb) {
+        let id = self.alloc_id();
+        self.props.push(Prop {
+            id,
+            type_id,
+            obb: Obb {
+                c,
+                yaw,
+                half: [half[0], half[1]],
+            },
+            half_z: half[2],
+            color,
         });
     }
 
@@ -593,6 +649,9 @@ impl World {
             }
         }
         for p in &self.parked {
+            out.push((p.obb, V2::default()));
+        }
+        for p in &self.props {
             out.push((p.obb, V2::default()));
         }
         for w in &self.walkers {
@@ -818,11 +877,9 @@ impl World {
         self.t += DT;
         self.frame += 1;
         self.step_spawners();
+        // contacts are reported (and penalised by the route monitor) but do
+        // not stop the ego: in CARLA a car that touches something can drive on
         self.contacts = self.ego_contacts();
-        if self.contacts.iter().any(|c| c.0 != ContactKind::Walker) {
-            // a crude physical response: a crash stops the ego
-            self.ego.speed = 0.0;
-        }
     }
 
     /// Actors whose footprint overlaps the ego's, sorted.
@@ -842,6 +899,11 @@ impl World {
         for w in &self.walkers {
             if e.overlaps(&w.obb()) {
                 out.push((ContactKind::Walker, w.id));
+            }
+        }
+        for p in &self.props {
+            if e.overlaps(&p.obb) {
+                out.push((ContactKind::Prop, p.id));
             }
         }
         for (i, s) in self.map.statics.iter().enumerate() {
@@ -870,7 +932,6 @@ impl World {
                 [240, 240, 240],
             ));
         }
-        let _ = &bx;
         use crate::render::shapes::{vehicle_boxes, walker_boxes};
         let h32 = |h: [f64; 3]| [h[0] as f32, h[1] as f32, h[2] as f32];
         for v in &self.vehicles {
@@ -882,6 +943,14 @@ impl World {
                 p.obb.c.f32(),
                 p.obb.yaw as f32,
                 h32([p.obb.half[0], p.obb.half[1], p.half_z]),
+                p.color,
+            ));
+        }
+        for p in &self.props {
+            boxes.push(bx(
+                p.obb.c,
+                p.obb.yaw,
+                [p.obb.half[0], p.obb.half[1], p.half_z],
                 p.color,
             ));
         }
@@ -940,24 +1009,42 @@ mod tests {
             e.step(&Control::default(), &p, 0.1);
         }
         assert!((e.pos.x - 10.0).abs() < 1e-9 && e.pos.y.abs() < 1e-12 && e.speed == 10.0);
-        // full right steer: yaw rate v·tan(35°)/2.9, clockwise (toward +y)
+        // right steer 0.5 at 5 m/s: yaw rate v·tan(35°)/2.85, clockwise (toward +y)
         let mut e = Ego {
             speed: 5.0,
             ..Default::default()
         };
         e.step(
             &Control {
-                steer: 1.0,
+                steer: 0.5,
                 ..Default::default()
             },
             &p,
             0.1,
         );
-        let w = 5.0 * 35f64.to_radians().tan() / 2.9;
+        let w = 5.0 * 35f64.to_radians().tan() / 2.85;
         assert!((e.yaw_rate - w).abs() < 1e-12 && (e.yaw - 0.1 * w).abs() < 1e-12);
         assert!((e.pos.x - 0.5).abs() < 1e-12);
         e.step(&Control::default(), &p, 0.1);
         assert!(e.pos.y > 0.0, "turning right moves toward +y (south)");
+        // full lock at 10 m/s: the yaw rate is capped by the lateral grip
+        let mut e = Ego {
+            speed: 10.0,
+            ..Default::default()
+        };
+        let full = Control {
+            steer: -1.0,
+            ..Default::default()
+        };
+        e.step(&full, &p, 0.1);
+        assert!((e.yaw_rate + p.max_lat_accel / 10.0).abs() < 1e-12);
+        // at 1 m/s the kinematic rate tan(70°)/2.85 is below the cap
+        let mut e = Ego {
+            speed: 1.0,
+            ..Default::default()
+        };
+        e.step(&full, &p, 0.1);
+        assert!((e.yaw_rate + 70f64.to_radians().tan() / 2.85).abs() < 1e-12);
         // throttle from rest: v = 0.4 after one step, no motion yet
         let mut e = Ego::default();
         e.step(
