@@ -83,3 +83,174 @@ fn same_seed_same_clips() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// The round trip of the camera convention: every vehicle and road-hazard
+/// box of synthetic clips, projected by `bkd_data::camera::Camera` with the
+/// clip's own `sensors` matrices (Bench2Drive's: CARLA-axis `world2cam`,
+/// the (y, −z, x) swap, K), lands on the object in the clip's JPEG: the
+/// projected box region differs from the ground/sky right beside it, far
+/// more than the same region moved sideways by two box widths does. And
+/// the projection agrees with bkd-sim's own (`project_bench2drive`).
+#[test]
+fn boxes_projected_with_the_clips_own_matrices_land_on_the_objects() -> anyhow::Result<()> {
+    use bkd_data::camera::Camera;
+    let dir = tempfile::tempdir()?;
+    let (w, h) = (320usize, 180usize);
+    bkd_sim::clip::generate(
+        &bkd_sim::clip::GenConfig {
+            out: dir.path().to_path_buf(),
+            clips: 8,
+            seed: 21,
+            width: w as u32,
+            height: h as u32,
+            max_frames: Some(40),
+        },
+        &|_, _, _| {},
+    )?;
+    let mean =
+        |img: &bkd_data::image::Rgb, u0: i64, v0: i64, u1: i64, v1: i64| -> Option<[f64; 3]> {
+            if u0 < 0 || v0 < 0 || u1 > w as i64 || v1 > h as i64 || u1 <= u0 || v1 <= v0 {
+                return None;
+            }
+            let mut s = [0f64; 3];
+            for v in v0..v1 {
+                for u in u0..u1 {
+                    let o = (v as usize * w + u as usize) * 3;
+                    for (acc, &px) in s.iter_mut().zip(&img.data[o..o + 3]) {
+                        *acc += px as f64;
+                    }
+                }
+            }
+            let n = ((u1 - u0) * (v1 - v0)) as f64;
+            Some(s.map(|x| x / n))
+        };
+    let diff = |a: [f64; 3], b: [f64; 3]| (0..3).map(|c| (a[c] - b[c]).abs()).sum::<f64>();
+    let (mut hit, mut control, mut hazards) = (Vec::new(), Vec::new(), 0usize);
+    for clip in bkd_data::clip::discover(dir.path())? {
+        for f in (0..40).step_by(4) {
+            let anno = clip.join(format!("anno/{f:05}.json.gz"));
+            if !anno.exists() {
+                continue;
+            }
+            let frame = bkd_data::anno::read_frame(&anno)?;
+            let cam = Camera::from_entry("CAM_FRONT", &frame.sensors["CAM_FRONT"], &anno)?
+                .expect("CAM_FRONT has an intrinsic");
+            let jpg = clip.join(format!("camera/rgb_front/{f:05}.jpg"));
+            let img = bkd_data::image::decode_jpeg(&std::fs::read(&jpg)?, &jpg, 8)?;
+            // Projected rectangles (u0, v0, u1, v1, depth, is_hazard, is_target).
+            let mut rects = Vec::new();
+            for (k, b) in frame.bounding_boxes.iter().enumerate().skip(1) {
+                let hazard = bkd_data::scene::is_hazard(b);
+                let target = b.class == "vehicle" || hazard;
+                if !(target || b.class == "walker") || b.center.len() < 3 || b.extent.len() < 3 {
+                    continue;
+                }
+                let yaw = b.rotation.get(2).copied().unwrap_or(0.0).to_radians();
+                let (sy, cy) = yaw.sin_cos();
+                let (c, e) = (&b.center, &b.extent);
+                let mut uv = Vec::new();
+                for (dx, dy, dz) in (0..8).map(|i| {
+                    let s = |bit: usize| if i & bit == 0 { -1.0 } else { 1.0 };
+                    (s(1) * e[0], s(2) * e[1], s(4) * e[2])
+                }) {
+                    let p = [
+                        c[0] + dx * cy - dy * sy,
+                        c[1] + dx * sy + dy * cy,
+                        c[2] + dz,
+                    ];
+                    uv.push(cam.project_world(p));
+                }
+                let Some(uv) = uv.into_iter().collect::<Option<Vec<_>>>() else {
+                    continue;
+                };
+                // The same pixel as bkd-sim's own projection of the centre.
+                let mine = cam.project_world([c[0], c[1], c[2]]).unwrap();
+                let theirs = bkd_sim::sensors::project_bench2drive(
+                    cam.world2cam.as_ref().unwrap(),
+                    &cam.intrinsic,
+                    [c[0], c[1], c[2]],
+                )
+                .unwrap();
+                assert!(
+                    (mine.0 - theirs[0]).abs() < 1e-6 && (mine.1 - theirs[1]).abs() < 1e-6,
+                    "box {k}"
+                );
+                let us = uv.iter().map(|p| p.0);
+                let vs = uv.iter().map(|p| p.1);
+                let (u0, u1) = (
+                    us.clone().fold(f64::MAX, f64::min),
+                    us.fold(f64::MIN, f64::max),
+                );
+                let (v0, v1) = (
+                    vs.clone().fold(f64::MAX, f64::min),
+                    vs.fold(f64::MIN, f64::max),
+                );
+                rects.push((u0, v0, u1, v1, mine.2, hazard, target));
+            }
+            for (i, r) in rects.iter().enumerate() {
+                let (u0, v0, u1, v1, d, hazard, target) = *r;
+                let (bw, bh) = (u1 - u0, v1 - v0);
+                if !target || bw < 6.0 || bh < 4.0 || !(2.0..40.0).contains(&d) {
+                    continue;
+                }
+                // Unoccluded: no nearer box overlaps it.
+                let occluded = rects.iter().enumerate().any(|(j, o)| {
+                    j != i && o.4 < d && o.0 < u1 && o.2 > u0 && o.1 < v1 && o.3 > v0
+                });
+                if occluded {
+                    continue;
+                }
+                let band = (bw / 3.0).max(3.0);
+                let region = |du: f64| -> Option<f64> {
+                    let (a, b) = (u0 + du, u1 + du);
+                    // Inner half of the box against bands left and right of it.
+                    let inner = mean(
+                        &img,
+                        (a + bw / 4.0) as i64,
+                        (v0 + bh / 4.0) as i64,
+                        (b - bw / 4.0) as i64,
+                        (v1 - bh / 4.0) as i64,
+                    )?;
+                    let left = mean(&img, (a - band) as i64, v0 as i64, a as i64 - 1, v1 as i64)?;
+                    let right = mean(
+                        &img,
+                        b as i64 + 2,
+                        v0 as i64,
+                        (b + band) as i64 + 1,
+                        v1 as i64,
+                    )?;
+                    Some(diff(inner, left).min(diff(inner, right)))
+                };
+                let (Some(on), Some(off)) = (
+                    region(0.0),
+                    region(2.0 * bw + band).or_else(|| region(-2.0 * bw - band)),
+                ) else {
+                    continue;
+                };
+                hazards += hazard as usize;
+                hit.push(on);
+                control.push(off);
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    assert!(
+        hit.len() >= 10,
+        "only {} unoccluded boxes in view",
+        hit.len()
+    );
+    let (m_hit, m_ctl) = (median(&mut hit), median(&mut control));
+    assert!(
+        m_hit > 30.0 && m_hit > 3.0 * m_ctl,
+        "{} boxes: median contrast on the box {m_hit:.1}, moved aside {m_ctl:.1}",
+        hit.len()
+    );
+    eprintln!(
+        "{} boxes ({hazards} hazards): median contrast on the box {m_hit:.1}, moved aside {m_ctl:.1}",
+        hit.len()
+    );
+    Ok(())
+}

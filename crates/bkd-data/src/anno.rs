@@ -387,7 +387,13 @@ pub fn parse_json<T: for<'de> Deserialize<'de>>(bytes: &[u8], path: &Path) -> Re
         let missing = msg
             .strip_prefix("missing field `")
             .and_then(|r| r.split('`').next())
-            .map(|m| if at == "." { m.to_string() } else { format!("{at}.{m}") });
+            .map(|m| {
+                if at == "." {
+                    m.to_string()
+                } else {
+                    format!("{at}.{m}")
+                }
+            });
         let field = match missing {
             Some(m) => m,
             None if inner.is_syntax() || inner.is_eof() => "json".to_string(),
@@ -434,20 +440,15 @@ pub fn check_range(path: &Path, field: &str, v: f64, lo: f64, hi: f64) -> Result
 /// `y_target` finite within ±[`MAX_COORD`]; `theta` finite (after NaN → 0)
 /// within ±100 rad; `speed` (when not null) within ±[`MAX_SPEED`];
 /// `throttle`, `brake` ∈ [0, 1] and `steer` ∈ [−1, 1], all present.
-pub fn validate_ego(
-    path: &Path,
-    x: f64,
-    y: f64,
-    controls: [Option<f64>; 3],
-) -> Result<()> {
+pub fn validate_ego(path: &Path, x: f64, y: f64, controls: [Option<f64>; 3]) -> Result<()> {
     check_range(path, "x", x, -MAX_COORD, MAX_COORD)?;
     check_range(path, "y", y, -MAX_COORD, MAX_COORD)?;
     let tol = 1e-6;
-    for ((name, v), (lo, hi)) in ["throttle", "steer", "brake"]
-        .iter()
-        .zip(controls)
-        .zip([(0.0, 1.0), (-1.0, 1.0), (0.0, 1.0)])
-    {
+    for ((name, v), (lo, hi)) in ["throttle", "steer", "brake"].iter().zip(controls).zip([
+        (0.0, 1.0),
+        (-1.0, 1.0),
+        (0.0, 1.0),
+    ]) {
         match v {
             Some(v) => check_range(path, name, v, lo - tol, hi + tol)?,
             None => return Err(bad(path, *name, "missing (null)".into())),
@@ -524,7 +525,9 @@ fn de_opt_bool<'de, D: Deserializer<'de>>(d: D) -> std::result::Result<Option<bo
         Some(Loose::Text(s)) => match s.trim().to_ascii_lowercase().as_str() {
             "true" | "1" => Ok(Some(true)),
             "false" | "0" => Ok(Some(false)),
-            _ => Err(D::Error::custom(format!("expected a boolean, found \"{s}\""))),
+            _ => Err(D::Error::custom(format!(
+                "expected a boolean, found \"{s}\""
+            ))),
         },
         Some(Loose::Num(v)) => Err(D::Error::custom(format!("expected a boolean, found {v}"))),
         None | Some(Loose::Null(())) => Ok(None),
@@ -674,12 +677,21 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(e.skip_reason(), Some(SkipReason::AnnoBadJson));
-        assert!(matches!(&e, Error::Invalid { field, .. } if field == "y_target"), "{e}");
+        assert!(
+            matches!(&e, Error::Invalid { field, .. } if field == "y_target"),
+            "{e}"
+        );
         // A type error names the field's path, not only a column.
         let base = r#""x": 1, "y": 2, "x_target": 3, "y_target": 4, "next_command": 4,
             "throttle": 0, "steer": 0, "brake": 0"#;
-        let e = parse(&format!(r#"{{{base}, "speed": "fast", "bounding_boxes": []}}"#)).unwrap_err();
-        assert!(matches!(&e, Error::Invalid { field, .. } if field == "speed"), "{e}");
+        let e = parse(&format!(
+            r#"{{{base}, "speed": "fast", "bounding_boxes": []}}"#
+        ))
+        .unwrap_err();
+        assert!(
+            matches!(&e, Error::Invalid { field, .. } if field == "speed"),
+            "{e}"
+        );
         assert!(e.to_string().contains("\"fast\""), "{e}");
         let e = parse(&format!(
             r#"{{{base}, "speed": 1, "bounding_boxes": [{{"class": "ego_vehicle"}}, {{"class": "vehicle", "extent": [1, null, "x"]}}]}}"#

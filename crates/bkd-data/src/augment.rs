@@ -116,7 +116,15 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
 
 /// Augments a planar CHW u8 image (`3 × h × w`) in place, deterministically
 /// for `(cfg.seed, epoch, k)`; `n` is the dataset size (for the ramp).
-pub fn augment(img: &mut [u8], h: usize, w: usize, cfg: &AugmentConfig, epoch: u64, k: u64, n: u64) {
+pub fn augment(
+    img: &mut [u8],
+    h: usize,
+    w: usize,
+    cfg: &AugmentConfig,
+    epoch: u64,
+    k: u64,
+    n: u64,
+) {
     let plane = h * w;
     if img.len() != 3 * plane || plane == 0 {
         return;
@@ -163,7 +171,10 @@ pub fn augment(img: &mut [u8], h: usize, w: usize, cfg: &AugmentConfig, epoch: u
                 let p = rng.gen_range(0.0..=st.dropout);
                 let (gh, gw) = if op == 2 {
                     let sp = rng.gen_range(0.08..=0.2);
-                    (((h as f64 * sp).round() as usize).max(1), ((w as f64 * sp).round() as usize).max(1))
+                    (
+                        ((h as f64 * sp).round() as usize).max(1),
+                        ((w as f64 * sp).round() as usize).max(1),
+                    )
                 } else {
                     (h, w)
                 };
@@ -184,7 +195,7 @@ pub fn augment(img: &mut [u8], h: usize, w: usize, cfg: &AugmentConfig, epoch: u
                     }
                 }
             }
-            4 | 5 | 6 => {
+            4..=6 => {
                 let draw = |rng: &mut ChaCha8Rng| match op {
                     4 => rng.gen_range(-st.add..=st.add).round(),
                     5 => rng.gen_range(st.multiply.0..=st.multiply.1),
@@ -308,10 +319,7 @@ mod tests {
         assert_ne!(a, img());
         assert_ne!(a, c);
         // At it = 0 most samples are untouched (each op fires with p = 0.05).
-        let cfg0 = AugmentConfig {
-            ramp: false,
-            ..cfg
-        };
+        let cfg0 = AugmentConfig { ramp: false, ..cfg };
         let untouched = (0..200)
             .filter(|&k| {
                 let mut x = img();

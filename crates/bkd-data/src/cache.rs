@@ -192,7 +192,9 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
     if payload_hash != stored {
         return Err(miss(
             MissKind::Corrupt,
-            format!("payload checksum {payload_hash:016x} ≠ stored {stored:016x}: cache bytes damaged"),
+            format!(
+                "payload checksum {payload_hash:016x} ≠ stored {stored:016x}: cache bytes damaged"
+            ),
         ));
     }
     let mut sigs = Vec::with_capacity(n);

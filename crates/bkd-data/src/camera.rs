@@ -21,8 +21,18 @@ pub fn carla_matrix(loc: [f64; 3], pitch_roll_yaw: [f64; 3]) -> Mat4 {
     let (sr, cr) = r.sin_cos();
     let (sp, cp) = p.sin_cos();
     [
-        [cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr, loc[0]],
-        [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr, loc[1]],
+        [
+            cp * cy,
+            cy * sp * sr - sy * cr,
+            -cy * sp * cr - sy * sr,
+            loc[0],
+        ],
+        [
+            sy * cp,
+            sy * sp * sr + cy * cr,
+            -sy * sp * cr + cy * sr,
+            loc[1],
+        ],
         [sp, -cp * sr, cp * cr, loc[2]],
         [0.0, 0.0, 0.0, 1.0],
     ]
@@ -50,7 +60,11 @@ pub fn apply(m: &Mat4, p: [f64; 3]) -> [f64; 3] {
 /// Bench2Drive's intrinsic (`build_projection_matrix`): f = w / (2·tan(fov/2)).
 pub fn intrinsic(width: f64, height: f64, fov_deg: f64) -> [[f64; 3]; 3] {
     let f = width / (2.0 * (fov_deg.to_radians() / 2.0).tan());
-    [[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]]
+    [
+        [f, 0.0, width / 2.0],
+        [0.0, f, height / 2.0],
+        [0.0, 0.0, 1.0],
+    ]
 }
 
 /// One camera: intrinsic, the world → camera transform when the frame has
@@ -142,7 +156,8 @@ impl Camera {
         if e.intrinsic.is_empty() {
             return Ok(None);
         }
-        let err = |d: String| Error::invalid(SkipReason::BadValue, path, format!("sensors.{name}"), d);
+        let err =
+            |d: String| Error::invalid(SkipReason::BadValue, path, format!("sensors.{name}"), d);
         let k = mat::<3, 3>(&e.intrinsic, name, "intrinsic").map_err(err)?;
         let w2c = mat::<4, 4>(&e.world2cam, name, "world2cam").map_err(err)?;
         let c2e = mat::<4, 4>(&e.cam2ego, name, "cam2ego").map_err(err)?;
@@ -204,7 +219,11 @@ mod tests {
         assert!((back[0] - 1.0).abs() < 1e-12 && back[1].abs() < 1e-12);
         let m = carla_matrix([0.3, -0.2, 1.1], [10.0, -5.0, 33.0]);
         let q = apply(&invert_rigid(&m), apply(&m, [4.0, 5.0, 6.0]));
-        assert!(q.iter().zip([4.0, 5.0, 6.0]).all(|(a, b)| (a - b).abs() < 1e-9));
+        assert!(
+            q.iter()
+                .zip([4.0, 5.0, 6.0])
+                .all(|(a, b)| (a - b).abs() < 1e-9)
+        );
     }
 
     #[test]

@@ -213,7 +213,11 @@ pub fn read_list(list: &Path) -> Result<Vec<PathBuf>> {
                 detail: format!(
                     "{} is not a clip folder (no anno/){}",
                     p.display(),
-                    if p.exists() { "" } else { ": it does not exist" }
+                    if p.exists() {
+                        ""
+                    } else {
+                        ": it does not exist"
+                    }
                 ),
             });
         }
@@ -240,7 +244,11 @@ fn read_names(list: &Path) -> Result<Vec<String>> {
         .lines()
         .map(str::trim)
         .filter(|l| !l.is_empty() && !l.starts_with('#'))
-        .filter_map(|l| Path::new(l).file_name().map(|s| s.to_string_lossy().into_owned()))
+        .filter_map(|l| {
+            Path::new(l)
+                .file_name()
+                .map(|s| s.to_string_lossy().into_owned())
+        })
         .collect())
 }
 

@@ -110,11 +110,31 @@ pub fn sensors_json(x: f64, y: f64, yaw_deg: f64, w: usize, h: usize) -> Value {
     let mut out = serde_json::Map::new();
     let cams: [(&str, [f64; 3], [f64; 3], f64); 7] = [
         ("CAM_FRONT", [0.80, 0.0, 1.60], [0.0, 0.0, 0.0], 70.0),
-        ("CAM_FRONT_LEFT", [0.27, -0.55, 1.60], [0.0, 0.0, -55.0], 70.0),
-        ("CAM_FRONT_RIGHT", [0.27, 0.55, 1.60], [0.0, 0.0, 55.0], 70.0),
+        (
+            "CAM_FRONT_LEFT",
+            [0.27, -0.55, 1.60],
+            [0.0, 0.0, -55.0],
+            70.0,
+        ),
+        (
+            "CAM_FRONT_RIGHT",
+            [0.27, 0.55, 1.60],
+            [0.0, 0.0, 55.0],
+            70.0,
+        ),
         ("CAM_BACK", [-2.0, 0.0, 1.60], [0.0, 0.0, 180.0], 110.0),
-        ("CAM_BACK_LEFT", [-0.32, -0.55, 1.60], [0.0, 0.0, -110.0], 70.0),
-        ("CAM_BACK_RIGHT", [-0.32, 0.55, 1.60], [0.0, 0.0, 110.0], 70.0),
+        (
+            "CAM_BACK_LEFT",
+            [-0.32, -0.55, 1.60],
+            [0.0, 0.0, -110.0],
+            70.0,
+        ),
+        (
+            "CAM_BACK_RIGHT",
+            [-0.32, 0.55, 1.60],
+            [0.0, 0.0, 110.0],
+            70.0,
+        ),
         ("TOP_DOWN", [0.0, 0.0, 50.0], [-90.0, 0.0, 0.0], 110.0),
     ];
     for (name, pos, rot, fov) in cams {
@@ -230,10 +250,12 @@ pub fn frame_json(spec: &ClipSpec, t: usize) -> String {
             "rotation": [0.0, 0.0, yd], "extent": [0.2, 0.2, 0.3], "affects_ego": spec.stop_trigger_ahead,
             "bbx_loc": [0.0, 0.0, 0.3], "distance": 6.2}));
         let trailer = ahead(15.0, 0.0);
-        boxes.push(json!({"class": "traffic_sign", "id": 51, "type_id": "static.prop.trafficwarning",
+        boxes.push(
+            json!({"class": "traffic_sign", "id": 51, "type_id": "static.prop.trafficwarning",
             "location": [trailer[0], trailer[1], 0.0], "center": [trailer[0], trailer[1], 1.2],
             "rotation": [0.0, 0.0, yd + 90.0], "extent": [1.1, 1.6, 1.2], "affects_ego": false,
-            "distance": 15.0}));
+            "distance": 15.0}),
+        );
     }
     if spec.truck {
         let c = ahead(10.0, 3.5);

@@ -34,10 +34,10 @@ pub mod scene;
 pub mod track;
 pub mod viz;
 
+pub use augment::AugmentConfig;
+pub use camera::Camera;
 pub use error::{Error, Result, SkipReason, SkipReport};
 pub use image::{ImageConfig, ImagePath};
 pub use loader::{Batch, Loader, LoaderConfig, collate};
-pub use augment::AugmentConfig;
-pub use camera::Camera;
 pub use sample::{DataConfig, Dataset, Sample, SampleId, SampleNotes};
 pub use scene::BevConfig;

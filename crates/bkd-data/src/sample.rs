@@ -70,7 +70,9 @@ fn finite_in(name: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(Error::Config(format!("{name} = {v} must be finite and in [{lo}, {hi}]")))
+        Err(Error::Config(format!(
+            "{name} = {v} must be finite and in [{lo}, {hi}]"
+        )))
     }
 }
 
@@ -86,7 +88,12 @@ impl DataConfig {
             )));
         }
         finite_in("bev.resolution", self.bev.resolution as f64, 1e-3, 10.0)?;
-        finite_in("bev.target_radius", self.bev.target_radius as f64, 0.0, 100.0)?;
+        finite_in(
+            "bev.target_radius",
+            self.bev.target_radius as f64,
+            0.0,
+            100.0,
+        )?;
         if self.max_obstacles == 0 || self.max_obstacles > 4096 {
             return Err(Error::Config(format!(
                 "max_obstacles = {} must be in [1, 4096]",
@@ -109,8 +116,8 @@ impl DataConfig {
             path: path.to_path_buf(),
             source: e,
         })?;
-        let cfg: DataConfig = toml::from_str(&text)
-            .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+        let cfg: DataConfig =
+            toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
         cfg.validate()
             .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
         Ok(cfg)
@@ -194,8 +201,16 @@ impl SampleNotes {
     pub fn record(&self, clip: &str, r: &mut SkipReport) {
         r.note(clip, "center_fallback", self.center_fallbacks);
         r.note(clip, "speed_null", self.speed_null as usize);
-        r.note(clip, "stop_flag_disagrees", self.stop_flag_disagrees as usize);
-        r.note(clip, "light_flag_disagrees", self.light_flag_disagrees as usize);
+        r.note(
+            clip,
+            "stop_flag_disagrees",
+            self.stop_flag_disagrees as usize,
+        );
+        r.note(
+            clip,
+            "light_flag_disagrees",
+            self.light_flag_disagrees as usize,
+        );
     }
 }
 
@@ -226,7 +241,9 @@ impl Dataset {
         if let Some(e) = bad.first()
             && cfg.strict
         {
-            return Err(e.clone_invalid().unwrap_or_else(|| Error::Config(e.to_string())));
+            return Err(e
+                .clone_invalid()
+                .unwrap_or_else(|| Error::Config(e.to_string())));
         }
         let mut ds = Dataset::from_dirs(&dirs, cfg);
         if let Ok(ds) = &mut ds {
@@ -535,7 +552,10 @@ impl Dataset {
                             .copied()
                             .filter(|v| v.is_finite() && v.abs() <= crate::anno::MAX_EXTENT)
                     };
-                    [e(0).unwrap_or(2.45).abs() as f32, e(1).unwrap_or(1.0).abs() as f32]
+                    [
+                        e(0).unwrap_or(2.45).abs() as f32,
+                        e(1).unwrap_or(1.0).abs() as f32,
+                    ]
                 })
                 .unwrap_or([2.45, 1.0]);
             let bev = bev_raster(&cfg.bev, &obstacles, ego_ext, target_point);
@@ -552,7 +572,14 @@ impl Dataset {
                             SkipReason::ImageCorrupt,
                             p,
                             "size",
-                            format!("{}×{} differs from {}: {}×{}", size.0, size.1, p0.display(), s0.0, s0.1),
+                            format!(
+                                "{}×{} differs from {}: {}×{}",
+                                size.0,
+                                size.1,
+                                p0.display(),
+                                s0.0,
+                                s0.1
+                            ),
                         ));
                     }
                     _ => {}
@@ -619,7 +646,10 @@ pub fn check_sample(s: &Sample, path: &Path, cfg: &DataConfig) -> Result<()> {
     let bad = |field: &str, d: String| Error::invalid(SkipReason::BadValue, path, field, d);
     let within = |field: &str, v: &[f32], lim: f32| -> Result<()> {
         match v.iter().position(|x| !(x.is_finite() && x.abs() <= lim)) {
-            Some(j) => Err(bad(field, format!("element {j} = {} is not within ±{lim}", v[j]))),
+            Some(j) => Err(bad(
+                field,
+                format!("element {j} = {} is not within ±{lim}", v[j]),
+            )),
             None => Ok(()),
         }
     };
@@ -630,9 +660,11 @@ pub fn check_sample(s: &Sample, path: &Path, cfg: &DataConfig) -> Result<()> {
     within("speed", &[s.speed], MAX_SPEED as f32)?;
     within("controls", &s.controls, 1.0 + 1e-6)?;
     let n = bkd_tcp::actions::NUM_ACTIONS as i64;
-    for (name, a) in std::iter::once(("action_index", s.action_index))
-        .chain(s.future_action_index.iter().map(|&a| ("future_action_index", a)))
-    {
+    for (name, a) in std::iter::once(("action_index", s.action_index)).chain(
+        s.future_action_index
+            .iter()
+            .map(|&a| ("future_action_index", a)),
+    ) {
         if !(0..n).contains(&a) {
             return Err(bad(name, format!("{a} is not in [0, {n})")));
         }

@@ -68,8 +68,7 @@ fn is_walker(b: &BoundingBox) -> bool {
 /// warnings and debris under `traffic_sign`; real signs are `traffic.*`).
 pub fn is_hazard(b: &BoundingBox) -> bool {
     b.class == "traffic_sign"
-        && b
-            .type_id
+        && b.type_id
             .as_deref()
             .is_some_and(|t| t.trim().to_ascii_lowercase().starts_with("static.prop."))
 }
@@ -152,11 +151,15 @@ pub fn all_obstacles(
             _ => [0.0, 0.0],
         };
         let v = ego.rotate(world_v);
-        if !(v[0].hypot(v[1]) <= MAX_SPEED) {
+        let speed = v[0].hypot(v[1]);
+        if !speed.is_finite() || speed > MAX_SPEED {
             return Err(bad(
                 k,
                 "center",
-                format!("velocity {:?} m/s (position change across frames) is out of range", world_v),
+                format!(
+                    "velocity {:?} m/s (position change across frames) is out of range",
+                    world_v
+                ),
             ));
         }
         let default_ext = match class {

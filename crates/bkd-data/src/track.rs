@@ -174,12 +174,7 @@ impl TrackCache {
     }
 
     /// The track of clip `ci` with `n` frames, building it on first use.
-    pub fn get(
-        &self,
-        ci: usize,
-        n: usize,
-        anno_path: impl Fn(usize) -> PathBuf,
-    ) -> Arc<ClipTrack> {
+    pub fn get(&self, ci: usize, n: usize, anno_path: impl Fn(usize) -> PathBuf) -> Arc<ClipTrack> {
         let slot = {
             let mut l = self.lru.lock().unwrap_or_else(|p| p.into_inner());
             let slot = if let Some((s, _)) = l.slots.get(&ci) {
@@ -196,7 +191,9 @@ impl TrackCache {
             };
             l.order.push_back(ci);
             while l.frames > self.max_frames && l.order.len() > 1 {
-                let Some(old) = l.order.pop_front() else { break };
+                let Some(old) = l.order.pop_front() else {
+                    break;
+                };
                 if let Some((_, m)) = l.slots.remove(&old) {
                     l.frames -= m;
                 }

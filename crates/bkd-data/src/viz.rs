@@ -147,17 +147,21 @@ pub fn render(
             crate::scene::CLASS_STATIC => [255, 150, 0],
             _ => [60, 120, 255],
         };
-        if let Some(p) =
-            project_joined([o.pos[0], o.pos[1], 0.0], &sample.cameras, cam_w, cam_h, iw, ih)
-        {
+        if let Some(p) = project_joined(
+            [o.pos[0], o.pos[1], 0.0],
+            &sample.cameras,
+            cam_w,
+            cam_h,
+            iw,
+            ih,
+        ) {
             cv.line((p.0 - 4.0, p.1), (p.0 + 4.0, p.1), col);
             cv.line((p.0, p.1 - 4.0), (p.0, p.1 + 4.0), col);
         }
     }
     let mut prev: Option<(f32, f32)> = None;
     for wp in &sample.waypoints {
-        if let Some(p) =
-            project_joined([wp[0], wp[1], 0.0], &sample.cameras, cam_w, cam_h, iw, ih)
+        if let Some(p) = project_joined([wp[0], wp[1], 0.0], &sample.cameras, cam_w, cam_h, iw, ih)
         {
             if let Some(q) = prev {
                 cv.line(q, p, [255, 0, 255]);

@@ -28,7 +28,11 @@ fn edit(clip: &Path, t: usize, f: impl Fn(&mut Value)) {
     let p = clip.join(format!("anno/{t:05}.json.gz"));
     let mut v: Value = serde_json::from_slice(&bkd_data::anno::read_gz(&p).unwrap()).unwrap();
     f(&mut v);
-    std::fs::write(&p, bkd_data::fixtures::gzip(v.to_string().as_bytes()).unwrap()).unwrap();
+    std::fs::write(
+        &p,
+        bkd_data::fixtures::gzip(v.to_string().as_bytes()).unwrap(),
+    )
+    .unwrap();
 }
 
 /// Frame 0 (sample 0's own frame) edited by `f`: the lenient index skips
@@ -42,7 +46,15 @@ fn expect(name: &str, reason: SkipReason, field: &str, f: impl Fn(&mut Value)) {
 
 fn expect_n(name: &str, reason: SkipReason, field: &str, skipped: usize, f: impl Fn(&mut Value)) {
     let dir = tempfile::tempdir().unwrap();
-    let clip = write_clip(dir.path(), "clip", &ClipSpec { frames: 28, ..Default::default() }).unwrap();
+    let clip = write_clip(
+        dir.path(),
+        "clip",
+        &ClipSpec {
+            frames: 28,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     edit(&clip, 0, f);
     let ds = Dataset::open(dir.path(), cfg(false)).unwrap();
     assert_eq!(ds.len(), 2);
@@ -58,7 +70,9 @@ fn expect_n(name: &str, reason: SkipReason, field: &str, skipped: usize, f: impl
     let strict = Dataset::open(dir.path(), cfg(true)).unwrap();
     let e = strict.check_all().unwrap_err();
     match &e {
-        Error::Invalid { path, field: got, .. } => {
+        Error::Invalid {
+            path, field: got, ..
+        } => {
             assert!(path.ends_with("anno/00000.json.gz"), "{name}: {e}");
             assert_eq!(got, field, "{name}: {e}");
         }
@@ -69,7 +83,9 @@ fn expect_n(name: &str, reason: SkipReason, field: &str, skipped: usize, f: impl
 #[test]
 fn values_that_used_to_pass_silently() {
     use SkipReason::{AnnoBadJson, BadValue};
-    expect("speed as text", AnnoBadJson, "speed", |v| v["speed"] = json!("fast"));
+    expect("speed as text", AnnoBadJson, "speed", |v| {
+        v["speed"] = json!("fast")
+    });
     expect("no bounding_boxes", AnnoBadJson, "bounding_boxes", |v| {
         v.as_object_mut().unwrap().remove("bounding_boxes");
     });
@@ -77,22 +93,39 @@ fn values_that_used_to_pass_silently() {
         v.as_object_mut().unwrap().remove("speed");
     });
     expect("x 1e300", BadValue, "x", |v| v["x"] = json!(1e300));
-    expect("target 1e300", BadValue, "x_target", |v| v["x_target"] = json!(-1e300));
-    expect("speed 1e39", BadValue, "speed", |v| v["speed"] = json!(1e39));
-    expect("throttle 3", BadValue, "throttle", |v| v["throttle"] = json!(3.0));
-    expect("vehicle speed 1e39", BadValue, "bounding_boxes[1].speed", |v| {
-        v["bounding_boxes"][1]["speed"] = json!(1e39)
+    expect("target 1e300", BadValue, "x_target", |v| {
+        v["x_target"] = json!(-1e300)
     });
-    expect("NaN obstacle centre", BadValue, "bounding_boxes[1].center", |v| {
-        v["bounding_boxes"][1]["center"] = json!([null, null, 0.0]);
-        v["bounding_boxes"][1]["location"] = json!([null, 1.0, 0.0]);
+    expect("speed 1e39", BadValue, "speed", |v| {
+        v["speed"] = json!(1e39)
     });
+    expect("throttle 3", BadValue, "throttle", |v| {
+        v["throttle"] = json!(3.0)
+    });
+    expect(
+        "vehicle speed 1e39",
+        BadValue,
+        "bounding_boxes[1].speed",
+        |v| v["bounding_boxes"][1]["speed"] = json!(1e39),
+    );
+    expect(
+        "NaN obstacle centre",
+        BadValue,
+        "bounding_boxes[1].center",
+        |v| {
+            v["bounding_boxes"][1]["center"] = json!([null, null, 0.0]);
+            v["bounding_boxes"][1]["location"] = json!([null, 1.0, 0.0]);
+        },
+    );
     expect("huge extent", BadValue, "bounding_boxes[2].extent", |v| {
         v["bounding_boxes"][2]["extent"] = json!([1e9, 1.0, 1.0])
     });
-    expect("null inside a list of numbers is typed", AnnoBadJson, "bounding_boxes[1].extent[1]", |v| {
-        v["bounding_boxes"][1]["extent"] = json!([1.0, "wide", 1.0])
-    });
+    expect(
+        "null inside a list of numbers is typed",
+        AnnoBadJson,
+        "bounding_boxes[1].extent[1]",
+        |v| v["bounding_boxes"][1]["extent"] = json!([1.0, "wide", 1.0]),
+    );
     expect("bad sensors matrix", BadValue, "sensors.CAM_FRONT", |v| {
         v["sensors"]["CAM_FRONT"]["intrinsic"] = json!([[1.0, 0.0], [0.0, 1.0]]);
     });
@@ -101,7 +134,15 @@ fn values_that_used_to_pass_silently() {
 #[test]
 fn tensors_are_finite_and_in_range() {
     let dir = tempfile::tempdir().unwrap();
-    let clip = write_clip(dir.path(), "clip", &ClipSpec { frames: 28, ..Default::default() }).unwrap();
+    let clip = write_clip(
+        dir.path(),
+        "clip",
+        &ClipSpec {
+            frames: 28,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     // A waypoint 5 km away (a teleporting ego) is out of the documented range.
     edit(&clip, 6, |v| {
         v["x"] = json!(5000.0);
@@ -109,7 +150,10 @@ fn tensors_are_finite_and_in_range() {
     let ds = Dataset::open(dir.path(), cfg(false)).unwrap();
     let e = ds.get(1).unwrap_err();
     assert_eq!(e.skip_reason(), Some(SkipReason::BadValue), "{e}");
-    assert!(matches!(&e, Error::Invalid { field, .. } if field == "waypoints"), "{e}");
+    assert!(
+        matches!(&e, Error::Invalid { field, .. } if field == "waypoints"),
+        "{e}"
+    );
     // The other sample is fine and every tensor is finite.
     let s = ds.get(0).unwrap();
     assert!(s.state.iter().chain(&s.target_point).all(|v| v.is_finite()));
@@ -127,7 +171,10 @@ fn configs_reject_non_finite_and_negative_values() {
         ("trigger_lookahead = nan\n", "trigger_lookahead"),
         ("max_obstacles = 0\n", "max_obstacles"),
         ("[image]\nheight = 0\n", "image size"),
-        ("[augment]\nreads_per_iteration = 0.0\n", "reads_per_iteration"),
+        (
+            "[augment]\nreads_per_iteration = 0.0\n",
+            "reads_per_iteration",
+        ),
         ("unknown_key = 1\n", "unknown"),
     ] {
         let p = dir.path().join("c.toml");
@@ -136,9 +183,18 @@ fn configs_reject_non_finite_and_negative_values() {
         assert!(e.contains(needle) && e.contains("c.toml"), "{text:?}: {e}");
     }
     // The shipped default is valid and equal to the code's default.
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/data/default.toml");
-    assert_eq!(DataConfig::from_toml_file(Path::new(shipped)).unwrap(), DataConfig::default());
-    assert_eq!(DataConfig::default().image.image_path, bkd_data::ImagePath::Exact);
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/data/default.toml"
+    );
+    assert_eq!(
+        DataConfig::from_toml_file(Path::new(shipped)).unwrap(),
+        DataConfig::default()
+    );
+    assert_eq!(
+        DataConfig::default().image.image_path,
+        bkd_data::ImagePath::Exact
+    );
 }
 
 #[cfg(unix)]
@@ -146,7 +202,10 @@ fn configs_reject_non_finite_and_negative_values() {
 fn reader_structure() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    let spec = ClipSpec { frames: 28, ..Default::default() };
+    let spec = ClipSpec {
+        frames: 28,
+        ..Default::default()
+    };
     let a = write_clip(root, "A", &spec).unwrap();
     write_clip(root, "B", &spec).unwrap();
     // A symlink loop adds nothing.
@@ -160,14 +219,23 @@ fn reader_structure() {
     std::fs::create_dir(&jpg).unwrap();
     let r = ds.check_all().unwrap();
     assert_eq!(r.count(SkipReason::FileUnreadable), 1, "{r}");
-    assert_eq!(ds.get(1).unwrap_err().skip_reason(), Some(SkipReason::FileUnreadable));
+    assert_eq!(
+        ds.get(1).unwrap_err().skip_reason(),
+        Some(SkipReason::FileUnreadable)
+    );
     std::fs::remove_dir(&jpg).unwrap();
     // A camera image whose size differs from the others: strict index sees it.
     let small = bkd_data::fixtures::encode_jpeg(&vec![128u8; 80 * 45 * 3], 80, 45, 20).unwrap();
     std::fs::write(&jpg, small).unwrap();
-    let e = Dataset::open(root, cfg(true)).unwrap().check_all().unwrap_err();
+    let e = Dataset::open(root, cfg(true))
+        .unwrap()
+        .check_all()
+        .unwrap_err();
     assert_eq!(e.skip_reason(), Some(SkipReason::ImageCorrupt), "{e}");
-    assert!(e.to_string().contains("00001.jpg") && e.to_string().contains("size"), "{e}");
+    assert!(
+        e.to_string().contains("00001.jpg") && e.to_string().contains("size"),
+        "{e}"
+    );
     // `anno` as a file and a garbage meta.json: counted clip skips.
     let c = root.join("C");
     std::fs::create_dir_all(&c).unwrap();
@@ -175,18 +243,42 @@ fn reader_structure() {
     let d = write_clip(root, "D", &spec).unwrap();
     std::fs::write(d.join("meta.json"), b"{garbage").unwrap();
     let ds = Dataset::open(root, cfg(false)).unwrap();
-    assert_eq!(ds.index_report.count(SkipReason::FileUnreadable), 1, "{}", ds.index_report);
-    assert_eq!(ds.index_report.count(SkipReason::MetaCorrupt), 1, "{}", ds.index_report);
+    assert_eq!(
+        ds.index_report.count(SkipReason::FileUnreadable),
+        1,
+        "{}",
+        ds.index_report
+    );
+    assert_eq!(
+        ds.index_report.count(SkipReason::MetaCorrupt),
+        1,
+        "{}",
+        ds.index_report
+    );
     assert_eq!(ds.clips.len(), 2);
     let e = Dataset::open(root, cfg(true)).unwrap_err();
-    assert!(matches!(e.skip_reason(), Some(SkipReason::FileUnreadable | SkipReason::MetaCorrupt)), "{e}");
+    assert!(
+        matches!(
+            e.skip_reason(),
+            Some(SkipReason::FileUnreadable | SkipReason::MetaCorrupt)
+        ),
+        "{e}"
+    );
 }
 
 #[test]
 fn list_files_that_are_not_lists() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path();
-    write_clip(root, "A", &ClipSpec { frames: 2, ..Default::default() }).unwrap();
+    write_clip(
+        root,
+        "A",
+        &ClipSpec {
+            frames: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let cfg = ImageConfig::default();
     // A README, a binary file, a list naming a missing clip: errors, not exit 0.
     let readme = root.join("README.md");
@@ -200,7 +292,13 @@ fn list_files_that_are_not_lists() {
     let list = root.join("clips.txt");
     std::fs::write(&list, "# clips\nA\nMissing\n").unwrap();
     let e = Dataset::open(&list, DataConfig::default()).unwrap_err();
-    assert!(matches!(&e, Error::List { line: 3, .. }) && e.to_string().contains("Missing"), "{e}");
+    assert!(
+        matches!(&e, Error::List { line: 3, .. }) && e.to_string().contains("Missing"),
+        "{e}"
+    );
     std::fs::write(&list, "A\n").unwrap();
-    assert_eq!(bkd_data::clip::read_list(&list).unwrap(), vec![root.join("A")]);
+    assert_eq!(
+        bkd_data::clip::read_list(&list).unwrap(),
+        vec![root.join("A")]
+    );
 }

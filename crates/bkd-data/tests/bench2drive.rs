@@ -35,7 +35,11 @@ fn rewrite(clip: &Path, frames: usize, f: impl Fn(&mut Value, usize)) {
         let p = clip.join(format!("anno/{t:05}.json.gz"));
         let mut v: Value = serde_json::from_slice(&bkd_data::anno::read_gz(&p).unwrap()).unwrap();
         f(&mut v, t);
-        std::fs::write(&p, bkd_data::fixtures::gzip(v.to_string().as_bytes()).unwrap()).unwrap();
+        std::fs::write(
+            &p,
+            bkd_data::fixtures::gzip(v.to_string().as_bytes()).unwrap(),
+        )
+        .unwrap();
     }
 }
 
@@ -140,7 +144,11 @@ fn sensors_block_with_radars_lidar_and_bench2drive_matrices() {
     let ego_world = carla_matrix([x, y, 0.0], [0.0, 0.0, yaw.to_degrees()]);
     let p = apply(&ego_world, [3.0, -1.0, 0.5]);
     let back = apply(&front.cam2ego, apply(front.world2cam.as_ref().unwrap(), p));
-    assert!(back.iter().zip([3.0, -1.0, 0.5]).all(|(a, b)| (a - b).abs() < 1e-9));
+    assert!(
+        back.iter()
+            .zip([3.0, -1.0, 0.5])
+            .all(|(a, b)| (a - b).abs() < 1e-9)
+    );
     // The standard rig (a frame without sensors) is the same camera.
     let rig = Camera::front_rig(160, 90);
     let (u3, v3, _) = rig[1].project_ego([10.0, 3.5, 1.3]).unwrap();
@@ -150,7 +158,15 @@ fn sensors_block_with_radars_lidar_and_bench2drive_matrices() {
 #[test]
 fn imu_as_bench2drive_writes_it() {
     let dir = tempfile::tempdir().unwrap();
-    let clip = write_clip(dir.path(), "clip", &ClipSpec { frames: 2, ..Default::default() }).unwrap();
+    let clip = write_clip(
+        dir.path(),
+        "clip",
+        &ClipSpec {
+            frames: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let f = read_frame(&clip.join("anno/00001.json.gz")).unwrap();
     let imu = f.imu().unwrap();
     // Body axes, m/s² with gravity on z, rad/s (negative z: turning left).
@@ -183,7 +199,15 @@ fn stop_sign_hidden_by_a_cone_is_derived_and_counted() {
     assert_eq!(r.noted("stop_flag_disagrees"), ds.len());
     // Without the trigger volume the flag alone decides (false).
     let dir2 = tempfile::tempdir().unwrap();
-    write_clip(dir2.path(), "c", &ClipSpec { stop_trigger_ahead: false, ..spec }).unwrap();
+    write_clip(
+        dir2.path(),
+        "c",
+        &ClipSpec {
+            stop_trigger_ahead: false,
+            ..spec
+        },
+    )
+    .unwrap();
     let s2 = Dataset::open(dir2.path(), cfg()).unwrap().get(0).unwrap();
     assert!(!s2.facts.stop_sign && !s2.notes.stop_flag_disagrees);
 }
@@ -192,7 +216,15 @@ fn stop_sign_hidden_by_a_cone_is_derived_and_counted() {
 fn light_without_flag_is_derived_from_its_trigger_volume() {
     let dir = tempfile::tempdir().unwrap();
     let n = 27;
-    let clip = write_clip(dir.path(), "clip", &ClipSpec { frames: n, ..Default::default() }).unwrap();
+    let clip = write_clip(
+        dir.path(),
+        "clip",
+        &ClipSpec {
+            frames: n,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     // Every light `affects_ego: false` (as in some real frames), a red
     // light whose trigger volume covers the lane 3 m ahead.
     rewrite(&clip, n, |v, t| {
@@ -207,7 +239,10 @@ fn light_without_flag_is_derived_from_its_trigger_volume() {
     });
     let ds = Dataset::open(dir.path(), cfg()).unwrap();
     let s = ds.get(0).unwrap();
-    assert_eq!(s.facts.traffic_light, Some(bkd_buckets::facts::LightState::Red));
+    assert_eq!(
+        s.facts.traffic_light,
+        Some(bkd_buckets::facts::LightState::Red)
+    );
     assert!(s.notes.light_flag_disagrees);
     // A lookahead of 0 m: the ego's own position is not in the volume.
     let mut c = cfg();
@@ -224,7 +259,11 @@ fn action_labels_and_control_facts_use_the_next_frames_control() {
     let clip = write_clip(
         dir.path(),
         "clip",
-        &ClipSpec { frames: n, expert: false, ..Default::default() },
+        &ClipSpec {
+            frames: n,
+            expert: false,
+            ..Default::default()
+        },
     )
     .unwrap();
     // Frame t records steer −0.3 / 0 / 0.3 (t mod 3) at throttle 0.7:
