@@ -56,9 +56,9 @@ impl Default for AugmentConfig {
 impl AugmentConfig {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
-        if !(self.reads_per_iteration.is_finite() && self.reads_per_iteration >= 1.0) {
+        if !(self.reads_per_iteration.is_finite() && self.reads_per_iteration > 0.0) {
             return Err(Error::Config(format!(
-                "augment.reads_per_iteration = {} must be a finite number ≥ 1",
+                "augment.reads_per_iteration = {} must be a finite number > 0",
                 self.reads_per_iteration
             )));
         }
