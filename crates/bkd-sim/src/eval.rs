@@ -22,6 +22,11 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Step of the closed loop, seconds: Bench2Drive's leaderboard runs the
+/// simulation and the agent at 20 Hz (`leaderboard_evaluator.py`,
+/// `frame_rate = 20.0`), while its clips are recorded at 10 Hz.
+pub const EVAL_DT: f64 = 0.05;
+
 /// What a policy sees at one step.
 #[derive(Debug, Clone)]
 pub struct SensorFrame {
@@ -308,6 +313,7 @@ pub fn run_route(
     };
     let route = sc.route.clone();
     let mut world = sc.world.clone();
+    world.dt = EVAL_DT;
     let name = spec.kind.name();
     if let Err(e) = policy.reset(&RouteInfo {
         spec: *spec,

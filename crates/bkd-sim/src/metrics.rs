@@ -349,7 +349,7 @@ impl RouteMonitor {
             .get(self.index)
             .map_or(0.0, |_| self.accum_pct[self.index] / 100.0 * self.length);
         if s >= self.zone.0 && s <= self.zone.1 {
-            self.zone_time += crate::world::DT;
+            self.zone_time += w.dt;
             if self.zone_time > self.crit.scenario_timeout_s && !self.zone_fired {
                 self.zone_fired = true;
                 self.push(

@@ -5,8 +5,9 @@
 //! controller and the dynamics allow.
 //!
 //! At every step it rolls the expert out on a copy of the world for
-//! [`ORACLE_HORIZON`] steps and takes the ego's positions at +5, +10, +15
-//! and +20 steps (0.5 s apart, TCP's four waypoints), in the current ego
+//! [`ORACLE_HORIZON`] steps of 0.1 s (the clips' 10 Hz) and takes the ego's
+//! positions at +5, +10, +15 and +20 steps (0.5 s apart, TCP's four
+//! waypoints), in the current ego
 //! frame (x forward, y right) exactly as the data pipeline builds the
 //! waypoint labels from a clip's future frames. The control branch gets a
 //! one-hot logit at the action-table entry nearest the expert's current
@@ -56,7 +57,10 @@ impl OraclePolicy {
     /// copy of `world` (other agents react to the rolled-out ego, as they
     /// would to an ego that drove like the expert).
     pub fn waypoints(&self, world: &World, route: &Route) -> [[f32; 2]; ORACLE_WAYPOINTS] {
+        // the roll-out steps at the clips' 10 Hz whatever the loop's rate,
+        // so +5 steps is 0.5 s as in the labels
         let mut w = world.clone();
+        w.dt = crate::world::DT;
         let mut e = self.expert.clone();
         let mut out = [[0.0f32; 2]; ORACLE_WAYPOINTS];
         for k in 1..=ORACLE_HORIZON {

@@ -454,7 +454,9 @@ impl Scenario {
                     let sp = spawner(
                         &w,
                         l,
-                        if idx == 1 { (5.0, 9.0) } else { (9.0, 16.0) },
+                        // sparse enough that a gap for the merge opens within
+                        // the scenario timeout (60 s)
+                        if idx == 1 { (7.0, 12.0) } else { (12.0, 20.0) },
                         seed,
                         k as u64,
                         3.0,

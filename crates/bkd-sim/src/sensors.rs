@@ -275,7 +275,7 @@ impl Imu {
         let p0 = e.pos + f * BENCH2DRIVE_IMU[0] + f.right() * BENCH2DRIVE_IMU[1];
         let [p2, p1] = self.prev.unwrap_or([p0, p0]);
         self.prev = Some([p1, p0]);
-        let dt = crate::world::DT;
+        let dt = world.dt;
         let a = (p0 - p1 * 2.0 + p2) * (1.0 / (dt * dt));
         (
             [a.dot(f), a.dot(f.right()), GRAVITY],

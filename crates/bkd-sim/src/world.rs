@@ -13,7 +13,7 @@ use crate::render::scene::{Box3, LightColor, RenderScene, Rgb, TrafficLightGfx};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Simulation step, seconds (Bench2Drive records at 10 Hz).
+/// Simulation step of recorded clips, seconds (Bench2Drive records at 10 Hz).
 pub const DT: f64 = 0.1;
 
 /// A traffic-light state (CARLA enum values in [`LightState::carla`]).
@@ -371,6 +371,10 @@ pub struct World {
     pub timing: Vec<Option<SignalTiming>>,
     /// Simulation time, seconds.
     pub t: f64,
+    /// Step length, seconds: [`DT`] (10 Hz) for clips; the closed loop
+    /// runs at 20 Hz as Bench2Drive's leaderboard does
+    /// ([`crate::eval::EVAL_DT`]).
+    pub dt: f64,
     /// Steps taken.
     pub frame: u64,
     /// The ego.
@@ -437,6 +441,7 @@ impl World {
                 .collect(),
             map,
             t: 0.0,
+            dt: DT,
             frame: 0,
             ego: Ego {
                 pos,
@@ -717,7 +722,7 @@ impl World {
     }
 
     fn step_vehicles(&mut self) {
-        let dt = DT;
+        let dt = self.dt;
         let ego_pos = self.ego.pos;
         let ego_fwd = V2::from_yaw(self.ego.yaw);
         let mut accels = Vec::with_capacity(self.vehicles.len());
@@ -852,6 +857,7 @@ impl World {
     fn step_walkers(&mut self) {
         let ego = self.ego.pos;
         let t = self.t;
+        let dt = self.dt;
         for w in &mut self.walkers {
             if !w.started {
                 w.started = match w.start {
@@ -861,20 +867,20 @@ impl World {
             }
             if w.started && w.s < w.path.length() {
                 w.speed = w.walk_speed;
-                w.s += w.speed * DT;
+                w.s += w.speed * dt;
             } else {
                 w.speed = 0.0;
             }
         }
     }
 
-    /// Advances the world by one step with the ego control `c`.
+    /// Advances the world by one step of `self.dt` with the ego control `c`.
     pub fn step(&mut self, c: &Control) {
         let p = self.ego_params;
-        self.ego.step(c, &p, DT);
+        self.ego.step(c, &p, self.dt);
         self.step_vehicles();
         self.step_walkers();
-        self.t += DT;
+        self.t += self.dt;
         self.frame += 1;
         self.step_spawners();
         // contacts are reported (and penalised by the route monitor) but do
