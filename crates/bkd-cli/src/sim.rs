@@ -73,9 +73,15 @@ struct EvalArgs {
     /// TCP weights, safetensors (with --policy tcp).
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// TCP output fusion: only_traj, only_ctrl or merge.
+    /// TCP output fusion (tcp, oracle): only_traj, only_ctrl or merge.
     #[arg(long, default_value = "only_traj")]
     fusion: String,
+    /// After fusion (tcp, oracle): `none`, or `bench2drive` for the
+    /// Bench2Drive agent's limits (throttle cap, binary brake, zero first
+    /// frame), as the agent runs in CARLA. The synthetic loop's default is
+    /// none (docs/sim.md, "Agent limits").
+    #[arg(long, default_value = "none")]
+    agent_limits: String,
     /// Number of routes of the set to run (default: all 45).
     #[arg(long)]
     routes: Option<usize>,
@@ -121,7 +127,9 @@ fn run_gen(g: GenArgs) -> Result<()> {
         bail!("--clips 0: nothing to record (give at least 1)");
     }
     if g.frames == Some(0) {
-        bail!("--frames 0: a clip needs at least one frame (leave --frames out to record until the route ends)");
+        bail!(
+            "--frames 0: a clip needs at least one frame (leave --frames out to record until the route ends)"
+        );
     }
     let cfg = GenConfig {
         out: g.out.clone(),
@@ -187,8 +195,10 @@ fn run_gen(g: GenArgs) -> Result<()> {
 }
 
 fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
-    let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
-    let options = bkd_sim::tcp_policy::ControlOptions { mode };
+    let options = bkd_sim::tcp_policy::ControlOptions {
+        mode: bkd_sim::tcp_policy::parse_fusion(&e.fusion)?,
+        post: bkd_sim::tcp_policy::parse_post(&e.agent_limits)?,
+    };
     match e.policy {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
         PolicyKind::Oracle => Ok(Box::new(bkd_sim::oracle::OraclePolicy::new(options))),
@@ -203,7 +213,7 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
                 .context("--policy tcp needs --weights FILE")?;
             let device = bkd_core::device::parse_device(&e.device)?;
             Ok(Box::new(bkd_sim::tcp_policy::TcpPolicy::load(
-                model, weights, mode, device,
+                model, weights, options, device,
             )?))
         }
     }
@@ -220,6 +230,8 @@ fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
     if e.policy != PolicyKind::Expert {
         let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
         r.fusion = Some(bkd_sim::tcp_policy::fusion_name(mode).into());
+        let post = bkd_sim::tcp_policy::parse_post(&e.agent_limits)?;
+        r.agent_limits = Some(post.name().into());
     }
     if e.policy == PolicyKind::Tcp {
         r.model = e.model.clone();
@@ -236,7 +248,9 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         bail!("--per-type 0: the route set would be empty (give at least 1)");
     }
     if e.routes == Some(0) {
-        bail!("--routes 0: nothing to evaluate (give at least 1, or leave it out for the whole set)");
+        bail!(
+            "--routes 0: nothing to evaluate (give at least 1, or leave it out for the whole set)"
+        );
     }
     if e.width == 0 || e.height == 0 {
         bail!("--width and --height must be positive");

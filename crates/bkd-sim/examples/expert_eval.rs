@@ -13,7 +13,9 @@ fn main() {
     let arg = |i: usize| std::env::args().nth(i);
     let per: usize = arg(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     let seed: u64 = arg(2).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let oracle = arg(3).as_deref() == Some("oracle");
+    let oracle = arg(3).as_deref().is_some_and(|p| p.starts_with("oracle"));
+    // "oracle+limits": with the Bench2Drive agent limits after fusion
+    let limits = arg(3).as_deref() == Some("oracle+limits");
     let only: Option<String> = arg(4);
     let cfg = EvalConfig {
         out: "/tmp/x".into(),
@@ -25,7 +27,14 @@ fn main() {
         restart: false,
     };
     let mut pol: Box<dyn Policy> = if oracle {
-        Box::new(OraclePolicy::new(ControlOptions::default()))
+        Box::new(OraclePolicy::new(ControlOptions {
+            post: if limits {
+                bkd_tcp::fusion::PostProcess::BENCH2DRIVE
+            } else {
+                bkd_tcp::fusion::PostProcess::None
+            },
+            ..ControlOptions::default()
+        }))
     } else {
         Box::new(ExpertPolicy::default())
     };

@@ -495,7 +495,10 @@ mod tests {
         for k in ["throttle", "steer", "brake"] {
             assert_eq!(a0[k].as_f64(), Some(0.0), "frame 0 {k}");
         }
-        assert_eq!(a1["throttle"].as_f64(), Some(r3(c0.throttle.clamp(0.0, 1.0))));
+        assert_eq!(
+            a1["throttle"].as_f64(),
+            Some(r3(c0.throttle.clamp(0.0, 1.0)))
+        );
         assert_eq!(a1["brake"].as_f64(), Some(r3(c0.brake.clamp(0.0, 1.0))));
         assert_eq!(a1["steer"].as_f64(), Some(r3(c0.steer.clamp(-1.0, 1.0))));
         // IMU at rest on frame 0: gravity only; rad/s

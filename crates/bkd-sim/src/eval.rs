@@ -129,8 +129,9 @@ pub struct RunRecord {
     pub weights_fnv1a64: Option<String>,
     /// Fusion mode (TCP-style policies).
     pub fusion: Option<String>,
-    /// Bench2Drive agent limits after fusion (TCP-style policies).
-    pub agent_limits: Option<bool>,
+    /// What follows the fusion (TCP-style policies): `none` or
+    /// `bench2drive` (the agent limits).
+    pub agent_limits: Option<String>,
     /// Route-set seed.
     pub route_seed: u64,
     /// Instances per scenario type.
@@ -145,7 +146,14 @@ pub struct RunRecord {
 
 impl RunRecord {
     /// A record for the expert (or any policy without model options).
-    pub fn plain(policy: &str, route_seed: u64, per_type: usize, routes: usize, width: u32, height: u32) -> Self {
+    pub fn plain(
+        policy: &str,
+        route_seed: u64,
+        per_type: usize,
+        routes: usize,
+        width: u32,
+        height: u32,
+    ) -> Self {
         RunRecord {
             policy: policy.into(),
             model: None,

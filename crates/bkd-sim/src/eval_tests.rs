@@ -115,13 +115,14 @@ fn collision_rule_radius_time_and_speed() {
     let (mut w, route) = tiny(15.0, 200.0);
     let mut mon = RouteMonitor::new(&route, (0.0, 0.0), Criteria::default(), w.ego.pos);
     let start = w.ego.pos;
-    let count = |mon: &mut RouteMonitor, w: &mut World, x: f64, t: f64, c: Vec<(ContactKind, u32)>| {
-        w.ego.pos = start + V2::new(x, 0.0);
-        w.t = t;
-        w.contacts = c;
-        mon.update(w);
-        mon.events.iter().filter(|e| e.kind.is_collision()).count()
-    };
+    let count =
+        |mon: &mut RouteMonitor, w: &mut World, x: f64, t: f64, c: Vec<(ContactKind, u32)>| {
+            w.ego.pos = start + V2::new(x, 0.0);
+            w.t = t;
+            w.contacts = c;
+            mon.update(w);
+            mon.events.iter().filter(|e| e.kind.is_collision()).count()
+        };
     w.ego.speed = 5.0;
     let a = vec![(ContactKind::Vehicle, 7)];
     let b = vec![(ContactKind::Vehicle, 8)];
@@ -455,21 +456,39 @@ fn run_folder_records_its_run_and_resumes_byte_identically() {
     let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(2).collect();
     let full = tempfile::tempdir().unwrap();
     let c_full = cfg(full.path());
-    evaluate(&routes, &mut ExpertPolicy::default(), &c_full, &mut |_, _, _, _| {}).unwrap();
+    evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &c_full,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap();
     // interrupted after route 0: only its file exists, then resumed
     let part = tempfile::tempdir().unwrap();
     let c_part = cfg(part.path());
-    evaluate(&routes[..1], &mut ExpertPolicy::default(), &c_part, &mut |_, _, _, _| {}).unwrap();
+    evaluate(
+        &routes[..1],
+        &mut ExpertPolicy::default(),
+        &c_part,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap();
     std::fs::remove_file(part.path().join("results.json")).unwrap();
     let mut resumed = 0;
-    evaluate(&routes, &mut ExpertPolicy::default(), &c_part, &mut |_, _, _, r| {
-        resumed += r as usize
-    })
+    evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &c_part,
+        &mut |_, _, _, r| resumed += r as usize,
+    )
     .unwrap();
     assert_eq!(resumed, 1);
     let a = std::fs::read(full.path().join("results.json")).unwrap();
     let b = std::fs::read(part.path().join("results.json")).unwrap();
-    assert!(a == b, "resumed results.json differs from the uninterrupted one");
+    assert!(
+        a == b,
+        "resumed results.json differs from the uninterrupted one"
+    );
     // another run into the same folder is refused, naming what differs
     let other = EvalConfig {
         record: crate::eval::RunRecord {
@@ -479,25 +498,44 @@ fn run_folder_records_its_run_and_resumes_byte_identically() {
         },
         ..cfg(full.path())
     };
-    let err = evaluate(&routes, &mut ExpertPolicy::default(), &other, &mut |_, _, _, _| {})
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("run.json") && err.contains("policy") && err.contains("route_seed") && err.contains("--restart"), "{err}");
+    let err = evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &other,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("run.json")
+            && err.contains("policy")
+            && err.contains("route_seed")
+            && err.contains("--restart"),
+        "{err}"
+    );
     // ... unless asked to start over: every route runs again
     let restart = EvalConfig {
         restart: true,
         ..other
     };
     let mut resumed = 0;
-    evaluate(&routes, &mut ExpertPolicy::default(), &restart, &mut |_, _, _, r| {
-        resumed += r as usize
-    })
+    evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &restart,
+        &mut |_, _, _, r| resumed += r as usize,
+    )
     .unwrap();
     assert_eq!(resumed, 0);
     // route results without a run.json (unknown origin) are refused too
     std::fs::remove_file(full.path().join("run.json")).unwrap();
-    let err = evaluate(&routes, &mut ExpertPolicy::default(), &c_full, &mut |_, _, _, _| {})
-        .unwrap_err()
-        .to_string();
+    let err = evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &c_full,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("no run.json"), "{err}");
 }

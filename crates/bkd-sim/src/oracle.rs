@@ -98,8 +98,12 @@ impl Policy for OraclePolicy {
         let now = self.expert.act(world, route).control;
         let wps = self.waypoints(world, route);
         let mut logits = [0.0f32; NUM_ACTIONS];
-        logits[nearest_action(now.throttle as f32, now.steer as f32, now.brake as f32, false)] =
-            1.0;
+        logits[nearest_action(
+            now.throttle as f32,
+            now.steer as f32,
+            now.brake as f32,
+            false,
+        )] = 1.0;
         let tp = [frame.target_point[0] as f32, frame.target_point[1] as f32];
         Ok(self.stage.control(&wps, &logits, frame.speed as f32, tp))
     }

@@ -179,9 +179,20 @@ pub const WARNING_HALF: [f64; 3] = [0.3, 0.9, 0.9];
 /// left of the centre ending at `s_zone`, then cones every 3 m along that
 /// line for `len` metres.
 fn add_work_zone(w: &mut World, line: &crate::geom::Polyline, s_sign: f64, s_zone: f64, len: f64) {
-    let at = |s: f64, lat: f64| (line.point_at(s) + line.heading_at(s).right() * lat, line.heading_at(s).yaw());
+    let at = |s: f64, lat: f64| {
+        (
+            line.point_at(s) + line.heading_at(s).right() * lat,
+            line.heading_at(s).yaw(),
+        )
+    };
     let (p, yaw) = at(s_sign, 0.0);
-    w.add_prop("static.prop.warningconstruction", p, yaw, WARNING_HALF, [235, 190, 30]);
+    w.add_prop(
+        "static.prop.warningconstruction",
+        p,
+        yaw,
+        WARNING_HALF,
+        [235, 190, 30],
+    );
     let cone = [235, 110, 20];
     for k in 0..4 {
         let u = k as f64 / 3.0;
@@ -384,7 +395,11 @@ impl Scenario {
                     let ol = leaving(&w.map, arm, i)?;
                     populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
                 }
-                (w, route, (s_sign - s0 - 50.0, s_zone + zone_len - s0 + 10.0))
+                (
+                    w,
+                    route,
+                    (s_sign - s0 - 50.0, s_zone + zone_len - s0 + 10.0),
+                )
             }
             ScenarioKind::HighwayCutIn => {
                 let map = Map::build(Layout::Cross, &[]);

@@ -14,8 +14,8 @@
 //! lidar entries real clips have (their poses only; no `intrinsic`).
 
 use crate::SimError;
-use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic};
 use crate::geom::V2;
+use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic};
 use crate::world::World;
 use image::RgbImage;
 use serde_json::{Value, json};
@@ -111,8 +111,18 @@ pub fn carla_matrix(loc: [f64; 3], rot: [f64; 3]) -> [[f64; 4]; 4] {
     let (sr, cr) = roll.sin_cos();
     let (sp, cp) = pitch.sin_cos();
     [
-        [cp * cy, cy * sp * sr - sy * cr, -cy * sp * cr - sy * sr, loc[0]],
-        [sy * cp, sy * sp * sr + cy * cr, -sy * sp * cr + cy * sr, loc[1]],
+        [
+            cp * cy,
+            cy * sp * sr - sy * cr,
+            -cy * sp * cr - sy * sr,
+            loc[0],
+        ],
+        [
+            sy * cp,
+            sy * sp * sr + cy * cr,
+            -sy * sp * cr + cy * sr,
+            loc[1],
+        ],
         [sp, -cp * sr, cp * cr, loc[2]],
         [0.0, 0.0, 0.0, 1.0],
     ]
@@ -187,9 +197,17 @@ pub fn ego_matrix(world: &World) -> [[f64; 4]; 4] {
 }
 
 /// World location and `[pitch, roll, yaw]` (deg) of a mounting `m2ego`.
-fn world_pose(ego: &[[f64; 4]; 4], m2ego: &[[f64; 4]; 4], yaw_deg: f64, ego_yaw_deg: f64) -> ([f64; 3], [f64; 3]) {
+fn world_pose(
+    ego: &[[f64; 4]; 4],
+    m2ego: &[[f64; 4]; 4],
+    yaw_deg: f64,
+    ego_yaw_deg: f64,
+) -> ([f64; 3], [f64; 3]) {
     let w = matmul4(ego, m2ego);
-    ([w[0][3], w[1][3], w[2][3]], [0.0, 0.0, ego_yaw_deg + yaw_deg])
+    (
+        [w[0][3], w[1][3], w[2][3]],
+        [0.0, 0.0, ego_yaw_deg + yaw_deg],
+    )
 }
 
 /// The `sensors` object of an annotation, as Bench2Drive's collector writes
@@ -308,9 +326,13 @@ mod tests {
         let s = sensors_json(&sc.world, w, h);
         let ego = ego_matrix(&sc.world);
         let world2ego = rigid_inverse(&ego);
-        for (cam, pose) in BENCH2DRIVE_RIG.iter().zip(
-            crate::render::camera::bench2drive_rig(sc.world.ego.pos.f32(), sc.world.ego.yaw as f32),
-        ) {
+        for (cam, pose) in BENCH2DRIVE_RIG
+            .iter()
+            .zip(crate::render::camera::bench2drive_rig(
+                sc.world.ego.pos.f32(),
+                sc.world.ego.yaw as f32,
+            ))
+        {
             let e = &s[cam.name];
             let w2c = mat4(&e["world2cam"]);
             let c2e = mat4(&e["cam2ego"]);
@@ -339,10 +361,20 @@ mod tests {
             ];
             let uv = project_bench2drive(&w2c, &k, p).unwrap();
             let r = project(&pose, w, h, [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap();
-            assert!((uv[0] - r[0] as f64).abs() < 1e-2 && (uv[1] - r[1] as f64).abs() < 1e-2, "{uv:?} vs {r:?}");
-            assert!(uv[0] > w as f64 / 2.0 && uv[1] < h as f64 / 2.0, "right and up of centre");
+            assert!(
+                (uv[0] - r[0] as f64).abs() < 1e-2 && (uv[1] - r[1] as f64).abs() < 1e-2,
+                "{uv:?} vs {r:?}"
+            );
+            assert!(
+                uv[0] > w as f64 / 2.0 && uv[1] < h as f64 / 2.0,
+                "right and up of centre"
+            );
             // behind the camera: no pixel
-            let back = [pose.position[0] as f64 - fwd[0], pose.position[1] as f64 - fwd[1], 1.0];
+            let back = [
+                pose.position[0] as f64 - fwd[0],
+                pose.position[1] as f64 - fwd[1],
+                1.0,
+            ];
             assert!(project_bench2drive(&w2c, &k, back).is_none());
         }
         // the entry kinds real clips have, radars and lidar without intrinsic
@@ -377,7 +409,10 @@ mod tests {
         w.ego.pos = p0 + f * (t * t);
         w.ego.yaw_rate = 0.25;
         let (a, g) = imu.measure(w);
-        assert!((a[0] - 2.0).abs() < 1e-9 && a[1].abs() < 1e-9 && a[2] == GRAVITY, "{a:?}");
+        assert!(
+            (a[0] - 2.0).abs() < 1e-9 && a[1].abs() < 1e-9 && a[2] == GRAVITY,
+            "{a:?}"
+        );
         assert_eq!(g, [0.0, 0.0, 0.25]);
     }
 }

@@ -13,33 +13,50 @@ use crate::sensors::{CAMERA_DIRS, JPEG_QUALITY, encode_jpeg};
 use crate::world::{Control, World};
 use bkd_data::ImageConfig;
 use bkd_tcp::actions::NUM_ACTIONS;
+use bkd_tcp::fusion::PostProcess;
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
 
 /// How a closed-loop TCP-style policy turns waypoints and action logits
-/// into a control: the fusion mode (reference controller constants, α = 0.5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// into a control: the fusion mode (reference controller constants,
+/// α = 0.5) and what follows it, either nothing or the Bench2Drive agent's
+/// limits ([`PostProcess::BENCH2DRIVE`]: speed-dependent throttle cap,
+/// binary brake, zero control on the first frame).
+///
+/// The synthetic closed loop defaults to [`PostProcess::None`]
+/// (`docs/sim.md`, "Agent limits", says why); anything meant for CARLA
+/// uses [`PostProcess::BENCH2DRIVE`].
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOptions {
     /// Which branch drives.
     pub mode: FusionMode,
+    /// After fusion.
+    pub post: PostProcess,
+}
+
+impl Default for ControlOptions {
+    /// `only_traj`, no agent limits (the synthetic closed loop's default).
+    fn default() -> Self {
+        ControlOptions {
+            mode: FusionMode::OnlyTraj,
+            post: PostProcess::None,
+        }
+    }
 }
 
 impl ControlOptions {
-    /// A short description for reports and run records.
+    /// A short description for reports and run records, e.g.
+    /// `only_traj, agent limits bench2drive`.
     pub fn describe(&self) -> String {
-        fusion_name(self.mode).to_string()
+        format!("{}, agent limits {}", self.mode, self.post)
     }
 }
 
 /// The name of a fusion mode as `--fusion` takes it.
 pub fn fusion_name(m: FusionMode) -> &'static str {
-    match m {
-        FusionMode::OnlyTraj => "only_traj",
-        FusionMode::OnlyCtrl => "only_ctrl",
-        FusionMode::Merge => "merge",
-    }
+    m.name()
 }
 
 /// Waypoints + action logits → control, shared by [`TcpPolicy`] and the
@@ -54,7 +71,7 @@ impl ControlStage {
     /// A stage with the reference controller constants.
     pub fn new(o: ControlOptions) -> Self {
         Self {
-            fusion: ControlFusion::new(o.mode),
+            fusion: ControlFusion::with_post(o.mode, o.post),
         }
     }
     /// A new route: PIDs cleared.
@@ -62,7 +79,8 @@ impl ControlStage {
         self.fusion.reset();
     }
     /// One frame: waypoints (x forward, y right, m), logits, speed (m/s),
-    /// target point (m) → control.
+    /// target point (m) → control (zero on a warm-up frame of the agent
+    /// limits).
     pub fn control(
         &mut self,
         waypoints: &[[f32; 2]],
@@ -84,7 +102,7 @@ pub struct TcpPolicy {
     model: TcpModel,
     cfg: TcpConfig,
     stage: ControlStage,
-    mode: FusionMode,
+    options: ControlOptions,
     image: ImageConfig,
     device: Device,
     name: String,
@@ -94,30 +112,30 @@ impl std::fmt::Debug for TcpPolicy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TcpPolicy")
             .field("name", &self.name)
-            .field("mode", &self.mode)
+            .field("options", &self.options)
             .finish()
     }
 }
 
-/// Parses `only_traj`, `only_ctrl` or `merge`.
+/// Parses `only_traj`, `only_ctrl` or `merge` (bkd-tcp's `FromStr`).
 pub fn parse_fusion(s: &str) -> Result<FusionMode, SimError> {
-    match s {
-        "only_traj" => Ok(FusionMode::OnlyTraj),
-        "only_ctrl" => Ok(FusionMode::OnlyCtrl),
-        "merge" | "merge_ctrl_traj" => Ok(FusionMode::Merge),
-        _ => Err(SimError::Config(format!(
-            "--fusion '{s}': use only_traj, only_ctrl or merge"
-        ))),
-    }
+    s.parse()
+        .map_err(|e| SimError::Config(format!("--fusion '{s}': {e}")))
+}
+
+/// Parses `none` or `bench2drive` (the agent limits after fusion).
+pub fn parse_post(s: &str) -> Result<PostProcess, SimError> {
+    s.parse()
+        .map_err(|e| SimError::Config(format!("--agent-limits '{s}': {e}")))
 }
 
 impl TcpPolicy {
     /// Loads preset `preset` (e.g. `tcp-26.6m`) with weights `weights`
-    /// (safetensors, strict) on `device`.
+    /// (safetensors, strict) on `device`, driving through `options`.
     pub fn load(
         preset: &str,
         weights: &Path,
-        mode: FusionMode,
+        options: ControlOptions,
         device: Device,
     ) -> Result<Self, SimError> {
         let p: Preset = preset
@@ -134,11 +152,11 @@ impl TcpPolicy {
         Ok(Self {
             model,
             cfg,
-            stage: ControlStage::new(ControlOptions { mode }),
-            mode,
+            stage: ControlStage::new(options),
+            options,
             image,
             device,
-            name: format!("tcp {preset} ({mode:?})"),
+            name: format!("tcp {preset} ({})", options.describe()),
         })
     }
 
@@ -218,7 +236,11 @@ mod tests {
             .unwrap()
             .save(&w, bkd_core::checkpoint::StorageDtype::F32)
             .unwrap();
-        let mut pol = TcpPolicy::load("tcp-5.4m", &w, FusionMode::Merge, Device::Cpu).unwrap();
+        let opts = ControlOptions {
+            mode: FusionMode::Merge,
+            post: PostProcess::BENCH2DRIVE,
+        };
+        let mut pol = TcpPolicy::load("tcp-5.4m", &w, opts, Device::Cpu).unwrap();
         let sc = Scenario::build(ScenarioKind::LaneFollowing, 1).unwrap();
         let info = RouteInfo {
             spec: crate::scenario::route_set(1, 0)[0],
@@ -233,6 +255,9 @@ mod tests {
             command: 4,
             frame: 0,
         };
+        // the agent limits' first frame is zero control
+        let c0 = pol.act(&frame, &sc.world).unwrap();
+        assert_eq!((c0.throttle, c0.steer, c0.brake), (0.0, 0.0, 0.0));
         for _ in 0..2 {
             let c = pol.act(&frame, &sc.world).unwrap();
             assert!(
@@ -242,5 +267,7 @@ mod tests {
             );
         }
         assert!(parse_fusion("bogus").is_err());
+        assert!(parse_post("bogus").is_err());
+        assert_eq!(parse_post("bench2drive").unwrap(), PostProcess::BENCH2DRIVE);
     }
 }
