@@ -22,6 +22,11 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// Step of the closed loop, seconds: Bench2Drive's leaderboard runs the
+/// simulation and the agent at 20 Hz (`leaderboard_evaluator.py`,
+/// `frame_rate = 20.0`), while its clips are recorded at 10 Hz.
+pub const EVAL_DT: f64 = 0.05;
+
 /// What a policy sees at one step.
 #[derive(Debug, Clone)]
 pub struct SensorFrame {
@@ -124,8 +129,9 @@ pub struct RunRecord {
     pub weights_fnv1a64: Option<String>,
     /// Fusion mode (TCP-style policies).
     pub fusion: Option<String>,
-    /// Bench2Drive agent limits after fusion (TCP-style policies).
-    pub agent_limits: Option<bool>,
+    /// What follows the fusion (TCP-style policies): `none` or
+    /// `bench2drive` (the agent limits).
+    pub agent_limits: Option<String>,
     /// Route-set seed.
     pub route_seed: u64,
     /// Instances per scenario type.
@@ -140,7 +146,14 @@ pub struct RunRecord {
 
 impl RunRecord {
     /// A record for the expert (or any policy without model options).
-    pub fn plain(policy: &str, route_seed: u64, per_type: usize, routes: usize, width: u32, height: u32) -> Self {
+    pub fn plain(
+        policy: &str,
+        route_seed: u64,
+        per_type: usize,
+        routes: usize,
+        width: u32,
+        height: u32,
+    ) -> Self {
         RunRecord {
             policy: policy.into(),
             model: None,
@@ -308,6 +321,7 @@ pub fn run_route(
     };
     let route = sc.route.clone();
     let mut world = sc.world.clone();
+    world.dt = EVAL_DT;
     let name = spec.kind.name();
     if let Err(e) = policy.reset(&RouteInfo {
         spec: *spec,
