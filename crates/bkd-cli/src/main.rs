@@ -12,6 +12,7 @@ mod bench_sim;
 mod data;
 mod demo;
 mod env;
+mod export;
 mod models;
 mod predict;
 mod sim;
@@ -35,6 +36,8 @@ enum Cmd {
     Models(models::Args),
     /// Eval-mode TCP forward on tensors from a safetensors file (parity checks).
     Predict(predict::Args),
+    /// Export weights for PyTorch and a Bench2Drive agent (safetensors, TorchScript, config.json).
+    Export(export::Args),
     /// Bench2Drive-format data: index, dump and show samples.
     Data(data::Args),
     /// The synthetic world: generate clips, evaluate planners closed loop.
@@ -51,6 +54,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Env(a) => env::run(a),
         Cmd::Models(a) => models::run(a),
         Cmd::Predict(a) => predict::run(a),
+        Cmd::Export(a) => export::run(a),
         Cmd::Data(a) => data::run(a),
         Cmd::Sim(a) => sim::run(a),
         Cmd::Bench(a) => bench::run(a),
