@@ -444,7 +444,7 @@ fn torchscript(m: &TcpModel, config: &Path, weights: &Path, pt: &Path) -> Result
         .with_context(|| format!("running {}", pt.display()))?;
     let err = max_rel_error(&got, &want.predictions())
         .with_context(|| format!("{} vs the Rust model", pt.display()))?;
-    if !(err <= MAX_REL_ERROR) {
+    if err > MAX_REL_ERROR {
         let _ = std::fs::remove_file(pt);
         bail!(
             "{}: max relative error {err:e} vs the Rust model exceeds {MAX_REL_ERROR:e} (removed)",

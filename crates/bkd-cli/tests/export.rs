@@ -27,11 +27,11 @@ fn weights(preset: Preset, path: &Path) -> TcpModel {
     tch::no_grad(|| {
         for (k, mut v) in m.vs.variables() {
             if k.ends_with("running_mean") {
-                let _ = v.copy_(&((v.rand_like() - 0.5) * 0.4));
+                v.copy_(&((v.rand_like() - 0.5) * 0.4));
             } else if k.ends_with("running_var") {
-                let _ = v.copy_(&(v.rand_like() + 0.5));
+                v.copy_(&(v.rand_like() + 0.5));
             } else if k.contains("bn") || k.contains("downsample.1") {
-                let _ = v.copy_(&(v.rand_like() * 0.5 + 0.75));
+                v.copy_(&(v.rand_like() * 0.5 + 0.75));
             }
         }
     });
