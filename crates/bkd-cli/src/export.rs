@@ -171,6 +171,9 @@ pub struct ExportConfig {
     pub outputs: Vec<String>,
     /// Trajectory controller constants.
     pub controller: ControllerConfig,
+    /// The control branch's discrete actions, index → [throttle, steer,
+    /// brake, reverse (0/1)] (`bkd_tcp::actions::ACTION_TABLE`).
+    pub action_table: Vec<[f32; 4]>,
     /// Fusion mode and α.
     pub fusion: FusionSpec,
     /// After fusion.
@@ -253,6 +256,10 @@ pub fn run(a: Args) -> Result<()> {
         ],
         outputs: OUTPUT_NAMES.iter().map(|s| s.to_string()).collect(),
         controller: ControllerConfig::default(),
+        action_table: bkd_tcp::actions::ACTION_TABLE
+            .iter()
+            .map(|a| [a.throttle, a.steer, a.brake, f32::from(u8::from(a.reverse))])
+            .collect(),
         fusion: FusionSpec {
             mode,
             alpha: a.alpha,

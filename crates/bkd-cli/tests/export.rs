@@ -112,6 +112,11 @@ fn export_loads_in_pytorch_strictly_and_torchscript_matches_rust() {
         serde_json::json!([0.75, 0.75, 0.3])
     );
     assert_eq!(cfg["fusion"]["mode"], "only_traj");
+    assert_eq!(cfg["action_table"].as_array().unwrap().len(), 39);
+    assert_eq!(
+        cfg["action_table"][0],
+        serde_json::json!([0.0, 0.0, 1.0, 0.0])
+    );
     assert_eq!(cfg["post_process"]["name"], "bench2drive");
     assert_eq!(
         cfg["post_process"]["limits"]["fast_throttle"]
@@ -289,4 +294,135 @@ fn missing_python_or_torch_says_model_pt_could_not_be_made() {
         serde_json::from_slice(&std::fs::read(out.join("config.json")).unwrap()).unwrap();
     assert!(cfg["torchscript"].is_null());
     assert!(!out.join("model.pt").exists());
+}
+
+/// The agent's per-frame path (agents/bkd_tcp_agent.py, `BkdTcpPolicy`) on
+/// a synthetic camera frame rendered by bkd-sim and JPEG-compressed at q20
+/// as `TcpPolicy` does: its preprocessing must give bkd-data's exact-path
+/// image, and its control over three frames (merge fusion, Bench2Drive
+/// limits, the first a warm-up) must equal `ControlFusion` on the Rust
+/// model's outputs for the same inputs.
+#[test]
+fn agent_per_frame_path_matches_rust_fusion() {
+    use bkd_data::image::{ImageConfig, ImagePath, build_image, decode_jpeg};
+    use bkd_sim::scenario::{Scenario, ScenarioKind};
+    use bkd_tcp::actions::NUM_ACTIONS;
+    use bkd_tcp::controller::ControllerConfig;
+    use bkd_tcp::{ControlFusion, FusionMode, PostProcess};
+
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("w.safetensors");
+    let m = weights(Preset::Tcp5m, &w);
+    let out = dir.path().join("exported");
+    let o = export(
+        &w,
+        &out,
+        &["--height", "64", "--width", "96", "--fusion", "merge"],
+        None,
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    // A synthetic frame: three 320×180 cameras, JPEG q20, decoded.
+    let sc = Scenario::build(ScenarioKind::LaneFollowing, 1).unwrap();
+    let mut cams = bkd_sim::sensors::Cameras::new(320, 180);
+    let images = cams.render(&sc.world);
+    let mut paths = Vec::new();
+    let mut frame: Vec<(String, Tensor)> = Vec::new();
+    for (i, img) in images.iter().enumerate() {
+        let jpg = bkd_sim::sensors::encode_jpeg(img, 20).unwrap();
+        let p = dir.path().join(format!("cam{i}.jpg"));
+        std::fs::write(&p, &jpg).unwrap();
+        let rgb = decode_jpeg(&jpg, &p, 8).unwrap();
+        let t = Tensor::from_slice(&rgb.data).view([rgb.height as i64, rgb.width as i64, 3]);
+        frame.push((format!("cam{i}"), t));
+        paths.push(p);
+    }
+    // (speed m/s, target x, y, command) per frame.
+    let steps: [(f32, [f32; 2], i64); 3] = [
+        (0.0, [8.0, 0.5], 4),
+        (1.2, [7.0, 1.5], 3),
+        (2.5, [5.0, -2.0], 1),
+    ];
+    let x = dir.path().join("frame.safetensors");
+    save_tensors(&frame, &x, StorageDtype::F32).unwrap();
+    let y = dir.path().join("agent.safetensors");
+    let steps_json =
+        serde_json::to_string(&steps.iter().map(|(s, t, c)| (s, t, c)).collect::<Vec<_>>())
+            .unwrap();
+    let agents = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../agents");
+    let scripts = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts");
+    let code = format!(
+        r#"
+import json, sys, torch
+sys.path[:0] = [{agents:?}, {scripts:?}]
+import bkd_tcp_agent as a
+from export_torchscript import read_safetensors
+from tcp_reference import write_safetensors
+cams = read_safetensors({x:?})
+p = a.BkdTcpPolicy({out:?})
+img = p.preprocess(cams["cam0"], cams["cam1"], cams["cam2"])
+ctrl = [p.step(img, s, t, c) for s, t, c in json.loads({steps_json:?})]
+write_safetensors({{"image": img, "control": torch.tensor(ctrl, dtype=torch.float32)}}, {y:?})
+"#,
+        agents = agents.to_str().unwrap(),
+        scripts = scripts.to_str().unwrap(),
+        x = x.to_str().unwrap(),
+        out = out.to_str().unwrap(),
+        y = y.to_str().unwrap(),
+    );
+    let o = bkd_core::pytorch::python_command()
+        .args(["-c", &code])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let got: HashMap<String, Tensor> = read_tensors(&y).unwrap().into_iter().collect();
+
+    let cfg = ImageConfig {
+        height: H as usize,
+        width: W as usize,
+        image_path: ImagePath::Exact,
+        ..Default::default()
+    };
+    let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+    let image = Tensor::from_slice(&build_image(&refs, &cfg).unwrap()).view([1, 3, H, W]);
+    // Equal up to libtorch's FMA rounding, which can move a resized value
+    // by one grey level (docs/data.md, "Exact and fast image paths").
+    let diff = (&got["image"] - &image).abs();
+    let d = diff.max().double_value(&[]);
+    let level = 1.0 / 255.0 / 0.224 + 1e-5;
+    let off = diff.gt(1e-5).sum(Kind::Int64).int64_value(&[]);
+    assert!(
+        d <= level && off * 1000 <= diff.numel() as i64,
+        "agent image vs bkd-data: max |diff| {d:e}, {off} of {} values differ",
+        diff.numel()
+    );
+
+    let mut fusion = ControlFusion::with_config(
+        FusionMode::Merge,
+        0.5,
+        ControllerConfig::default(),
+        PostProcess::BENCH2DRIVE,
+    );
+    for (i, (speed, tp, cmd)) in steps.iter().enumerate() {
+        let state = bkd_tcp::input::state_vector(*speed, *tp, *cmd).unwrap();
+        let state = Tensor::from_slice(&state).view([1, 9]);
+        let tpt = Tensor::from_slice(tp).view([1, 2]);
+        let o = tch::no_grad(|| m.model.forward_t(&image, &state, &tpt, false));
+        let wp: Vec<f32> = Vec::try_from(o.pred_wp.view([-1])).unwrap();
+        let wps: Vec<[f32; 2]> = wp.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let lg: Vec<f32> = Vec::try_from(o.action_index.view([-1])).unwrap();
+        let logits: [f32; NUM_ACTIONS] = lg.try_into().unwrap();
+        let c = fusion.step(&wps, &logits, *speed, *tp);
+        let row: Vec<f32> = Vec::try_from(got["control"].get(i as i64)).unwrap();
+        for (name, a, b) in [
+            ("throttle", row[0], c.throttle),
+            ("steer", row[1], c.steer),
+            ("brake", row[2], c.brake),
+        ] {
+            assert!(
+                (a - b).abs() <= 1e-4,
+                "frame {i} {name}: agent {a}, Rust {b}"
+            );
+        }
+    }
 }
