@@ -19,7 +19,9 @@ Two layers:
   RoutePlanner(4.0, 50.0)) for the target point and command, as upstream's
   `team_code/tcp_b2d_agent.py` (branch tcp/admlp).
 
-`TEAM_CONFIG` is the exported folder. `PLANNER_TYPE` (only_traj, only_ctrl,
+`TEAM_CONFIG` is the exported folder; `BKD_AGENT_DEVICE` overrides the
+device model.pt runs on (default: the one it was traced on, config.json's
+`torchscript.device`). `PLANNER_TYPE` (only_traj, only_ctrl,
 merge_ctrl_traj), when set, overrides config.json's fusion mode, as the
 leaderboard scripts set it for TCP agents.
 """
@@ -174,7 +176,9 @@ def crop_columns(width, crops_1600):
 class BkdTcpPolicy:
     """The exported model and the control after it, one frame at a time."""
 
-    def __init__(self, folder, device="cpu", fusion=None):
+    def __init__(self, folder, device=None, fusion=None):
+        """`device`: where model.pt runs (default: the one it was traced
+        on, config.json's torchscript.device)."""
         with open(os.path.join(folder, "config.json")) as f:
             self.cfg = json.load(f)
         if self.cfg.get("format") != "bkd-export/1":
@@ -182,7 +186,7 @@ class BkdTcpPolicy:
                              "expected 'bkd-export/1'")
         if not self.cfg.get("torchscript"):
             raise ValueError(f"{folder}: no model.pt (exported with --no-torchscript)")
-        self.device = torch.device(device)
+        self.device = torch.device(device or self.cfg["torchscript"].get("device", "cpu"))
         self.module = torch.jit.load(os.path.join(folder, "model.pt"), map_location=self.device).eval()
         self.outputs = self.cfg["outputs"]
         img = self.cfg["image"]
@@ -271,8 +275,10 @@ class BkdTcpAgent(_AgentBase):
         self.track = autonomous_agent.Track.SENSORS
         # Bench2Drive passes "config+save_name" when IS_BENCH2DRIVE is set.
         folder = path_to_conf_file.split("+")[0]
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-        self.policy = BkdTcpPolicy(folder, device, os.environ.get("PLANNER_TYPE") or None)
+        # model.pt runs on the device it was traced on (bkd export: the
+        # CPU; scripts/export_torchscript.py --device cuda for a CUDA one).
+        self.policy = BkdTcpPolicy(folder, os.environ.get("BKD_AGENT_DEVICE"),
+                                   os.environ.get("PLANNER_TYPE") or None)
         self.initialized = False
 
     def _init(self):

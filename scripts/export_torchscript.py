@@ -20,6 +20,13 @@ Modes:
       target_point) and writes the outputs to OUT (float32 safetensors):
       used by crates/bkd-cli/tests/export.rs.
 
+  --device cuda   (with --out) traces on that device instead of the CPU.
+
+The trace fixes the device of the two zero tensors the forward creates
+(the GRUs' first input and hidden state), so a model.pt runs on the device
+it was traced on: `bkd export` traces on the CPU; re-run this script with
+--device cuda (same --config/--weights) for a CUDA model.pt.
+
 Only torch is needed (no numpy, no safetensors package).
 """
 import argparse
@@ -101,15 +108,17 @@ def example_inputs(cfg, batch, seed):
 
 
 def export(a, cfg):
-    model = Traceable(load_strict(cfg, a.weights), cfg["outputs"]).eval()
+    dev = torch.device(a.device)
+    model = Traceable(load_strict(cfg, a.weights), cfg["outputs"]).eval().to(dev)
+    to = lambda xs: tuple(x.to(dev) for x in xs)  # noqa: E731
     with torch.no_grad():
-        traced = torch.jit.trace(model, example_inputs(cfg, 1, 0))
+        traced = torch.jit.trace(model, to(example_inputs(cfg, 1, 0)))
     tmp = os.path.join(os.path.dirname(os.path.abspath(a.out)),
                        f".{os.path.basename(a.out)}.tmp-{os.getpid()}")
     torch.jit.save(traced, tmp)
     # Reload and check at another batch size than the trace's.
-    back = torch.jit.load(tmp)
-    x = example_inputs(cfg, 2, 1)
+    back = torch.jit.load(tmp, map_location=dev)
+    x = to(example_inputs(cfg, 2, 1))
     with torch.no_grad():
         want, got = model(*x), back(*x)
     diff = max(float((g - w).abs().max()) for g, w in zip(got, want))
@@ -117,7 +126,8 @@ def export(a, cfg):
         os.remove(tmp)
         raise RuntimeError(f"{a.out}: the reloaded trace differs from the eager module by {diff:e}")
     os.replace(tmp, a.out)
-    print(json.dumps({"out": a.out, "torch": torch.__version__, "max_abs_diff_vs_eager": diff}))
+    print(json.dumps({"out": a.out, "torch": torch.__version__, "device": str(dev),
+                      "max_abs_diff_vs_eager": diff}))
 
 
 def reference(a, cfg):
@@ -135,6 +145,7 @@ def main():
     ap.add_argument("--weights", required=True)
     ap.add_argument("--out")
     ap.add_argument("--reference", nargs=2, metavar=("INPUTS", "OUT"))
+    ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)

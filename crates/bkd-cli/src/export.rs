@@ -148,6 +148,8 @@ pub struct TorchScriptSpec {
     pub file: String,
     /// torch version that traced it.
     pub torch: String,
+    /// Device it was traced on, the one it runs on (`cpu`).
+    pub device: String,
     /// Max relative error vs the Rust eval forward on a seeded batch of 2.
     pub max_rel_error_vs_rust: f64,
 }
@@ -443,6 +445,7 @@ fn torchscript(m: &TcpModel, config: &Path, weights: &Path, pt: &Path) -> Result
     let report: serde_json::Value = serde_json::from_slice(&out.stdout)
         .with_context(|| format!("{}: unreadable report on stdout", script.display()))?;
     let torch = report["torch"].as_str().unwrap_or("unknown").to_string();
+    let device = report["device"].as_str().unwrap_or("cpu").to_string();
     let mut module = tch::CModule::load(pt).with_context(|| format!("loading {}", pt.display()))?;
     module.set_eval();
     let (image, state, tp) = example_inputs(m.model.config(), 2, 17);
@@ -461,6 +464,7 @@ fn torchscript(m: &TcpModel, config: &Path, weights: &Path, pt: &Path) -> Result
     Ok(TorchScriptSpec {
         file: "model.pt".into(),
         torch,
+        device,
         max_rel_error_vs_rust: err,
     })
 }

@@ -130,6 +130,7 @@ fn export_loads_in_pytorch_strictly_and_torchscript_matches_rust() {
         .map(|b| format!("{b:02x}"))
         .collect();
     assert_eq!(cfg["weights"]["sha256"], sha.as_str());
+    assert_eq!(cfg["torchscript"]["device"], "cpu");
     let rel = cfg["torchscript"]["max_rel_error_vs_rust"]
         .as_f64()
         .unwrap();
