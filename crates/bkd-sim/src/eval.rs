@@ -169,15 +169,19 @@ impl RunRecord {
         }
     }
 
-    /// The fields in which `other` differs from `self` (the weights path
-    /// is not compared: the hash is).
+    /// The fields in which `other` differs from `self` (not the weights
+    /// path, whose hash is compared, nor the route count, a prefix of the
+    /// same set).
     pub fn differences(&self, other: &RunRecord) -> Vec<String> {
         let a = serde_json::to_value(self).unwrap_or_default();
         let b = serde_json::to_value(other).unwrap_or_default();
         let mut out = vec![];
         if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
             for (k, va) in a {
-                if k == "weights" {
+                // the weights are compared by hash; the route count only
+                // picks a prefix of the same set (each route file is checked
+                // by id, seed and scenario)
+                if k == "weights" || k == "routes" {
                     continue;
                 }
                 let vb = b.get(k).cloned().unwrap_or_default();
