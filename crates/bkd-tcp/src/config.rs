@@ -1,4 +1,4 @@
-//! TCP configuration and the four model-zoo presets (`reference/tcp-b2d.md`;
+//! TCP configuration and the four model-zoo presets (`docs/models.md`;
 //! the students are derived as PlanKD does: a smaller ResNet and hidden widths
 //! divided by a ratio, keeping the head structure and key scheme).
 //!
@@ -188,7 +188,7 @@ impl TcpConfig {
         })?;
         let cfg: TcpConfig = toml::from_str(&text).map_err(|e| Error::Toml {
             path: path.into(),
-            reason: e.to_string(),
+            source: e,
         })?;
         cfg.validate()?;
         Ok(cfg)
@@ -309,7 +309,7 @@ impl ModelCard {
         })?;
         let card: ModelCard = toml::from_str(&text).map_err(|e| Error::Toml {
             path: path.into(),
-            reason: e.to_string(),
+            source: e,
         })?;
         card.config.validate()?;
         Ok(card)
