@@ -1,6 +1,6 @@
 //! The clip writer of `bkd sim gen`: records expert drives in the
-//! Bench2Drive layout (`reference/bench2drive.md`, "A clip on disk" and
-//! "Per-frame annotation"): `anno/00000.json.gz` per frame, the three front
+//! Bench2Drive layout (`docs/sim.md`, "Clips"; `docs/data.md`, "Bench2Drive
+//! conventions"): `anno/00000.json.gz` per frame, the three front
 //! cameras as JPEG quality 20 under `camera/rgb_front{,_left,_right}/`, and
 //! `meta.json`. Output is a pure function of the seed: JSON objects are
 //! key-sorted (serde_json's BTreeMap), gzip has a fixed level and no time

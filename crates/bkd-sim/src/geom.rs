@@ -1,5 +1,5 @@
 //! Plane geometry in CARLA's left-handed world frame (x east, y south,
-//! yaw clockwise from +x seen from above, `reference/bench2drive.md`):
+//! yaw clockwise from +x seen from above, `docs/sim.md`):
 //! 2-D vectors, polylines with arc length, oriented boxes.
 
 use std::ops::{Add, Mul, Sub};

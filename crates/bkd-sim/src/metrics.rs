@@ -1,5 +1,5 @@
 //! Bench2Drive's closed-loop metrics (leaderboard 2.0 criteria,
-//! `reference/bench2drive.md`, "Closed-loop metrics"): route completion on
+//! `docs/sim.md`, "Closed loop"): route completion on
 //! the route densified at 1 m, one penalty factor per infraction event,
 //! route score `RC × Π factors`, and the aggregate driving score,
 //! infraction score, success rate and per-km rates.

@@ -1,6 +1,6 @@
 //! Routes: a lane sequence (with optional lane changes) densified at 1 m,
 //! a RoadOption per point, and the sparse plans a CARLA route planner
-//! hands to an agent (`reference/bench2drive.md`: LEFT 1, RIGHT 2,
+//! hands to an agent (`docs/sim.md`, "Scenarios and routes": LEFT 1, RIGHT 2,
 //! STRAIGHT 3, LANEFOLLOW 4, CHANGELANELEFT 5, CHANGELANERIGHT 6), plus the
 //! leaderboard agents' `RoutePlanner(min_distance, max_distance)` that
 //! yields the near / far command points.

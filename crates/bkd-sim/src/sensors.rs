@@ -1,5 +1,5 @@
-//! The three front cameras of Bench2Drive's rig (`reference/bench2drive.md`,
-//! "Camera rig", via [`crate::render::camera::BENCH2DRIVE_RIG`]): rendering,
+//! The three front cameras of Bench2Drive's rig (`docs/sim.md`,
+//! "Clips", via [`crate::render::camera::BENCH2DRIVE_RIG`]): rendering,
 //! JPEG quality 20 encoding (as the dataset and the reference agent do),
 //! and the per-camera annotation entries (location, rotation, intrinsic,
 //! world2cam, cam2ego, fov, image size).

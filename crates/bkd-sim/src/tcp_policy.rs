@@ -1,6 +1,5 @@
 //! A bkd-tcp model as a closed-loop [`Policy`], as the reference TCP agent
-//! runs it (`reference/tcp-b2d.md`, `reference/bench2drive.md`, "Agent
-//! interface"): each camera frame is JPEG-encoded at quality 20 and decoded
+//! runs it (`docs/models.md`; `docs/sim.md`, "Closed loop"): each camera frame is JPEG-encoded at quality 20 and decoded
 //! again; the image is prepared exactly as the training reader does, by
 //! bkd-data's own image function on those JPEG files (crop, join, bilinear
 //! resize, ImageNet normalisation); the 9-d state is

@@ -1,5 +1,5 @@
 //! A pinhole-camera rasteriser in plain Rust, and the Bench2Drive camera rig
-//! (`reference/bench2drive.md`: FRONT (0.80, 0, 1.60) yaw 0, FRONT_LEFT/RIGHT
+//! (`docs/sim.md`, "Clips"; Bench2Drive's collector: FRONT (0.80, 0, 1.60) yaw 0, FRONT_LEFT/RIGHT
 //! (0.27, ∓0.55, 1.60) yaw ∓55°, FOV 70°, principal point at the image
 //! centre, focal = width / (2·tan(FOV/2))).
 //!
