@@ -311,7 +311,8 @@ impl Loader {
                 })
             })
             .collect();
-        EpochIter {
+        let samples = order.len();
+        let mut batcher = Batcher {
             dataset: Arc::clone(&self.dataset),
             cfg: self.cfg.clone(),
             order,
@@ -325,13 +326,96 @@ impl Loader {
             workers,
             report: SkipReport::default(),
             done: false,
+        };
+        // The collating thread: orders samples, fills batches and builds
+        // their tensors one batch ahead of the caller, so collation too
+        // overlaps the caller's compute.
+        let (tx, rx) = bounded::<(Option<Result<Batch>>, SkipReport)>(1);
+        let collator = std::thread::spawn(move || {
+            loop {
+                let b = batcher.next_batch();
+                let delta = std::mem::take(&mut batcher.report);
+                let end = b.is_none();
+                if tx.send((b, delta)).is_err() || end {
+                    break;
+                }
+            }
+        });
+        EpochIter {
+            rx: Some(rx),
+            collator: Some(collator),
+            report: SkipReport::default(),
+            samples,
+            done: false,
         }
     }
 }
 
 /// One epoch's batches; [`EpochIter::report`] gives the skips so far (the
 /// whole epoch's once the iterator is exhausted).
+///
+/// Threads: `workers` sample builders, fed `prefetch` sample indices ahead
+/// of the batch being filled, and one collating thread that reorders their
+/// results by sequence number and builds each batch's tensors while the
+/// caller still works on the previous batch (one finished batch waits at
+/// most). The caller's `next()` only receives.
 pub struct EpochIter {
+    rx: Option<Receiver<(Option<Result<Batch>>, SkipReport)>>,
+    collator: Option<JoinHandle<()>>,
+    report: SkipReport,
+    samples: usize,
+    done: bool,
+}
+
+impl EpochIter {
+    /// Skips (and successes) counted so far this epoch (up to the batches
+    /// received).
+    pub fn report(&self) -> &SkipReport {
+        &self.report
+    }
+
+    /// Number of samples in this epoch's order.
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+}
+
+impl Iterator for EpochIter {
+    type Item = Result<Batch>;
+
+    fn next(&mut self) -> Option<Result<Batch>> {
+        if self.done {
+            return None;
+        }
+        match self.rx.as_ref().map(|rx| rx.recv()) {
+            Some(Ok((b, delta))) => {
+                self.report.merge(&delta);
+                if b.as_ref().is_none_or(|r| r.is_err()) {
+                    self.done = true;
+                }
+                b
+            }
+            _ => {
+                self.done = true;
+                None
+            }
+        }
+    }
+}
+
+impl Drop for EpochIter {
+    fn drop(&mut self) {
+        // Closing the channel stops the collator at its next send; it then
+        // drops its batcher, which stops and joins the workers.
+        self.rx = None;
+        if let Some(h) = self.collator.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// The epoch's state on the collating thread.
+struct Batcher {
     dataset: Arc<Dataset>,
     cfg: LoaderConfig,
     order: Vec<usize>,
@@ -347,17 +431,7 @@ pub struct EpochIter {
     done: bool,
 }
 
-impl EpochIter {
-    /// Skips (and successes) counted so far this epoch.
-    pub fn report(&self) -> &SkipReport {
-        &self.report
-    }
-
-    /// Number of samples in this epoch's order.
-    pub fn samples(&self) -> usize {
-        self.order.len()
-    }
-
+impl Batcher {
     /// The next sample in order (blocking), or `None` at the end.
     fn next_sample(&mut self) -> Option<Result<Sample>> {
         if self.next >= self.order.len() {
@@ -390,10 +464,10 @@ impl EpochIter {
     }
 }
 
-impl Iterator for EpochIter {
-    type Item = Result<Batch>;
-
-    fn next(&mut self) -> Option<Result<Batch>> {
+impl Batcher {
+    /// The next batch (blocking), `None` at the end; a strict-mode failure
+    /// ends the epoch after it is returned.
+    fn next_batch(&mut self) -> Option<Result<Batch>> {
         if self.done {
             return None;
         }
@@ -424,7 +498,7 @@ impl Iterator for EpochIter {
     }
 }
 
-impl Drop for EpochIter {
+impl Drop for Batcher {
     fn drop(&mut self) {
         // Close and empty the job queue: workers finish the sample in hand
         // and stop. The result channel holds `window` results, at least the
