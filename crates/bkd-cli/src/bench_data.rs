@@ -52,15 +52,23 @@ fn time_images(ds: &Dataset, frames: usize, path: ImagePath) -> Result<(usize, f
                 .collect(),
         );
     }
+    // `build_image` only decodes; the cached path goes through the cache.
+    let build = |r: &[&Path]| -> Result<Vec<f32>> {
+        Ok(if path == ImagePath::Cached {
+            bkd_data::cache::build_image_cached(r, &cfg, false)?
+        } else {
+            build_image(r, &cfg)?
+        })
+    };
     // Warm-up (page cache, allocator).
     for j in jobs.iter().take(2) {
         let r: Vec<&Path> = j.iter().map(PathBuf::as_path).collect();
-        build_image(&r, &cfg)?;
+        build(&r)?;
     }
     let t = Instant::now();
     for j in &jobs {
         let r: Vec<&Path> = j.iter().map(PathBuf::as_path).collect();
-        std::hint::black_box(build_image(&r, &cfg)?);
+        std::hint::black_box(build(&r)?);
     }
     Ok((jobs.len(), t.elapsed().as_secs_f64()))
 }
@@ -211,7 +219,7 @@ pub fn run(a: Args) -> Result<()> {
         mp, prep.0
     );
     println!(
-        "whole sample (fast image + annotations, labels, obstacles, BEV): {:7.2} ms, {:6.1} samples/s per core",
+        "whole sample (default exact image + annotations, labels, obstacles, BEV): {:7.2} ms, {:6.1} samples/s per core",
         mw,
         1e3 / mw
     );
