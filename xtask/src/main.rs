@@ -4,6 +4,7 @@
 //! ```text
 //! cargo xtask setup            # install / find libtorch, link it as .libtorch
 //! cargo xtask test [ARGS]      # setup, then `cargo test --workspace [ARGS]`
+//! cargo xtask distill [ARGS]   # setup, then the main job: release `bkd distill`
 //! cargo xtask demo [ARGS]      # setup, then the end-to-end demo (release build)
 //! cargo xtask bkd ARGS         # setup, then `cargo run --release -p bkd-cli -- ARGS`
 //! ```
@@ -49,9 +50,10 @@ fn main() -> ExitCode {
 }
 
 fn usage() -> String {
-    "usage: cargo xtask <setup|test|demo|bkd> [ARGS...]\n  \
+    "usage: cargo xtask <setup|test|distill|demo|bkd> [ARGS...]\n  \
      setup        install or find libtorch 2.11.0 and link it as .libtorch\n  \
      test ARGS    setup, then cargo test --workspace ARGS\n  \
+     distill ARGS setup, then the main job (release bkd distill ARGS)\n  \
      demo ARGS    setup, then the end-to-end demo (release build)\n  \
      bkd ARGS     setup, then cargo run --release -p bkd-cli -- ARGS"
         .to_string()
@@ -90,9 +92,9 @@ fn run(args: Vec<OsString>) -> Res<ExitCode> {
             a.extend(rest);
             cargo(&root, a)
         }
-        "demo" => {
+        "distill" | "demo" => {
             ensure_libtorch(&root)?;
-            let mut a: Vec<OsString> = ["run", "--release", "-p", "bkd-cli", "--", "demo"]
+            let mut a: Vec<OsString> = ["run", "--release", "-p", "bkd-cli", "--", cmd.as_str()]
                 .iter()
                 .map(OsString::from)
                 .collect();

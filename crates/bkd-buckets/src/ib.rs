@@ -222,7 +222,8 @@ fn mlp(p: &nn::Path, input: i64, hidden: &[i64], output: i64) -> Vec<nn::Linear>
         .windows(2)
         .enumerate()
         // Sequential indices of Linear, LeakyReLU, Linear, …: 0, 2, 4, …
-        .map(|(i, w)| nn::linear(p / (2 * i).to_string(), w[0], w[1], Default::default()))
+        // PyTorch's default nn.Linear initialisation (the project's layer kit).
+        .map(|(i, w)| bkd_nn::linear(p / (2 * i).to_string(), w[0], w[1]))
         .collect()
 }
 

@@ -506,6 +506,15 @@ impl PlanningStates {
         }
     }
 
+    /// The preset a distillation variant names
+    /// ([`bkd_core::objective::VariantSpec::states`]).
+    pub fn for_preset(preset: bkd_core::objective::StatePreset) -> Self {
+        match preset {
+            bkd_core::objective::StatePreset::Bucketkd => Self::bucketkd(),
+            bkd_core::objective::StatePreset::Plankd => Self::plankd(),
+        }
+    }
+
     /// Number of states M.
     pub fn len(&self) -> usize {
         self.states.len()

@@ -15,5 +15,6 @@ pub mod error;
 pub mod losses;
 pub mod objective;
 pub mod pytorch;
+pub mod tcp_io;
 
 pub use error::{Error, Result};

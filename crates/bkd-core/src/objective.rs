@@ -25,25 +25,52 @@ use tch::{Kind, Tensor};
 use crate::error::{Error, Result};
 
 /// Which distillation recipe a run uses (one config switch, method.md
-/// "Variants that must all run from one config switch").
+/// "Variants that must all run from one config switch"). Config / CLI
+/// names: `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Variant {
     /// The student trained alone on expert labels (`L = L_task` with its
     /// waypoint term).
-    #[serde(rename = "none")]
     None,
     /// PlanKD: binary planning states, distance-only ψ, margin 0.1.
-    #[serde(rename = "plankd")]
     Plankd,
     /// BucketKD: bucket planning states (M1) and TTC-based ψ (M2).
-    #[serde(rename = "bucketkd")]
     Bucketkd,
     /// Ablation: M1 only; uniform attention a_i = 1/T, no `L_rank`, `L_e`.
-    #[serde(rename = "bucketkd-m1")]
     BucketkdM1,
     /// Ablation: M2 only; no `L_IB`, `L_z`.
-    #[serde(rename = "bucketkd-m2")]
     BucketkdM2,
+}
+
+/// The planning-state preset of M1 (`bkd_buckets::spec::PlanningStates`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StatePreset {
+    /// BucketKD's multi-class bucket states (`configs/states/bucketkd.toml`).
+    Bucketkd,
+    /// PlanKD's binary states (`configs/states/plankd.toml`).
+    Plankd,
+}
+
+impl StatePreset {
+    /// The config name (`bucketkd` / `plankd`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StatePreset::Bucketkd => "bucketkd",
+            StatePreset::Plankd => "plankd",
+        }
+    }
+}
+
+/// The safety kernel ψ of M2 (`bkd_swd::config::KernelKind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PsiKernel {
+    /// BucketKD: proximity × time to collision.
+    Ttc,
+    /// PlanKD: proximity only.
+    Distance,
 }
 
 /// What a [`Variant`] uses, for the distillation engine to build the right
@@ -58,11 +85,10 @@ pub struct VariantSpec {
     pub distill: bool,
     /// `L_w` and `L_w*` use a_i = 1/T instead of a learned attention.
     pub uniform_attention: bool,
-    /// The planning-state preset of `bkd-buckets` (`"bucketkd"` / `"plankd"`).
-    pub states: Option<&'static str>,
-    /// The safety kernel of `bkd-swd` (its `kernel` config value:
-    /// `"ttc"` / `"distance"`).
-    pub psi_kernel: Option<&'static str>,
+    /// The planning-state preset of M1 (`None` without M1).
+    pub states: Option<StatePreset>,
+    /// The safety kernel of M2 (`None` without M2).
+    pub psi_kernel: Option<PsiKernel>,
     /// The ranking margin m.
     pub margin: Option<f64>,
     /// `L_task` includes the waypoint L1 (only when no `L_w*` replaces it).
@@ -108,16 +134,16 @@ impl Variant {
             m2: true,
             distill: true,
             task_waypoint_term: false,
-            states: Some("bucketkd"),
-            psi_kernel: Some("ttc"),
+            states: Some(StatePreset::Bucketkd),
+            psi_kernel: Some(PsiKernel::Ttc),
             margin: Some(0.0),
             ..off
         };
         match self {
             Variant::None => off,
             Variant::Plankd => VariantSpec {
-                states: Some("plankd"),
-                psi_kernel: Some("distance"),
+                states: Some(StatePreset::Plankd),
+                psi_kernel: Some(PsiKernel::Distance),
                 margin: Some(0.1),
                 ..full
             },
@@ -387,18 +413,18 @@ mod tests {
         let p = Variant::Plankd.spec();
         assert_eq!(
             (p.states, p.psi_kernel, p.margin),
-            (Some("plankd"), Some("distance"), Some(0.1))
+            (Some(StatePreset::Plankd), Some(PsiKernel::Distance), Some(0.1))
         );
         let b = Variant::Bucketkd.spec();
         assert_eq!(
             (b.states, b.psi_kernel, b.margin),
-            (Some("bucketkd"), Some("ttc"), Some(0.0))
+            (Some(StatePreset::Bucketkd), Some(PsiKernel::Ttc), Some(0.0))
         );
         assert!(b.m1 && b.m2 && !b.uniform_attention && !b.task_waypoint_term);
         let m1 = Variant::BucketkdM1.spec();
         assert!(m1.m1 && !m1.m2 && m1.uniform_attention && m1.psi_kernel.is_none());
         let m2 = Variant::BucketkdM2.spec();
-        assert!(!m2.m1 && m2.m2 && m2.states.is_none() && m2.psi_kernel == Some("ttc"));
+        assert!(!m2.m1 && m2.m2 && m2.states.is_none() && m2.psi_kernel == Some(PsiKernel::Ttc));
         let n = Variant::None.spec();
         assert!(!n.distill && n.task_waypoint_term);
     }

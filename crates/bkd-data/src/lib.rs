@@ -25,6 +25,7 @@ pub mod loader;
 pub mod npz;
 pub mod sample;
 pub mod scene;
+mod views;
 pub mod viz;
 
 pub use error::{Error, Result, SkipReason, SkipReport};

@@ -10,7 +10,7 @@ use std::path::Path;
 use crate::error::{Error, Result, SkipReason};
 
 /// Length of the expert latent feature.
-pub const FEATURE_DIM: usize = 1536;
+pub use bkd_core::tcp_io::FEATURE_DIM;
 
 /// One frame's expert assessment.
 #[derive(Debug, Clone, PartialEq)]

@@ -81,6 +81,33 @@ impl TcpPolicy {
         })
     }
 
+    /// A policy from an architecture (any input size: images are built at
+    /// the config's size) and its weights (safetensors, strict).
+    pub fn from_config(
+        cfg: &TcpConfig,
+        weights: &Path,
+        mode: FusionMode,
+        device: Device,
+        name: &str,
+    ) -> Result<Self, SimError> {
+        let model = TcpModel::load(cfg, device, weights)
+            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let image = ImageConfig {
+            height: cfg.image_height as usize,
+            width: cfg.image_width as usize,
+            ..Default::default()
+        };
+        Ok(Self {
+            model,
+            cfg: cfg.clone(),
+            fusion: ControlFusion::new(mode),
+            mode,
+            image,
+            device,
+            name: format!("tcp {name} ({mode:?})"),
+        })
+    }
+
     /// The model's 3×H×W input for a frame: each camera JPEG-encoded at
     /// q20 and decoded again (as the reference agent does, so closed-loop
     /// images match the training data), then bkd-data's image builder.

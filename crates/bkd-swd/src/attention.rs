@@ -24,8 +24,7 @@ use tch::{Kind, Tensor, nn};
 
 use crate::error::{Error, Result};
 
-/// TCP's speed normalisation (`reference/tcp-b2d.md`: `state[0] = speed/12`).
-pub const TCP_SPEED_SCALE: f64 = 12.0;
+use bkd_core::tcp_io::{NUM_COMMANDS, SPEED_SCALE, STATE_COMMAND, STATE_DIM, STATE_SPEED};
 
 /// Architecture of [`WaypointAttention`]; defaults are method.md's.
 ///
@@ -167,14 +166,8 @@ struct Conv {
 }
 
 fn conv(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> Conv {
-    let cfg = nn::ConvConfig {
-        stride,
-        padding,
-        bias: false,
-        ..Default::default()
-    };
     Conv {
-        conv: nn::conv2d(p, c_in, c_out, k, cfg),
+        conv: bkd_nn::conv2d(p, bkd_nn::ConvSpec::no_bias(c_in, c_out, k, stride, padding)),
         stride,
         padding,
     }
@@ -227,14 +220,14 @@ impl BasicBlock {
             let d = &p / "downsample";
             (
                 conv(&d / "0", c_in, c_out, 1, stride, 0),
-                nn::batch_norm2d(&d / "1", c_out, Default::default()),
+                bkd_nn::batch_norm2d(&d / "1", c_out),
             )
         });
         Self {
             conv1: conv(&p / "conv1", c_in, c_out, 3, stride, 1),
-            bn1: nn::batch_norm2d(&p / "bn1", c_out, Default::default()),
+            bn1: bkd_nn::batch_norm2d(&p / "bn1", c_out),
             conv2: conv(&p / "conv2", c_out, c_out, 3, 1, 1),
-            bn2: nn::batch_norm2d(&p / "bn2", c_out, Default::default()),
+            bn2: bkd_nn::batch_norm2d(&p / "bn2", c_out),
             downsample,
         }
     }
@@ -263,7 +256,7 @@ struct BevEncoder {
 impl BevEncoder {
     fn new(p: nn::Path, cfg: &WaypointAttentionConfig) -> Self {
         let conv1 = conv(&p / "conv1", cfg.bev_channels, cfg.stem_channels, 7, 2, 3);
-        let bn1 = nn::batch_norm2d(&p / "bn1", cfg.stem_channels, Default::default());
+        let bn1 = bkd_nn::batch_norm2d(&p / "bn1", cfg.stem_channels);
         let mut c_in = cfg.stem_channels;
         let mut stages = Vec::new();
         for (s, (&c, &stride)) in cfg
@@ -282,7 +275,7 @@ impl BevEncoder {
                 .collect();
             stages.push(blocks);
         }
-        let fc = nn::linear(&p / "fc", c_in, cfg.bev_feature, Default::default());
+        let fc = bkd_nn::linear(&p / "fc", c_in, cfg.bev_feature);
         Self {
             precision: cfg.precision,
             conv1,
@@ -323,7 +316,7 @@ impl ReluMlp {
             .iter()
             .enumerate()
             .map(|(k, &w)| {
-                let l = nn::linear(&p / (2 * k), c, w, Default::default());
+                let l = bkd_nn::linear(&p / (2 * k), c, w);
                 c = w;
                 l
             })
@@ -357,10 +350,10 @@ impl WaypointAttention {
         let q_in = cfg.bev_feature + cfg.num_commands + 1;
         let bev_mlp = ReluMlp::new(&p / "bev_mlp", q_in, &cfg.query_hidden);
         let q_last = *cfg.query_hidden.last().unwrap_or(&q_in);
-        let w_q = nn::linear(&p / "w_q", q_last, cfg.d, Default::default());
+        let w_q = bkd_nn::linear(&p / "w_q", q_last, cfg.d);
         let wp_encoder = ReluMlp::new(&p / "wp_encoder", 2, &cfg.key_hidden);
         let k_last = *cfg.key_hidden.last().unwrap_or(&2);
-        let w_k = nn::linear(&p / "w_k", k_last, cfg.d, Default::default());
+        let w_k = bkd_nn::linear(&p / "w_k", k_last, cfg.d);
         Ok(Self {
             cfg: cfg.clone(),
             bev_encoder,
@@ -458,13 +451,15 @@ impl WaypointAttention {
 /// `state[:, 0]·12`.
 pub fn measurements_from_state(state: &Tensor) -> Result<(Tensor, Tensor)> {
     match state.size().as_slice() {
-        &[_, 9] => Ok((
-            state.f_narrow(1, 3, 6)?,
-            state.f_select(1, 0)?.f_mul_scalar(TCP_SPEED_SCALE)?,
+        &[_, n] if n == STATE_DIM as i64 => Ok((
+            state.f_narrow(1, STATE_COMMAND.start as i64, NUM_COMMANDS as i64)?,
+            state
+                .f_select(1, STATE_SPEED as i64)?
+                .f_mul_scalar(SPEED_SCALE as f64)?,
         )),
         _ => Err(Error::Shape {
             name: "state",
-            expected: "B×9".to_string(),
+            expected: format!("B×{STATE_DIM}"),
             got: state.size(),
         }),
     }

@@ -110,6 +110,15 @@ impl SafetyKernelConfig {
         }
     }
 
+    /// The kernel a distillation variant names
+    /// ([`bkd_core::objective::VariantSpec::psi_kernel`]).
+    pub fn for_kernel(kernel: bkd_core::objective::PsiKernel) -> Self {
+        match kernel {
+            bkd_core::objective::PsiKernel::Ttc => Self::bucketkd(),
+            bkd_core::objective::PsiKernel::Distance => Self::plankd(),
+        }
+    }
+
     /// Checks every constant: σ, τ, β, Δt finite and > 0; ε finite and ≥ 0.
     pub fn validate(&self) -> Result<()> {
         let positive = [

@@ -20,7 +20,7 @@ use std::str::FromStr;
 
 /// Length of the expert feature the feature heads regress (Bench2Drive's
 /// Think2Drive expert); fixed by the data.
-pub const FEATURE_DIM: i64 = 1536;
+pub const FEATURE_DIM: i64 = bkd_core::tcp_io::FEATURE_DIM as i64;
 
 /// Total stride of the ResNet (stem 4 × three stride-2 stages).
 pub const BACKBONE_STRIDE: i64 = 32;

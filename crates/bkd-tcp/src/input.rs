@@ -1,12 +1,7 @@
 //! TCP's measurement input (`reference/tcp-b2d.md`, "Inputs"):
 //! `state = [speed / 12, target_x, target_y, command one-hot(6)]`.
 
-/// Speed normalisation of the reference: `state[0] = speed / 12`, and the
-/// speed branch's target is `speed / 12` too.
-pub const SPEED_SCALE: f32 = 12.0;
-
-/// Length of the measurement vector.
-pub const STATE_DIM: usize = 9;
+pub use bkd_core::tcp_io::{SPEED_SCALE, STATE_DIM};
 
 /// Index 0..6 of a CARLA RoadOption value in TCP's command one-hot.
 ///

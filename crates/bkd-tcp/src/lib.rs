@@ -3,7 +3,10 @@
 //! (`reference/tcp-b2d.md`).
 //!
 //! - [`config`]: [`TcpConfig`], the four [`Preset`]s and model cards.
-//! - [`model`]: [`Tcp`] (`new`, `forward_t` → [`TcpOutput`]).
+//! - [`model`]: [`Tcp`] (`new`, `forward` / `forward_t` → [`TcpOutput`]).
+//! - [`tap`]: [`TcpInput`], the named feature [`Tap`]s with shapes from the
+//!   config, [`TcpOutput::task_outputs`].
+//! - [`frozen`]: [`FrozenTcp`], an eval-mode, no-grad, frozen teacher.
 //! - [`resnet`], [`layers`]: torchvision-layout ResNet, Sequential-indexed
 //!   MLPs and `GRUCell` with PyTorch key names.
 //! - [`controller`]: the two-PID trajectory controller.
@@ -16,15 +19,19 @@ pub mod actions;
 pub mod config;
 pub mod controller;
 pub mod error;
+pub mod frozen;
 pub mod fusion;
 pub mod input;
 pub mod layers;
 pub mod model;
 pub mod resnet;
+pub mod tap;
 pub mod weights;
 
 pub use config::{ModelCard, Preset, TcpConfig};
 pub use controller::{Control, TrajectoryController};
 pub use error::{Error, Result};
+pub use frozen::FrozenTcp;
 pub use fusion::{ControlFusion, FusionMode};
+pub use tap::{Tap, TcpInput};
 pub use model::{Tcp, TcpOutput, parameter_count};

@@ -221,6 +221,11 @@ impl Tcp {
         Ok(())
     }
 
+    /// One pass on a [`TcpInput`] (see [`Tcp::forward_t`]).
+    pub fn forward(&self, x: &crate::tap::TcpInput, train: bool) -> TcpOutput {
+        self.forward_t(&x.image, &x.state, &x.target_point, train)
+    }
+
     /// One pass. `image` B×3×H×W (ImageNet-normalised), `state` B×9,
     /// `target_point` B×2 (metres, ego frame); inputs are cast to the
     /// model's dtype. `train = false` freezes BatchNorm statistics and turns

@@ -7,28 +7,12 @@
 use tch::{Tensor, nn, nn::ModuleT};
 
 fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
-    let cfg = nn::ConvConfig {
-        stride,
-        padding,
-        bias: false,
-        // torchvision: kaiming_normal_(mode="fan_out", nonlinearity="relu").
-        ws_init: nn::Init::Kaiming {
-            dist: nn::init::NormalOrUniform::Normal,
-            fan: nn::init::FanInOut::FanOut,
-            non_linearity: nn::init::NonLinearity::ReLU,
-        },
-        ..Default::default()
-    };
-    nn::conv2d(p, i, o, k, cfg)
+    // torchvision: kaiming_normal_(mode="fan_out", nonlinearity="relu").
+    bkd_nn::conv2d_torchvision(p, bkd_nn::ConvSpec::no_bias(i, o, k, stride, padding))
 }
 
 fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
-    // PyTorch defaults: eps 1e-5, momentum 0.1, weight 1, bias 0.
-    let cfg = nn::BatchNormConfig {
-        ws_init: nn::Init::Const(1.0),
-        ..Default::default()
-    };
-    nn::batch_norm2d(p, c, cfg)
+    bkd_nn::batch_norm2d(p, c)
 }
 
 /// torchvision's `BasicBlock`: two 3×3 convs with BatchNorm, identity or

@@ -49,7 +49,7 @@ pub struct TaskLossConfig {
     /// (default 0.05, the reference's features weight).
     pub future_features_weight: f64,
     /// Speed normalisation: the speed branch predicts `speed / speed_scale`
-    /// (default 12, `bkd_tcp::input::SPEED_SCALE`).
+    /// (default 12, [`crate::tcp_io::SPEED_SCALE`]).
     pub speed_scale: f64,
 }
 
@@ -64,7 +64,7 @@ impl Default for TaskLossConfig {
             waypoint_weight: 1.0,
             future_action_weight: 1.0,
             future_features_weight: 0.05,
-            speed_scale: 12.0,
+            speed_scale: crate::tcp_io::SPEED_SCALE as f64,
         }
     }
 }
