@@ -1,5 +1,7 @@
 //! The error type of `bkd-distill`.
 
+use std::path::PathBuf;
+
 /// Errors of the training engine.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -17,6 +19,98 @@ pub enum Error {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// A configuration value out of range (`field` as spelled in the TOML).
+    #[error("config '{field}': {detail}")]
+    Config {
+        /// The field, e.g. `optim.lr`.
+        field: String,
+        /// What is wrong with it.
+        detail: String,
+    },
+    /// The optimiser was given a bad parameter list or a state that does
+    /// not fit its parameters.
+    #[error("optimizer: {0}")]
+    Optim(String),
+    /// A tensor that must be finite (a checkpoint's, a cache entry's) holds
+    /// a NaN or an infinity.
+    #[error("{path}: tensor '{tensor}' holds a non-finite value; refusing to write it")]
+    NonFinite {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// The tensor's name.
+        tensor: String,
+    },
+    /// A checkpoint folder that is incomplete or inconsistent.
+    #[error("checkpoint {path}: {detail}")]
+    Checkpoint {
+        /// The checkpoint folder or file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A JSONL log line that cannot be parsed.
+    #[error("{path}:{line}: {detail}")]
+    Log {
+        /// The log file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// The parse error.
+        detail: String,
+    },
+    /// Too many consecutive non-finite steps (the NaN guard).
+    #[error(
+        "{in_a_row} steps in a row had a non-finite '{term}' (limit {limit}); stopping \
+         ({total} skipped in total). Lower the learning rate, enable gradient clipping, \
+         or check the data"
+    )]
+    NonFiniteSteps {
+        /// The objective term (or `grad`) that went non-finite last.
+        term: String,
+        /// Consecutive skipped steps.
+        in_a_row: usize,
+        /// The configured limit K.
+        limit: usize,
+        /// Skipped steps in the whole run.
+        total: usize,
+    },
+    /// The teacher-output cache cannot be used (a file, not an entry).
+    #[error("teacher cache {path}: {detail}")]
+    Cache {
+        /// The cache folder or file.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// Metrics were given tensors whose shapes do not fit.
+    #[error("metrics: {0}")]
+    Metrics(String),
+    /// A curve could not be drawn.
+    #[error("plot {path}: {detail}")]
+    Plot {
+        /// The PNG being written.
+        path: PathBuf,
+        /// The drawing error.
+        detail: String,
+    },
+}
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// An [`Error::Config`].
+    pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
+        Error::Config {
+            field: field.into(),
+            detail: detail.into(),
+        }
+    }
 }
 
 /// `Result` with this crate's [`Error`].

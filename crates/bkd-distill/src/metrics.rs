@@ -1,1 +1,372 @@
-//! (to be written)
+//! Open-loop validation metrics (`docs/training.md`, "Validation metrics"),
+//! accumulated over batches, optionally over a subset of samples (a mask,
+//! e.g. safety-relevant frames).
+//!
+//! Per sample `i` (T horizons, 0.5 s apart; `p` predicted, `w` expert
+//! waypoints; `a = argmax` of the current action logits, `(θ̂, σ̂, β̂)` the
+//! throttle, steer and brake of table entry `a`, `(θ, σ, β)` the recorded
+//! controls, `k` the expert action index):
+//!
+//! ```text
+//! wp_l1_i   = mean over t, xy of |p_it − w_it|
+//! l2_it     = ‖p_it − w_it‖₂                      (t = 1..T: 0.5, 1, 1.5, 2 s)
+//! val_loss  = mean_i wp_l1_i + mean_i |θ̂−θ| + 5·mean_i |σ̂−σ| + mean_i |β̂−β|
+//! ADE       = mean_i mean_t l2_it,   FDE = mean_i l2_iT
+//! accuracy  = mean_i [a_i = k_i]
+//! ```
+//!
+//! `val_loss` is the reference's (Bench2DriveZoo `TCP/train.py`,
+//! `validation_step`: the waypoint L1 plus the L1 of the controls of the
+//! argmax action of the control branch, steer weighted 5; Lightning
+//! averages the per-batch values weighted by batch size, i.e. a mean over
+//! samples, which is what is accumulated here).
+
+use bkd_data::loader::Batch;
+use bkd_tcp::actions::{ACTION_TABLE, NUM_ACTIONS};
+use bkd_tcp::model::TcpOutput;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::log::json_f64;
+use crate::{Error, Result};
+
+/// Horizon of waypoint `t` (0-based), seconds: 0.5·(t + 1).
+pub fn horizon_s(t: usize) -> f64 {
+    0.5 * (t + 1) as f64
+}
+
+/// The metrics over the samples seen (NaN when none was).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenLoopMetrics {
+    /// Samples counted (after the mask).
+    pub samples: usize,
+    /// The reference's validation loss (lower is better; picks `best`).
+    #[serde(with = "json_f64")]
+    pub val_loss: f64,
+    /// Waypoint L1, mean over samples, horizons and x/y, metres.
+    #[serde(with = "json_f64")]
+    pub wp_l1: f64,
+    /// Waypoint L2 at each horizon (0.5, 1, 1.5, 2 s), metres.
+    #[serde(with = "json_f64::vec")]
+    pub l2: Vec<f64>,
+    /// Mean L2 over horizons, metres.
+    #[serde(with = "json_f64")]
+    pub ade: f64,
+    /// L2 at the last horizon, metres.
+    #[serde(with = "json_f64")]
+    pub fde: f64,
+    /// Share of samples whose argmax action is the expert's action index.
+    #[serde(with = "json_f64")]
+    pub action_accuracy: f64,
+    /// |throttle of the argmax action − recorded throttle|, mean.
+    #[serde(with = "json_f64")]
+    pub throttle_l1: f64,
+    /// |steer of the argmax action − recorded steer|, mean.
+    #[serde(with = "json_f64")]
+    pub steer_l1: f64,
+    /// |brake of the argmax action − recorded brake|, mean.
+    #[serde(with = "json_f64")]
+    pub brake_l1: f64,
+}
+
+impl OpenLoopMetrics {
+    /// Metrics of zero samples over `horizons` horizons (all NaN).
+    pub fn empty(horizons: usize) -> Self {
+        OpenLoopMetrics {
+            samples: 0,
+            val_loss: f64::NAN,
+            wp_l1: f64::NAN,
+            l2: vec![f64::NAN; horizons],
+            ade: f64::NAN,
+            fde: f64::NAN,
+            action_accuracy: f64::NAN,
+            throttle_l1: f64::NAN,
+            steer_l1: f64::NAN,
+            brake_l1: f64::NAN,
+        }
+    }
+}
+
+/// Sums over samples; see the module docs.
+#[derive(Debug, Clone, Default)]
+pub struct OpenLoop {
+    samples: usize,
+    horizons: Option<usize>,
+    wp_l1: f64,
+    l2: Vec<f64>,
+    correct: f64,
+    ctrl: [f64; 3],
+}
+
+fn action_controls(device: Device) -> Tensor {
+    let v: Vec<f32> = ACTION_TABLE
+        .iter()
+        .flat_map(|a| {
+            [
+                a.throttle.clamp(0.0, 1.0),
+                a.steer.clamp(-1.0, 1.0),
+                a.brake.clamp(0.0, 1.0),
+            ]
+        })
+        .collect();
+    Tensor::from_slice(&v)
+        .reshape([NUM_ACTIONS as i64, 3])
+        .to_device(device)
+}
+
+impl OpenLoop {
+    /// An empty accumulator.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a batch from a TCP output and the batch it was run on. `mask`
+    /// (B, bool or 0/1) keeps only the samples where it is non-zero.
+    pub fn update(&mut self, pred: &TcpOutput, batch: &Batch, mask: Option<&Tensor>) -> Result<()> {
+        self.update_tensors(
+            &pred.pred_wp,
+            &pred.action_index,
+            &batch.waypoints,
+            &batch.controls,
+            &batch.action_index,
+            mask,
+        )
+    }
+
+    /// Adds a batch from plain tensors: `pred_wp` and `waypoints` B×T×2
+    /// (metres), `action_logits` B×39, `controls` B×3 (throttle, steer,
+    /// brake), `action_index` B (i64), `mask` B (optional).
+    pub fn update_tensors(
+        &mut self,
+        pred_wp: &Tensor,
+        action_logits: &Tensor,
+        waypoints: &Tensor,
+        controls: &Tensor,
+        action_index: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<()> {
+        let s = pred_wp.size();
+        let bad = |what: &str, t: &Tensor, want: String| {
+            Err(Error::Metrics(format!(
+                "{what}: expected {want}, got {:?}",
+                t.size()
+            )))
+        };
+        if s.len() != 3 || s[2] != 2 || s[1] == 0 {
+            return bad("pred_wp", pred_wp, "B×T×2".into());
+        }
+        let (b, t) = (s[0], s[1]);
+        if waypoints.size() != s {
+            return bad("waypoints", waypoints, format!("{s:?}"));
+        }
+        if action_logits.size() != [b, NUM_ACTIONS as i64] {
+            return bad(
+                "action_logits",
+                action_logits,
+                format!("[{b}, {NUM_ACTIONS}]"),
+            );
+        }
+        if controls.size() != [b, 3] {
+            return bad("controls", controls, format!("[{b}, 3]"));
+        }
+        if action_index.size() != [b] {
+            return bad("action_index", action_index, format!("[{b}]"));
+        }
+        if let Some(m) = mask
+            && m.size() != [b]
+        {
+            return bad("mask", m, format!("[{b}]"));
+        }
+        match self.horizons {
+            Some(h) if h != t as usize => {
+                return Err(Error::Metrics(format!(
+                    "pred_wp has {t} horizons, earlier batches {h}"
+                )));
+            }
+            _ => self.horizons = Some(t as usize),
+        }
+        if b == 0 {
+            return Ok(());
+        }
+        let rows = tch::no_grad(|| -> Result<Vec<f64>> {
+            let device = pred_wp.device();
+            let p = pred_wp.f_to_kind(Kind::Float)?;
+            let w = waypoints.f_to_device(device)?.f_to_kind(Kind::Float)?;
+            let d = p.f_sub(&w)?;
+            let wp_l1 = d.f_abs()?.f_mean_dim(&[1i64, 2][..], false, Kind::Float)?; // B
+            let l2 = d
+                .f_square()?
+                .f_sum_dim_intlist(&[2i64][..], false, Kind::Float)?
+                .f_sqrt()?; // B×T
+            let a = action_logits.f_argmax(1, false)?; // B
+            let k = action_index.f_to_device(device)?.f_to_kind(Kind::Int64)?;
+            let correct = a.f_eq_tensor(&k)?.f_to_kind(Kind::Float)?;
+            let ctrl = action_controls(device).f_index_select(0, &a)?; // B×3
+            let c = controls.f_to_device(device)?.f_to_kind(Kind::Float)?;
+            let ctrl_l1 = ctrl.f_sub(&c)?.f_abs()?;
+            let all = Tensor::f_cat(
+                &[wp_l1.f_unsqueeze(1)?, l2, correct.f_unsqueeze(1)?, ctrl_l1],
+                1,
+            )?
+            .f_to_kind(Kind::Double)?
+            .f_to_device(Device::Cpu)?
+            .f_contiguous()?
+            .f_view([-1])?;
+            Ok(Vec::<f64>::try_from(&all)?)
+        })?;
+        let keep: Vec<bool> = match mask {
+            None => vec![true; b as usize],
+            Some(m) => Vec::<f64>::try_from(&m.f_to_kind(Kind::Double)?.f_to_device(Device::Cpu)?)?
+                .into_iter()
+                .map(|x| x != 0.0)
+                .collect(),
+        };
+        let t = t as usize;
+        let width = t + 5;
+        if self.l2.len() != t {
+            self.l2 = vec![0.0; t];
+        }
+        for (i, row) in rows.chunks_exact(width).enumerate() {
+            if !keep[i] {
+                continue;
+            }
+            self.samples += 1;
+            self.wp_l1 += row[0];
+            for (acc, v) in self.l2.iter_mut().zip(&row[1..=t]) {
+                *acc += v;
+            }
+            self.correct += row[t + 1];
+            for (acc, v) in self.ctrl.iter_mut().zip(&row[t + 2..]) {
+                *acc += v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Samples counted so far.
+    pub fn samples(&self) -> usize {
+        self.samples
+    }
+
+    /// The means (NaN everywhere when no sample was counted).
+    pub fn finish(&self) -> OpenLoopMetrics {
+        let horizons = self.horizons.unwrap_or(4);
+        if self.samples == 0 {
+            return OpenLoopMetrics::empty(horizons);
+        }
+        let n = self.samples as f64;
+        let l2: Vec<f64> = self.l2.iter().map(|x| x / n).collect();
+        let [thr, steer, brake] = self.ctrl.map(|x| x / n);
+        let wp_l1 = self.wp_l1 / n;
+        OpenLoopMetrics {
+            samples: self.samples,
+            val_loss: wp_l1 + thr + 5.0 * steer + brake,
+            wp_l1,
+            ade: l2.iter().sum::<f64>() / l2.len() as f64,
+            fde: *l2.last().expect("T ≥ 1 checked in update"),
+            l2,
+            action_accuracy: self.correct / n,
+            throttle_l1: thr,
+            steer_l1: steer,
+            brake_l1: brake,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn logits_for(idx: &[i64]) -> Tensor {
+        let mut v = vec![0f32; idx.len() * NUM_ACTIONS];
+        for (i, &k) in idx.iter().enumerate() {
+            v[i * NUM_ACTIONS + k as usize] = 5.0;
+        }
+        Tensor::from_slice(&v).reshape([idx.len() as i64, NUM_ACTIONS as i64])
+    }
+
+    #[test]
+    fn hand_worked_batch() {
+        // Two samples, T = 2. Sample 0 off by (3, 4) at both horizons (L2 5,
+        // L1 mean 3.5); sample 1 exact.
+        let w = Tensor::from_slice(&[1f32, 0., 2., 0., 1., 1., 2., 2.]).reshape([2, 2, 2]);
+        let p = &w + Tensor::from_slice(&[3f32, 4., 3., 4., 0., 0., 0., 0.]).reshape([2, 2, 2]);
+        // Sample 0 predicts action 0 (brake 1), expert controls (0.5, 0.2, 0)
+        // and index 5; sample 1 predicts 25 (full throttle), controls
+        // (1, 0, 0), index 25.
+        let logits = logits_for(&[0, 25]);
+        let controls = Tensor::from_slice(&[0.5f32, 0.2, 0.0, 1.0, 0.0, 0.0]).reshape([2, 3]);
+        let k = Tensor::from_slice(&[5i64, 25]);
+        let mut m = OpenLoop::new();
+        m.update_tensors(&p, &logits, &w, &controls, &k, None)
+            .unwrap();
+        let r = m.finish();
+        let c = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert_eq!(r.samples, 2);
+        assert!(c(r.wp_l1, 3.5 / 2.0));
+        assert!(c(r.l2[0], 2.5) && c(r.l2[1], 2.5) && c(r.ade, 2.5) && c(r.fde, 2.5));
+        assert!(c(r.action_accuracy, 0.5));
+        // throttle |0 − 0.5| / 2, steer |0 − 0.2| / 2, brake |1 − 0| / 2.
+        assert!(c(r.throttle_l1, 0.25) && c(r.steer_l1, 0.1) && c(r.brake_l1, 0.5));
+        assert!(c(r.val_loss, 1.75 + 0.25 + 5.0 * 0.1 + 0.5));
+        // A mask keeping sample 1 only: everything exact.
+        let mut m = OpenLoop::new();
+        let mask = Tensor::from_slice(&[false, true]);
+        m.update_tensors(&p, &logits, &w, &controls, &k, Some(&mask))
+            .unwrap();
+        let r = m.finish();
+        assert_eq!(r.samples, 1);
+        assert!(c(r.val_loss, 0.0) && c(r.action_accuracy, 1.0));
+    }
+
+    #[test]
+    fn batches_accumulate_as_one() {
+        tch::manual_seed(1);
+        let p = Tensor::randn([6, 4, 2], (Kind::Float, Device::Cpu));
+        let w = Tensor::randn([6, 4, 2], (Kind::Float, Device::Cpu));
+        let logits = Tensor::randn([6, 39], (Kind::Float, Device::Cpu));
+        let controls = Tensor::rand([6, 3], (Kind::Float, Device::Cpu));
+        let k = Tensor::from_slice(&[0i64, 1, 2, 3, 4, 5]);
+        let mut one = OpenLoop::new();
+        one.update_tensors(&p, &logits, &w, &controls, &k, None)
+            .unwrap();
+        let mut two = OpenLoop::new();
+        for (a, b) in [(0, 2), (2, 6)] {
+            two.update_tensors(
+                &p.narrow(0, a, b - a),
+                &logits.narrow(0, a, b - a),
+                &w.narrow(0, a, b - a),
+                &controls.narrow(0, a, b - a),
+                &k.narrow(0, a, b - a),
+                None,
+            )
+            .unwrap();
+        }
+        let (x, y) = (one.finish(), two.finish());
+        assert_eq!(x.samples, 6);
+        assert!((x.val_loss - y.val_loss).abs() < 1e-9 && (x.ade - y.ade).abs() < 1e-9);
+        let json = serde_json::to_string(&x).unwrap();
+        assert_eq!(serde_json::from_str::<OpenLoopMetrics>(&json).unwrap(), x);
+    }
+
+    #[test]
+    fn rejects_bad_shapes_and_empty_is_nan() {
+        let mut m = OpenLoop::new();
+        let z = |s: &[i64]| Tensor::zeros(s, (Kind::Float, Device::Cpu));
+        let e = m
+            .update_tensors(
+                &z(&[2, 4, 2]),
+                &z(&[2, 38]),
+                &z(&[2, 4, 2]),
+                &z(&[2, 3]),
+                &Tensor::zeros([2], (Kind::Int64, Device::Cpu)),
+                None,
+            )
+            .unwrap_err();
+        assert!(e.to_string().contains("action_logits"), "{e}");
+        let r = m.finish();
+        assert_eq!(r.samples, 0);
+        assert!(r.val_loss.is_nan());
+    }
+}

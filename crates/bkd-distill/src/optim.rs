@@ -1,1 +1,733 @@
-//! (to be written)
+//! Adam and AdamW on tensors, with a state that is saved in checkpoints
+//! (`tch::nn::Optimizer` cannot export its moments, so a resumed run could
+//! not continue exactly). See `docs/training.md`, "Optimiser".
+//!
+//! The update is `torch.optim.Adam` / `torch.optim.AdamW`'s single-tensor
+//! path (PyTorch 2.11, `amsgrad = false`), op for op. For parameter θ with
+//! gradient g at its t-th update (t counted per parameter, from 1):
+//!
+//! ```text
+//! Adam:   g ← g + λ·θ                       (L2 decay added to the gradient)
+//! AdamW:  θ ← θ·(1 − η·λ)                    (decoupled decay)
+//! m ← m + (1 − β₁)·(g − m)                  (exp_avg.lerp_(g, 1 − β₁))
+//! v ← β₂·v + (1 − β₂)·g²
+//! θ ← θ − (η / (1 − β₁ᵗ)) · m / (√v / √(1 − β₂ᵗ) + ε)     (ε outside the root)
+//! ```
+//!
+//! Defaults are the reference TCP's (`configure_optimizers`): Adam,
+//! η = 1e-4, λ = 1e-7, β = (0.9, 0.999), ε = 1e-8. A parameter whose
+//! gradient is undefined (it never took part in a backward pass) is skipped,
+//! as PyTorch skips `p.grad is None`; its step count stays 0.
+//!
+//! `zero_grad` zeroes gradients in place (tch cannot reset a gradient to
+//! undefined), i.e. PyTorch's `zero_grad(set_to_none=False)`: a parameter
+//! that had a gradient once and takes no part in a later backward is still
+//! updated from its moments. In the TCP and KD modules every trainable
+//! parameter takes part in every step, so this never differs from the
+//! default `set_to_none=True`.
+//!
+//! Gradient accumulation (k micro-batches per update): the loop scales each
+//! micro-batch's loss by 1/k before `backward` (gradients add up in `.grad`),
+//! and calls `clip_grad_norm` / `step` / `zero_grad` only when
+//! [`Accumulation::micro_step`] says the k-th micro-batch is done. With
+//! batch-mean losses this gives the gradient of the mean over the k·B
+//! samples. The learning-rate schedule and the global step count updates,
+//! not micro-batches.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use serde::{Deserialize, Serialize};
+use tch::{Kind, Tensor};
+
+use crate::{Error, Result};
+
+/// Adam (L2 decay in the gradient) or AdamW (decoupled decay).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimKind {
+    /// `torch.optim.Adam` (the reference's).
+    #[default]
+    Adam,
+    /// `torch.optim.AdamW`.
+    Adamw,
+}
+
+/// Optimiser settings (TOML table `[optim]`; every key optional).
+///
+/// ```text
+/// kind = "adam"          # or "adamw"
+/// lr = 1e-4              # base learning rate η (the schedule scales it)
+/// weight_decay = 1e-7    # λ
+/// betas = [0.9, 0.999]
+/// eps = 1e-8
+/// clip_grad_norm = 0.0   # max global L2 norm of the gradients; 0 = off
+/// accumulate = 1         # micro-batches per update
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    /// Adam or AdamW (default Adam).
+    pub kind: OptimKind,
+    /// Base learning rate η (default 1e-4).
+    pub lr: f64,
+    /// Weight decay λ (default 1e-7).
+    pub weight_decay: f64,
+    /// (β₁, β₂) (default (0.9, 0.999)).
+    pub betas: [f64; 2],
+    /// ε, added outside the square root (default 1e-8).
+    pub eps: f64,
+    /// Clip the global gradient L2 norm to this value before each update
+    /// (`torch.nn.utils.clip_grad_norm_`); 0 turns clipping off (default).
+    pub clip_grad_norm: f64,
+    /// Gradient accumulation: micro-batches per update (default 1).
+    pub accumulate: usize,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            kind: OptimKind::Adam,
+            lr: 1e-4,
+            weight_decay: 1e-7,
+            betas: [0.9, 0.999],
+            eps: 1e-8,
+            clip_grad_norm: 0.0,
+            accumulate: 1,
+        }
+    }
+}
+
+impl OptimConfig {
+    /// Checks ranges: η > 0, λ ≥ 0, 0 ≤ β < 1, ε > 0, clip ≥ 0, k ≥ 1, all finite.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |f: &str, d: String| Err(Error::config(format!("optim.{f}"), d));
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", format!("must be finite and > 0, got {}", self.lr));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad(
+                "weight_decay",
+                format!("must be finite and >= 0, got {}", self.weight_decay),
+            );
+        }
+        for (i, b) in self.betas.iter().enumerate() {
+            if !(b.is_finite() && (0.0..1.0).contains(b)) {
+                return bad("betas", format!("beta{} must be in [0, 1), got {b}", i + 1));
+            }
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return bad("eps", format!("must be finite and > 0, got {}", self.eps));
+        }
+        if !(self.clip_grad_norm.is_finite() && self.clip_grad_norm >= 0.0) {
+            return bad(
+                "clip_grad_norm",
+                format!(
+                    "must be finite and >= 0 (0 = off), got {}",
+                    self.clip_grad_norm
+                ),
+            );
+        }
+        if self.accumulate == 0 {
+            return bad("accumulate", "must be >= 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// Counts micro-batches for gradient accumulation (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Accumulation {
+    every: usize,
+    seen: usize,
+}
+
+impl Accumulation {
+    /// `every` micro-batches per update (values below 1 count as 1).
+    pub fn new(every: usize) -> Self {
+        Accumulation {
+            every: every.max(1),
+            seen: 0,
+        }
+    }
+
+    /// The factor 1/k each micro-batch's loss is multiplied by.
+    pub fn loss_scale(&self) -> f64 {
+        1.0 / self.every as f64
+    }
+
+    /// Records one finished micro-batch (after its `backward`); `true` when
+    /// it was the k-th, i.e. the optimiser steps now (the count restarts).
+    pub fn micro_step(&mut self) -> bool {
+        self.seen += 1;
+        if self.seen == self.every {
+            self.seen = 0;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Micro-batches accumulated since the last update.
+    pub fn pending(&self) -> usize {
+        self.seen
+    }
+
+    /// Forgets accumulated micro-batches (after a skipped step).
+    pub fn reset(&mut self) {
+        self.seen = 0;
+    }
+}
+
+#[derive(Debug)]
+struct ParamState {
+    name: String,
+    param: Tensor,
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    /// Updates this parameter has had (PyTorch's per-parameter `step`).
+    step: i64,
+}
+
+/// Key of the update counter in [`Optimizer::state_tensors`].
+pub const STEPS_KEY: &str = "optimizer.steps";
+
+/// Adam / AdamW over named trainable tensors.
+#[derive(Debug)]
+pub struct Optimizer {
+    cfg: OptimConfig,
+    params: Vec<ParamState>,
+    steps: i64,
+}
+
+impl Optimizer {
+    /// An optimiser over `params` (names unique, each a floating-point
+    /// tensor that requires grad, e.g. `VarStore::trainable_variables` with
+    /// their names). Moments start at zero (as PyTorch's lazily created ones).
+    pub fn new(params: Vec<(String, Tensor)>, cfg: OptimConfig) -> Result<Self> {
+        cfg.validate()?;
+        let mut seen = BTreeSet::new();
+        let mut out = Vec::with_capacity(params.len());
+        for (name, param) in params {
+            if !seen.insert(name.clone()) {
+                return Err(Error::Optim(format!("parameter '{name}' given twice")));
+            }
+            if !param.is_floating_point() {
+                return Err(Error::Optim(format!(
+                    "parameter '{name}' is not floating point ({:?})",
+                    param.kind()
+                )));
+            }
+            if !param.requires_grad() {
+                return Err(Error::Optim(format!(
+                    "parameter '{name}' does not require grad (frozen tensors must not be \
+                     given to the optimizer)"
+                )));
+            }
+            let exp_avg = tch::no_grad(|| param.f_zeros_like())?;
+            let exp_avg_sq = tch::no_grad(|| param.f_zeros_like())?;
+            out.push(ParamState {
+                name,
+                param,
+                exp_avg,
+                exp_avg_sq,
+                step: 0,
+            });
+        }
+        Ok(Optimizer {
+            cfg,
+            params: out,
+            steps: 0,
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &OptimConfig {
+        &self.cfg
+    }
+
+    /// The parameter names, in the order given to [`Optimizer::new`].
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.params.iter().map(|p| p.name.as_str())
+    }
+
+    /// Number of parameter tensors.
+    pub fn len(&self) -> usize {
+        self.params.len()
+    }
+
+    /// `true` when no parameter was given.
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Number of elements over all parameters.
+    pub fn numel(&self) -> usize {
+        self.params.iter().map(|p| p.param.numel()).sum()
+    }
+
+    /// Updates done so far ([`Optimizer::step`] calls).
+    pub fn steps(&self) -> i64 {
+        self.steps
+    }
+
+    /// Zeroes every defined gradient in place (see the module docs).
+    pub fn zero_grad(&mut self) {
+        for p in &mut self.params {
+            p.param.zero_grad();
+        }
+    }
+
+    fn grads(&self) -> Vec<Tensor> {
+        self.params
+            .iter()
+            .map(|p| p.param.grad())
+            .filter(|g| g.defined())
+            .collect()
+    }
+
+    fn total_norm(grads: &[Tensor]) -> Result<Option<Tensor>> {
+        let Some(first) = grads.first() else {
+            return Ok(None);
+        };
+        let device = first.device();
+        let norms = grads
+            .iter()
+            .map(|g| g.f_norm()?.f_to_device(device))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        Ok(Some(Tensor::f_stack(&norms, 0)?.f_norm()?))
+    }
+
+    /// The global L2 norm of all defined gradients, `‖(‖g₁‖, …, ‖gₙ‖)‖₂`
+    /// (0 when none is defined; NaN/∞ when a gradient is not finite).
+    pub fn grad_norm(&self) -> Result<f64> {
+        let grads = self.grads();
+        tch::no_grad(|| match Self::total_norm(&grads)? {
+            None => Ok(0.0),
+            Some(n) => Ok(n.f_double_value(&[])?),
+        })
+    }
+
+    /// `torch.nn.utils.clip_grad_norm_(params, max_norm)`: multiplies every
+    /// gradient by `min(1, max_norm / (‖g‖ + 1e-6))` and returns the norm
+    /// before clipping. A non-finite norm is returned as is (the gradients
+    /// are then scaled by NaN/0, as PyTorch does; check
+    /// [`Optimizer::grads_finite`] first and skip the step).
+    pub fn clip_grad_norm(&mut self, max_norm: f64) -> Result<f64> {
+        let grads = self.grads();
+        tch::no_grad(|| {
+            let Some(total) = Self::total_norm(&grads)? else {
+                return Ok(0.0);
+            };
+            // PyTorch: clip_coef = max_norm / (total + 1e-6), computed as
+            // reciprocal(total + 1e-6) * max_norm (Tensor.__rtruediv__).
+            let coef = total
+                .f_add_scalar(1e-6)?
+                .f_reciprocal()?
+                .f_mul_scalar(max_norm)?
+                .f_clamp_max(1.0)?;
+            for g in &grads {
+                let mut g = g.shallow_clone();
+                let c = coef.f_to_device(g.device())?;
+                let _ = g.f_mul_(&c)?;
+            }
+            Ok(total.f_double_value(&[])?)
+        })
+    }
+
+    /// Whether every defined gradient is finite (one device sync).
+    pub fn grads_finite(&self) -> Result<bool> {
+        let grads = self.grads();
+        if grads.is_empty() {
+            return Ok(true);
+        }
+        tch::no_grad(|| {
+            let device = grads[0].device();
+            let flags = grads
+                .iter()
+                .map(|g| g.f_isfinite()?.f_all()?.f_to_device(device))
+                .collect::<std::result::Result<Vec<_>, _>>()?;
+            Ok(Tensor::f_stack(&flags, 0)?.f_all()?.f_int64_value(&[])? != 0)
+        })
+    }
+
+    /// Names of the parameters whose gradient holds a NaN or ∞ (for logs).
+    pub fn non_finite_grads(&self) -> Result<Vec<String>> {
+        let mut out = Vec::new();
+        tch::no_grad(|| -> Result<()> {
+            for p in &self.params {
+                let g = p.param.grad();
+                if g.defined() && g.f_isfinite()?.f_all()?.f_int64_value(&[])? == 0 {
+                    out.push(p.name.clone());
+                }
+            }
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// One Adam/AdamW update of every parameter with a defined gradient, at
+    /// learning rate `lr` (the schedule's value), in place, under `no_grad`.
+    pub fn step(&mut self, lr: f64) -> Result<()> {
+        if !(lr.is_finite() && lr >= 0.0) {
+            return Err(Error::Optim(format!(
+                "learning rate must be finite and >= 0, got {lr}"
+            )));
+        }
+        let [beta1, beta2] = self.cfg.betas;
+        let (wd, eps, kind) = (self.cfg.weight_decay, self.cfg.eps, self.cfg.kind);
+        tch::no_grad(|| -> Result<()> {
+            for p in &mut self.params {
+                let grad = p.param.grad();
+                if !grad.defined() {
+                    continue;
+                }
+                p.step += 1;
+                let grad = if wd != 0.0 {
+                    match kind {
+                        OptimKind::Adamw => {
+                            let _ = p.param.f_mul_scalar_(1.0 - lr * wd)?;
+                            grad
+                        }
+                        OptimKind::Adam => grad.f_add(&p.param.f_mul_scalar(wd)?)?,
+                    }
+                } else {
+                    grad
+                };
+                let _ = p.exp_avg.f_lerp_(&grad, 1.0 - beta1)?;
+                // v·β₂ + 1·((1 − β₂)·g)·g: the same products as PyTorch's
+                // addcmul_(g, g, value = 1 − β₂).
+                let _ = p.exp_avg_sq.f_mul_scalar_(beta2)?;
+                let _ = p
+                    .exp_avg_sq
+                    .f_addcmul_(&grad.f_mul_scalar(1.0 - beta2)?, &grad)?;
+                let t = p.step as f64;
+                let bias_correction1 = 1.0 - beta1.powf(t);
+                let bias_correction2 = 1.0 - beta2.powf(t);
+                let step_size = lr / bias_correction1;
+                let bias_correction2_sqrt = bias_correction2.powf(0.5);
+                let mut denom = p.exp_avg_sq.f_sqrt()?.f_div_scalar(bias_correction2_sqrt)?;
+                let _ = denom.f_add_scalar_(eps)?;
+                let _ = p
+                    .param
+                    .f_addcdiv_(&p.exp_avg.f_mul_scalar(-step_size)?, &denom)?;
+            }
+            Ok(())
+        })?;
+        self.steps += 1;
+        Ok(())
+    }
+
+    /// The optimiser state as named tensors (shallow: they share storage
+    /// with the optimiser): `exp_avg.<param>`, `exp_avg_sq.<param>` (the
+    /// parameter's shape and dtype), `step.<param>` (i64 scalar) for every
+    /// parameter, and [`STEPS_KEY`] (i64 scalar).
+    pub fn state_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::with_capacity(3 * self.params.len() + 1);
+        for p in &self.params {
+            out.push((format!("exp_avg.{}", p.name), p.exp_avg.shallow_clone()));
+            out.push((
+                format!("exp_avg_sq.{}", p.name),
+                p.exp_avg_sq.shallow_clone(),
+            ));
+            out.push((format!("step.{}", p.name), Tensor::from(p.step)));
+        }
+        out.push((STEPS_KEY.to_string(), Tensor::from(self.steps)));
+        out
+    }
+
+    /// Restores a state written by [`Optimizer::state_tensors`], strictly:
+    /// every moment and step of every parameter must be present with the
+    /// parameter's shape, and nothing else; all problems are listed in one
+    /// error and nothing is changed unless everything fits.
+    pub fn load_state_tensors(&mut self, state: Vec<(String, Tensor)>) -> Result<()> {
+        let mut file: BTreeMap<String, Tensor> = state.into_iter().collect();
+        let mut problems = Vec::new();
+        let mut expected: Vec<(String, Option<Vec<i64>>)> = Vec::new();
+        for p in &self.params {
+            let shape = p.param.size();
+            expected.push((format!("exp_avg.{}", p.name), Some(shape.clone())));
+            expected.push((format!("exp_avg_sq.{}", p.name), Some(shape)));
+            expected.push((format!("step.{}", p.name), None));
+        }
+        expected.push((STEPS_KEY.to_string(), None));
+        for (key, shape) in &expected {
+            match (file.get(key), shape) {
+                (None, _) => problems.push(format!("missing '{key}'")),
+                (Some(t), Some(s)) if &t.size() != s => problems.push(format!(
+                    "'{key}' has shape {:?}, the parameter {:?}",
+                    t.size(),
+                    s
+                )),
+                (Some(t), None) if t.numel() != 1 || t.is_floating_point() => {
+                    problems.push(format!(
+                        "'{key}' must be an integer scalar, got {:?} {:?}",
+                        t.kind(),
+                        t.size()
+                    ))
+                }
+                _ => {}
+            }
+        }
+        let known: BTreeSet<&str> = expected.iter().map(|(k, _)| k.as_str()).collect();
+        for k in file.keys().filter(|k| !known.contains(k.as_str())) {
+            problems.push(format!("unexpected '{k}'"));
+        }
+        if !problems.is_empty() {
+            return Err(Error::Optim(format!(
+                "state does not fit the parameters: {}",
+                problems.join("; ")
+            )));
+        }
+        let int = |t: &Tensor| -> Result<i64> { Ok(t.f_to_kind(Kind::Int64)?.f_int64_value(&[])?) };
+        let mut steps = Vec::with_capacity(self.params.len());
+        for p in &self.params {
+            let s = int(&file[&format!("step.{}", p.name)])?;
+            if s < 0 {
+                return Err(Error::Optim(format!("'step.{}' is negative ({s})", p.name)));
+            }
+            steps.push(s);
+        }
+        let total = int(&file[STEPS_KEY])?;
+        tch::no_grad(|| -> Result<()> {
+            for p in &mut self.params {
+                for (prefix, dst) in [
+                    ("exp_avg", &mut p.exp_avg),
+                    ("exp_avg_sq", &mut p.exp_avg_sq),
+                ] {
+                    let src = file
+                        .remove(&format!("{prefix}.{}", p.name))
+                        .expect("checked above");
+                    let src = src.f_to_device(dst.device())?.f_to_kind(dst.kind())?;
+                    let _ = dst.f_copy_(&src)?;
+                }
+            }
+            Ok(())
+        })?;
+        for (p, s) in self.params.iter_mut().zip(steps) {
+            p.step = s;
+        }
+        self.steps = total;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn param(v: &[f32]) -> Tensor {
+        Tensor::from_slice(v).set_requires_grad(true)
+    }
+
+    fn set_grad(p: &Tensor, g: &[f32]) {
+        // d/dp of sum(p * g) is g.
+        let mut q = p.shallow_clone();
+        q.zero_grad();
+        (p * Tensor::from_slice(g)).sum(Kind::Float).backward();
+    }
+
+    #[test]
+    fn first_adam_step_by_hand() {
+        // t = 1: m = (1-β1) g, v = (1-β2) g², m̂ = g, v̂ = g²,
+        // θ ← θ − η g / (|g| + ε) with g already holding λθ.
+        let p = param(&[1.0, -2.0]);
+        let cfg = OptimConfig {
+            lr: 0.1,
+            weight_decay: 0.5,
+            ..Default::default()
+        };
+        let mut o = Optimizer::new(vec![("p".into(), p.shallow_clone())], cfg).unwrap();
+        set_grad(&p, &[0.5, 0.25]);
+        o.step(0.1).unwrap();
+        let g: [f64; 2] = [0.5 + 0.5 * 1.0, 0.25 + 0.5 * -2.0];
+        let want = [
+            1.0 - 0.1 * g[0] / (g[0].abs() + 1e-8),
+            -2.0 - 0.1 * g[1] / (g[1].abs() + 1e-8),
+        ];
+        let got = Vec::<f32>::try_from(&p).unwrap();
+        for (a, b) in got.iter().zip(want) {
+            assert!((f64::from(*a) - b).abs() < 1e-6, "{got:?} vs {want:?}");
+        }
+        assert_eq!(o.steps(), 1);
+    }
+
+    #[test]
+    fn adamw_decays_the_weight_not_the_gradient() {
+        let p = param(&[2.0]);
+        let cfg = OptimConfig {
+            kind: OptimKind::Adamw,
+            weight_decay: 0.5,
+            ..Default::default()
+        };
+        let mut o = Optimizer::new(vec![("p".into(), p.shallow_clone())], cfg).unwrap();
+        set_grad(&p, &[1.0]);
+        o.step(0.1).unwrap();
+        // θ·(1 − 0.05) − 0.1·1/(1 + ε)
+        let want = 2.0 * 0.95 - 0.1 / (1.0 + 1e-8);
+        assert!((p.double_value(&[0]) - want).abs() < 1e-6);
+    }
+
+    #[test]
+    fn params_without_grad_are_skipped() {
+        let a = param(&[1.0]);
+        let b = param(&[3.0]);
+        let mut o = Optimizer::new(
+            vec![
+                ("a".into(), a.shallow_clone()),
+                ("b".into(), b.shallow_clone()),
+            ],
+            OptimConfig::default(),
+        )
+        .unwrap();
+        set_grad(&a, &[1.0]);
+        o.step(1e-2).unwrap();
+        assert_eq!(b.double_value(&[0]), 3.0);
+        assert_ne!(a.double_value(&[0]), 1.0);
+        let st: BTreeMap<_, _> = o.state_tensors().into_iter().collect();
+        assert_eq!(st["step.a"].int64_value(&[]), 1);
+        assert_eq!(st["step.b"].int64_value(&[]), 0);
+    }
+
+    #[test]
+    fn rejects_bad_params_and_config() {
+        let a = param(&[1.0]);
+        let e = Optimizer::new(
+            vec![
+                ("a".into(), a.shallow_clone()),
+                ("a".into(), a.shallow_clone()),
+            ],
+            OptimConfig::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("'a' given twice"), "{e}");
+        let frozen = Tensor::from_slice(&[1.0f32]);
+        let e = Optimizer::new(vec![("t".into(), frozen)], OptimConfig::default()).unwrap_err();
+        assert!(e.to_string().contains("'t' does not require grad"), "{e}");
+        let cfg = OptimConfig {
+            betas: [0.9, 1.0],
+            ..Default::default()
+        };
+        assert!(
+            cfg.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("optim.betas")
+        );
+        let cfg: std::result::Result<OptimConfig, _> = toml::from_str("lr = 1e-3\nmomentum = 0.9");
+        assert!(cfg.is_err());
+        let cfg: OptimConfig = toml::from_str("kind = \"adamw\"\nlr = 1e-3").unwrap();
+        assert_eq!(cfg.kind, OptimKind::Adamw);
+        assert_eq!(cfg.weight_decay, 1e-7);
+    }
+
+    #[test]
+    fn clip_and_norm_follow_pytorch() {
+        let a = param(&[0.0, 0.0]);
+        let b = param(&[0.0]);
+        let mut o = Optimizer::new(
+            vec![
+                ("a".into(), a.shallow_clone()),
+                ("b".into(), b.shallow_clone()),
+            ],
+            OptimConfig::default(),
+        )
+        .unwrap();
+        set_grad(&a, &[3.0, 0.0]);
+        set_grad(&b, &[4.0]);
+        assert!((o.grad_norm().unwrap() - 5.0).abs() < 1e-6);
+        let before = o.clip_grad_norm(1.0).unwrap();
+        assert!((before - 5.0).abs() < 1e-6);
+        let coef = 1.0 / (5.0 + 1e-6);
+        assert!((a.grad().double_value(&[0]) - 3.0 * coef).abs() < 1e-6);
+        assert!((o.grad_norm().unwrap() - 1.0).abs() < 1e-5);
+        // Below the limit: unchanged (coefficient clamped to 1).
+        let n = o.clip_grad_norm(10.0).unwrap();
+        assert!((o.grad_norm().unwrap() - n).abs() < 1e-7);
+        assert!(o.grads_finite().unwrap());
+        set_grad(&b, &[f32::NAN]);
+        assert!(!o.grads_finite().unwrap());
+        assert_eq!(o.non_finite_grads().unwrap(), vec!["b".to_string()]);
+        assert!(o.grad_norm().unwrap().is_nan());
+    }
+
+    #[test]
+    fn state_round_trip_continues_identically() {
+        let make = || {
+            let p = Tensor::from_slice(&[0.5f32, -1.5, 2.0]).set_requires_grad(true);
+            let o = Optimizer::new(
+                vec![("w".into(), p.shallow_clone())],
+                OptimConfig::default(),
+            )
+            .unwrap();
+            (p, o)
+        };
+        let grads = [
+            [0.1f32, -0.2, 0.3],
+            [0.3, 0.1, -0.5],
+            [-0.2, 0.4, 0.1],
+            [0.05, 0.0, 0.2],
+        ];
+        let (p1, mut o1) = make();
+        for g in &grads {
+            set_grad(&p1, g);
+            o1.step(1e-2).unwrap();
+        }
+        let (p2, mut o2) = make();
+        for g in &grads[..2] {
+            set_grad(&p2, g);
+            o2.step(1e-2).unwrap();
+        }
+        let saved: Vec<(String, Tensor)> = o2
+            .state_tensors()
+            .into_iter()
+            .map(|(k, t)| (k, t.copy()))
+            .collect();
+        let w = p2.copy();
+        let (p3, mut o3) = make();
+        tch::no_grad(|| p3.shallow_clone().copy_(&w));
+        o3.load_state_tensors(saved).unwrap();
+        assert_eq!(o3.steps(), 2);
+        for g in &grads[2..] {
+            set_grad(&p3, g);
+            o3.step(1e-2).unwrap();
+        }
+        assert!(p1.equal(&p3), "{p1} vs {p3}");
+    }
+
+    #[test]
+    fn load_is_strict() {
+        let p = Tensor::zeros([2, 3], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let mut o = Optimizer::new(vec![("w".into(), p)], OptimConfig::default()).unwrap();
+        let mut st = o.state_tensors();
+        st.retain(|(k, _)| k != "exp_avg_sq.w");
+        st.push((
+            "exp_avg.w".into(),
+            Tensor::zeros([3, 2], (Kind::Float, Device::Cpu)),
+        ));
+        st.push((
+            "exp_avg.v".into(),
+            Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+        ));
+        let e = o.load_state_tensors(st).unwrap_err().to_string();
+        for needle in [
+            "missing 'exp_avg_sq.w'",
+            "'exp_avg.w' has shape [3, 2]",
+            "unexpected 'exp_avg.v'",
+        ] {
+            assert!(e.contains(needle), "{needle} not in {e}");
+        }
+    }
+
+    #[test]
+    fn accumulation_counts_micro_batches() {
+        let mut a = Accumulation::new(3);
+        assert!((a.loss_scale() - 1.0 / 3.0).abs() < 1e-15);
+        let steps: Vec<bool> = (0..6).map(|_| a.micro_step()).collect();
+        assert_eq!(steps, [false, false, true, false, false, true]);
+        a.micro_step();
+        assert_eq!(a.pending(), 1);
+        a.reset();
+        assert_eq!(a.pending(), 0);
+    }
+}
