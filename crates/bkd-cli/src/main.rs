@@ -12,14 +12,17 @@ mod bench_sim;
 mod data;
 mod demo;
 mod env;
+mod main_job;
 mod models;
 mod predict;
 mod sim;
+mod train;
 
 use clap::{Parser, Subcommand};
 
 /// TCP driving planners on Bench2Drive-format data: the model zoo, the data
-/// reader, the synthetic world with closed-loop scoring, and benchmarks.
+/// reader, training and distillation, the synthetic world with closed-loop
+/// scoring, and benchmarks.
 #[derive(Parser, Debug)]
 #[command(name = "bkd", version)]
 struct Cli {
@@ -43,6 +46,11 @@ enum Cmd {
     Bench(bench::Args),
     /// End-to-end demo on the synthetic world: record, read, forward, evaluate.
     Demo(demo::Args),
+    /// Train a TCP on expert labels (variant none; the teacher too).
+    Train(train::TrainArgs),
+    /// Distil a student from a teacher (any variant); with no arguments,
+    /// the main job: synthetic data, teacher, bucketkd vs none, comparison.
+    Distill(train::DistillArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -55,5 +63,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Sim(a) => sim::run(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Demo(a) => demo::run(a),
+        Cmd::Train(a) => train::run_train(a),
+        Cmd::Distill(a) => train::run_distill(a),
     }
 }

@@ -23,14 +23,6 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
-    /// A run or step setting is invalid or inconsistent.
-    #[error("config '{field}': {detail}")]
-    Config {
-        /// The field (dotted path, e.g. `optim.lr`).
-        field: String,
-        /// What is wrong.
-        detail: String,
-    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
@@ -125,16 +117,6 @@ impl Error {
     }
 
     /// An [`Error::Config`].
-    pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
-        Error::Config {
-            field: field.into(),
-            detail: detail.into(),
-        }
-    }
-}
-
-impl Error {
-    /// A [`Error::Config`] for `field`.
     pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
         Error::Config {
             field: field.into(),

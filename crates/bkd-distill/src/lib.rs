@@ -6,6 +6,7 @@
 //!
 //! - [`step`]: one step of every variant as library code (student, KD
 //!   modules, frozen teacher → the objective's terms).
+//! - [`config`]: [`config::RunConfig`], the run's TOML with `--set` overrides.
 //! - [`train`]: the loop (budgets, validation, checkpoints, resume, logging).
 //! - [`optim`], [`schedule`]: Adam/AdamW on tensors with saved state; StepLR,
 //!   cosine with warm-up.
@@ -16,6 +17,7 @@
 //! - [`metrics`]: open-loop validation metrics.
 
 pub mod cache;
+pub mod config;
 pub mod curves;
 pub mod error;
 pub mod guard;

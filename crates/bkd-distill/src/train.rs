@@ -1,1 +1,717 @@
-//! (to be written)
+//! The training loop (`docs/training.md`): plain training of any TCP
+//! (variant `none`, the teacher included) and every distillation variant,
+//! on the bkd-data loader, with validation on held-out clips, checkpoints,
+//! bit-identical resume, the non-finite guard, the teacher-output cache,
+//! JSONL logs, PNG curves and a run folder that records what is needed to
+//! reproduce the run.
+//!
+//! Run folder (`RUN/`):
+//!
+//! | path | what |
+//! |---|---|
+//! | `config.toml` | the fully resolved [`RunConfig`] (resume reads it) |
+//! | `run.json` | commit, libtorch version, device, seed, data root, teacher, clips |
+//! | `buckets.toml` | the planning states M1 labels with (fitted edges) |
+//! | `log.jsonl` | one record per step and per validation (`crate::log`) |
+//! | `curves/loss.png`, `curves/val.png` | curves, redrawn as the run goes |
+//! | `checkpoints/` | `step-N/` folders, `last`, `best` (`crate::state`) |
+//! | `model.safetensors` | the final model weights (PyTorch keys) |
+//! | `summary.json` | the final state, best validation, guard and cache counts |
+//!
+//! Steps: one step is one batch. Its libtorch seed is
+//! `seed_for_step(seed, step)` (dropout, the IB's sampling) and the
+//! loader's order is a pure function of (seed, epoch), so a resumed run
+//! skips the batches its checkpoint had consumed and then draws exactly
+//! what an uninterrupted run would. With gradient accumulation over k
+//! batches the optimiser updates after every k-th batch, checkpoints are
+//! written only between updates, and the learning rate follows the update
+//! count.
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use bkd_buckets::fit_edges;
+use bkd_buckets::spec::PlanningStates;
+use bkd_core::objective::{StatePreset, Variant};
+use bkd_data::{Batch, Dataset, Loader, LoaderConfig};
+use bkd_tcp::FrozenTcp;
+use bkd_tcp::weights::TcpModel;
+use serde::Serialize;
+use tch::{Device, Tensor};
+
+use crate::cache::{CacheKey, TeacherCache};
+use crate::config::{Precision, RunConfig};
+use crate::error::{Error, Result};
+use crate::guard::{Decision, NanGuard};
+use crate::log::{LogWriter, StepRecord, ValRecord};
+use crate::metrics::{OpenLoop, OpenLoopMetrics};
+use crate::optim::{Accumulation, Optimizer};
+use crate::state::{self, CheckpointParts, TrainState};
+use crate::step::{Distiller, TeacherOutputs};
+
+/// File names inside a run folder.
+pub mod files {
+    /// The resolved config.
+    pub const CONFIG: &str = "config.toml";
+    /// Provenance.
+    pub const RUN: &str = "run.json";
+    /// The planning states used.
+    pub const BUCKETS: &str = "buckets.toml";
+    /// The JSONL log.
+    pub const LOG: &str = "log.jsonl";
+    /// The curves folder.
+    pub const CURVES: &str = "curves";
+    /// The final weights.
+    pub const MODEL: &str = "model.safetensors";
+    /// The summary.
+    pub const SUMMARY: &str = "summary.json";
+}
+
+/// Where and how to run (what is not part of the config).
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Data root (Bench2Drive layout).
+    pub data: PathBuf,
+    /// The run folder.
+    pub out: PathBuf,
+    /// The teacher's weights (distillation).
+    pub teacher: Option<PathBuf>,
+    /// The device.
+    pub device: Device,
+    /// Show a progress bar (terminal) or print progress lines.
+    pub progress: bool,
+    /// Run at most this many steps in this invocation, then return as if
+    /// interrupted (smoke runs; `--resume` continues); `None`: to the budget.
+    pub stop_after: Option<u64>,
+}
+
+/// What a finished (or stopped) run reports; also `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// The variant.
+    pub variant: Variant,
+    /// Steps done.
+    pub steps: u64,
+    /// Epochs completed.
+    pub epochs: usize,
+    /// Whether the budget was reached (false when stopped early).
+    pub finished: bool,
+    /// Total objective of this invocation's first non-skipped step.
+    pub first_loss: Option<f64>,
+    /// Mean total objective over the last ≤ 50 non-skipped steps.
+    pub last_loss: Option<f64>,
+    /// Best validation loss.
+    pub best_val_loss: Option<f64>,
+    /// Step of the best validation.
+    pub best_step: Option<u64>,
+    /// The last validation's metrics (this invocation).
+    pub last_val: Option<OpenLoopMetrics>,
+    /// Skipped (non-finite) steps of the whole run.
+    pub skipped_steps: usize,
+    /// Skips by the term that went non-finite.
+    pub skipped_by_term: BTreeMap<String, usize>,
+    /// Teacher-cache hits (batches read instead of running the teacher).
+    pub cache_hits: u64,
+    /// Teacher-cache misses (computed live and stored).
+    pub cache_misses: u64,
+    /// Share of step time spent waiting for data (this invocation).
+    pub data_wait_share: f64,
+    /// Training samples.
+    pub train_samples: usize,
+    /// Validation samples.
+    pub val_samples: usize,
+    /// The final weights file.
+    pub model: PathBuf,
+    /// Wall-clock seconds of this invocation.
+    pub seconds: f64,
+}
+
+/// The commit of the working directory (`git rev-parse HEAD`), or
+/// `unknown`.
+pub fn git_commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// libtorch's version from the `build-version` file of the `LIBTORCH`
+/// folder (as `bkd env` reports it), or `unknown`.
+pub fn libtorch_version() -> String {
+    std::env::var("LIBTORCH")
+        .ok()
+        .map(PathBuf::from)
+        .and_then(|p| std::fs::read_to_string(p.join("build-version")).ok())
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Splits the clips of `ds` into training and held-out validation clip
+/// folders: the last `ceil(holdout · n)` clips in name order (at least one
+/// when `holdout > 0` and n ≥ 2, never all), the rest for training.
+pub fn split_clips(ds: &Dataset, holdout: f64) -> (Vec<PathBuf>, Vec<PathBuf>) {
+    let mut dirs: Vec<PathBuf> = ds.clips.iter().map(|c| c.dir.clone()).collect();
+    dirs.sort();
+    let n = dirs.len();
+    let n_val = if holdout > 0.0 && n >= 2 {
+        ((holdout * n as f64).ceil() as usize).clamp(1, n - 1)
+    } else {
+        0
+    };
+    let val = dirs.split_off(n - n_val);
+    (dirs, val)
+}
+
+fn write_file(path: &Path, text: &str) -> Result<()> {
+    state::write_atomic(path, text.as_bytes())
+}
+
+/// Restores named tensors into `vars` (same names and shapes), in place.
+fn restore(vars: &[(String, Tensor)], saved: Vec<(String, Tensor)>, what: &Path) -> Result<()> {
+    let saved: BTreeMap<String, Tensor> = saved.into_iter().collect();
+    let bad = |detail: String| Error::Checkpoint {
+        path: what.to_path_buf(),
+        detail,
+    };
+    if saved.len() != vars.len() {
+        return Err(bad(format!(
+            "{} tensors saved, the model has {}",
+            saved.len(),
+            vars.len()
+        )));
+    }
+    tch::no_grad(|| -> Result<()> {
+        for (k, v) in vars {
+            let s = saved.get(k).ok_or_else(|| bad(format!("no tensor '{k}'")))?;
+            if s.size() != v.size() {
+                return Err(bad(format!(
+                    "'{k}': shape {:?}, the model has {:?}",
+                    s.size(),
+                    v.size()
+                )));
+            }
+            let mut v = v.shallow_clone();
+            v.f_copy_(&s.f_to_device(v.device())?.f_to_kind(v.kind())?)?;
+        }
+        Ok(())
+    })
+}
+
+/// The named variables of a store (PyTorch keys), sorted.
+fn named(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
+    let mut v: Vec<_> = vs.variables().into_iter().collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Collects the scene facts of every training sample (one pass of the
+/// reader) and fits the planning states' bucket edges to them.
+fn fit_states(loader: &Loader, states: &PlanningStates) -> Result<PlanningStates> {
+    let mut facts = Vec::new();
+    for b in loader.epoch(0) {
+        facts.extend(b?.facts);
+    }
+    let (fitted, _) = fit_edges(states, &facts)?;
+    Ok(fitted)
+}
+
+/// Starts a new run in `opts.out` (which must not hold a run yet).
+pub fn train(cfg: &RunConfig, opts: &RunOptions) -> Result<Summary> {
+    cfg.validate()?;
+    if opts.out.join(files::CONFIG).exists() {
+        return Err(Error::config(
+            "out",
+            format!(
+                "{} already holds a run; pass --resume to continue it or choose another folder",
+                opts.out.display()
+            ),
+        ));
+    }
+    std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
+    write_file(&opts.out.join(files::CONFIG), &cfg.to_toml()?)?;
+    run_loop(cfg, opts, false)
+}
+
+/// Continues the run in `opts.out` from its newest complete checkpoint,
+/// with the config it was started with (`RUN/config.toml`).
+pub fn resume(opts: &RunOptions) -> Result<Summary> {
+    let cfg = RunConfig::load(&opts.out.join(files::CONFIG), &[])?;
+    run_loop(&cfg, opts, true)
+}
+
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    every: u64,
+    enabled: bool,
+}
+
+impl Progress {
+    fn new(enabled: bool, total: u64, done: u64, every: u64) -> Self {
+        let bar = (enabled && std::io::stdout().is_terminal()).then(|| {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps, ETA {eta} {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            b.set_position(done);
+            b
+        });
+        Self { bar, every, enabled }
+    }
+
+    fn step(&self, step: u64, total: u64, loss: f64, sps: f64) {
+        match &self.bar {
+            Some(b) => {
+                b.set_position(step);
+                b.set_message(format!("loss {loss:.4}, {sps:.1} samples/s"));
+            }
+            None if self.enabled && (step.is_multiple_of(self.every) || step == total) => {
+                println!("step {step}/{total}: loss {loss:.4}, {sps:.1} samples/s");
+            }
+            None => {}
+        }
+    }
+
+    fn line(&self, s: &str) {
+        match &self.bar {
+            Some(b) => b.println(s),
+            None if self.enabled => println!("{s}"),
+            None => {}
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// The validation pass: the model in eval mode over the held-out loader.
+pub fn validate(model: &TcpModel, loader: &Loader, device: Device) -> Result<OpenLoopMetrics> {
+    let mut acc = OpenLoop::new();
+    for b in loader.epoch(0) {
+        let b = b?.to_device(device);
+        let out = tch::no_grad(|| model.model.forward(&b.tcp_input(), false));
+        acc.update(&out, &b, None)?;
+    }
+    Ok(acc.finish())
+}
+
+/// The teacher's outputs for a batch from the cache, or computed live
+/// and stored; `None` without a cache (the step runs the teacher itself).
+fn teacher_for_batch(
+    d: &Distiller,
+    cache: Option<&TeacherCache>,
+    b: &Batch,
+) -> Result<Option<TeacherOutputs>> {
+    let Some(cache) = cache else {
+        return Ok(None);
+    };
+    if let Some(got) = cache.get_batch(&b.ids, d.device())? {
+        let (mut pred_wp, mut ib_input) = (None, None);
+        for (k, t) in got {
+            match k.as_str() {
+                "pred_wp" => pred_wp = Some(t),
+                "ib_input" => ib_input = Some(t),
+                _ => {}
+            }
+        }
+        if let Some(pred_wp) = pred_wp {
+            return Ok(Some(TeacherOutputs { pred_wp, ib_input }));
+        }
+    }
+    let live = d.teacher_outputs(&b.tcp_input())?;
+    if let Some(t) = &live {
+        cache.put_batch(&b.ids, &t.named())?;
+    }
+    Ok(live)
+}
+
+fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summary> {
+    let started = Instant::now();
+    let device = opts.device;
+    if cfg.precision == Precision::Bf16 && !device.is_cuda() {
+        return Err(Error::config(
+            "precision",
+            "bf16 autocast needs a CUDA device (tch's autocast has no CPU path); use f32 on CPU",
+        ));
+    }
+    let out = &opts.out;
+    let spec = cfg.variant.spec();
+
+    // Data: held-out clips for validation, the rest for training.
+    let all = Dataset::open(&opts.data, cfg.data.clone())?;
+    let (train_dirs, val_dirs) = split_clips(&all, cfg.validation.holdout);
+    let train_ds = Arc::new(all.subset(&train_dirs)?);
+    let val_ds = (!val_dirs.is_empty())
+        .then(|| all.subset(&val_dirs).map(Arc::new))
+        .transpose()?;
+    let lcfg = LoaderConfig {
+        batch_size: cfg.loader.batch_size,
+        workers: cfg.loader.workers,
+        prefetch: cfg.loader.prefetch,
+        shuffle: true,
+        seed: cfg.seed,
+        drop_last: true,
+    };
+    let train_loader = Loader::new(Arc::clone(&train_ds), lcfg.clone())?;
+    let val_loader = val_ds
+        .as_ref()
+        .map(|ds| {
+            Loader::new(
+                Arc::clone(ds),
+                LoaderConfig {
+                    batch_size: cfg.validation.batch_size,
+                    shuffle: false,
+                    drop_last: false,
+                    ..lcfg.clone()
+                },
+            )
+        })
+        .transpose()?;
+    let per_epoch = train_ds.len() / cfg.loader.batch_size;
+    if per_epoch == 0 {
+        return Err(Error::config(
+            "loader.batch_size",
+            format!(
+                "the training clips give {} samples, fewer than one batch of {}",
+                train_ds.len(),
+                cfg.loader.batch_size
+            ),
+        ));
+    }
+    let total = cfg.total_steps(per_epoch);
+
+    // Models (the initialisation is seeded by the run's seed).
+    tch::manual_seed(state::seed_for_step(cfg.seed, u64::MAX));
+    let teacher = if spec.distill {
+        let path = opts.teacher.as_ref().ok_or_else(|| {
+            Error::config(
+                "teacher",
+                format!("variant {} needs --teacher WEIGHTS", cfg.variant),
+            )
+        })?;
+        let tcfg = cfg
+            .teacher
+            .as_ref()
+            .ok_or_else(|| Error::config("teacher", "missing [teacher]"))?;
+        Some(FrozenTcp::load(tcfg, device, path)?)
+    } else {
+        None
+    };
+    let student = TcpModel::new(&cfg.model, device)?;
+
+    // Planning states: the preset, with edges fitted on the training set.
+    let buckets_path = out.join(files::BUCKETS);
+    let states = match spec.states {
+        None => None,
+        Some(_) if resuming && buckets_path.exists() => Some(PlanningStates::load(&buckets_path)?),
+        Some(preset) => {
+            let base = PlanningStates::for_preset(preset);
+            let st = if cfg.fit_buckets && preset == StatePreset::Bucketkd {
+                fit_states(&train_loader, &base)?
+            } else {
+                base
+            };
+            st.save(&buckets_path)?;
+            Some(st)
+        }
+    };
+    let d = Distiller::new(cfg.variant, &cfg.kd, student, teacher, states)?;
+    let mut opt = Optimizer::new(d.parameters(), cfg.optim.clone())?;
+    let model_vars = named(&d.student.vs);
+    let kd_vars = named(&d.kd.vs);
+
+    // State: fresh, or from the newest complete checkpoint.
+    let mut st = TrainState {
+        seed: cfg.seed,
+        ..TrainState::default()
+    };
+    let log_path = out.join(files::LOG);
+    let mut log = if resuming {
+        let loaded = state::load(out)?;
+        if loaded.schedule != cfg.schedule {
+            return Err(Error::Checkpoint {
+                path: loaded.path.clone(),
+                detail: "its schedule differs from config.toml's".into(),
+            });
+        }
+        restore(&model_vars, loaded.model, &loaded.path.join(state::MODEL_FILE))?;
+        restore(&kd_vars, loaded.kd, &loaded.path.join(state::KD_FILE))?;
+        opt.load_state_tensors(loaded.optim)?;
+        st = loaded.train;
+        let val_done = st.last_val_step == Some(st.global_step);
+        LogWriter::resume(&log_path, st.global_step, val_done)?.0
+    } else {
+        let run = serde_json::json!({
+            "commit": git_commit(),
+            "libtorch": libtorch_version(),
+            "tch": "0.24.0",
+            "device": format!("{device:?}"),
+            "seed": cfg.seed,
+            "variant": cfg.variant,
+            "data": opts.data,
+            "teacher": opts.teacher,
+            "train_clips": train_dirs,
+            "val_clips": val_dirs,
+            "train_samples": train_ds.len(),
+            "val_samples": val_ds.as_ref().map_or(0, |d| d.len()),
+            "threads": tch::get_num_threads(),
+            "started_unix_s": std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+        });
+        write_file(
+            &out.join(files::RUN),
+            &serde_json::to_string_pretty(&run).unwrap_or_default(),
+        )?;
+        LogWriter::create(&log_path)?
+    };
+    let mut guard = NanGuard::with_state(cfg.guard.clone(), st.guard.clone());
+
+    // Teacher cache (distillation with deterministic inputs).
+    let cache = if spec.distill && cfg.cache.enabled && !cfg.augment {
+        let dir = cfg.cache.dir.clone().unwrap_or_else(|| {
+            out.parent()
+                .unwrap_or(Path::new("."))
+                .join("teacher-cache")
+        });
+        let teacher_path = opts
+            .teacher
+            .as_ref()
+            .ok_or_else(|| Error::config("teacher", "missing --teacher"))?;
+        let key = CacheKey::for_teacher_file(
+            teacher_path,
+            &serde_json::json!({
+                "data": cfg.data, "tap": cfg.kd.tap, "teacher": cfg.teacher,
+                "m1": spec.m1, "data_root": opts.data,
+            }),
+        )?;
+        Some(TeacherCache::open(&dir, &key)?)
+    } else {
+        None
+    };
+
+    let progress = Progress::new(opts.progress, total, st.global_step, cfg.log.print_every_steps);
+    let k = cfg.optim.accumulate as u64;
+    let mut acc = Accumulation::new(cfg.optim.accumulate);
+    let updates_total = total.div_ceil(k);
+    let mut first_loss = None;
+    let mut recent: Vec<f64> = Vec::new();
+    let (mut wait_total, mut step_total) = (0f64, 0f64);
+    let mut last_val: Option<OpenLoopMetrics> = None;
+    let mut stopped = false;
+    let steps_at_start = st.global_step;
+    let mut last_saved = resuming.then_some(st.global_step);
+    let save = |st: &TrainState, opt: &Optimizer, best: bool| -> Result<PathBuf> {
+        let optim = opt.state_tensors();
+        state::save(
+            out,
+            &CheckpointParts {
+                model: &model_vars,
+                kd: &kd_vars,
+                optim: &optim,
+                train: st,
+                schedule: &cfg.schedule,
+            },
+            best,
+            cfg.checkpoint.keep_last,
+        )
+    };
+    let budget_epochs = cfg.budget.epochs.unwrap_or(usize::MAX);
+
+    'epochs: while st.epoch < budget_epochs && st.global_step < total {
+        let mut it = train_loader.epoch(st.epoch as u64);
+        // Skip the batches a checkpoint had consumed (same order: a pure
+        // function of seed and epoch).
+        for _ in 0..st.batch_in_epoch {
+            match it.next() {
+                Some(b) => drop(b?),
+                None => break,
+            }
+        }
+        loop {
+            if st.global_step >= total {
+                break 'epochs;
+            }
+            if opts
+                .stop_after
+                .is_some_and(|n| st.global_step - steps_at_start >= n)
+            {
+                stopped = true;
+                break 'epochs;
+            }
+            let t0 = Instant::now();
+            let Some(b) = it.next() else { break };
+            let b = b?.to_device(device);
+            let wait_s = t0.elapsed().as_secs_f64();
+            tch::manual_seed(state::seed_for_step(cfg.seed, st.global_step));
+            let cached = teacher_for_batch(&d, cache.as_ref(), &b)?;
+            let out_step = tch::autocast(cfg.precision == Precision::Bf16, || {
+                d.loss(&b, cached.as_ref(), true)
+            })?;
+            let scale = acc.loss_scale();
+            if scale == 1.0 {
+                out_step.objective.total.backward();
+            } else {
+                out_step.objective.total.f_mul_scalar(scale)?.backward();
+            }
+            let parts = out_step.objective.parts()?;
+            let grads_ok = opt.grads_finite()?;
+            let decision = guard.check(&parts, grads_ok)?;
+            let lr = cfg
+                .schedule
+                .lr(cfg.optim.lr, st.epoch, st.global_step / k, updates_total);
+            let mut grad_norm = f64::NAN;
+            let skip_term = match decision {
+                Decision::Step => {
+                    if acc.micro_step() {
+                        grad_norm = if cfg.optim.clip_grad_norm > 0.0 {
+                            opt.clip_grad_norm(cfg.optim.clip_grad_norm)?
+                        } else {
+                            opt.grad_norm()?
+                        };
+                        opt.step(lr)?;
+                        opt.zero_grad();
+                    }
+                    None
+                }
+                Decision::Skip { term } => {
+                    // Drop this batch's (and pending micro-batches')
+                    // gradients: nothing non-finite reaches the weights.
+                    opt.zero_grad();
+                    acc.reset();
+                    progress.line(&format!(
+                        "step {}: non-finite {term}, step skipped ({} so far)",
+                        st.global_step,
+                        guard.state().total
+                    ));
+                    Some(term)
+                }
+            };
+            let step_s = t0.elapsed().as_secs_f64();
+            wait_total += wait_s;
+            step_total += step_s;
+            let sps = b.len() as f64 / step_s.max(1e-9);
+            let total_loss = parts[0].value;
+            if skip_term.is_none() {
+                first_loss.get_or_insert(total_loss);
+                recent.push(total_loss);
+                if recent.len() > 50 {
+                    recent.remove(0);
+                }
+            }
+            log.step(StepRecord::new(
+                st.global_step,
+                st.epoch,
+                st.batch_in_epoch,
+                &parts,
+                lr,
+                grad_norm,
+                sps,
+                wait_s * 1e3,
+                skip_term,
+            ))?;
+            st.global_step += 1;
+            st.batch_in_epoch += 1;
+            st.samples_seen += b.len() as u64;
+            st.guard = guard.state().clone();
+            progress.step(st.global_step, total, total_loss, sps);
+            if cfg.checkpoint.due(st.global_step) && acc.pending() == 0 {
+                save(&st, &opt, false)?;
+                last_saved = Some(st.global_step);
+            }
+            if cfg.log.curves_every_steps > 0
+                && st.global_step.is_multiple_of(cfg.log.curves_every_steps)
+            {
+                crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
+            }
+        }
+        // End of the epoch.
+        st.epoch += 1;
+        st.batch_in_epoch = 0;
+        let mut best = false;
+        if let Some(vl) = &val_loader
+            && cfg.validation.every_epochs > 0
+            && st.epoch.is_multiple_of(cfg.validation.every_epochs)
+        {
+            let m = validate(&d.student, vl, device)?;
+            progress.line(&format!(
+                "epoch {}: val_loss {:.4}, ADE {:.3} m, FDE {:.3} m, action accuracy {:.3}",
+                st.epoch, m.val_loss, m.ade, m.fde, m.action_accuracy
+            ));
+            log.val(ValRecord {
+                step: st.global_step,
+                epoch: st.epoch - 1,
+                metrics: m.clone(),
+            })?;
+            st.last_val_step = Some(st.global_step);
+            if m.val_loss.is_finite() && st.best_val_loss.is_none_or(|b| m.val_loss < b) {
+                st.best_val_loss = Some(m.val_loss);
+                st.best_step = Some(st.global_step);
+                best = true;
+            }
+            last_val = Some(m);
+            crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
+        }
+        if acc.pending() == 0 {
+            save(&st, &opt, best)?;
+            last_saved = Some(st.global_step);
+        }
+    }
+    progress.finish();
+    let finished = !stopped;
+    if finished {
+        if acc.pending() == 0 && last_saved != Some(st.global_step) {
+            save(&st, &opt, false)?;
+        }
+        bkd_core::checkpoint::save_varstore(
+            &d.student.vs,
+            &out.join(files::MODEL),
+            bkd_core::checkpoint::StorageDtype::F32,
+        )?;
+        crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
+    }
+    let stats = cache.as_ref().map(|c| c.stats());
+    let summary = Summary {
+        variant: cfg.variant,
+        steps: st.global_step,
+        epochs: st.epoch,
+        finished,
+        first_loss,
+        last_loss: (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64),
+        best_val_loss: st.best_val_loss,
+        best_step: st.best_step,
+        last_val,
+        skipped_steps: guard.state().total,
+        skipped_by_term: guard.state().by_term.clone(),
+        cache_hits: stats.map_or(0, |s| s.hits),
+        cache_misses: stats.map_or(0, |s| s.misses),
+        data_wait_share: if step_total > 0.0 {
+            wait_total / step_total
+        } else {
+            0.0
+        },
+        train_samples: train_ds.len(),
+        val_samples: val_ds.as_ref().map_or(0, |d| d.len()),
+        model: out.join(files::MODEL),
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    if finished {
+        write_file(
+            &out.join(files::SUMMARY),
+            &serde_json::to_string_pretty(&summary).unwrap_or_default(),
+        )?;
+    }
+    Ok(summary)
+}

@@ -1,0 +1,153 @@
+//! `bkd train` and `bkd distill`: the training engine's commands
+//! (`docs/training.md`). `bkd distill` without arguments runs the main job
+//! (`crate::main_job`).
+
+use anyhow::{Context, Result, bail};
+use bkd_distill::config::RunConfig;
+use bkd_distill::train::{RunOptions, Summary, files, resume, train};
+use std::path::PathBuf;
+
+/// Arguments shared by `bkd train` and `bkd distill`.
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// The run config (TOML; `configs/train/*.toml`, `configs/distill/*.toml`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Data root (Bench2Drive layout; `bkd sim generate` writes one).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// The run folder (created; with --resume, the run to continue).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in --out from its newest checkpoint (with the
+    /// config it was started with).
+    #[arg(long)]
+    pub resume: bool,
+    /// Override a config value: `--set optim.lr=3e-4 --set model.hidden_dim=32`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Device: cpu, cuda, cuda:N or auto.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Intra-op threads (0: libtorch's default).
+    #[arg(long, default_value_t = 0)]
+    pub threads: i32,
+    /// Stop after this many steps of this invocation (a smoke run; resume
+    /// continues it).
+    #[arg(long)]
+    pub stop_after: Option<u64>,
+}
+
+/// Arguments of `bkd train`.
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// Arguments of `bkd distill`.
+#[derive(clap::Args, Debug)]
+pub struct DistillArgs {
+    #[command(flatten)]
+    run: RunArgs,
+    /// The teacher's weights (safetensors, PyTorch keys; `bkd train` writes
+    /// `RUN/model.safetensors`).
+    #[arg(long)]
+    teacher: Option<PathBuf>,
+    /// Settings of the main job (used only when no other argument is given).
+    #[command(flatten)]
+    main: crate::main_job::Args,
+}
+
+fn print_summary(s: &Summary) {
+    println!(
+        "{}: {} steps, {} epochs{}; loss {} -> {}; best val_loss {}; {} skipped steps; weights -> {}",
+        s.variant,
+        s.steps,
+        s.epochs,
+        if s.finished { "" } else { " (stopped early)" },
+        s.first_loss.map_or("-".into(), |v| format!("{v:.4}")),
+        s.last_loss.map_or("-".into(), |v| format!("{v:.4}")),
+        s.best_val_loss.map_or("-".into(), |v| format!("{v:.4}")),
+        s.skipped_steps,
+        s.model.display()
+    );
+}
+
+fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> {
+    if a.threads > 0 {
+        tch::set_num_threads(a.threads);
+    }
+    let device = bkd_core::device::parse_device(&a.device)?;
+    let out = a.out.clone().context("--out RUN is required")?;
+    let data = match &a.data {
+        Some(d) => d.clone(),
+        None if a.resume => {
+            // The run folder records its data root.
+            let run: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(out.join(files::RUN))
+                    .with_context(|| format!("reading {}", out.join(files::RUN).display()))?,
+            )?;
+            PathBuf::from(run["data"].as_str().context("run.json has no data root")?)
+        }
+        None => bail!("--data ROOT is required"),
+    };
+    let teacher = match teacher {
+        Some(t) => Some(t),
+        None if a.resume => std::fs::read_to_string(out.join(files::RUN))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["teacher"].as_str().map(PathBuf::from)),
+        None => None,
+    };
+    let opts = RunOptions {
+        data,
+        out,
+        teacher,
+        device,
+        progress: true,
+        stop_after: a.stop_after,
+    };
+    let summary = if a.resume {
+        if a.config.is_some() || !a.set.is_empty() {
+            bail!("--resume continues with RUN/config.toml; drop --config and --set");
+        }
+        resume(&opts)?
+    } else {
+        let path = a
+            .config
+            .as_ref()
+            .with_context(|| format!("bkd {command} needs --config FILE"))?;
+        let cfg = RunConfig::load(path, &a.set)?;
+        if command == "train" && cfg.variant.spec().distill {
+            bail!(
+                "{}: variant {} distils; use bkd distill --teacher W",
+                path.display(),
+                cfg.variant
+            );
+        }
+        train(&cfg, &opts)?
+    };
+    print_summary(&summary);
+    Ok(summary)
+}
+
+/// Runs `bkd train`.
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    run(&a.run, None, "train").map(|_| ())
+}
+
+/// Runs `bkd distill` (the main job when no run argument is given).
+pub fn run_distill(a: DistillArgs) -> Result<()> {
+    let r = &a.run;
+    let bare = r.config.is_none()
+        && r.data.is_none()
+        && r.out.is_none()
+        && !r.resume
+        && r.set.is_empty()
+        && a.teacher.is_none();
+    if bare {
+        return crate::main_job::run(&a.main, &r.device, r.threads);
+    }
+    run(r, a.teacher.clone(), "distill").map(|_| ())
+}
