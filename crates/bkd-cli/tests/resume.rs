@@ -49,6 +49,10 @@ keep_last = 2
 curves_every_steps = 0
 "#;
 
+fn to_refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 fn bkd(args: &[&str]) -> Command {
     let mut c = Command::new(BKD);
     c.args(args).args(["--threads", "1"]);
@@ -98,7 +102,6 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
             out.display().to_string(),
         ]
     };
-    let to_refs = |v: &[String]| v.iter().map(String::as_str).collect::<Vec<_>>().clone();
 
     // A: uninterrupted.
     let aa = args(&a);
