@@ -136,16 +136,19 @@ fn step(variant: Variant, b: &Batch) -> anyhow::Result<()> {
         "{}: no gradient in the student",
         variant.name()
     );
-    assert!(params.iter().all(|(k, _)| k.starts_with("student.") || k.starts_with("kd.")));
+    assert!(
+        params
+            .iter()
+            .all(|(k, _)| k.starts_with("student.") || k.starts_with("kd."))
+    );
     if d.kd.ib.is_some() {
         // L_IB trains the IB module (its decoder has no other source).
-        let dec = d
-            .kd
-            .vs
-            .variables()
-            .into_iter()
-            .filter(|(k, _)| k.starts_with("ib.") && k.contains("decoder"))
-            .collect::<Vec<_>>();
+        let dec =
+            d.kd.vs
+                .variables()
+                .into_iter()
+                .filter(|(k, _)| k.starts_with("ib.") && k.contains("decoder"))
+                .collect::<Vec<_>>();
         assert!(!dec.is_empty(), "no IB decoder variables found");
         assert!(
             dec.iter().all(|(_, v)| v.grad().defined()),
@@ -153,13 +156,12 @@ fn step(variant: Variant, b: &Batch) -> anyhow::Result<()> {
         );
     }
     if spec.m2 && !spec.uniform_attention {
-        let swd_grads = d
-            .kd
-            .vs
-            .variables()
-            .into_iter()
-            .filter(|(k, _)| k.starts_with("swd."))
-            .any(|(_, v)| v.grad().defined());
+        let swd_grads =
+            d.kd.vs
+                .variables()
+                .into_iter()
+                .filter(|(k, _)| k.starts_with("swd."))
+                .any(|(_, v)| v.grad().defined());
         assert!(swd_grads, "attention module got no gradient");
     }
     opt.step();

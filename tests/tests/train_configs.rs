@@ -62,7 +62,9 @@ fn distill_configs_cover_every_variant_and_student() {
             n += 1;
         }
     }
-    let files = std::fs::read_dir(root().join("configs/distill")).unwrap().count();
+    let files = std::fs::read_dir(root().join("configs/distill"))
+        .unwrap()
+        .count();
     assert_eq!(files, n, "a config in configs/distill is not checked here");
 }
 
@@ -80,7 +82,9 @@ fn main_job_configs_parse() {
 fn unknown_keys_are_rejected() {
     let text = std::fs::read_to_string(root().join("configs/train/tcp-5.4m.toml")).unwrap();
     let bad = text.replace("[optim]", "[optim]\nlearning_rate = 1.0");
-    let e = RunConfig::from_toml_str(&bad, "x.toml", &[]).unwrap_err().to_string();
+    let e = RunConfig::from_toml_str(&bad, "x.toml", &[])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("learning_rate"), "{e}");
     let e = RunConfig::from_toml_str(&text, "x.toml", &["model.widht=3".into()])
         .unwrap_err()

@@ -87,7 +87,13 @@ fn distiller(variant: Variant) -> anyhow::Result<Distiller> {
         .then(|| TcpModel::new(&tiny(16, 32), Device::Cpu).map(FrozenTcp::new))
         .transpose()?;
     let student = TcpModel::new(&tiny(8, 32), Device::Cpu)?;
-    Ok(Distiller::new(variant, &small_kd(), student, teacher, None)?)
+    Ok(Distiller::new(
+        variant,
+        &small_kd(),
+        student,
+        teacher,
+        None,
+    )?)
 }
 
 fn snapshot(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
@@ -167,7 +173,12 @@ fn every_mode_learns_and_the_teacher_is_untouched() -> anyhow::Result<()> {
 fn cached_teacher_outputs_give_the_live_losses() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let b = fixed_batch(dir.path())?;
-    for v in [Variant::Bucketkd, Variant::Plankd, Variant::BucketkdM1, Variant::BucketkdM2] {
+    for v in [
+        Variant::Bucketkd,
+        Variant::Plankd,
+        Variant::BucketkdM1,
+        Variant::BucketkdM2,
+    ] {
         let d = distiller(v)?;
         let cached = d.teacher_outputs(&b.tcp_input())?.expect("a teacher");
         // Through the cache's file format and back.
@@ -197,7 +208,11 @@ fn cached_teacher_outputs_give_the_live_losses() -> anyhow::Result<()> {
         assert_eq!(live.len(), from_cache.len());
         for (l, c) in live.iter().zip(&from_cache) {
             assert_eq!(l.name, c.name);
-            assert_eq!(l.value, c.value, "{v}: {} live {} cached {}", l.name, l.value, c.value);
+            assert_eq!(
+                l.value, c.value,
+                "{v}: {} live {} cached {}",
+                l.name, l.value, c.value
+            );
         }
     }
     Ok(())

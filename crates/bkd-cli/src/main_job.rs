@@ -111,7 +111,12 @@ fn ensure_data(a: &Args, dir: &Path) -> Result<()> {
             height: a.cam_height,
             max_frames: Some(a.frames),
         },
-        &|done, total, info| eprintln!("  clip {done}/{total}: {} ({} frames)", info.name, info.frames),
+        &|done, total, info| {
+            eprintln!(
+                "  clip {done}/{total}: {} ({} frames)",
+                info.name, info.frames
+            )
+        },
     )?;
     std::fs::write(&marker, serde_json::to_string_pretty(&want)?)?;
     println!(
@@ -147,13 +152,19 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     let clips = data.join("clips");
 
     // Closed-loop routes must not reuse a training clip's seed.
-    let train_seeds: Vec<u64> = (0..a.clips).map(|k| clip_spec(k, a.data_seed).seed).collect();
+    let train_seeds: Vec<u64> = (0..a.clips)
+        .map(|k| clip_spec(k, a.data_seed).seed)
+        .collect();
     let routes: Vec<_> = route_set(a.routes.div_ceil(8).max(1), a.route_seed)
         .into_iter()
         .take(a.routes)
         .collect();
     if let Some(r) = routes.iter().find(|r| train_seeds.contains(&r.seed)) {
-        bail!("closed-loop route {} reuses a training clip's seed {}; pick another --route-seed", r.id, r.seed);
+        bail!(
+            "closed-loop route {} reuses a training clip's seed {}; pick another --route-seed",
+            r.id,
+            r.seed
+        );
     }
 
     let opts = |out: PathBuf, teacher: Option<PathBuf>| RunOptions {
@@ -176,7 +187,10 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         serde_json::from_str(&std::fs::read_to_string(&t_summary_path)?)?
     } else {
         fresh(&t_dir)?;
-        println!("[2/5] teacher: training tcp-26.6m architecture at 64x224 -> {}", t_dir.display());
+        println!(
+            "[2/5] teacher: training tcp-26.6m architecture at 64x224 -> {}",
+            t_dir.display()
+        );
         serde_json::to_value(train(&t_cfg, &opts(t_dir.clone(), None))?)?
     };
 
@@ -189,7 +203,8 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         if variant == Variant::None {
             text.remove("teacher");
         }
-        let cfg = RunConfig::from_toml_str(&toml::to_string(&text)?, "configs/main/student.toml", &set)?;
+        let cfg =
+            RunConfig::from_toml_str(&toml::to_string(&text)?, "configs/main/student.toml", &set)?;
         let dir = a.root.join(format!("student-{variant}"));
         fresh(&dir)?;
         println!("[3/5] student tcp-5.4m with {variant} -> {}", dir.display());
@@ -219,7 +234,8 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     }
     for (name, variant, mcfg, weights, summary) in entries {
         let t = Instant::now();
-        let mut policy = TcpPolicy::from_config(&mcfg, &weights, FusionMode::OnlyTraj, device, &name)?;
+        let mut policy =
+            TcpPolicy::from_config(&mcfg, &weights, FusionMode::OnlyTraj, device, &name)?;
         let eval_dir = a.root.join("eval").join(name.replace(' ', "-"));
         fresh(&eval_dir)?;
         let res = evaluate(
@@ -281,7 +297,10 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             r.success_rate
         ));
     }
-    println!("[5/5] comparison (open loop: held-out clips; closed loop: {} unseen routes)\n{md}", routes.len());
+    println!(
+        "[5/5] comparison (open loop: held-out clips; closed loop: {} unseen routes)\n{md}",
+        routes.len()
+    );
     std::fs::write(a.root.join("comparison.md"), &md)?;
     std::fs::write(
         a.root.join("comparison.json"),

@@ -61,7 +61,11 @@ fn bkd(args: &[&str]) -> Command {
 
 fn step_lines(log: &Path) -> usize {
     std::fs::read_to_string(log)
-        .map(|t| t.lines().filter(|l| l.contains("\"kind\":\"step\"")).count())
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.contains("\"kind\":\"step\""))
+                .count()
+        })
         .unwrap_or(0)
 }
 
@@ -84,7 +88,9 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
     let st = Command::new(BKD)
         .args(["sim", "gen", "--out"])
         .arg(&data)
-        .args(["--clips", "3", "--frames", "60", "--width", "160", "--height", "90"])
+        .args([
+            "--clips", "3", "--frames", "60", "--width", "160", "--height", "90",
+        ])
         .status()?;
     assert!(st.success(), "bkd sim gen failed");
     let cfg = dir.path().join("run.toml");
@@ -108,7 +114,10 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
     let st = bkd(&to_refs(&aa)).status()?;
     assert!(st.success(), "run A failed");
     let total_steps = step_lines(&a.join("log.jsonl"));
-    assert!(total_steps >= 12, "too few steps ({total_steps}) for a mid-epoch kill");
+    assert!(
+        total_steps >= 12,
+        "too few steps ({total_steps}) for a mid-epoch kill"
+    );
 
     // B: killed after the 7th step (past the checkpoint at step 6, inside
     // an epoch), then resumed.
@@ -124,7 +133,10 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
         if let Some(s) = child.try_wait()? {
             panic!("run B ended ({s}) before it could be killed");
         }
-        assert!(t.elapsed() < Duration::from_secs(120), "run B made no progress");
+        assert!(
+            t.elapsed() < Duration::from_secs(120),
+            "run B made no progress"
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     child.kill()?; // SIGKILL on Unix
@@ -141,6 +153,9 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
     let wa = std::fs::read(a.join("model.safetensors"))?;
     let wb = std::fs::read(b.join("model.safetensors"))?;
     assert!(wa == wb, "weights differ after kill + resume");
-    assert_eq!(step_losses(&a.join("log.jsonl")), step_losses(&b.join("log.jsonl")));
+    assert_eq!(
+        step_losses(&a.join("log.jsonl")),
+        step_losses(&b.join("log.jsonl"))
+    );
     Ok(())
 }

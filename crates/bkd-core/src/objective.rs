@@ -413,7 +413,11 @@ mod tests {
         let p = Variant::Plankd.spec();
         assert_eq!(
             (p.states, p.psi_kernel, p.margin),
-            (Some(StatePreset::Plankd), Some(PsiKernel::Distance), Some(0.1))
+            (
+                Some(StatePreset::Plankd),
+                Some(PsiKernel::Distance),
+                Some(0.1)
+            )
         );
         let b = Variant::Bucketkd.spec();
         assert_eq!(

@@ -253,14 +253,19 @@ impl RunConfig {
             }
             (Some(t), true) => {
                 t.validate().map_err(|e| tcp("teacher", e))?;
-                if (t.image_height, t.image_width) != (self.model.image_height, self.model.image_width) {
+                if (t.image_height, t.image_width)
+                    != (self.model.image_height, self.model.image_width)
+                {
                     return Err(Error::config(
                         "teacher.image_height",
                         "teacher and student must read the same image size",
                     ));
                 }
                 if t.pred_len != self.model.pred_len {
-                    return Err(Error::config("teacher.pred_len", "must equal model.pred_len"));
+                    return Err(Error::config(
+                        "teacher.pred_len",
+                        "must equal model.pred_len",
+                    ));
                 }
             }
             (None, false) => {}
@@ -302,10 +307,7 @@ impl RunConfig {
         }
         match (self.budget.epochs, self.budget.max_steps) {
             (None, None) => {
-                return Err(Error::config(
-                    "budget",
-                    "set epochs, max_steps or both",
-                ));
+                return Err(Error::config("budget", "set epochs, max_steps or both"));
             }
             (Some(0), _) => return Err(Error::config("budget.epochs", "must be >= 1")),
             (_, Some(0)) => return Err(Error::config("budget.max_steps", "must be >= 1")),
@@ -380,9 +382,9 @@ pub fn apply_overrides(root: &mut toml::Table, overrides: &[String]) -> Result<(
             let entry = table
                 .entry(p.to_string())
                 .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            table = entry.as_table_mut().ok_or_else(|| {
-                Error::config(key, format!("'{p}' is a value, not a table"))
-            })?;
+            table = entry
+                .as_table_mut()
+                .ok_or_else(|| Error::config(key, format!("'{p}' is a value, not a table")))?;
         }
         table.insert(parts[parts.len() - 1].to_string(), value);
     }

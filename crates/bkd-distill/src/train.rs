@@ -190,7 +190,9 @@ fn restore(vars: &[(String, Tensor)], saved: Vec<(String, Tensor)>, what: &Path)
     }
     tch::no_grad(|| -> Result<()> {
         for (k, v) in vars {
-            let s = saved.get(k).ok_or_else(|| bad(format!("no tensor '{k}'")))?;
+            let s = saved
+                .get(k)
+                .ok_or_else(|| bad(format!("no tensor '{k}'")))?;
             if s.size() != v.size() {
                 return Err(bad(format!(
                     "'{k}': shape {:?}, the model has {:?}",
@@ -258,13 +260,19 @@ impl Progress {
         let bar = (enabled && std::io::stdout().is_terminal()).then(|| {
             let b = indicatif::ProgressBar::new(total);
             b.set_style(
-                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps, ETA {eta} {msg}")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} steps, ETA {eta} {msg}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
             );
             b.set_position(done);
             b
         });
-        Self { bar, every, enabled }
+        Self {
+            bar,
+            every,
+            enabled,
+        }
     }
 
     fn step(&self, step: u64, total: u64, loss: f64, sps: f64) {
@@ -445,7 +453,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 detail: "its schedule differs from config.toml's".into(),
             });
         }
-        restore(&model_vars, loaded.model, &loaded.path.join(state::MODEL_FILE))?;
+        restore(
+            &model_vars,
+            loaded.model,
+            &loaded.path.join(state::MODEL_FILE),
+        )?;
         restore(&kd_vars, loaded.kd, &loaded.path.join(state::KD_FILE))?;
         opt.load_state_tensors(loaded.optim)?;
         st = loaded.train;
@@ -481,11 +493,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
 
     // Teacher cache (distillation with deterministic inputs).
     let cache = if spec.distill && cfg.cache.enabled && !cfg.augment {
-        let dir = cfg.cache.dir.clone().unwrap_or_else(|| {
-            out.parent()
-                .unwrap_or(Path::new("."))
-                .join("teacher-cache")
-        });
+        let dir = cfg
+            .cache
+            .dir
+            .clone()
+            .unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("teacher-cache"));
         let teacher_path = opts
             .teacher
             .as_ref()
@@ -502,7 +514,12 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
         None
     };
 
-    let progress = Progress::new(opts.progress, total, st.global_step, cfg.log.print_every_steps);
+    let progress = Progress::new(
+        opts.progress,
+        total,
+        st.global_step,
+        cfg.log.print_every_steps,
+    );
     let k = cfg.optim.accumulate as u64;
     let mut acc = Accumulation::new(cfg.optim.accumulate);
     let updates_total = total.div_ceil(k);

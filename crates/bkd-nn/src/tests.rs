@@ -17,10 +17,16 @@ fn stats(t: &Tensor) -> (f64, f64, f64, f64) {
 fn assert_uniform(name: &str, t: &Tensor, b: f64) {
     let (lo, hi, mean, std) = stats(t);
     assert!(lo >= -b && hi <= b, "{name}: [{lo}, {hi}] outside ±{b}");
-    assert!(lo < -0.98 * b && hi > 0.98 * b, "{name}: [{lo}, {hi}] vs ±{b}");
+    assert!(
+        lo < -0.98 * b && hi > 0.98 * b,
+        "{name}: [{lo}, {hi}] vs ±{b}"
+    );
     assert!(mean.abs() < 0.02 * b, "{name}: mean {mean}");
     let want = b / 3f64.sqrt();
-    assert!((std / want - 1.0).abs() < 0.03, "{name}: std {std} vs {want}");
+    assert!(
+        (std / want - 1.0).abs() < 0.03,
+        "{name}: std {std} vs {want}"
+    );
 }
 
 #[test]

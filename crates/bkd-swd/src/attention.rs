@@ -167,7 +167,10 @@ struct Conv {
 
 fn conv(p: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> Conv {
     Conv {
-        conv: bkd_nn::conv2d(p, bkd_nn::ConvSpec::no_bias(c_in, c_out, k, stride, padding)),
+        conv: bkd_nn::conv2d(
+            p,
+            bkd_nn::ConvSpec::no_bias(c_in, c_out, k, stride, padding),
+        ),
         stride,
         padding,
     }

@@ -4,11 +4,11 @@
 //! so a teacher cannot be run in training mode (which would update its
 //! BatchNorm statistics) by mistake.
 
+use crate::Result;
 use crate::config::TcpConfig;
 use crate::model::{Tcp, TcpOutput};
 use crate::tap::TcpInput;
 use crate::weights::TcpModel;
-use crate::Result;
 use std::path::Path;
 use tch::{Device, nn};
 

@@ -33,5 +33,5 @@ pub use controller::{Control, TrajectoryController};
 pub use error::{Error, Result};
 pub use frozen::FrozenTcp;
 pub use fusion::{ControlFusion, FusionMode};
-pub use tap::{Tap, TcpInput};
 pub use model::{Tcp, TcpOutput, parameter_count};
+pub use tap::{Tap, TcpInput};

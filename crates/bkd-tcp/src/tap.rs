@@ -89,10 +89,7 @@ impl Tap {
     /// a side `s` to `⌈s/2⌉`, as in PyTorch.
     pub fn shape(self, cfg: &TcpConfig) -> Vec<i64> {
         let half = |s: i64| (s + 1) / 2;
-        let (h4, w4) = (
-            half(half(cfg.image_height)),
-            half(half(cfg.image_width)),
-        );
+        let (h4, w4) = (half(half(cfg.image_height)), half(half(cfg.image_width)));
         let map = |stage: u32| {
             let (mut h, mut w) = (h4, w4);
             for _ in 1..stage {
