@@ -557,9 +557,10 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 None => break,
             }
         }
+        let mut exhausted = false;
         loop {
             if st.global_step >= total {
-                break 'epochs;
+                break;
             }
             if opts
                 .stop_after
@@ -569,7 +570,10 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 break 'epochs;
             }
             let t0 = Instant::now();
-            let Some(b) = it.next() else { break };
+            let Some(b) = it.next() else {
+                exhausted = true;
+                break;
+            };
             let b = b?.to_device(device);
             let wait_s = t0.elapsed().as_secs_f64();
             tch::manual_seed(state::seed_for_step(cfg.seed, st.global_step));
@@ -653,6 +657,10 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             {
                 crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
             }
+        }
+        if !exhausted && st.batch_in_epoch < per_epoch {
+            // The step budget ended inside the epoch.
+            break;
         }
         // End of the epoch.
         st.epoch += 1;
