@@ -77,6 +77,14 @@ fn draw_panel<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc("step")
         .y_desc(y_label)
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| {
+            if *y == 0.0 || (0.01..1e4).contains(&y.abs()) {
+                format!("{y:.3}")
+            } else {
+                format!("{y:.2e}")
+            }
+        })
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| e.to_string())?;
