@@ -498,7 +498,7 @@ impl Optimizer {
                         .remove(&format!("{prefix}.{}", p.name))
                         .expect("checked above");
                     let src = src.f_to_device(dst.device())?.f_to_kind(dst.kind())?;
-                    let _ = dst.f_copy_(&src)?;
+                    dst.f_copy_(&src)?;
                 }
             }
             Ok(())
