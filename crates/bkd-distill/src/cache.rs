@@ -1,4 +1,4 @@
-//! The teacher-output cache (`docs/training.md`, "Teacher-output cache").
+//! The teacher-output cache (`docs/training.md`, "Teacher-cache format").
 //!
 //! With deterministic inputs (no augmentation) the frozen teacher's outputs
 //! for a sample never change, so the loop computes the ones the objective

@@ -1,4 +1,4 @@
-//! The run's JSONL log (`docs/training.md`, "Logs"): one JSON object per
+//! The run's JSONL log (`docs/training.md`, "Logs and curves"): one JSON object per
 //! line, `"kind": "step"` for every training step (skipped ones included)
 //! and `"kind": "val"` for every validation, flushed per line, read back
 //! for the curves and for resume.

@@ -1,5 +1,5 @@
-//! Checkpoints and the run state (`docs/training.md`, "Checkpoints and
-//! resume").
+//! Checkpoints and the run state (`docs/training.md`, "Checkpoint files"
+//! and "Randomness and resume").
 //!
 //! A checkpoint is a folder `RUN/checkpoints/step-NNNNNNNNN` (a second save
 //! at the same step gets `step-NNNNNNNNN.1`, …; nothing is overwritten):
