@@ -22,6 +22,9 @@ enum What {
     Kd(crate::bench_kd::Args),
     /// Simulator + camera rendering frames per second per core.
     Sim(crate::bench_sim::Args),
+    /// Full training steps per preset against PyTorch eager, and a
+    /// distillation step against a plain student step.
+    Train(crate::bench_train::Args),
 }
 
 /// Runs `bkd bench`.
@@ -31,6 +34,7 @@ pub fn run(a: Args) -> Result<()> {
         What::Data(a) => crate::bench_data::run(a),
         What::Kd(a) => crate::bench_kd::run(a),
         What::Sim(a) => crate::bench_sim::run(a),
+        What::Train(a) => crate::bench_train::run(a),
     }
 }
 

@@ -83,14 +83,14 @@ struct Report {
 }
 
 /// A batch of random inputs with the loader's shapes.
-fn synthetic_batch(a: &Args, device: Device) -> Batch {
+pub(crate) fn synthetic_batch(a: &Args, device: Device) -> Batch {
     let (b, t, j) = (a.batch, 4, a.obstacles);
     let f = (Kind::Float, device);
     let state = Tensor::zeros([b, 9], f);
     let _ = state.narrow(1, 3 + 3, 1).fill_(1.0); // LANEFOLLOW
     let _ = state.narrow(1, 0, 1).fill_(0.5);
-    let waypoints = Tensor::randn([b, t, 2], f)
-        + Tensor::from_slice(&[2.0f32, 0.0]).to_device(device);
+    let waypoints =
+        Tensor::randn([b, t, 2], f) + Tensor::from_slice(&[2.0f32, 0.0]).to_device(device);
     Batch {
         image: Tensor::randn([b, 3, a.height, a.width], f),
         state,

@@ -133,7 +133,7 @@ fn script() -> PathBuf {
     }
 }
 
-fn bench_torch(p: Preset, a: &Args) -> Result<serde_json::Value> {
+pub(crate) fn bench_torch(p: Preset, a: &Args) -> Result<serde_json::Value> {
     let out = bkd_core::pytorch::python_command()
         .arg(script())
         .args(["--bench", "--preset", p.name()])

@@ -39,14 +39,6 @@ pub enum Error {
         /// The underlying error.
         source: std::io::Error,
     },
-    /// A configuration value out of range (`field` as spelled in the TOML).
-    #[error("config '{field}': {detail}")]
-    Config {
-        /// The field, e.g. `optim.lr`.
-        field: String,
-        /// What is wrong with it.
-        detail: String,
-    },
     /// The optimiser was given a bad parameter list or a state that does
     /// not fit its parameters.
     #[error("optimizer: {0}")]
@@ -121,14 +113,6 @@ impl Error {
         Error::Io {
             path: path.into(),
             source,
-        }
-    }
-
-    /// An [`Error::Config`].
-    pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
-        Error::Config {
-            field: field.into(),
-            detail: detail.into(),
         }
     }
 }

@@ -165,10 +165,16 @@ impl Distiller {
         let spec = variant.spec();
         match (&teacher, spec.distill) {
             (None, true) => {
-                return Err(Error::config("teacher", format!("variant {variant} needs a teacher")));
+                return Err(Error::config(
+                    "teacher",
+                    format!("variant {variant} needs a teacher"),
+                ));
             }
             (Some(_), false) => {
-                return Err(Error::config("teacher", format!("variant {variant} trains without a teacher")));
+                return Err(Error::config(
+                    "teacher",
+                    format!("variant {variant} trains without a teacher"),
+                ));
             }
             _ => {}
         }
@@ -183,7 +189,13 @@ impl Distiller {
             let t_shape = cfg.tap.batch_shape(t.config(), 1);
             let s_shape = cfg.tap.batch_shape(s_cfg, 1);
             if t_shape.len() != 4 {
-                return Err(Error::config("kd.tap", format!("the IB needs a spatial tap (stem, layer1–4), got {}", cfg.tap)));
+                return Err(Error::config(
+                    "kd.tap",
+                    format!(
+                        "the IB needs a spatial tap (stem, layer1–4), got {}",
+                        cfg.tap
+                    ),
+                ));
             }
             let ib_cfg = IbConfig::for_taps(&t_shape, &s_shape, st)?;
             ib = Some(InformationBottleneck::new(vs.root() / "ib", &ib_cfg)?);
@@ -191,9 +203,10 @@ impl Distiller {
         let attention = (spec.m2 && !spec.uniform_attention)
             .then(|| WaypointAttention::new(vs.root() / "swd", &cfg.attention))
             .transpose()?;
-        let kernel = spec
-            .psi_kernel
-            .map(|k| cfg.kernel.unwrap_or_else(|| SafetyKernelConfig::for_kernel(k)));
+        let kernel = spec.psi_kernel.map(|k| {
+            cfg.kernel
+                .unwrap_or_else(|| SafetyKernelConfig::for_kernel(k))
+        });
         Ok(Self {
             variant,
             spec,
@@ -281,7 +294,12 @@ impl Distiller {
     /// The objective for a batch (on the student's device). `cached`
     /// replaces the live teacher forward; `train` runs student and KD
     /// modules in training mode (dropout, batch statistics, sampled z).
-    pub fn loss(&self, b: &Batch, cached: Option<&TeacherOutputs>, train: bool) -> Result<StepOutput> {
+    pub fn loss(
+        &self,
+        b: &Batch,
+        cached: Option<&TeacherOutputs>,
+        train: bool,
+    ) -> Result<StepOutput> {
         let x = b.tcp_input();
         let live;
         let teacher = match cached {
@@ -302,9 +320,16 @@ impl Distiller {
             ..KdTerms::default()
         };
         if self.spec.distill {
-            let t = teacher.ok_or_else(|| Error::config("teacher", format!("variant {} needs teacher outputs", self.variant)))?;
+            let t = teacher.ok_or_else(|| {
+                Error::config(
+                    "teacher",
+                    format!("variant {} needs teacher outputs", self.variant),
+                )
+            })?;
             if let (Some(ib), Some(states)) = (&self.kd.ib, &self.states) {
-                let xt = t.ib_input.as_ref().ok_or_else(|| Error::config("teacher", "the teacher outputs have no IB input"))?;
+                let xt = t.ib_input.as_ref().ok_or_else(|| {
+                    Error::config("teacher", "the teacher outputs have no IB input")
+                })?;
                 let labels = states.labels(&b.facts)?.to_device(self.device());
                 let xs = tap_features(self.cfg.tap.get(&s_out), "student")?;
                 let tr = ib.forward_t(&xt.detach(), train)?;

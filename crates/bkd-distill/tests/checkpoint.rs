@@ -17,7 +17,9 @@ use tch::{Device, Kind, Tensor};
 /// Big enough that a save takes a while, so kills land inside saves.
 const NUMEL: i64 = 1 << 20;
 
-fn parts_for(step: u64) -> (Vec<(String, Tensor)>, Vec<(String, Tensor)>, TrainState) {
+type Named = Vec<(String, Tensor)>;
+
+fn parts_for(step: u64) -> (Named, Named, TrainState) {
     let model = vec![
         (
             "w".to_string(),

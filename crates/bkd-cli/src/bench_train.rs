@@ -1,0 +1,289 @@
+//! `bkd bench train`: the cost of one full training step of the engine
+//! (`bkd_distill::step::Distiller` loss, backward, `bkd_distill::optim`
+//! Adam update), per sample.
+//!
+//! 1. Every TCP preset at 256×900, batch 4, trained alone (variant `none`,
+//!    the real TCP objective): fp32, and bf16 autocast where the device has
+//!    it (CUDA; tch's autocast has no CPU path), beside PyTorch eager's
+//!    train step of the same preset (`scripts/tcp_reference.py --bench`,
+//!    through `bench models`' runner, same threads, same run; its loss is
+//!    a stand-in Σ mean|output|, whose cost is negligible next to the
+//!    network's).
+//! 2. Distillation against plain training of the student: `bucketkd` with
+//!    cached teacher outputs and with the live teacher, against `none`
+//!    (issue 9 §5's goal: ≤ 1.15× with the cache).
+//!
+//! Timings are medians after warm-up, printed (and optionally written as
+//! JSON), never asserted.
+
+use crate::bench::median_ms;
+use crate::models::PresetArg;
+use anyhow::{Context, Result};
+use bkd_core::objective::Variant;
+use bkd_data::Batch;
+use bkd_distill::optim::{OptimConfig, Optimizer};
+use bkd_distill::step::{Distiller, KdConfig};
+use bkd_tcp::weights::TcpModel;
+use bkd_tcp::{FrozenTcp, Preset};
+use std::path::PathBuf;
+use tch::Device;
+
+/// Arguments of `bkd bench train`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Presets of part 1 (comma-separated); default all four.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub presets: Vec<PresetArg>,
+    /// Batch size.
+    #[arg(long, default_value_t = 4)]
+    pub batch: i64,
+    /// Timed iterations per measurement (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    pub iters: usize,
+    /// Untimed warm-up iterations.
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Intra-op threads for libtorch here and for PyTorch.
+    #[arg(long, default_value_t = 2)]
+    pub threads: i32,
+    /// Camera input height.
+    #[arg(long, default_value_t = 256)]
+    pub height: i64,
+    /// Camera input width.
+    #[arg(long, default_value_t = 900)]
+    pub width: i64,
+    /// Student of part 2.
+    #[arg(long, default_value = "tcp-5.4m")]
+    pub student: String,
+    /// Teacher of part 2.
+    #[arg(long, default_value = "tcp-26.6m")]
+    pub teacher: String,
+    /// Device: cpu, cuda, cuda:N or auto.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Skip the PyTorch-eager baseline.
+    #[arg(long)]
+    pub no_pytorch: bool,
+    /// Skip part 2 (distillation against plain training).
+    #[arg(long)]
+    pub no_kd: bool,
+    /// Also write the results as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// One preset's figures, milliseconds per sample.
+#[derive(Debug, serde::Serialize)]
+struct PresetRow {
+    preset: String,
+    ours_fp32_ms: f64,
+    ours_bf16_ms: Option<f64>,
+    torch_fp32_ms: Option<f64>,
+}
+
+/// Part 2, milliseconds per sample.
+#[derive(Debug, serde::Serialize)]
+struct KdRow {
+    student: String,
+    teacher: String,
+    plain_ms: f64,
+    kd_cached_ms: f64,
+    kd_live_ms: f64,
+    ratio_cached: f64,
+    ratio_live: f64,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Report {
+    device: String,
+    batch: i64,
+    threads: i32,
+    height: i64,
+    width: i64,
+    presets: Vec<PresetRow>,
+    kd: Option<KdRow>,
+}
+
+/// The batch of `bench kd` (random inputs with the loader's shapes, a
+/// 180×180 BEV and 32 obstacles).
+fn batch(a: &Args, device: Device) -> Batch {
+    let kd_args = crate::bench_kd::Args {
+        batch: a.batch,
+        student: a.student.clone(),
+        teacher: a.teacher.clone(),
+        iters: a.iters,
+        warmup: a.warmup,
+        threads: a.threads,
+        height: a.height,
+        width: a.width,
+        bev: 180,
+        obstacles: 32,
+        device: a.device.clone(),
+        json: None,
+    };
+    crate::bench_kd::synthetic_batch(&kd_args, device)
+}
+
+/// Median ms of one full step (zero-grad, loss, backward, Adam update) of
+/// `d`, optionally on cached teacher outputs, optionally under autocast.
+fn step_ms(a: &Args, d: &Distiller, b: &Batch, cached: bool, autocast: bool) -> Result<f64> {
+    let device = d.device();
+    let teacher = if cached {
+        d.teacher_outputs(&b.tcp_input())?
+    } else {
+        None
+    };
+    let mut opt = Optimizer::new(d.parameters(), OptimConfig::default())?;
+    let lr = opt.config().lr;
+    median_ms(device, a.iters, a.warmup, || {
+        opt.zero_grad();
+        let out = tch::autocast(autocast, || d.loss(b, teacher.as_ref(), true))?;
+        out.objective.total.backward();
+        opt.step(lr)?;
+        Ok(())
+    })
+}
+
+fn torch_train_ms(p: Preset, a: &Args) -> Result<f64> {
+    let m = crate::bench_models::Args {
+        presets: Vec::new(),
+        iters: (2 * a.iters).max(2),
+        warmup: a.warmup,
+        threads: a.threads,
+        height: a.height,
+        width: a.width,
+        no_pytorch: false,
+        json: None,
+    };
+    let v = crate::bench_models::bench_torch(p, &m)?;
+    v["train_step_per_sample_ms"]
+        .as_f64()
+        .context("tcp_reference.py --bench: no train_step_per_sample_ms")
+}
+
+/// Runs `bkd bench train`.
+pub fn run(a: Args) -> Result<()> {
+    tch::set_num_threads(a.threads);
+    let device = bkd_core::device::parse_device(&a.device)?;
+    let presets: Vec<Preset> = if a.presets.is_empty() {
+        Preset::ALL.to_vec()
+    } else {
+        a.presets.iter().map(|p| p.0).collect()
+    };
+    let has_autocast = device.is_cuda();
+    let b = batch(&a, device);
+    let per = |ms: f64| ms / a.batch as f64;
+    println!(
+        "bench train: device {device:?}, batch {}, {} threads, {}x{}, median of {} after {} warm-up, ms per sample",
+        a.batch, a.threads, a.height, a.width, a.iters, a.warmup
+    );
+    let mut rows = Vec::new();
+    for p in presets {
+        let cfg = p.config().with_input(a.height, a.width);
+        tch::manual_seed(0);
+        let d = Distiller::new(
+            Variant::None,
+            &KdConfig::default(),
+            TcpModel::new(&cfg, device)?,
+            None,
+            None,
+        )?;
+        let fp32 = per(step_ms(&a, &d, &b, false, false)?);
+        let bf16 = if has_autocast {
+            Some(per(step_ms(&a, &d, &b, false, true)?))
+        } else {
+            None
+        };
+        drop(d);
+        let torch = if a.no_pytorch {
+            None
+        } else {
+            Some(torch_train_ms(p, &a)?)
+        };
+        let row = PresetRow {
+            preset: p.name().into(),
+            ours_fp32_ms: fp32,
+            ours_bf16_ms: bf16,
+            torch_fp32_ms: torch,
+        };
+        let f = |x: Option<f64>| x.map_or("n/a".to_string(), |v| format!("{v:.1}"));
+        println!(
+            "  {:<10} ours fp32 {:>8.1}  ours bf16 {:>8}  torch fp32 {:>8}  ours/torch {}",
+            row.preset,
+            row.ours_fp32_ms,
+            f(row.ours_bf16_ms),
+            f(row.torch_fp32_ms),
+            row.torch_fp32_ms.map_or("n/a".to_string(), |t| format!(
+                "{:.2} (goal <= 1.0)",
+                fp32 / t
+            ))
+        );
+        rows.push(row);
+    }
+    if !has_autocast {
+        println!("  (bf16: tch's autocast has no CPU path; run with --device cuda for bf16)");
+    }
+    let kd = if a.no_kd {
+        None
+    } else {
+        let sp: Preset = a.student.parse().context("--student")?;
+        let tp: Preset = a.teacher.parse().context("--teacher")?;
+        let s_cfg = sp.config().with_input(a.height, a.width);
+        let t_cfg = tp.config().with_input(a.height, a.width);
+        tch::manual_seed(0);
+        let plain = Distiller::new(
+            Variant::None,
+            &KdConfig::default(),
+            TcpModel::new(&s_cfg, device)?,
+            None,
+            None,
+        )?;
+        let plain_ms = per(step_ms(&a, &plain, &b, false, false)?);
+        drop(plain);
+        let d = Distiller::new(
+            Variant::Bucketkd,
+            &KdConfig::default(),
+            TcpModel::new(&s_cfg, device)?,
+            Some(FrozenTcp::new(TcpModel::new(&t_cfg, device)?)),
+            None,
+        )?;
+        let cached = per(step_ms(&a, &d, &b, true, false)?);
+        let live = per(step_ms(&a, &d, &b, false, false)?);
+        let r = KdRow {
+            student: sp.name().into(),
+            teacher: tp.name().into(),
+            plain_ms,
+            kd_cached_ms: cached,
+            kd_live_ms: live,
+            ratio_cached: cached / plain_ms,
+            ratio_live: live / plain_ms,
+        };
+        println!(
+            "  {} alone (none):                       {:>8.1}",
+            r.student, r.plain_ms
+        );
+        println!(
+            "  bucketkd, cached teacher outputs:           {:>8.1}  x{:.3} (goal <= 1.15)",
+            r.kd_cached_ms, r.ratio_cached
+        );
+        println!(
+            "  bucketkd, live {} teacher:           {:>8.1}  x{:.3}",
+            r.teacher, r.kd_live_ms, r.ratio_live
+        );
+        Some(r)
+    };
+    if let Some(p) = &a.json {
+        let rep = Report {
+            device: format!("{device:?}"),
+            batch: a.batch,
+            threads: a.threads,
+            height: a.height,
+            width: a.width,
+            presets: rows,
+            kd,
+        };
+        std::fs::write(p, serde_json::to_string_pretty(&rep)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
