@@ -83,7 +83,7 @@ struct Report {
 }
 
 /// A batch of random inputs with the loader's shapes.
-fn synthetic_batch(a: &Args, device: Device) -> Batch {
+pub(crate) fn synthetic_batch(a: &Args, device: Device) -> Batch {
     let (b, t, j) = (a.batch, 4, a.obstacles);
     let f = (Kind::Float, device);
     let state = Tensor::zeros([b, 9], f);
