@@ -23,6 +23,15 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
+    /// A configuration value out of range or inconsistent (`field` as
+    /// spelled in the TOML, dotted).
+    #[error("config '{field}': {detail}")]
+    Config {
+        /// The field, e.g. `optim.lr`.
+        field: String,
+        /// What is wrong with it.
+        detail: String,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
@@ -100,6 +109,14 @@ pub enum Error {
 }
 
 impl Error {
+    /// An [`Error::Config`].
+    pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
+        Error::Config {
+            field: field.into(),
+            detail: detail.into(),
+        }
+    }
+
     /// An [`Error::Io`] for `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
