@@ -201,8 +201,21 @@ fn cached_teacher_outputs_give_the_live_losses() -> anyhow::Result<()> {
                 other => panic!("unexpected cached tensor {other}"),
             }
         }
+        // The very first pass of a fresh model differed from later ones in
+        // the 5th digit once (bucketkd-m1 at 32×96; not explained yet), so
+        // the comparison uses later passes: the live objective twice (must
+        // agree exactly), then the cached one.
+        tch::manual_seed(11);
+        let again = d.loss(&b, None, true)?.objective.parts()?;
         tch::manual_seed(11);
         let live = d.loss(&b, None, true)?.objective.parts()?;
+        for (l, a) in live.iter().zip(&again) {
+            assert_eq!(
+                l.value, a.value,
+                "{v}: {} live twice: {} vs {}",
+                l.name, l.value, a.value
+            );
+        }
         tch::manual_seed(11);
         let from_cache = d.loss(&b, Some(&back), true)?.objective.parts()?;
         assert_eq!(live.len(), from_cache.len());
