@@ -9,18 +9,22 @@ mod bench_data;
 mod bench_kd;
 mod bench_models;
 mod bench_sim;
+mod bench_train;
 mod data;
 mod demo;
 mod env;
 mod export;
+mod main_job;
 mod models;
 mod predict;
 mod sim;
+mod train;
 
 use clap::{Parser, Subcommand};
 
 /// TCP driving planners on Bench2Drive-format data: the model zoo, the data
-/// reader, the synthetic world with closed-loop scoring, and benchmarks.
+/// reader, training and distillation, the synthetic world with closed-loop
+/// scoring, and benchmarks.
 #[derive(Parser, Debug)]
 #[command(name = "bkd", version)]
 struct Cli {
@@ -46,6 +50,11 @@ enum Cmd {
     Bench(bench::Args),
     /// End-to-end demo on the synthetic world: record, read, forward, evaluate.
     Demo(demo::Args),
+    /// Train a TCP on expert labels (variant none; the teacher too).
+    Train(train::TrainArgs),
+    /// Distil a student from a teacher (any variant); with no arguments,
+    /// the main job: synthetic data, teacher, bucketkd vs none, comparison.
+    Distill(train::DistillArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -59,5 +68,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Sim(a) => sim::run(a),
         Cmd::Bench(a) => bench::run(a),
         Cmd::Demo(a) => demo::run(a),
+        Cmd::Train(a) => train::run_train(a),
+        Cmd::Distill(a) => train::run_distill(a),
     }
 }

@@ -32,6 +32,7 @@ pub mod npz;
 pub mod sample;
 pub mod scene;
 pub mod track;
+mod views;
 pub mod viz;
 
 pub use augment::AugmentConfig;
