@@ -270,47 +270,17 @@ max_in_a_row = 3
 curves_every_steps = 0
 "#;
 
-/// A NaN injected into the data (one annotation's speed) is caught: the
-/// steps whose batch holds it are skipped, counted and named in the log,
-/// and the run finishes with finite weights.
+/// A NaN injected into a batch is caught: the steps whose batch holds it
+/// are skipped, counted and named in the log, and the run finishes with
+/// finite weights. (The reader rejects non-finite values itself —
+/// bkd-data's bad-input tests — so the NaN is injected after it, through
+/// `RunOptions::inject_nan_at`.)
 #[test]
 fn a_nan_in_a_batch_is_skipped_and_counted() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
     let data = dir.path().join("data");
     bkd_tests::record_clips(&data, 2, 40, 9)?;
     let cfg = RunConfig::from_toml_str(RUN, "test", &[])?;
-    // Poison one annotation of the first (training) clip: a speed of 1e39
-    // is finite as f64 but ∞ as the f32 the model reads, so the state and
-    // the speed target of the samples at that frame are non-finite.
-    let clip = std::fs::read_dir(&data)?
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .filter(|p| p.is_dir())
-        .min()
-        .ok_or_else(|| anyhow::anyhow!("no clip"))?;
-    let annos = clip.join("anno");
-    let mut files: Vec<_> = std::fs::read_dir(&annos)?
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
-        .collect();
-    files.sort();
-    let target = &files[5];
-    let mut s = String::new();
-    {
-        use std::io::Read;
-        flate2::read::GzDecoder::new(std::fs::File::open(target)?).read_to_string(&mut s)?;
-    }
-    let mut v: serde_json::Value = serde_json::from_str(&s)?;
-    v["speed"] = serde_json::json!(1e39);
-    {
-        use std::io::Write;
-        let mut e = flate2::write::GzEncoder::new(
-            std::fs::File::create(target)?,
-            flate2::Compression::fast(),
-        );
-        e.write_all(serde_json::to_string(&v)?.as_bytes())?;
-        e.finish()?;
-    }
     let out = dir.path().join("run");
     let res = train(
         &cfg,
@@ -321,15 +291,17 @@ fn a_nan_in_a_batch_is_skipped_and_counted() -> anyhow::Result<()> {
             device: Device::Cpu,
             progress: false,
             stop_after: None,
+            inject_nan_at: vec![2],
         },
     );
     let s = res?;
     let log = bkd_distill::log::read_log(&out.join("log.jsonl"))?;
     let skipped: Vec<_> = log.steps().filter(|r| r.skipped).collect();
     assert_eq!(s.skipped_steps, skipped.len());
-    assert!(
-        !skipped.is_empty(),
-        "no step was skipped: the poisoned sample did not reach a batch"
+    assert_eq!(
+        skipped.iter().map(|r| r.step).collect::<Vec<_>>(),
+        [2],
+        "exactly the poisoned step is skipped"
     );
     assert!(skipped.iter().all(|r| r.skip_term.is_some()));
     let w = bkd_core::checkpoint::read_tensors(&out.join("model.safetensors"))?;

@@ -21,11 +21,14 @@ use bkd_core::objective::Variant;
 use bkd_distill::config::RunConfig;
 use bkd_distill::train::{RunOptions, Summary, train};
 use bkd_sim::clip::{GenConfig, clip_spec, generate};
-use bkd_sim::eval::{EvalConfig, evaluate};
+use bkd_sim::eval::{EvalConfig, RunRecord, evaluate, file_fnv1a64};
 use bkd_sim::metrics::Criteria;
-use bkd_sim::scenario::route_set;
-use bkd_sim::tcp_policy::TcpPolicy;
-use bkd_tcp::{FusionMode, TcpConfig};
+use bkd_sim::scenario::{ScenarioKind, route_set};
+
+/// Scenario types of the synthetic world (one route each per `per_type`).
+const SCENARIO_TYPES: usize = ScenarioKind::ALL.len();
+use bkd_sim::tcp_policy::{ControlOptions, TcpPolicy};
+use bkd_tcp::TcpConfig;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -40,8 +43,8 @@ pub struct Args {
     /// Folder of everything the main job writes (data, runs, comparison).
     #[arg(long, default_value = "runs/main")]
     root: PathBuf,
-    /// Synthetic clips to record (clip k has scenario type k mod 8).
-    #[arg(long, default_value_t = 8)]
+    /// Synthetic clips to record (clip k has scenario type k mod 9).
+    #[arg(long, default_value_t = 9)]
     clips: usize,
     /// Frames per clip (27 are needed for one sample).
     #[arg(long, default_value_t = 140)]
@@ -58,8 +61,8 @@ pub struct Args {
     /// Seed of the closed-loop routes (must give other seeds than the clips').
     #[arg(long, default_value_t = 1_000_003)]
     route_seed: u64,
-    /// Closed-loop routes per model (one per scenario type for 8).
-    #[arg(long, default_value_t = 8)]
+    /// Closed-loop routes per model (one per scenario type for 9).
+    #[arg(long, default_value_t = 9)]
     routes: usize,
     /// Override a value of both embedded configs (e.g. `budget.epochs=2`).
     #[arg(long = "main-set", value_name = "KEY=VALUE")]
@@ -155,7 +158,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     let train_seeds: Vec<u64> = (0..a.clips)
         .map(|k| clip_spec(k, a.data_seed).seed)
         .collect();
-    let routes: Vec<_> = route_set(a.routes.div_ceil(8).max(1), a.route_seed)
+    let routes: Vec<_> = route_set(a.routes.div_ceil(SCENARIO_TYPES).max(1), a.route_seed)
         .into_iter()
         .take(a.routes)
         .collect();
@@ -174,6 +177,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         device,
         progress: true,
         stop_after: None,
+        inject_nan_at: Vec::new(),
     };
 
     // 2. The teacher, reused when its resolved config is unchanged.
@@ -232,21 +236,27 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             serde_json::to_value(s)?,
         ));
     }
-    for (name, variant, mcfg, weights, summary) in entries {
+    // The privileged ceiling (perfect waypoints through the same controller):
+    // a reference for what the routes allow, never a baseline.
+    let per_type = a.routes.div_ceil(SCENARIO_TYPES).max(1);
+    let closed_loop = |policy: &mut dyn bkd_sim::eval::Policy,
+                       name: &str,
+                       record: RunRecord|
+     -> Result<bkd_sim::eval::EvalResults> {
         let t = Instant::now();
-        let mut policy =
-            TcpPolicy::from_config(&mcfg, &weights, FusionMode::OnlyTraj, device, &name)?;
         let eval_dir = a.root.join("eval").join(name.replace(' ', "-"));
         fresh(&eval_dir)?;
         let res = evaluate(
             &routes,
-            &mut policy,
+            policy,
             &EvalConfig {
-                out: eval_dir.clone(),
+                out: eval_dir,
                 width: a.cam_width,
                 height: a.cam_height,
                 criteria: Criteria::default(),
                 topdown: false,
+                record,
+                restart: true,
             },
             &mut |_, _, _, _| {},
         )?;
@@ -256,6 +266,35 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             t.elapsed().as_secs_f64(),
             res.summary.one_line()
         );
+        Ok(res)
+    };
+    let options = ControlOptions::default();
+    let plain = |policy: &str| {
+        let mut r = RunRecord::plain(
+            policy,
+            a.route_seed,
+            per_type,
+            routes.len(),
+            a.cam_width,
+            a.cam_height,
+        );
+        r.fusion = Some(options.mode.name().into());
+        r.agent_limits = Some(options.post.name().into());
+        r
+    };
+    let ceiling = closed_loop(
+        &mut bkd_sim::oracle::OraclePolicy::new(options),
+        "oracle (privileged reference)",
+        plain("oracle"),
+    )?
+    .summary;
+    for (name, variant, mcfg, weights, summary) in entries {
+        let mut policy = TcpPolicy::from_config(&mcfg, &weights, options, device, &name)?;
+        let mut record = plain("tcp");
+        record.model = Some(name.clone());
+        record.weights = Some(weights.display().to_string());
+        record.weights_fnv1a64 = Some(file_fnv1a64(&weights)?);
+        let res = closed_loop(&mut policy, &name, record)?;
         rows.push(Row {
             name,
             variant,
@@ -278,11 +317,22 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     // 5. The table.
     let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
     let mut md = String::from(
-        "| model | params | steps | loss first → last | val_loss | ADE m | FDE m | action acc | DS | RC | success |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| model | params | steps | loss first → last | val_loss | ADE m | FDE m | action acc | DS | DS / ceiling | RC | success |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
+    md.push_str(&format!(
+        "| oracle (privileged reference: perfect waypoints, same controller) | - | - | - | - | - | - | - | {:.1} | 100 % | {:.1} | {:.2} |\n",
+        ceiling.driving_score, ceiling.route_completion, ceiling.success_rate
+    ));
+    let share = |ds: f64| {
+        if ceiling.driving_score > 0.0 {
+            format!("{:.0} %", 100.0 * ds / ceiling.driving_score)
+        } else {
+            "-".into()
+        }
+    };
     for r in &rows {
         md.push_str(&format!(
-            "| {} | {:.1}M | {} | {} → {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.2} |\n",
+            "| {} | {:.1}M | {} | {} → {} | {} | {} | {} | {} | {:.1} | {} | {:.1} | {:.2} |\n",
             r.name,
             r.parameters as f64 / 1e6,
             r.steps,
@@ -293,6 +343,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             f(r.fde),
             f(r.action_accuracy),
             r.driving_score,
+            share(r.driving_score),
             r.route_completion,
             r.success_rate
         ));
@@ -306,6 +357,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         a.root.join("comparison.json"),
         serde_json::to_string_pretty(&serde_json::json!({
             "rows": rows,
+            "ceiling": ceiling,
             "routes": routes.len(),
             "route_seed": a.route_seed,
             "data_seed": a.data_seed,

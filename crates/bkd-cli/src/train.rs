@@ -107,6 +107,7 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> 
         device,
         progress: true,
         stop_after: a.stop_after,
+        inject_nan_at: Vec::new(),
     };
     let summary = if a.resume {
         if a.config.is_some() || !a.set.is_empty() {

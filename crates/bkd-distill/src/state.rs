@@ -666,11 +666,9 @@ mod tests {
         assert!(a.iter().all(|s| *s >= 0));
         assert_eq!(seed_for_step(42, 7), a[7]);
         assert_ne!(seed_for_step(43, 7), a[7]);
-        // Same seed, same draws.
-        tch::manual_seed(seed_for_step(1, 3));
-        let x = Tensor::randn([4], (Kind::Float, Device::Cpu));
-        tch::manual_seed(seed_for_step(1, 3));
-        assert!(x.equal(&Tensor::randn([4], (Kind::Float, Device::Cpu))));
+        // That the same seed gives the same draws is checked in
+        // tests/seed.rs, alone in its process: libtorch's generator is
+        // global, and the other unit tests here draw from it in parallel.
     }
 
     #[test]

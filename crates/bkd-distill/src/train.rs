@@ -86,6 +86,11 @@ pub struct RunOptions {
     /// Run at most this many steps in this invocation, then return as if
     /// interrupted (smoke runs; `--resume` continues); `None`: to the budget.
     pub stop_after: Option<u64>,
+    /// Fault injection, for testing the non-finite guard end to end: at
+    /// these global steps the batch's `state` is replaced by NaN before the
+    /// forward pass (the reader itself never lets a non-finite value
+    /// through). Empty in real runs.
+    pub inject_nan_at: Vec<u64>,
 }
 
 /// What a finished (or stopped) run reports; also `summary.json`.
@@ -574,8 +579,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 exhausted = true;
                 break;
             };
-            let b = b?.to_device(device);
+            let mut b = b?.to_device(device);
             let wait_s = t0.elapsed().as_secs_f64();
+            if opts.inject_nan_at.contains(&st.global_step) {
+                b.state = b.state.full_like(f64::NAN);
+            }
             tch::manual_seed(state::seed_for_step(cfg.seed, st.global_step));
             let cached = teacher_for_batch(&d, cache.as_ref(), &b)?;
             let out_step = tch::autocast(cfg.precision == Precision::Bf16, || {

@@ -164,7 +164,7 @@ impl TcpPolicy {
     pub fn from_config(
         cfg: &TcpConfig,
         weights: &Path,
-        mode: FusionMode,
+        options: ControlOptions,
         device: Device,
         name: &str,
     ) -> Result<Self, SimError> {
@@ -178,11 +178,11 @@ impl TcpPolicy {
         Ok(Self {
             model,
             cfg: cfg.clone(),
-            fusion: ControlFusion::new(mode),
-            mode,
+            stage: ControlStage::new(options),
+            options,
             image,
             device,
-            name: format!("tcp {name} ({mode:?})"),
+            name: format!("tcp {name} ({})", options.describe()),
         })
     }
 

@@ -34,7 +34,7 @@ pub mod weights;
 pub use config::{ModelCard, Preset, TcpConfig};
 pub use controller::{Control, TrajectoryController};
 pub use error::{Error, Result};
-pub use fusion::{AgentLimits, ControlFusion, FusionMode, PostProcess};
 pub use frozen::FrozenTcp;
+pub use fusion::{AgentLimits, ControlFusion, FusionMode, PostProcess};
 pub use model::{Tcp, TcpOutput, parameter_count};
 pub use tap::{Tap, TcpInput};
