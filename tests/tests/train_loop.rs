@@ -12,8 +12,17 @@ use bkd_distill::train::{RunOptions, train};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{FrozenTcp, TcpConfig};
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 use tch::{Device, Kind, Tensor};
+
+/// libtorch's random generator is process-wide and the loop reseeds it per
+/// step (`bkd_distill::state::seed_for_step`): the tests of this binary take
+/// turns, or one test's draws would land between another's reseed and use.
+static GLOBAL_RNG: Mutex<()> = Mutex::new(());
+
+fn rng_turn() -> MutexGuard<'static, ()> {
+    GLOBAL_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 const H: i64 = 32;
 const W: i64 = 96;
@@ -113,6 +122,7 @@ fn snapshot(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
 /// afterwards.
 #[test]
 fn every_mode_learns_and_the_teacher_is_untouched() -> anyhow::Result<()> {
+    let _turn = rng_turn();
     let dir = tempfile::tempdir()?;
     let b = fixed_batch(dir.path())?;
     let mut modes: Vec<(&str, Distiller)> = vec![(
@@ -171,6 +181,7 @@ fn every_mode_learns_and_the_teacher_is_untouched() -> anyhow::Result<()> {
 /// equals the one computed with the live teacher, term by term.
 #[test]
 fn cached_teacher_outputs_give_the_live_losses() -> anyhow::Result<()> {
+    let _turn = rng_turn();
     let dir = tempfile::tempdir()?;
     let b = fixed_batch(dir.path())?;
     for v in [
@@ -201,10 +212,8 @@ fn cached_teacher_outputs_give_the_live_losses() -> anyhow::Result<()> {
                 other => panic!("unexpected cached tensor {other}"),
             }
         }
-        // The very first pass of a fresh model differed from later ones in
-        // the 5th digit once (bucketkd-m1 at 32×96; not explained yet), so
-        // the comparison uses later passes: the live objective twice (must
-        // agree exactly), then the cached one.
+        // The live objective twice (must agree exactly: the seed fixes the
+        // dropout and IB draws), then the cached one.
         tch::manual_seed(11);
         let again = d.loss(&b, None, true)?.objective.parts()?;
         tch::manual_seed(11);
@@ -277,6 +286,7 @@ curves_every_steps = 0
 /// `RunOptions::inject_nan_at`.)
 #[test]
 fn a_nan_in_a_batch_is_skipped_and_counted() -> anyhow::Result<()> {
+    let _turn = rng_turn();
     let dir = tempfile::tempdir()?;
     let data = dir.path().join("data");
     bkd_tests::record_clips(&data, 2, 40, 9)?;

@@ -135,7 +135,9 @@ pub fn sample_frames(n: usize) -> std::ops::Range<usize> {
 /// `anno/`), sorted by path. The root itself may be a clip. Symbolic links
 /// are followed but each real folder is visited once (a link `root/loop →
 /// root` adds nothing). Folders whose `anno` is a file are returned too
-/// (opening them gives `file_unreadable`).
+/// (opening them gives `file_unreadable`). Folders below the root whose
+/// name starts with `.` are passed over (an unfinished synthetic clip is
+/// written as `.{name}.partial`).
 pub fn discover(root: &Path) -> Result<Vec<PathBuf>> {
     Ok(discover_checked(root)?.0)
 }
@@ -171,7 +173,11 @@ pub fn discover_checked(root: &Path) -> Result<(Vec<PathBuf>, Vec<Error>)> {
         };
         for e in rd.flatten() {
             let p = e.path();
-            if p.is_dir() {
+            // Hidden folders are never clips (Bench2Drive's names start
+            // with the scenario): bkd-sim writes a clip into
+            // `.{name}.partial` and renames it into place when complete.
+            let hidden = e.file_name().to_string_lossy().starts_with('.');
+            if p.is_dir() && !hidden {
                 stack.push(p);
             }
         }
@@ -322,6 +328,20 @@ pub fn split_clips(clips: &[PathBuf], cfg: &SplitConfig) -> Result<(Vec<PathBuf>
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn hidden_folders_are_not_clips() {
+        let d = std::env::temp_dir().join(format!("bkd-discover-{}", std::process::id()));
+        for c in [
+            "A_Town01_Route0_Weather0",
+            ".B_Town01_Route1_Weather0.partial",
+        ] {
+            std::fs::create_dir_all(d.join(c).join("anno")).unwrap();
+        }
+        let found = discover(&d).unwrap();
+        std::fs::remove_dir_all(&d).unwrap();
+        assert_eq!(found, [d.join("A_Town01_Route0_Weather0")]);
+    }
 
     #[test]
     fn index_counts() {

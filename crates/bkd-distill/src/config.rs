@@ -157,8 +157,11 @@ pub struct RunConfig {
     /// training set before training (default true; BucketKD's states only).
     #[serde(default = "yes")]
     pub fit_buckets: bool,
-    /// Photometric augmentation (the reference's `img_aug`). Not available
-    /// yet: must be false (see `docs/training.md`).
+    /// Photometric augmentation of the training images (the reference's
+    /// `img_aug`: bkd-data's `augment` module, with its strength settings in
+    /// `[data.augment]`), deterministic per (seed, epoch, sample); never
+    /// applied to validation. Default false. With it on, the teacher runs
+    /// live: its outputs change with the image, so the cache is off.
     #[serde(default)]
     pub augment: bool,
     /// The trained model's architecture (the student when distilling).
@@ -331,13 +334,23 @@ impl RunConfig {
         if self.log.print_every_steps == 0 {
             return Err(Error::config("log.print_every_steps", "must be >= 1"));
         }
-        if self.augment {
-            return Err(Error::config(
-                "augment",
-                "photometric augmentation is not implemented yet (docs/training.md); set false",
-            ));
-        }
         Ok(())
+    }
+
+    /// The reader settings of the training clips: `data`, with augmentation
+    /// on when `augment` (or `data.augment.enabled`) says so.
+    pub fn training_data(&self) -> DataConfig {
+        let mut d = self.data.clone();
+        d.augment.enabled |= self.augment;
+        d
+    }
+
+    /// The reader settings of the held-out clips: `data` without
+    /// augmentation.
+    pub fn validation_data(&self) -> DataConfig {
+        let mut d = self.data.clone();
+        d.augment.enabled = false;
+        d
     }
 
     /// The number of steps of the whole run for `batches_per_epoch`
@@ -423,6 +436,9 @@ width = 900
         assert_eq!(c.budget.max_steps, Some(7));
         assert_eq!(c.kd.weights.alpha_z, 0.5);
         assert_eq!(c.schedule, ScheduleConfig::Constant);
+        let aug = RunConfig::from_toml_str(MIN, "t", &["augment=true".into()]).unwrap();
+        assert!(aug.augment && aug.training_data().augment.enabled);
+        assert!(!aug.validation_data().augment.enabled);
         // Round trip of the resolved config.
         let again = RunConfig::from_toml_str(&c.to_toml().unwrap(), "r", &[]).unwrap();
         assert_eq!(again, c);
@@ -443,7 +459,6 @@ width = 900
         assert!(e("data.image.width=800").contains("data.image"));
         assert!(e("validation.holdout=1.5").contains("holdout"));
         assert!(e("optim.lr=-1").contains("optim.lr"));
-        assert!(e("augment=true").contains("augment"));
         assert!(e("noequals").contains("key=value"));
     }
 }

@@ -362,9 +362,12 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     let spec = cfg.variant.spec();
 
     // Data: held-out clips for validation, the rest for training.
-    let all = Dataset::open(&opts.data, cfg.data.clone())?;
+    // Augmentation (if on) only for the training clips.
+    let all = Dataset::open(&opts.data, cfg.validation_data())?;
     let (train_dirs, val_dirs) = split_clips(&all, cfg.validation.holdout);
-    let train_ds = Arc::new(all.subset(&train_dirs)?);
+    let train_data = cfg.training_data();
+    let augmented = train_data.augment.enabled;
+    let train_ds = Arc::new(Dataset::from_dirs(&train_dirs, train_data)?);
     let val_ds = (!val_dirs.is_empty())
         .then(|| all.subset(&val_dirs).map(Arc::new))
         .transpose()?;
@@ -497,7 +500,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     let mut guard = NanGuard::with_state(cfg.guard.clone(), st.guard.clone());
 
     // Teacher cache (distillation with deterministic inputs).
-    let cache = if spec.distill && cfg.cache.enabled && !cfg.augment {
+    let cache = if spec.distill && cfg.cache.enabled && !augmented {
         let dir = cfg
             .cache
             .dir
