@@ -102,45 +102,10 @@ fn m4(m: &[[f64; 4]; 4]) -> Value {
     json!(m.iter().map(|r| r.to_vec()).collect::<Vec<_>>())
 }
 
-/// CARLA's `Transform.get_matrix()` (Bench2Drive's `get_matrix`): the 4×4
-/// local → parent transform of a pose at `loc` (metres) with rotation
-/// `[pitch, roll, yaw]` (degrees), in CARLA's left-handed axes.
-pub fn carla_matrix(loc: [f64; 3], rot: [f64; 3]) -> [[f64; 4]; 4] {
-    let [pitch, roll, yaw] = rot.map(f64::to_radians);
-    let (sy, cy) = yaw.sin_cos();
-    let (sr, cr) = roll.sin_cos();
-    let (sp, cp) = pitch.sin_cos();
-    [
-        [
-            cp * cy,
-            cy * sp * sr - sy * cr,
-            -cy * sp * cr - sy * sr,
-            loc[0],
-        ],
-        [
-            sy * cp,
-            sy * sp * sr + cy * cr,
-            -sy * sp * cr + cy * sr,
-            loc[1],
-        ],
-        [sp, -cp * sr, cp * cr, loc[2]],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-}
-
-/// The inverse of a rigid transform `[R t; 0 1]`: `[Rᵀ −Rᵀt; 0 1]` (CARLA's
-/// `get_inverse_matrix()` of the same pose).
-pub fn rigid_inverse(m: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-    let mut out = [[0.0; 4]; 4];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = m[j][i];
-        }
-        out[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
-    }
-    out[3][3] = 1.0;
-    out
-}
+/// CARLA's `Transform.get_matrix()` and the inverse of a rigid transform
+/// (CARLA's `get_inverse_matrix()` of the same pose): bkd-data's, so the
+/// writer and the reader share one definition.
+pub use bkd_data::camera::{carla_matrix, invert_rigid as rigid_inverse};
 
 /// `a · b` for 4×4 matrices.
 pub fn matmul4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {

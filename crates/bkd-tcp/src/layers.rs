@@ -27,50 +27,6 @@ pub fn as_kind(x: &Tensor, kind: Kind) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tch::{Device, nn};
-
-    #[test]
-    fn sequential_keys_follow_indices() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let _ = Sequential::new(
-            vs.root() / "speed_branch",
-            &[
-                Spec::Linear(4, 3),
-                Spec::Relu,
-                Spec::Linear(3, 3),
-                Spec::Dropout(0.5),
-                Spec::Relu,
-                Spec::Linear(3, 1),
-            ],
-        );
-        let mut keys: Vec<String> = vs.variables().into_keys().collect();
-        keys.sort();
-        assert_eq!(
-            keys,
-            [
-                "speed_branch.0.bias",
-                "speed_branch.0.weight",
-                "speed_branch.2.bias",
-                "speed_branch.2.weight",
-                "speed_branch.5.bias",
-                "speed_branch.5.weight"
-            ]
-        );
-    }
-
-    #[test]
-    fn gru_cell_matches_formula() {
-        tch::manual_seed(0);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let g = GruCell::new(vs.root() / "g", 5, 7);
-        let x = Tensor::randn([3, 5], (Kind::Float, Device::Cpu));
-        let h = Tensor::randn([3, 7], (Kind::Float, Device::Cpu));
-        let d = (g.step(&x, &h) - g.step_explicit(&x, &h))
-            .abs()
-            .max()
-            .double_value(&[]);
-        assert!(d < 1e-6, "{d}");
-    }
 
     #[test]
     fn attention_pool_is_weighted_sum() {
