@@ -150,13 +150,7 @@ pub fn run(a: Args) -> Result<()> {
             Ok(())
         })
     };
-    let plain = Distiller::new(
-        Variant::None,
-        &KdConfig::default(),
-        TcpModel::new(&s_cfg, device)?,
-        None,
-        None,
-    )?;
+    let plain = Distiller::plain(TcpModel::new(&s_cfg, device)?)?;
     let student_ms = step_ms(&plain, false)?;
     let kd = |precision: Precision| -> Result<Distiller> {
         let mut cfg = KdConfig::default();

@@ -181,13 +181,7 @@ pub fn run(a: Args) -> Result<()> {
     for p in presets {
         let cfg = p.config().with_input(a.height, a.width);
         tch::manual_seed(0);
-        let d = Distiller::new(
-            Variant::None,
-            &KdConfig::default(),
-            TcpModel::new(&cfg, device)?,
-            None,
-            None,
-        )?;
+        let d = Distiller::plain(TcpModel::new(&cfg, device)?)?;
         let fp32 = per(step_ms(&a, &d, &b, false, false)?);
         let bf16 = if has_autocast {
             Some(per(step_ms(&a, &d, &b, false, true)?))
@@ -231,13 +225,7 @@ pub fn run(a: Args) -> Result<()> {
         let s_cfg = sp.config().with_input(a.height, a.width);
         let t_cfg = tp.config().with_input(a.height, a.width);
         tch::manual_seed(0);
-        let plain = Distiller::new(
-            Variant::None,
-            &KdConfig::default(),
-            TcpModel::new(&s_cfg, device)?,
-            None,
-            None,
-        )?;
+        let plain = Distiller::plain(TcpModel::new(&s_cfg, device)?)?;
         let plain_ms = per(step_ms(&a, &plain, &b, false, false)?);
         drop(plain);
         let d = Distiller::new(

@@ -148,6 +148,12 @@ pub struct Distiller {
 }
 
 impl Distiller {
+    /// A student trained alone (variant `none`, default settings): no
+    /// teacher, no KD modules.
+    pub fn plain(student: TcpModel) -> Result<Self> {
+        Self::new(Variant::None, &KdConfig::default(), student, None, None)
+    }
+
     /// Builds the KD modules for `variant` around `student` and `teacher`
     /// on the student's device. `states` overrides the variant's planning
     /// states (e.g. with edges fitted on the training set); it must have
