@@ -4,7 +4,7 @@
 //! student in train mode, the IB module (M1), the waypoint attention and
 //! safety kernel (M2), every loss, the composite objective, backward and
 //! one optimiser step. It checks where gradients go
-//! (`reference/method.md`): none into the teacher, L_IB into the IB module,
+//! (docs/method.md, "Roles" and "Information bottleneck"): none into the teacher, L_IB into the IB module,
 //! L_z and L_w into the student, and that the teacher is left bit-identical.
 
 use bkd_core::objective::Variant;

@@ -1,4 +1,4 @@
-//! "Adaptive buckets" (`reference/method.md`, M1; the paper's "adaptive
+//! "Adaptive buckets" (docs/method.md, "Adaptive buckets"; the paper's "adaptive
 //! intervals"): fitting the edges of continuous planning states to the
 //! distribution of a training set, so that the non-trivial classes are
 //! balanced. The fitted set is written as planning-states TOML

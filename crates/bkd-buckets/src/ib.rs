@@ -1,6 +1,6 @@
 //! The variational information-bottleneck module of M1 (BPFD;
-//! `reference/method.md`, "Information bottleneck (variational)"; the
-//! paper's Eq. (1), after Alemi et al.'s deep VIB).
+//! docs/method.md, "Information bottleneck"; the
+//! paper's Eq. (2), after Alemi et al.'s deep VIB).
 //!
 //! - Input X: a tapped backbone map B×C×H×W, averaged over channels and
 //!   flattened to B×(H·W) ([`tap_features`]), so teacher and student give
@@ -27,7 +27,7 @@ use tch::{Tensor, nn};
 use crate::spec::PlanningStates;
 use crate::{Error, Result};
 
-/// Widths of the IB module. Defaults are method.md's; `input_dim` and
+/// Widths of the IB module. Defaults are docs/method.md's ("Information bottleneck"); `input_dim` and
 /// `group_sizes` come from the tap and the planning states
 /// ([`IbConfig::for_taps`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,4 +1,4 @@
-//! Planning-state labels from scene facts (`reference/method.md`, M1 table):
+//! Planning-state labels from scene facts (docs/method.md, "Planning states", table):
 //! one rule function per variable, and [`PlanningStates::labels`], the B×M
 //! label tensor the VIB loss reads (`bkd_core::losses::ib::vib_loss`).
 //!

@@ -1,5 +1,5 @@
 //! `bkd-buckets`: the planning states of BucketKD's M1 (BPFD,
-//! `reference/method.md`): what the scene says ([`facts::SceneFacts`]),
+//! docs/method.md, "M1 bucket-based planning-relevant feature distillation"): what the scene says ([`facts::SceneFacts`]),
 //! bucket specs and presets ([`spec`]), labels ([`labels`]), edges fitted to
 //! data ([`fit`]), and the variational information bottleneck ([`ib`]).
 //! The M1 losses themselves are in `bkd_core::losses::ib`.

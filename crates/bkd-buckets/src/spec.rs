@@ -1,4 +1,4 @@
-//! Planning-state specs (`reference/method.md`, M1 "Planning states"; the
+//! Planning-state specs (docs/method.md, "Planning states"; the
 //! paper's §"Bucket-based Planning-relevant Feature Distillation"): each
 //! state reads one [`Variable`] of the scene facts and turns it into one of
 //! a few classes, either by **bucket edges** (continuous variables: counts,
@@ -22,12 +22,12 @@ use serde::{Deserialize, Serialize};
 use crate::{Error, Result};
 
 /// Default radius (metres, ego frame, Euclidean distance of the centre) for
-/// "nearby" vehicles and walkers: `reference/method.md` says 20 m for the
+/// "nearby" vehicles and walkers: docs/method.md, "Planning states", says 20 m for the
 /// BucketKD states; PlanKD's "present" states use the same 20 m here.
 pub const DEFAULT_RADIUS: f64 = 20.0;
 
 /// Default distance (metres) to the target point within which a junction
-/// command ahead counts as "approaching" (`reference/method.md`: 30 m).
+/// command ahead counts as "approaching" (docs/method.md, "Planning states": 30 m).
 pub const DEFAULT_APPROACH_DISTANCE: f64 = 30.0;
 
 /// A scene quantity a planning state reads from `SceneFacts`.
@@ -410,7 +410,7 @@ pub struct PlanningStates {
 }
 
 impl PlanningStates {
-    /// The BucketKD preset (`reference/method.md`, table of M1): 8 states,
+    /// The BucketKD preset (docs/method.md, "Planning states", table): 8 states,
     /// 4 + 3 + 4 + 3 + 3 + 3 + 3 + 3 = 26 classes.
     pub fn bucketkd() -> Self {
         use Variable::*;
@@ -466,7 +466,7 @@ impl PlanningStates {
         }
     }
 
-    /// The PlanKD preset (binary states, `reference/method.md`): vehicle
+    /// The PlanKD preset (binary states, docs/method.md, "Planning states"): vehicle
     /// present and pedestrian present (≥ 1 within 20 m), traffic light (none
     /// affecting / not red / red), in junction, stop sign, brake > 0,
     /// |steer| > 0.1, throttle > 0.1; 2·7 + 3 = 17 classes.

@@ -35,7 +35,7 @@ struct ArgsN {
     json: Option<PathBuf>,
 }
 
-/// The reference figure (perf-notes.md): PIL + numpy + torch, one core.
+/// The reference figure (docs/performance.md, "Image pipeline"): PIL + numpy + torch, one core.
 const REFERENCE_MS: f64 = 43.5;
 
 fn time_images(ds: &Dataset, frames: usize, path: ImagePath) -> Result<(usize, f64)> {
@@ -209,7 +209,7 @@ pub fn run(a: Args) -> Result<()> {
         me / mc
     );
     println!(
-        "  vs the reference's {REFERENCE_MS} ms (perf-notes.md, PIL+numpy+torch): exact {:.2}×, fast {:.2}×, cached {:.2}×",
+        "  vs the reference's {REFERENCE_MS} ms (docs/performance.md, PIL+numpy+torch): exact {:.2}×, fast {:.2}×, cached {:.2}×",
         REFERENCE_MS / me,
         REFERENCE_MS / mf,
         REFERENCE_MS / mc

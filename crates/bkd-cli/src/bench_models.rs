@@ -2,7 +2,7 @@
 //! bf16, bf16 channels-last) and train-step time per sample at batch 4,
 //! against PyTorch eager (`scripts/tcp_reference.py --bench`) in the same
 //! run with the same thread count, so the ratios compare like with like.
-//! Method of `reference/perf-notes.md` (median of several after warm-up;
+//! Method of docs/performance.md, "How we measure" (median of several after warm-up;
 //! channels-last via `permute(0,2,3,1).contiguous().permute(0,3,1,2)` on
 //! the input and every 4-D weight). Timings are printed, never asserted.
 

@@ -1,5 +1,5 @@
 //! `bkd models`: the TCP model-zoo presets (`models/*.toml`,
-//! `reference/tcp-b2d.md`) with parameter counts taken from built models.
+//! docs/models.md) with parameter counts taken from built models.
 //! Also home of [`PresetArg`], the clap `ValueEnum` wrapper of
 //! [`bkd_tcp::Preset`] other subcommands use.
 

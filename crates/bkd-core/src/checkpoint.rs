@@ -1,4 +1,4 @@
-//! Strict safetensors checkpoint I/O (DESIGN.md "Fixed choices"; STYLE.md §3).
+//! Strict safetensors checkpoint I/O (docs/architecture.md, "Fixed choices" and "Conventions").
 //!
 //! Loading compares the file's names and shapes with the model's both ways
 //! and reports every missing, unexpected and mis-shaped key in one

@@ -5,7 +5,7 @@
 //! - [`pytorch`]: a Python with the linked torch, for parity tests and benchmarks.
 //! - [`checkpoint`]: strict safetensors load / atomic save.
 //!
-//! Losses (every term of the BucketKD objective, `reference/method.md`) and
+//! Losses (every term of the BucketKD objective, docs/method.md) and
 //! strict checkpoint I/O live here as plain functions of tensors; this crate
 //! knows nothing of models, data files or the command line.
 

@@ -1,5 +1,5 @@
 //! The composite distillation objective and its variants
-//! (`reference/method.md`, "Objective" and "Variants"; paper §Optimization):
+//! (docs/method.md, "Objective and variants"; paper §Optimization, Eq. (12)):
 //!
 //! `L = L_w + L_w* + L_IB + α_z L_z + α_r L_rank + α_e L_e + L_task`,
 //! α_z = 0.1, α_r = 0.1, α_e = 0.005 (PlanKD's values). `L_IB` is the
@@ -24,8 +24,8 @@ use tch::{Kind, Tensor};
 
 use crate::error::{Error, Result};
 
-/// Which distillation recipe a run uses (one config switch, method.md
-/// "Variants that must all run from one config switch"). Config / CLI
+/// Which distillation recipe a run uses (one config switch, docs/method.md,
+/// "Objective and variants"). Config / CLI
 /// names: `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -117,7 +117,7 @@ impl Variant {
         }
     }
 
-    /// What the variant uses (method.md's table).
+    /// What the variant uses (docs/method.md's table, "Objective and variants").
     pub fn spec(self) -> VariantSpec {
         let off = VariantSpec {
             m1: false,

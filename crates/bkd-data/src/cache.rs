@@ -1,6 +1,6 @@
 //! Resized image caches (`bkd data prepare`): per clip and frame, the
 //! final joined + resized u8 image of the `exact` path
-//! (`reference/bench2drive.md`, "Image"; `reference/perf-notes.md`: the
+//! (docs/data.md, "The camera image"; docs/performance.md, "Image pipeline": the
 //! image pipeline dominates a sample's cost), so training reads 3·H·W bytes
 //! and normalises instead of decoding three 1600×900 JPEGs.
 //!

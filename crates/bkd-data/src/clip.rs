@@ -1,4 +1,4 @@
-//! Clips on disk (`reference/bench2drive.md`, "A clip on disk"): discovery
+//! Clips on disk (docs/data.md, "A clip on disk"): discovery
 //! under a root (folders holding `anno/`) or from a list file, the sample
 //! index of the reference, and the validation split by clip.
 

@@ -1,5 +1,5 @@
 //! Errors of `bkd-data`, the named reasons a sample or clip is skipped, and
-//! the per-epoch skip report (`reference/bench2drive.md`; STYLE.md: "crashes
+//! the per-epoch skip report (docs/data.md, "Skip reasons"; docs/architecture.md, "Conventions": "crashes
 //! on one corrupt file out of a million" is what this replaces).
 
 use std::collections::BTreeMap;

@@ -1,5 +1,5 @@
 //! Test support: writes tiny clips in the real Bench2Drive layout
-//! (`reference/bench2drive.md`, "A clip on disk"): gzip JSON annotations,
+//! (docs/data.md, "A clip on disk"): gzip JSON annotations,
 //! q20 JPEGs with real structure, optional expert npz and `meta.json`.
 //! Used by this crate's tests, the CLI tests and the data benchmark.
 

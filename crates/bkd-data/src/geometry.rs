@@ -1,4 +1,4 @@
-//! The ego frame (`reference/bench2drive.md`, "Ego frame"): ψ = theta − π/2
+//! The ego frame (docs/data.md, "The ego frame"): ψ = theta − π/2
 //! (NaN theta → 0), a world point p becomes `R·(p − ego)` with
 //! `R = [[cos ψ, sin ψ], [−sin ψ, cos ψ]]`: metres, x forward, y right.
 

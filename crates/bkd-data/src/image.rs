@@ -1,4 +1,4 @@
-//! The camera input of TCP (`reference/bench2drive.md`, "Image"):
+//! The camera input of TCP (docs/data.md, "The camera image"):
 //! front_left columns `[0, 1400)`, front `[200, 1400)`, front_right
 //! `[200, 1600)` (scaled by W/1600 for other camera widths) joined side by
 //! side, resized bilinearly with PyTorch's `F.interpolate(mode="bilinear",

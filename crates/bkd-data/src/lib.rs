@@ -1,5 +1,5 @@
 //! `bkd-data`: Bench2Drive clips → TCP training samples, and a fast batch
-//! loader (`reference/bench2drive.md`; KD extras from `reference/method.md`).
+//! loader (docs/data.md; KD extras from docs/method.md).
 //!
 //! - [`clip`]: clip discovery, the reference's sample index, the split.
 //! - [`anno`]: typed per-frame annotations (NaN/null tolerant, typed

@@ -1,4 +1,4 @@
-//! `expert_assessment/NNNNN.npz` (`reference/bench2drive.md`): a zip
+//! `expert_assessment/NNNNN.npz` (docs/data.md, "A clip on disk"): a zip
 //! (stored or deflate, zip64 extras tolerated) holding `arr_0.npy`, whose
 //! array is concat[expert latent feature (1536), value, discrete action
 //! index]. Parsed for real: zip central directory, local header, npy v1–v3

@@ -1,6 +1,6 @@
 //! One TCP training sample from a Bench2Drive clip, built as the reference
-//! does (`reference/bench2drive.md`, "How the reference builds a TCP
-//! training sample"), plus what the KD code needs (`reference/method.md`):
+//! does (docs/data.md, "The reference's TCP
+//! sample"), plus what the KD code needs (docs/method.md, "SWD inputs"):
 //! obstacles, scene facts and the BEV raster. [`Dataset`] holds the index.
 
 use std::path::{Path, PathBuf};

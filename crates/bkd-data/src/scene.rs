@@ -1,5 +1,5 @@
 //! Per-frame scene extraction in the ego frame: obstacles for the SWD
-//! safety kernel and the BEV raster (`reference/method.md`, M2: obstacles
+//! safety kernel and the BEV raster (docs/method.md, "SWD inputs": obstacles
 //! within 25 m, at most 32, padded and masked; vehicle velocity from speed
 //! and yaw, walker velocity from the position change across frames; road
 //! hazards as static obstacles, docs/data.md "(d) Road hazards") and the
@@ -370,7 +370,7 @@ pub fn scene_facts(
     )
 }
 
-/// BEV raster options (`reference/method.md`, M2). Defaults: 180×180 at 0.25 m/px.
+/// BEV raster options (docs/method.md, "Waypoint attention"). Defaults: 180×180 at 0.25 m/px.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BevConfig {

@@ -33,7 +33,7 @@ use tch::{Device, Kind, Tensor, nn};
 use crate::error::{Error, Result};
 
 /// What the step computes beyond the variant: weights, tap, module
-/// architectures, kernel constants. Every field has method.md's default.
+/// architectures, kernel constants. Every field has docs/method.md's default.
 ///
 /// TOML (the `[kd]` table of a run config; all optional):
 /// ```text

@@ -1,5 +1,5 @@
-//! The waypoint-attention module of SWD (`reference/method.md`, "M2 — SWD",
-//! "Attention"; paper Eq. `Q = f_bev(B̃), K = f_w(T), A = softmax(QK/√d_k)`).
+//! The waypoint-attention module of SWD (docs/method.md,
+//! "Waypoint attention"; paper Eq. (4) `Q = f_bev(B̃), K = f_w(T), A = softmax(QK/√d_k)`).
 //!
 //! - `f_bev`: a small ResNet on the BEV raster B̃ (`B×C×H×W`; default C = 6:
 //!   vehicles, walkers, ego, route/target, x-coordinate (m), y-coordinate
@@ -26,7 +26,7 @@ use crate::error::{Error, Result};
 
 use bkd_core::tcp_io::{NUM_COMMANDS, SPEED_SCALE, STATE_COMMAND, STATE_DIM, STATE_SPEED};
 
-/// Architecture of [`WaypointAttention`]; defaults are method.md's.
+/// Architecture of [`WaypointAttention`]; defaults are docs/method.md's ("Waypoint attention").
 ///
 /// TOML (all optional):
 /// ```text
@@ -57,7 +57,7 @@ pub struct WaypointAttentionConfig {
     pub stage_channels: Vec<i64>,
     /// Stride of each stage's first block (default `[1, 2, 4]`).
     pub stage_strides: Vec<i64>,
-    /// BasicBlocks per stage (default 1; method.md does not say, and a
+    /// BasicBlocks per stage (default 1; the paper does not say, docs/method.md "Waypoint attention", and a
     /// "small ResNet" of 3 one-block stages is the smallest that fits).
     pub blocks_per_stage: i64,
     /// Width of `f_bev`'s fc output (default 256).

@@ -1,8 +1,8 @@
-//! Configuration of the safety kernel ψ (`reference/method.md`, "M2 — SWD",
-//! "Safety kernel"; paper Eqs. for ψ_i, κ^prox, κ^ttc and TTC).
+//! Configuration of the safety kernel ψ (docs/method.md,
+//! "Safety kernel"; paper Eqs. (5)–(8) for ψ_i, κ^prox, κ^ttc and TTC).
 //!
 //! Every constant of the kernel is a field with the default named in
-//! method.md; the two places where method.md departs from the paper (the
+//! docs/method.md, "Safety kernel"; the two places where it departs from the paper (the
 //! closing-speed denominator and the pairing of the two sums) are enums so
 //! that both forms can be compared.
 
@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 #[serde(rename_all = "snake_case")]
 pub enum ClosingSpeed {
     /// `s = −(p_j − p_i)ᵀ(v_j − v_i) / (‖p_j − p_i‖ + ε)`, in m/s: the rate at
-    /// which the distance shrinks (method.md's default).
+    /// which the distance shrinks (docs/method.md's default).
     #[default]
     Standard,
     /// The paper's printed `s = −(p_j − p_i)ᵀ(v_j − v_i) / (‖v_j − v_i‖ + ε)`,

@@ -1,5 +1,5 @@
-//! The safety kernel ψ of BucketKD's SWD module (`reference/method.md`,
-//! "M2 — SWD", "Safety kernel"; paper Eqs. for ψ_i, κ^prox_ij, κ^ttc_ij and
+//! The safety kernel ψ of BucketKD's SWD module (docs/method.md,
+//! "Safety kernel"; paper Eqs. (5)–(8) for ψ_i, κ^prox_ij, κ^ttc_ij and
 //! TTC_ij), as batched tensor ops.
 //!
 //! Conventions (what the data loader produces): waypoints `B×T×2` in the

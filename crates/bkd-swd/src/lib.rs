@@ -1,5 +1,5 @@
 //! `bkd-swd`: BucketKD's safety-aware waypoint-attentive distillation (M2,
-//! `reference/method.md`, "M2 — SWD"; paper §"Safety-Aware Waypoint-Attentive
+//! docs/method.md, "M2 safety-aware waypoint distillation"; paper §"Safety-Aware Waypoint-Attentive
 //! Distillation").
 //!
 //! - [`config`]: [`SafetyKernelConfig`] (σ, τ, β, ε, Δt, closing-speed form,

@@ -1,4 +1,4 @@
-//! TCP's measurement input (`reference/tcp-b2d.md`, "Inputs"):
+//! TCP's measurement input (docs/models.md, "TCP inputs"):
 //! `state = [speed / 12, target_x, target_y, command one-hot(6)]`.
 
 pub use bkd_core::tcp_io::{SPEED_SCALE, STATE_DIM};

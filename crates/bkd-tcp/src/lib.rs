@@ -1,6 +1,6 @@
 //! `bkd-tcp`: TCP (Trajectory-guided Control Prediction, Wu et al. 2022) as
 //! trained on Bench2Drive, weight-compatible with the PyTorch reference
-//! (`reference/tcp-b2d.md`).
+//! (docs/models.md).
 //!
 //! - [`config`]: [`TcpConfig`], the four [`Preset`]s and model cards.
 //! - [`model`]: [`Tcp`] (`new`, `forward` / `forward_t` → [`TcpOutput`]).

@@ -1,8 +1,8 @@
 //! The TCP model (Wu et al., NeurIPS 2022) in its Bench2Drive variant:
 //! perception ResNet, trajectory branch (GRU waypoint decoder), control
 //! branch (attention-guided GRU over future actions), with the PyTorch
-//! reference's state-dict keys. Data flow: `reference/tcp-b2d.md`,
-//! "Forward data flow", steps 1–8 (numbered in [`Tcp::forward_t`]).
+//! reference's state-dict keys. Data flow: docs/models.md,
+//! "TCP forward", steps 1–8 (numbered in [`Tcp::forward_t`]).
 
 use crate::actions::NUM_ACTIONS;
 use crate::config::{FEATURE_DIM, TcpConfig};

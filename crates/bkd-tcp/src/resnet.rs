@@ -1,5 +1,5 @@
 //! TCP's `perception`: a torchvision-layout ResNet of BasicBlocks
-//! (`reference/tcp-b2d.md`, "State-dict keys"; He et al. 2016). Keys:
+//! (docs/models.md, "State-dict keys and shapes"; He et al. 2016). Keys:
 //! `conv1`, `bn1`, `layer{1..4}.{i}.{conv1,bn1,conv2,bn2}`,
 //! `layer{2..4}.0.downsample.{0,1}`, `fc`; convolutions have no bias.
 //! Returns the `fc` output (`feature_emb`) and every stage's map.

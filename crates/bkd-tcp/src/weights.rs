@@ -1,6 +1,6 @@
 //! A TCP model's weights: strict safetensors load / save with the PyTorch
 //! reference's key names (through `bkd_core::checkpoint`), the key → shape
-//! table, and the channels-last layout trick of `reference/perf-notes.md`.
+//! table, and the channels-last layout trick of docs/performance.md, "Channels-last from tch".
 
 use crate::config::TcpConfig;
 use crate::model::Tcp;

@@ -1,5 +1,5 @@
 //! Model-level tests: parameter counts of the presets, the teacher's exact
-//! key → shape table (written from `reference/tcp-b2d.md`), output shapes,
+//! key → shape table (written from docs/models.md, "State-dict keys and shapes"), output shapes,
 //! train / eval behaviour, strict save → load.
 
 use bkd_core::checkpoint::StorageDtype;
@@ -32,7 +32,7 @@ fn parameter_counts_of_presets() {
     }
 }
 
-/// The teacher's state dict as tcp-b2d.md lists it (without
+/// The teacher's state dict as docs/models.md, "State-dict keys and shapes", lists it (without
 /// `num_batches_tracked`, which carries no weights).
 fn teacher_table() -> BTreeMap<String, Vec<i64>> {
     let mut t = BTreeMap::new();

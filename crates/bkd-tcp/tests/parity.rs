@@ -1,5 +1,5 @@
 //! Strong parity with a plain-PyTorch TCP: `scripts/tcp_reference.py
-//! --parity` builds the reference model from tcp-b2d.md at a small input
+//! --parity` builds the reference model from docs/models.md at a small input
 //! with a fixed seed (random BatchNorm statistics), saves its state_dict,
 //! inputs and eval-mode outputs; our model loads the state_dict strictly
 //! and must reproduce every output. This checks the keys, the GRU gate

@@ -1,5 +1,5 @@
-//! The M1 (BPFD) losses of BucketKD (`reference/method.md`, "Information
-//! bottleneck (variational)"; the paper's Eq. (1) and the `L_z` equation):
+//! The M1 (BPFD) losses of BucketKD (docs/method.md, "M1
+//! losses"; the paper's Eq. (2) and the `L_z` equation, Eq. (3)):
 //!
 //! - [`vib_loss`]: the variational bound of the IB objective in the form to
 //!   *minimise*, in bits:
@@ -18,7 +18,7 @@ use tch::{Kind, Tensor};
 
 use crate::{Error, Result};
 
-/// β of `L_IB` (`reference/method.md`): weight of the KL (compression) term.
+/// β of `L_IB` (docs/method.md, "M1 losses"): weight of the KL (compression) term.
 pub const IB_BETA: f64 = 1e-3;
 
 /// Floor on σ inside `log σ`, so that a σ that underflowed to 0 gives a

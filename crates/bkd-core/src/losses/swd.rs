@@ -1,5 +1,5 @@
-//! The M2 (SWD) loss terms of BucketKD (`reference/method.md`, "M2 — SWD",
-//! "Losses"; paper Eqs. for `L_rank`, `L_w`, `L_e`):
+//! The M2 (SWD) loss terms of BucketKD (docs/method.md, "SWD
+//! losses"; paper Eqs. (9), (10), (11) for `L_rank`, `L_w`, `L_e`):
 //!
 //! - [`attention_weighted_l1`]: `L_w = Σ_i a_i |w_i^S − w_i^T|` and
 //!   `L_w* = Σ_i a_i |w_i^S − w_i^*|` (L1 averaged over x, y; mean over batch);
@@ -70,7 +70,7 @@ pub enum Ties {
 /// The diagonal `i = j` is excluded: there `a_i − a_j = 0`, so its term is
 /// the constant `m` with no gradient, and including it would only shift and
 /// rescale the value (the paper's double sum over all i, j includes it;
-/// method.md asks for a mean over pairs). The mean is over the T(T−1)
+/// docs/method.md, "SWD losses", takes a mean over pairs). The mean is over the T(T−1)
 /// ordered pairs of every sample; with [`Ties::Ignore`] over the pairs kept
 /// in the whole batch (0 if none is). ψ only decides `r_ij` and receives no
 /// gradient. `a`, `psi`: `B×T`; `margin` ≥ 0 (0 in the paper, 0.1 in PlanKD).

@@ -1,6 +1,6 @@
-//! TCP's own training objective (`reference/tcp-b2d.md`, "Training
-//! objective of the reference"), the `L_task` of the BucketKD objective
-//! (`reference/method.md`, "Objective"):
+//! TCP's own training objective (docs/models.md, "TCP training
+//! objective"), the `L_task` of the BucketKD objective
+//! (docs/method.md, "Task terms"):
 //!
 //! ```text
 //! L_task = CE(action_logits, a)                                  (current action)
@@ -71,7 +71,7 @@ impl Default for TaskLossConfig {
 
 impl TaskLossConfig {
     /// The student's task terms while distilling: the defaults without the
-    /// waypoint L1 (`reference/method.md`: `L_w*` replaces it).
+    /// waypoint L1 (docs/method.md, "Objective and variants": `L_w*` replaces it).
     pub fn distill() -> Self {
         Self {
             waypoints: false,
