@@ -71,7 +71,7 @@ pub struct Args {
 }
 
 /// The image the model takes and how a camera frame becomes it
-/// (`docs/data.md`, "Image").
+/// (`docs/data.md`, "The camera image").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageSpec {
     /// Input height, px.
