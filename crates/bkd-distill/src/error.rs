@@ -23,6 +23,19 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
+    /// A closed-loop error from `bkd-sim` (a route folder, a policy that
+    /// cannot be built; failing routes are scored 0 instead).
+    #[error(transparent)]
+    Sim(#[from] bkd_sim::SimError),
+    /// Evaluation input that cannot be used (a missing clip folder, a run
+    /// folder without weights), naming the file.
+    #[error("{path}: {detail}")]
+    Input {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is wrong with it.
+        detail: String,
+    },
     /// A configuration value out of range or inconsistent (`field` as
     /// spelled in the TOML, dotted).
     #[error("config '{field}': {detail}")]

@@ -14,12 +14,16 @@
 //! - [`log`], [`curves`]: JSONL logs and PNG curves.
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
-//! - [`metrics`]: open-loop validation metrics.
+//! - [`metrics`]: open-loop validation metrics (and the safety-relevant
+//!   frame mask).
+//! - [`eval`]: evaluation of a trained model (open loop, closed loop on
+//!   bkd-sim, cost) and comparison across models.
 
 pub mod cache;
 pub mod config;
 pub mod curves;
 pub mod error;
+pub mod eval;
 pub mod guard;
 pub mod log;
 pub mod metrics;

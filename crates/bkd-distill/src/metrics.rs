@@ -274,6 +274,171 @@ impl OpenLoop {
     }
 }
 
+/// Radius of the safety-relevant frame rule, metres: a walker or vehicle
+/// centre within this distance of the predicted path.
+pub const SAFETY_RADIUS_M: f64 = 10.0;
+
+/// Which rule made each frame of a batch safety-relevant (B bool tensors
+/// on the prediction's device); [`SafetyFrames::mask`] is their union.
+#[derive(Debug)]
+pub struct SafetyFrames {
+    /// A walker or vehicle centre within the radius of the predicted path.
+    pub near_agent: Tensor,
+    /// A red light affects the ego.
+    pub red_light: Tensor,
+}
+
+impl SafetyFrames {
+    /// `near_agent ∨ red_light`, B bool.
+    pub fn mask(&self) -> Result<Tensor> {
+        Ok(self.near_agent.f_logical_or(&self.red_light)?)
+    }
+}
+
+/// Safety-relevant frames (`docs/evaluation.md`, "Safety-relevant
+/// frames"), from plain tensors, all in the ego frame of the current
+/// frame (x forward, y right, metres):
+///
+/// - `pred_wp` B×T×2: the predicted waypoints; the predicted path is the
+///   polyline `(0, 0) → p₁ → … → p_T` from the ego origin;
+/// - `agents` B×O×2: walker and vehicle centres, `agent_valid` B×O
+///   (non-zero = a real agent, zero = padding);
+/// - `red_light` B (non-zero = a red light affects the ego).
+///
+/// A frame is near an agent when `min_k dist(a, [p_{k−1}, p_k]) ≤ radius`
+/// for a valid agent `a` (point-to-segment distance; a zero-length segment
+/// is its point). `O` may be 0.
+pub fn safety_frames(
+    pred_wp: &Tensor,
+    agents: &Tensor,
+    agent_valid: &Tensor,
+    red_light: &Tensor,
+    radius: f64,
+) -> Result<SafetyFrames> {
+    let s = pred_wp.size();
+    if s.len() != 3 || s[2] != 2 || s[1] == 0 {
+        return Err(Error::Metrics(format!(
+            "pred_wp: expected B×T×2, got {s:?}"
+        )));
+    }
+    let b = s[0];
+    let a = agents.size();
+    if a.len() != 3 || a[0] != b || a[2] != 2 {
+        return Err(Error::Metrics(format!(
+            "agents: expected [{b}, O, 2], got {a:?}"
+        )));
+    }
+    if agent_valid.size() != [b, a[1]] {
+        return Err(Error::Metrics(format!(
+            "agent_valid: expected [{b}, {}], got {:?}",
+            a[1],
+            agent_valid.size()
+        )));
+    }
+    if red_light.size() != [b] {
+        return Err(Error::Metrics(format!(
+            "red_light: expected [{b}], got {:?}",
+            red_light.size()
+        )));
+    }
+    if !radius.is_finite() || radius < 0.0 {
+        return Err(Error::Metrics(format!(
+            "radius {radius}: must be finite and ≥ 0"
+        )));
+    }
+    let device = pred_wp.device();
+    tch::no_grad(|| -> Result<SafetyFrames> {
+        let red = red_light.f_to_device(device)?.f_ne(0)?;
+        if a[1] == 0 || b == 0 {
+            return Ok(SafetyFrames {
+                near_agent: Tensor::f_zeros([b], (Kind::Bool, device))?,
+                red_light: red,
+            });
+        }
+        let p = pred_wp.f_to_kind(Kind::Double)?;
+        let origin = Tensor::f_zeros([b, 1, 2], (Kind::Double, device))?;
+        let path = Tensor::f_cat(&[origin, p], 1)?; // B×(T+1)×2
+        let t = s[1];
+        let start = path.f_narrow(1, 0, t)?.f_unsqueeze(1)?; // B×1×T×2
+        let seg = path.f_narrow(1, 1, t)?.f_unsqueeze(1)?.f_sub(&start)?; // B×1×T×2
+        let q = agents
+            .f_to_device(device)?
+            .f_to_kind(Kind::Double)?
+            .f_unsqueeze(2)?; // B×O×1×2
+        let rel = q.f_sub(&start)?; // B×O×T×2
+        let num = rel
+            .f_mul(&seg)?
+            .f_sum_dim_intlist(&[3i64][..], false, Kind::Double)?;
+        let den = seg
+            .f_square()?
+            .f_sum_dim_intlist(&[3i64][..], false, Kind::Double)?; // B×1×T
+        let frac = num
+            .f_div(&den.f_clamp_min(1e-12)?)?
+            .f_clamp(0.0, 1.0)?
+            .f_mul(&den.f_gt(0.0)?.f_to_kind(Kind::Double)?)?; // B×O×T
+        let closest = seg.f_mul(&frac.f_unsqueeze(3)?)?; // relative to start
+        let dist = rel
+            .f_sub(&closest)?
+            .f_square()?
+            .f_sum_dim_intlist(&[3i64][..], false, Kind::Double)?
+            .f_sqrt()?; // B×O×T
+        let (dmin, _) = dist.f_min_dim(2, false)?; // B×O
+        let valid = agent_valid.f_to_device(device)?.f_ne(0)?;
+        let near = dmin
+            .f_le(radius)?
+            .f_logical_and(&valid)?
+            .f_any_dim(1, false)?;
+        Ok(SafetyFrames {
+            near_agent: near,
+            red_light: red,
+        })
+    })
+}
+
+/// [`safety_frames`] for a batch: the agents are every walker and vehicle
+/// centre of each sample's scene facts (`Batch::facts`: all annotated
+/// agents, not only the reader's nearest obstacles within its radius, so
+/// the end of a long predicted path is covered too), the light is
+/// `facts.traffic_light == Some(Red)` (the light affecting the ego; see
+/// `docs/data.md`, step 7). `pred_wp` B×T×2 is the model's prediction.
+pub fn safety_frames_for_batch(
+    pred_wp: &Tensor,
+    facts: &[bkd_buckets::facts::SceneFacts],
+    radius: f64,
+) -> Result<SafetyFrames> {
+    let b = facts.len();
+    if pred_wp.size().first() != Some(&(b as i64)) {
+        return Err(Error::Metrics(format!(
+            "pred_wp {:?} for {b} samples' facts",
+            pred_wp.size()
+        )));
+    }
+    let o = facts
+        .iter()
+        .map(|f| f.vehicles.len() + f.walkers.len())
+        .max()
+        .unwrap_or(0);
+    let mut pos = vec![0f32; b * o * 2];
+    let mut valid = vec![0f32; b * o];
+    let mut red = vec![0f32; b];
+    for (i, f) in facts.iter().enumerate() {
+        for (j, c) in f.vehicles.iter().chain(&f.walkers).enumerate() {
+            pos[(i * o + j) * 2] = c[0];
+            pos[(i * o + j) * 2 + 1] = c[1];
+            valid[i * o + j] = 1.0;
+        }
+        red[i] = (f.traffic_light == Some(bkd_buckets::facts::LightState::Red)) as u8 as f32;
+    }
+    let (b, o) = (b as i64, o as i64);
+    safety_frames(
+        pred_wp,
+        &Tensor::from_slice(&pos).view([b, o, 2]),
+        &Tensor::from_slice(&valid).view([b, o]),
+        &Tensor::from_slice(&red),
+        radius,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -368,5 +533,90 @@ mod tests {
         let r = m.finish();
         assert_eq!(r.samples, 0);
         assert!(r.val_loss.is_nan());
+    }
+    fn bools(t: &Tensor) -> Vec<bool> {
+        Vec::<i64>::try_from(&t.to_kind(Kind::Int64))
+            .unwrap()
+            .into_iter()
+            .map(|x| x != 0)
+            .collect()
+    }
+
+    #[test]
+    fn safety_frame_rules_one_in_one_out() {
+        // Both frames predict a straight path to (20, 0) in 4 steps.
+        let wp = Tensor::from_slice(&[5f32, 0., 10., 0., 15., 0., 20., 0.])
+            .view([1, 4, 2])
+            .repeat([2, 1, 1]);
+        let none = Tensor::zeros([2], (Kind::Float, Device::Cpu));
+        // Agent rule: frame 0 has an agent 9.5 m to the side of the path's
+        // middle (in); frame 1 one 10.5 m from the path (out), plus a
+        // padded entry at the origin that must not count.
+        let agents = Tensor::from_slice(&[12f32, 9.5, 0., 0., 12., -10.5, 0., 0.]).view([2, 2, 2]);
+        let valid = Tensor::from_slice(&[1f32, 0., 1., 0.]).view([2, 2]);
+        let s = safety_frames(&wp, &agents, &valid, &none, SAFETY_RADIUS_M).unwrap();
+        assert_eq!(bools(&s.near_agent), [true, false]);
+        assert_eq!(bools(&s.mask().unwrap()), [true, false]);
+        // Beyond the path's end: 9 m past (20, 0) is in, 11 m is out; and
+        // behind the ego origin (the first segment starts at 0, 0).
+        let agents = Tensor::from_slice(&[29f32, 0., 31., 0.]).view([2, 1, 2]);
+        let valid = Tensor::ones([2, 1], (Kind::Float, Device::Cpu));
+        let s = safety_frames(&wp, &agents, &valid, &none, SAFETY_RADIUS_M).unwrap();
+        assert_eq!(bools(&s.near_agent), [true, false]);
+        let agents = Tensor::from_slice(&[-9f32, 0., -11., 0.]).view([2, 1, 2]);
+        let s = safety_frames(&wp, &agents, &valid, &none, SAFETY_RADIUS_M).unwrap();
+        assert_eq!(bools(&s.near_agent), [true, false]);
+        // A curved path: the agent is far from the chord but near the path.
+        let curve = Tensor::from_slice(&[0f32, 10., 10., 20., 20., 10., 20., 0.]).view([1, 4, 2]);
+        let agents = Tensor::from_slice(&[10f32, 28.]).view([1, 1, 2]);
+        let s = safety_frames(
+            &curve,
+            &agents,
+            &Tensor::ones([1, 1], (Kind::Float, Device::Cpu)),
+            &Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+            SAFETY_RADIUS_M,
+        )
+        .unwrap();
+        assert_eq!(bools(&s.near_agent), [true]);
+        // Red-light rule, no agents (O = 0): frame 1 in, frame 0 out.
+        let red = Tensor::from_slice(&[0f32, 1.]);
+        let s = safety_frames(
+            &wp,
+            &Tensor::zeros([2, 0, 2], (Kind::Float, Device::Cpu)),
+            &Tensor::zeros([2, 0], (Kind::Float, Device::Cpu)),
+            &red,
+            SAFETY_RADIUS_M,
+        )
+        .unwrap();
+        assert_eq!(bools(&s.near_agent), [false, false]);
+        assert_eq!(bools(&s.mask().unwrap()), [false, true]);
+        // Bad shapes are named.
+        let e = safety_frames(&wp, &agents, &valid, &red, 10.0).unwrap_err();
+        assert!(e.to_string().contains("agents"), "{e}");
+    }
+
+    #[test]
+    fn safety_frames_from_scene_facts() {
+        use bkd_buckets::facts::{LightState, SceneFacts};
+        let wp = Tensor::from_slice(&[2f32, 0., 4., 0., 6., 0., 8., 0.])
+            .view([1, 4, 2])
+            .repeat([4, 1, 1]);
+        let f = |vehicles: Vec<[f32; 2]>, walkers: Vec<[f32; 2]>, light| SceneFacts {
+            vehicles,
+            walkers,
+            traffic_light: light,
+            ..SceneFacts::default()
+        };
+        let facts = [
+            f(vec![[30.0, 0.0]], vec![[5.0, 3.0]], None), // walker near: in
+            f(vec![[5.0, 12.0]], vec![], Some(LightState::Green)), // out
+            f(vec![], vec![], Some(LightState::Red)),     // red: in
+            f(vec![[8.0, -9.0]], vec![], Some(LightState::Yellow)), // vehicle near: in
+        ];
+        let s = safety_frames_for_batch(&wp, &facts, SAFETY_RADIUS_M).unwrap();
+        assert_eq!(bools(&s.near_agent), [true, false, false, true]);
+        assert_eq!(bools(&s.red_light), [false, false, true, false]);
+        assert_eq!(bools(&s.mask().unwrap()), [true, false, true, true]);
+        assert!(safety_frames_for_batch(&wp, &facts[..2], 10.0).is_err());
     }
 }

@@ -311,12 +311,30 @@ impl Progress {
 /// The validation pass: the model in eval mode over the held-out loader.
 pub fn validate(model: &TcpModel, loader: &Loader, device: Device) -> Result<OpenLoopMetrics> {
     let mut acc = OpenLoop::new();
-    for b in loader.epoch(0) {
+    validate_with(model, loader, device, &mut |out, b| {
+        acc.update(out, b, None)
+    })?;
+    Ok(acc.finish())
+}
+
+/// The validation pass with a hook: the model in eval mode (no grad) over
+/// one epoch of `loader` (its order), each batch moved to `device`, and
+/// `each(output, batch)` called per batch (e.g. several
+/// [`OpenLoop`] accumulators with different masks, `crate::eval`).
+/// Returns the epoch's skip report (samples the reader skipped).
+pub fn validate_with(
+    model: &TcpModel,
+    loader: &Loader,
+    device: Device,
+    each: &mut dyn FnMut(&bkd_tcp::model::TcpOutput, &Batch) -> Result<()>,
+) -> Result<bkd_data::SkipReport> {
+    let mut it = loader.epoch(0);
+    for b in it.by_ref() {
         let b = b?.to_device(device);
         let out = tch::no_grad(|| model.model.forward(&b.tcp_input(), false));
-        acc.update(&out, &b, None)?;
+        each(&out, &b)?;
     }
-    Ok(acc.finish())
+    Ok(it.report().clone())
 }
 
 /// The teacher's outputs for a batch from the cache, or computed live

@@ -1,0 +1,550 @@
+//! Evaluation of one trained model (`docs/evaluation.md`): open loop on
+//! held-out clips (training's validation metrics, on all frames and on the
+//! safety-relevant ones), closed loop on the synthetic route set through
+//! bkd-sim's `TcpPolicy`, and cost (parameters, batch-1 latency in fp32 and
+//! bf16). One call, [`evaluate`], writes `OUT/eval.json` ([`EvalReport`])
+//! and `OUT/eval.md`; [`compare`] and [`compare_png`] put several reports
+//! side by side; [`from_run`] takes the model, weights and held-out clips
+//! from a training run folder.
+//!
+//! Output folder (`OUT/`):
+//!
+//! | path | what |
+//! |---|---|
+//! | `eval.json` | the [`EvalReport`] |
+//! | `eval.md` | the same as tables |
+//! | `closed_loop/` | bkd-sim's evaluation folder (`run.json`, `routes/`, `topdown/`, `results.json`, `results.md`); resumes route by route |
+
+pub mod compare;
+pub mod latency;
+pub mod run;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use bkd_data::{DataConfig, Dataset, Loader, LoaderConfig};
+use bkd_sim::eval::{EvalConfig, RunRecord, file_fnv1a64};
+use bkd_sim::metrics::{Criteria, RouteResult, Summary as SimSummary};
+use bkd_sim::scenario::{RouteSpec, route_set};
+use bkd_sim::tcp_policy::{ControlOptions, TcpPolicy};
+use bkd_tcp::TcpConfig;
+use bkd_tcp::weights::TcpModel;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::metrics::{OpenLoop, OpenLoopMetrics, SAFETY_RADIUS_M, safety_frames_for_batch};
+use crate::{Error, Result};
+
+pub use compare::{compare, compare_png};
+pub use latency::{InferencePath, LatencyReport, LatencySpec, LatencyStats, PlainPath};
+pub use run::{RunModel, from_run};
+
+/// File names inside an evaluation folder.
+pub mod files {
+    /// The report.
+    pub const REPORT: &str = "eval.json";
+    /// The report as markdown.
+    pub const MARKDOWN: &str = "eval.md";
+    /// bkd-sim's closed-loop folder.
+    pub const CLOSED_LOOP: &str = "closed_loop";
+}
+
+/// Open-loop settings: which clips, read how.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpenLoopSpec {
+    /// Held-out clip folders (each must exist; at least one).
+    pub clips: Vec<PathBuf>,
+    /// Reader settings. Its image size is set to the model's input, and
+    /// augmentation is turned off, whatever is given here.
+    pub data: DataConfig,
+    /// Samples per forward pass.
+    pub batch_size: usize,
+    /// Loader worker threads.
+    pub workers: usize,
+}
+
+/// Closed-loop settings: the route set and how the model drives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClosedLoopSpec {
+    /// Route-set seed (`bkd_sim::scenario::route_set`).
+    pub route_seed: u64,
+    /// Instances per scenario type.
+    pub per_type: usize,
+    /// Run only the first `n` routes of the set (`None`: all).
+    pub routes: Option<usize>,
+    /// Camera width, pixels (see [`camera_for_input`]).
+    pub width: u32,
+    /// Camera height, pixels.
+    pub height: u32,
+    /// Fusion mode and agent limits.
+    pub control: ControlOptions,
+    /// Write a top-down PNG per route.
+    pub topdown: bool,
+}
+
+impl ClosedLoopSpec {
+    /// The routes this spec runs.
+    pub fn route_specs(&self) -> Result<Vec<RouteSpec>> {
+        if self.per_type == 0 {
+            return Err(Error::config("closed_loop.per_type", "must be >= 1"));
+        }
+        let mut r = route_set(self.per_type, self.route_seed);
+        if let Some(n) = self.routes {
+            if n == 0 || n > r.len() {
+                return Err(Error::config(
+                    "closed_loop.routes",
+                    format!("{n}: the set has {} routes (give 1..={})", r.len(), r.len()),
+                ));
+            }
+            r.truncate(n);
+        }
+        Ok(r)
+    }
+}
+
+/// Everything one evaluation needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRequest {
+    /// A label for reports (e.g. `tcp-5.4m bucketkd`).
+    pub name: String,
+    /// The architecture (preset and input size).
+    pub model: TcpConfig,
+    /// The weights (safetensors, PyTorch keys, loaded strictly).
+    pub weights: PathBuf,
+    /// Open loop (`None`: skipped).
+    pub open_loop: Option<OpenLoopSpec>,
+    /// Closed loop (`None`: skipped).
+    pub closed_loop: Option<ClosedLoopSpec>,
+    /// Latency (`None`: skipped; the parameter count is always reported).
+    pub latency: Option<LatencySpec>,
+    /// The device of every forward pass.
+    pub device: Device,
+    /// The output folder.
+    pub out: PathBuf,
+    /// Discard closed-loop results already in `out` (of another run)
+    /// instead of resuming.
+    pub restart: bool,
+}
+
+/// The model evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelInfo {
+    /// The request's label.
+    pub name: String,
+    /// The architecture.
+    pub config: TcpConfig,
+    /// Trainable parameters (BatchNorm statistics not counted).
+    pub parameters: i64,
+    /// The weights file as given.
+    pub weights: PathBuf,
+    /// FNV-1a 64 of the weights file (hex), as bkd-sim's run records.
+    pub weights_fnv1a64: String,
+}
+
+/// Open-loop results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OpenLoopReport {
+    /// The clips read.
+    pub clips: Vec<PathBuf>,
+    /// Samples the reader skipped (bad input), by reason.
+    pub skipped: BTreeMap<String, usize>,
+    /// Every frame.
+    pub all: OpenLoopMetrics,
+    /// Safety-relevant frames only (`docs/evaluation.md`).
+    pub safety: OpenLoopMetrics,
+    /// The radius of the agent rule, metres.
+    pub safety_radius_m: f64,
+    /// Frames with a walker or vehicle within the radius of the predicted path.
+    pub frames_near_agent: usize,
+    /// Frames with a red light affecting the ego.
+    pub frames_red_light: usize,
+}
+
+/// One route's scores (kept so that a caller can compute a spread).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RouteScore {
+    /// Route id in the set.
+    pub id: usize,
+    /// Scenario type.
+    pub scenario: String,
+    /// Instance seed.
+    pub seed: u64,
+    /// Driving score (RC × IS), 0..100.
+    pub driving_score: f64,
+    /// Route completion, %.
+    pub route_completion: f64,
+    /// Infraction penalty (the route's IS), 0..1.
+    pub infraction_penalty: f64,
+    /// Reached the goal without a collision etc. (bkd-sim's success).
+    pub success: bool,
+    /// Why the route failed outright (scored 0), if it did.
+    pub error: Option<String>,
+}
+
+impl From<&RouteResult> for RouteScore {
+    fn from(r: &RouteResult) -> Self {
+        RouteScore {
+            id: r.id,
+            scenario: r.scenario.clone(),
+            seed: r.seed,
+            driving_score: r.score,
+            route_completion: r.route_completion,
+            infraction_penalty: r.infraction_penalty,
+            success: r.success,
+            error: r.error.clone(),
+        }
+    }
+}
+
+/// Closed-loop results (bkd-sim's metrics).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClosedLoopReport {
+    /// bkd-sim's folder (routes, top-down PNGs, results).
+    pub dir: PathBuf,
+    /// Camera `[width, height]` rendered.
+    pub camera: [u32; 2],
+    /// Fusion mode and agent limits, e.g. `only_traj, agent limits none`.
+    pub control: String,
+    /// Route-set seed.
+    pub route_seed: u64,
+    /// Instances per scenario type.
+    pub per_type: usize,
+    /// DS, RC, IS, success rate, collisions/km, infractions/km over all routes.
+    pub summary: SimSummary,
+    /// The same per scenario type.
+    pub per_scenario: BTreeMap<String, SimSummary>,
+    /// Every route.
+    pub routes: Vec<RouteScore>,
+}
+
+/// What [`evaluate`] reports; `eval.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// The model.
+    pub model: ModelInfo,
+    /// The device, as `tch` names it.
+    pub device: String,
+    /// The repository commit (`git rev-parse HEAD`, or `unknown`).
+    pub commit: String,
+    /// Open loop, if run.
+    pub open_loop: Option<OpenLoopReport>,
+    /// Closed loop, if run.
+    pub closed_loop: Option<ClosedLoopReport>,
+    /// Latency, if measured.
+    pub latency: Option<LatencyReport>,
+}
+
+impl EvalReport {
+    /// Reads an `eval.json` (a file, or a folder holding one).
+    pub fn load(path: &Path) -> Result<Self> {
+        let f = if path.is_dir() {
+            path.join(files::REPORT)
+        } else {
+            path.to_path_buf()
+        };
+        let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+        serde_json::from_str(&text).map_err(|e| Error::Input {
+            path: f.clone(),
+            detail: format!("not an evaluation report: {e}"),
+        })
+    }
+}
+
+/// The camera rendered for a model of input `height × width` (pixels):
+/// the smallest 16:9 camera (width a multiple of 16) whose three-camera
+/// crop and join (`bkd_data::image::crop_columns`, 2.5 camera widths wide)
+/// is at least the input's width and whose height is at least the input's
+/// height, so the reader's resize never enlarges. Returns `(width,
+/// height)`: 464×261 for 256×900, 128×72 for 64×224. `front_only` models
+/// use the whole front camera (1 camera width).
+pub fn camera_for_input(height: i64, width: i64, front_only: bool) -> (u32, u32) {
+    let mut w: u32 = 16;
+    loop {
+        let h = w * 9 / 16;
+        let joined: usize = if front_only {
+            w as usize
+        } else {
+            bkd_data::image::crop_columns(w as usize)
+                .iter()
+                .map(|(a, b)| b - a)
+                .sum()
+        };
+        if joined as i64 >= width && h as i64 >= height {
+            return (w, h);
+        }
+        w += 16;
+    }
+}
+
+/// Runs the evaluation `req` asks for with the plain inference path
+/// ([`PlainPath`]) and writes `eval.json` and `eval.md` into `req.out`.
+/// `progress` gets one line per stage and per closed-loop route.
+pub fn evaluate(req: &EvalRequest, progress: &mut dyn FnMut(&str)) -> Result<EvalReport> {
+    evaluate_with(req, &PlainPath, progress)
+}
+
+/// [`evaluate`] with another inference path for the latency measurement
+/// (e.g. a BN-folded, channels-last forward); open and closed loop always
+/// run the plain model.
+pub fn evaluate_with(
+    req: &EvalRequest,
+    path: &dyn InferencePath,
+    progress: &mut dyn FnMut(&str),
+) -> Result<EvalReport> {
+    req.model.validate()?;
+    if !req.weights.is_file() {
+        return Err(Error::Input {
+            path: req.weights.clone(),
+            detail: "weights file not found".into(),
+        });
+    }
+    std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    // The loader's error names the file and every mismatched key (or the
+    // input size when only that differs).
+    let model = TcpModel::load(&req.model, req.device, &req.weights)?;
+    let info = ModelInfo {
+        name: req.name.clone(),
+        config: req.model.clone(),
+        parameters: bkd_tcp::model::parameter_count(&model.vs),
+        weights: req.weights.clone(),
+        weights_fnv1a64: file_fnv1a64(&req.weights)?,
+    };
+    progress(&format!(
+        "{}: {} parameters, weights {}",
+        info.name,
+        info.parameters,
+        req.weights.display()
+    ));
+    let open_loop = match &req.open_loop {
+        Some(spec) => {
+            let r = open_loop(&model, &req.model, spec, req.device)?;
+            progress(&format!(
+                "open loop: {} samples, val_loss {:.4}, ADE {:.3} m; safety-relevant {} samples, val_loss {:.4}",
+                r.all.samples, r.all.val_loss, r.all.ade, r.safety.samples, r.safety.val_loss
+            ));
+            Some(r)
+        }
+        None => None,
+    };
+    let latency = match &req.latency {
+        Some(spec) => {
+            let r = latency::measure(path, &model, &req.model, spec, req.device)?;
+            progress(&format!("latency: {}", r.one_line()));
+            Some(r)
+        }
+        None => None,
+    };
+    drop(model);
+    let closed_loop = match &req.closed_loop {
+        Some(spec) => Some(closed_loop(req, &info, spec, progress)?),
+        None => None,
+    };
+    let report = EvalReport {
+        model: info,
+        device: format!("{:?}", req.device),
+        commit: crate::train::git_commit(),
+        open_loop,
+        closed_loop,
+        latency,
+    };
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| Error::config("eval.json", e.to_string()))?;
+    crate::state::write_atomic(&req.out.join(files::REPORT), json.as_bytes())?;
+    crate::state::write_atomic(
+        &req.out.join(files::MARKDOWN),
+        compare::report_markdown(&report).as_bytes(),
+    )?;
+    Ok(report)
+}
+
+/// Open loop over `spec.clips` through training's validation pass
+/// (`crate::train::validate_with`): one [`OpenLoop`] over every frame and
+/// one masked to the safety-relevant frames.
+pub fn open_loop(
+    model: &TcpModel,
+    cfg: &TcpConfig,
+    spec: &OpenLoopSpec,
+    device: Device,
+) -> Result<OpenLoopReport> {
+    if spec.clips.is_empty() {
+        return Err(Error::config(
+            "open_loop.clips",
+            "no clip to evaluate (give at least one held-out clip folder)",
+        ));
+    }
+    for c in &spec.clips {
+        if !c.is_dir() {
+            return Err(Error::Input {
+                path: c.clone(),
+                detail: "clip folder not found".into(),
+            });
+        }
+    }
+    if spec.batch_size == 0 {
+        return Err(Error::config("open_loop.batch_size", "must be >= 1"));
+    }
+    let mut data = spec.data.clone();
+    data.image.height = cfg.image_height as usize;
+    data.image.width = cfg.image_width as usize;
+    data.augment.enabled = false;
+    let ds = Arc::new(Dataset::from_dirs(&spec.clips, data)?);
+    if ds.is_empty() {
+        return Err(Error::Input {
+            path: spec.clips[0].clone(),
+            detail: format!(
+                "the {} clip(s) give no sample ({})",
+                spec.clips.len(),
+                ds.index_report.to_string().trim_end()
+            ),
+        });
+    }
+    let loader = Loader::new(
+        Arc::clone(&ds),
+        LoaderConfig {
+            batch_size: spec.batch_size,
+            workers: spec.workers.max(1),
+            shuffle: false,
+            drop_last: false,
+            seed: 0,
+            ..LoaderConfig::default()
+        },
+    )?;
+    let (mut all, mut safety) = (OpenLoop::new(), OpenLoop::new());
+    let (mut near, mut red) = (0usize, 0usize);
+    let epoch_skips = crate::train::validate_with(model, &loader, device, &mut |out, b| {
+        all.update(out, b, None)?;
+        let s = safety_frames_for_batch(&out.pred_wp, &b.facts, SAFETY_RADIUS_M)?;
+        near += count_true(&s.near_agent)?;
+        red += count_true(&s.red_light)?;
+        safety.update(out, b, Some(&s.mask()?))
+    })?;
+    Ok(OpenLoopReport {
+        clips: spec.clips.clone(),
+        skipped: skip_counts(&ds.index_report, &epoch_skips),
+        all: all.finish(),
+        safety: safety.finish(),
+        safety_radius_m: SAFETY_RADIUS_M,
+        frames_near_agent: near,
+        frames_red_light: red,
+    })
+}
+
+fn count_true(t: &tch::Tensor) -> Result<usize> {
+    Ok(t.f_to_kind(tch::Kind::Int64)?
+        .f_sum(tch::Kind::Int64)?
+        .int64_value(&[]) as usize)
+}
+
+fn skip_counts(
+    index: &bkd_data::SkipReport,
+    epoch: &bkd_data::SkipReport,
+) -> BTreeMap<String, usize> {
+    let mut out: BTreeMap<String, usize> = BTreeMap::new();
+    for r in [index, epoch] {
+        for (k, v) in &r.counts {
+            *out.entry(k.name().to_string()).or_default() += v;
+        }
+    }
+    out
+}
+
+/// Closed loop through bkd-sim's evaluator with a [`TcpPolicy`] built from
+/// the request's config and weights; bkd-sim scores a failing route 0 with
+/// its reason and resumes an interrupted run route by route.
+fn closed_loop(
+    req: &EvalRequest,
+    info: &ModelInfo,
+    spec: &ClosedLoopSpec,
+    progress: &mut dyn FnMut(&str),
+) -> Result<ClosedLoopReport> {
+    let routes = spec.route_specs()?;
+    if spec.width == 0 || spec.height == 0 {
+        return Err(Error::config(
+            "closed_loop.width",
+            "camera width and height must be positive",
+        ));
+    }
+    let mut policy = TcpPolicy::from_config(
+        &req.model,
+        &req.weights,
+        spec.control,
+        req.device,
+        &req.name,
+    )?;
+    let dir = req.out.join(files::CLOSED_LOOP);
+    let mut record = RunRecord::plain(
+        "tcp",
+        spec.route_seed,
+        spec.per_type,
+        routes.len(),
+        spec.width,
+        spec.height,
+    );
+    record.model = Some(format!(
+        "{} ({})",
+        info.name,
+        serde_json::to_string(&req.model).unwrap_or_default()
+    ));
+    record.weights = Some(req.weights.display().to_string());
+    record.weights_fnv1a64 = Some(info.weights_fnv1a64.clone());
+    record.fusion = Some(spec.control.mode.name().into());
+    record.agent_limits = Some(spec.control.post.name().into());
+    let cfg = EvalConfig {
+        out: dir.clone(),
+        width: spec.width,
+        height: spec.height,
+        criteria: Criteria::default(),
+        topdown: spec.topdown,
+        record,
+        restart: req.restart,
+    };
+    let res = bkd_sim::eval::evaluate(
+        &routes,
+        &mut policy,
+        &cfg,
+        &mut |done, total, r, resumed| {
+            progress(&format!(
+                "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1}{}{}",
+                r.id,
+                r.scenario,
+                r.route_completion,
+                r.infraction_penalty,
+                r.score,
+                if resumed { " [resumed]" } else { "" },
+                r.error
+                    .as_ref()
+                    .map(|e| format!(" error: {e}"))
+                    .unwrap_or_default()
+            ))
+        },
+    )?;
+    progress(&format!("closed loop: {}", res.summary.one_line()));
+    Ok(ClosedLoopReport {
+        dir,
+        camera: [spec.width, spec.height],
+        control: spec.control.describe(),
+        route_seed: spec.route_seed,
+        per_type: spec.per_type,
+        summary: res.summary,
+        per_scenario: res.per_scenario,
+        routes: res.routes.iter().map(RouteScore::from).collect(),
+    })
+}
+
+/// Mean and (population) standard deviation of the per-route driving
+/// scores, for a spread across routes; `None` without routes.
+pub fn route_ds_spread(r: &ClosedLoopReport) -> Option<(f64, f64)> {
+    let n = r.routes.len();
+    if n == 0 {
+        return None;
+    }
+    let mean = r.routes.iter().map(|x| x.driving_score).sum::<f64>() / n as f64;
+    let var = r
+        .routes
+        .iter()
+        .map(|x| (x.driving_score - mean).powi(2))
+        .sum::<f64>()
+        / n as f64;
+    Some((mean, var.sqrt()))
+}
