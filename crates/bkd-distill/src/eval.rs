@@ -81,6 +81,9 @@ pub struct ClosedLoopSpec {
     pub control: ControlOptions,
     /// Write a top-down PNG per route.
     pub topdown: bool,
+    /// Scoring thresholds (default: Bench2Drive's, as `bkd sim eval`;
+    /// tests shorten the timeouts).
+    pub criteria: Criteria,
 }
 
 impl ClosedLoopSpec {
@@ -494,7 +497,7 @@ fn closed_loop(
         out: dir.clone(),
         width: spec.width,
         height: spec.height,
-        criteria: Criteria::default(),
+        criteria: spec.criteria,
         topdown: spec.topdown,
         record,
         restart: req.restart,
@@ -548,3 +551,6 @@ pub fn route_ds_spread(r: &ClosedLoopReport) -> Option<(f64, f64)> {
         / n as f64;
     Some((mean, var.sqrt()))
 }
+
+#[cfg(test)]
+mod tests;
