@@ -109,6 +109,10 @@ struct EvalArgs {
     /// Skip the top-down PNGs.
     #[arg(long)]
     no_topdown: bool,
+    /// Cap every route at this many simulated seconds (smoke runs; the
+    /// default is Bench2Drive's route timeout).
+    #[arg(long)]
+    route_timeout: Option<f64>,
     /// Skip the latency measurement.
     #[arg(long)]
     no_latency: bool,
@@ -303,7 +307,16 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 post: parse_post(&a.agent_limits)?,
             },
             topdown: !a.no_topdown,
-            criteria: Criteria::default(),
+            criteria: match a.route_timeout {
+                None => Criteria::default(),
+                Some(t) if t.is_finite() && t > 0.0 => Criteria {
+                    timeout_base: t,
+                    timeout_per_m: 0.0,
+                    blocked_s: Criteria::default().blocked_s.min(t),
+                    ..Criteria::default()
+                },
+                Some(t) => bail!("--route-timeout {t}: must be a positive number of seconds"),
+            },
         })
     } else {
         None

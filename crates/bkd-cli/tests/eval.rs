@@ -1,0 +1,134 @@
+//! `bkd eval` and `bkd eval compare` on a tiny synthetic data root with a
+//! random-init tcp-5.4m at 64×96: the held-out split, a short closed loop,
+//! latency, the comparison table and chart, and bad input refused clearly.
+//! (The library's own test, `bkd_distill::eval`, checks the numbers.)
+
+use bkd_core::checkpoint::StorageDtype;
+use bkd_tcp::Preset;
+use bkd_tcp::weights::TcpModel;
+use std::path::Path;
+use std::process::{Command, Output};
+use tch::Device;
+
+fn bkd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bkd"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn p(x: &Path) -> &str {
+    x.to_str().unwrap()
+}
+
+#[test]
+fn eval_writes_reports_and_compare_tabulates_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
+    bkd_sim::clip::generate(
+        &bkd_sim::clip::GenConfig {
+            out: root.clone(),
+            clips: 3,
+            seed: 2,
+            width: 128,
+            height: 72,
+            max_frames: Some(30),
+        },
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let w = dir.path().join("w.safetensors");
+    tch::manual_seed(1);
+    TcpModel::new(&Preset::Tcp5m.config().with_input(64, 96), Device::Cpu)
+        .unwrap()
+        .save(&w, StorageDtype::F32)
+        .unwrap();
+    let e1 = dir.path().join("e1");
+    let common = [
+        "eval",
+        "--model",
+        "tcp-5.4m",
+        "--input",
+        "64x96",
+        "--weights",
+        p(&w),
+        "--data",
+        p(&root),
+        "--workers",
+        "1",
+    ];
+    let mut args = common.to_vec();
+    args.extend([
+        "--split",
+        "val",
+        "--holdout",
+        "0.5",
+        "--closed-loop",
+        "--per-type",
+        "1",
+        "--routes",
+        "1",
+        "--route-timeout",
+        "1",
+        "--latency-iters",
+        "1",
+        "--latency-warmup",
+        "0",
+        "--out",
+        p(&e1),
+    ]);
+    let o = bkd(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(e1.join("eval.json")).unwrap()).unwrap();
+    // holdout 0.5 of 3 clips: the last 2 by name, as training splits
+    assert_eq!(r["open_loop"]["clips"].as_array().unwrap().len(), 2);
+    assert_eq!(r["model"]["name"], "tcp-5.4m");
+    // the camera whose crop and join covers 64×96
+    assert_eq!(r["closed_loop"]["camera"], serde_json::json!([128, 72]));
+    assert_eq!(r["closed_loop"]["routes"].as_array().unwrap().len(), 1);
+    assert_eq!(r["latency"]["fp32"]["iters"], 1);
+    assert!(e1.join("eval.md").is_file());
+    assert!(e1.join("closed_loop/topdown/route_000.png").is_file());
+
+    // every clip, open loop only
+    let e2 = dir.path().join("e2");
+    let mut args = common.to_vec();
+    args.extend(["--split", "all", "--no-latency", "--name", "again", "--out", p(&e2)]);
+    let o = bkd(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    let r2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(e2.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(r2["open_loop"]["clips"].as_array().unwrap().len(), 3);
+    assert!(r2["closed_loop"].is_null() && r2["latency"].is_null());
+
+    let png = dir.path().join("cmp/chart.png");
+    let o = bkd(&["eval", "compare", p(&e1), p(&e2), "--out", p(&png)]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("| tcp-5.4m |") && out.contains("| again |"), "{out}");
+    assert!(png.is_file() && png.with_extension("md").is_file());
+
+    // bad input
+    let mut args = common.to_vec();
+    args.extend(["--split", "bogus", "--out", p(&e2)]);
+    let o = bkd(&args);
+    assert!(!o.status.success() && text(&o).contains("'bogus'"), "{}", text(&o));
+    let o = bkd(&[
+        "eval", "--model", "tcp-10.3m", "--input", "64x96", "--weights", p(&w), "--no-open-loop",
+        "--no-latency", "--out", p(&e2),
+    ]);
+    assert!(!o.status.success() && text(&o).contains("w.safetensors"), "{}", text(&o));
+    let o = bkd(&["eval", "--model", "tcp-5.4m", "--weights", p(&w), "--out", p(&e2)]);
+    assert!(!o.status.success() && text(&o).contains("--data"), "{}", text(&o));
+    let o = bkd(&["eval", "compare", p(&root)]);
+    assert!(!o.status.success() && text(&o).contains("eval.json"), "{}", text(&o));
+}
