@@ -173,6 +173,17 @@ def crop_columns(width, crops_1600):
     return [(s(a), s(b)) for a, b in crops_1600]
 
 
+def ego_target(pos, compass, point):
+    """A world point (CARLA x, y, m) in the ego frame (x forward, y right,
+    m) of an ego at `pos` with IMU compass `compass` (rad; CARLA's compass
+    is yaw + π/2, as the data's `theta`): ψ = compass − π/2,
+    (cos ψ·dx + sin ψ·dy, −sin ψ·dx + cos ψ·dy) (docs/data.md, "Ego frame")."""
+    theta = compass - math.pi / 2
+    dx, dy = point[0] - pos[0], point[1] - pos[1]
+    return (math.cos(theta) * dx + math.sin(theta) * dy,
+            -math.sin(theta) * dx + math.cos(theta) * dy)
+
+
 class BkdTcpPolicy:
     """The exported model and the control after it, one frame at a time."""
 
@@ -346,10 +357,7 @@ class BkdTcpAgent(_AgentBase):
             compass = 0.0
         pos = self._gps_to_location(gps)
         next_wp, next_cmd = self._route_planner.run_step(pos)
-        theta = compass - math.pi / 2
-        dx, dy = next_wp[0] - pos[0], next_wp[1] - pos[1]
-        target = (math.cos(theta) * dx + math.sin(theta) * dy,
-                  -math.sin(theta) * dx + math.cos(theta) * dy)
+        target = ego_target(pos, compass, next_wp)
         control = carla.VehicleControl()
         if self.policy.in_warmup():
             t, s, b = self.policy.step(None, speed, target, next_cmd.value)
