@@ -245,9 +245,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 None => v.clone(),
             },
             ("val", None) => {
-                let root = a.data.as_deref().context(
-                    "--split val needs --data ROOT (or --run RUN, or --no-open-loop)",
-                )?;
+                let root = a
+                    .data
+                    .as_deref()
+                    .context("--split val needs --data ROOT (or --run RUN, or --no-open-loop)")?;
                 let all = Dataset::open(root, data.clone())
                     .with_context(|| format!("reading the clips of {}", root.display()))?;
                 let (_, val) = bkd_distill::train::split_clips(&all, a.holdout);
@@ -275,7 +276,10 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             ),
         };
         if clips.is_empty() {
-            bail!("--split {}: no held-out clips (the run held none out); use --split all --data ROOT, or --no-open-loop", a.split);
+            bail!(
+                "--split {}: no held-out clips (the run held none out); use --split all --data ROOT, or --no-open-loop",
+                a.split
+            );
         }
         Some(OpenLoopSpec {
             clips,
@@ -360,7 +364,8 @@ fn run_compare(c: CompareArgs) -> Result<()> {
     let table = compare(&reports);
     println!("{table}");
     if let Some(parent) = c.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
     }
     compare_png(&reports, &c.out)?;
     let md = c.out.with_extension("md");

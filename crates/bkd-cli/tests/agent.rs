@@ -90,7 +90,9 @@ fn agent_per_frame_path_matches_tcp_policy() {
     weights(&cfg, &w);
     let exported = dir.path().join("exported");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_bkd"))
-        .args(["export", "--model", "tcp-5.4m", "--height", "64", "--width", "96"])
+        .args([
+            "export", "--model", "tcp-5.4m", "--height", "64", "--width", "96",
+        ])
         .arg("--weights")
         .arg(&w)
         .arg("--out")
@@ -139,7 +141,11 @@ fn agent_per_frame_path_matches_tcp_policy() {
     let mut rust_targets = Vec::new();
     let (mut step, mut last) = (0usize, 0usize);
     while frames.len() < FRAMES {
-        assert!(step < 4000, "the drive found only {} turning frames", frames.len());
+        assert!(
+            step < 4000,
+            "the drive found only {} turning frames",
+            frames.len()
+        );
         let (tp, cmd) = planner.run_step(world.ego.pos);
         let target = to_ego(&world, tp);
         // frames in a turn (the target off the ego's axis), so the turn

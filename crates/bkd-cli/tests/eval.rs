@@ -102,7 +102,15 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     // every clip, open loop only
     let e2 = dir.path().join("e2");
     let mut args = common.to_vec();
-    args.extend(["--split", "all", "--no-latency", "--name", "again", "--out", p(&e2)]);
+    args.extend([
+        "--split",
+        "all",
+        "--no-latency",
+        "--name",
+        "again",
+        "--out",
+        p(&e2),
+    ]);
     let o = bkd(&args);
     assert!(o.status.success(), "{}", text(&o));
     let r2: serde_json::Value =
@@ -114,21 +122,57 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     let o = bkd(&["eval", "compare", p(&e1), p(&e2), "--out", p(&png)]);
     assert!(o.status.success(), "{}", text(&o));
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(out.contains("| tcp-5.4m |") && out.contains("| again |"), "{out}");
+    assert!(
+        out.contains("| tcp-5.4m |") && out.contains("| again |"),
+        "{out}"
+    );
     assert!(png.is_file() && png.with_extension("md").is_file());
 
     // bad input
     let mut args = common.to_vec();
     args.extend(["--split", "bogus", "--out", p(&e2)]);
     let o = bkd(&args);
-    assert!(!o.status.success() && text(&o).contains("'bogus'"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("'bogus'"),
+        "{}",
+        text(&o)
+    );
     let o = bkd(&[
-        "eval", "--model", "tcp-10.3m", "--input", "64x96", "--weights", p(&w), "--no-open-loop",
-        "--no-latency", "--out", p(&e2),
+        "eval",
+        "--model",
+        "tcp-10.3m",
+        "--input",
+        "64x96",
+        "--weights",
+        p(&w),
+        "--no-open-loop",
+        "--no-latency",
+        "--out",
+        p(&e2),
     ]);
-    assert!(!o.status.success() && text(&o).contains("w.safetensors"), "{}", text(&o));
-    let o = bkd(&["eval", "--model", "tcp-5.4m", "--weights", p(&w), "--out", p(&e2)]);
-    assert!(!o.status.success() && text(&o).contains("--data"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("w.safetensors"),
+        "{}",
+        text(&o)
+    );
+    let o = bkd(&[
+        "eval",
+        "--model",
+        "tcp-5.4m",
+        "--weights",
+        p(&w),
+        "--out",
+        p(&e2),
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("--data"),
+        "{}",
+        text(&o)
+    );
     let o = bkd(&["eval", "compare", p(&root)]);
-    assert!(!o.status.success() && text(&o).contains("eval.json"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("eval.json"),
+        "{}",
+        text(&o)
+    );
 }

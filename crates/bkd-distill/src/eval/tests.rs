@@ -148,7 +148,11 @@ fn evaluates_a_run_folder_end_to_end() {
     let last_val = &summary["last_val"];
     assert_eq!(o.all.samples as u64, last_val["samples"].as_u64().unwrap());
     let v = last_val["val_loss"].as_f64().unwrap();
-    assert!((o.all.val_loss - v).abs() <= 1e-6 * v.abs().max(1.0), "{} vs {v}", o.all.val_loss);
+    assert!(
+        (o.all.val_loss - v).abs() <= 1e-6 * v.abs().max(1.0),
+        "{} vs {v}",
+        o.all.val_loss
+    );
     // The safety subset: the union of the two rules.
     let s = o.safety.samples;
     assert!(s <= o.all.samples);
@@ -182,10 +186,18 @@ fn evaluates_a_run_folder_end_to_end() {
         serde_json::to_value(&r).unwrap()
     );
     let md = std::fs::read_to_string(out.join(files::MARKDOWN)).unwrap();
-    for part in ["## Open loop", "safety-relevant", "## Closed loop", "## Cost"] {
+    for part in [
+        "## Open loop",
+        "safety-relevant",
+        "## Closed loop",
+        "## Cost",
+    ] {
         assert!(md.contains(part), "{part} missing from eval.md:\n{md}");
     }
-    assert!(lines.iter().any(|l| l.starts_with("route 1/1")), "{lines:?}");
+    assert!(
+        lines.iter().any(|l| l.starts_with("route 1/1")),
+        "{lines:?}"
+    );
 
     // Again into the same folder: the closed loop resumes its route.
     let mut lines = Vec::new();
@@ -200,7 +212,10 @@ fn evaluates_a_run_folder_end_to_end() {
     let mut other = r.clone();
     other.closed_loop = None;
     other.latency = None;
-    let two = [("run a".to_string(), r.clone()), ("run b".to_string(), other)];
+    let two = [
+        ("run a".to_string(), r.clone()),
+        ("run b".to_string(), other),
+    ];
     let table = compare(&two);
     assert_eq!(table.lines().count(), 4, "{table}");
     assert!(table.lines().nth(3).unwrap().starts_with("| run b |"));
