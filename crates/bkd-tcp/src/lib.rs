@@ -7,6 +7,8 @@
 //! - [`tap`]: [`TcpInput`], the named feature [`Tap`]s with shapes from the
 //!   config, [`TcpOutput::task_outputs`].
 //! - [`frozen`]: [`FrozenTcp`], an eval-mode, no-grad, frozen teacher.
+//! - [`infer`]: [`InferenceModel`], the BatchNorm-folded inference path
+//!   (fp32 / bf16, contiguous / channels-last / oneDNN), built once.
 //! - [`resnet`], [`layers`]: torchvision-layout ResNet, Sequential-indexed
 //!   MLPs and `GRUCell` with PyTorch key names.
 //! - [`controller`]: the two-PID trajectory controller.
@@ -23,6 +25,7 @@ pub mod config;
 pub mod controller;
 pub mod error;
 pub mod frozen;
+pub mod infer;
 pub mod fusion;
 pub mod input;
 pub mod layers;
@@ -35,6 +38,7 @@ pub use config::{ModelCard, Preset, TcpConfig};
 pub use controller::{Control, TrajectoryController};
 pub use error::{Error, Result};
 pub use frozen::FrozenTcp;
+pub use infer::{InferOptions, InferenceModel};
 pub use fusion::{AgentLimits, ControlFusion, FusionMode, PostProcess};
 pub use model::{Tcp, TcpOutput, parameter_count};
 pub use tap::{Tap, TcpInput};

@@ -89,11 +89,83 @@ impl TcpOutput {
     }
 }
 
+/// The heads' outputs ([`Tcp::heads_t`]): [`TcpOutput`] without the
+/// perception taps. Shapes as there.
+#[derive(Debug)]
+pub struct HeadOutput {
+    /// Waypoints, ego frame (x forward, y right), metres: B×T×2.
+    pub pred_wp: Tensor,
+    /// Predicted speed / 12: B×1.
+    pub pred_speed: Tensor,
+    /// Trajectory-branch value: B×1.
+    pub pred_value_traj: Tensor,
+    /// Control-branch value: B×1.
+    pub pred_value_ctrl: Tensor,
+    /// Trajectory-branch expert feature: B×1536.
+    pub pred_features_traj: Tensor,
+    /// Control-branch expert feature: B×1536.
+    pub pred_features_ctrl: Tensor,
+    /// Current-step action logits over the 39-entry table: B×39.
+    pub action_index: Tensor,
+    /// Future action logits: B×T×39.
+    pub future_action_index: Tensor,
+    /// Future expert features: B×T×1536.
+    pub future_feature: Tensor,
+    /// Tap: trajectory-branch joint feature, B×hidden.
+    pub j_traj: Tensor,
+    /// Tap: control-branch joint feature, B×hidden.
+    pub j_ctrl: Tensor,
+    /// Tap: trajectory GRU hidden states, B×T×hidden.
+    pub traj_hidden: Tensor,
+    /// Tap: initial attention over the grid, B×(gh·gw).
+    pub init_att: Tensor,
+}
+
+impl HeadOutput {
+    /// The prediction outputs by their reference names, as
+    /// [`TcpOutput::predictions`].
+    pub fn predictions(&self) -> Vec<(&'static str, &Tensor)> {
+        vec![
+            ("pred_wp", &self.pred_wp),
+            ("pred_speed", &self.pred_speed),
+            ("pred_value_traj", &self.pred_value_traj),
+            ("pred_value_ctrl", &self.pred_value_ctrl),
+            ("pred_features_traj", &self.pred_features_traj),
+            ("pred_features_ctrl", &self.pred_features_ctrl),
+            ("action_index", &self.action_index),
+            ("future_action_index", &self.future_action_index),
+            ("future_feature", &self.future_feature),
+        ]
+    }
+}
+
+/// What a driving agent reads from one pass ([`Tcp::driving_heads_t`]).
+#[derive(Debug)]
+pub struct DrivingOutput {
+    /// Waypoints, ego frame (x forward, y right), metres: B×T×2.
+    pub pred_wp: Tensor,
+    /// Current-step action logits over the 39-entry table: B×39.
+    pub action_index: Tensor,
+}
+
+/// Steps 3–7 (what both [`Tcp::heads_t`] and [`Tcp::driving_heads_t`] need).
+struct DrivingStage {
+    j_traj: Tensor,
+    pred_wp: Tensor,
+    hidden: Vec<Tensor>,
+    init_att: Tensor,
+    j_ctrl: Tensor,
+    action_index: Tensor,
+    /// `[pred_speed, value_traj, features_traj, value_ctrl, features_ctrl]`
+    /// when asked for.
+    extras: Option<[Tensor; 5]>,
+}
+
 /// TCP with the reference's modules, each on the path of its key.
 #[derive(Debug)]
 pub struct Tcp {
     cfg: TcpConfig,
-    perception: ResNet,
+    pub(crate) perception: ResNet,
     measurements: Sequential,
     join_traj: Sequential,
     join_ctrl: Sequential,
@@ -240,50 +312,69 @@ impl Tcp {
     ) -> TcpOutput {
         let kind = self.perception_kind();
         let image = as_kind(image, kind);
-        let state = as_kind(state, kind);
-        let tp = as_kind(target_point, kind);
-        let b = image.size()[0];
-        let t_len = self.cfg.pred_len;
         // 1. perception: feature_emb (B×fc) and cnn_feature (layer4).
         let r = self.perception.forward_t(&image, train);
-        let feature_emb = r.fc;
-        let cnn = r.layers[3].shallow_clone();
-        // 2. speed; 3. measurements.
-        let pred_speed = self.speed_branch.forward_t(&feature_emb, train);
-        let m = self.measurements.forward_t(&state, train);
-        // 4. trajectory branch heads.
-        let j_traj = self
-            .join_traj
-            .forward_t(&Tensor::cat(&[&feature_emb, &m], 1), train);
-        let pred_value_traj = self.value_branch_traj.forward_t(&j_traj, train);
-        let pred_features_traj = self.feature_branch_traj.forward_t(&j_traj, train);
-        // 5. trajectory GRU: z = j_traj, x = 0; z = GRU([x, tp], z); x += output_traj(z).
-        let mut z = j_traj.shallow_clone();
-        let mut x = Tensor::zeros([b, 2], (kind, image.device()));
-        let (mut wps, mut hidden) = (Vec::new(), Vec::new());
-        for _ in 0..t_len {
-            z = self.decoder_traj.step(&Tensor::cat(&[&x, &tp], 1), &z);
-            x = &x + z.apply(&self.output_traj);
-            hidden.push(z.shallow_clone());
-            wps.push(x.shallow_clone());
+        let h = self.heads_t(&r.fc, &r.layers[3], state, target_point, train);
+        let [layer1, layer2, layer3, layer4] = r.layers;
+        TcpOutput {
+            pred_wp: h.pred_wp,
+            pred_speed: h.pred_speed,
+            pred_value_traj: h.pred_value_traj,
+            pred_value_ctrl: h.pred_value_ctrl,
+            pred_features_traj: h.pred_features_traj,
+            pred_features_ctrl: h.pred_features_ctrl,
+            action_index: h.action_index,
+            future_action_index: h.future_action_index,
+            future_feature: h.future_feature,
+            stem: r.stem,
+            layer1,
+            layer2,
+            layer3,
+            layer4,
+            feature_emb: r.fc,
+            j_traj: h.j_traj,
+            j_ctrl: h.j_ctrl,
+            traj_hidden: h.traj_hidden,
+            init_att: h.init_att,
         }
-        let pred_wp = Tensor::stack(&wps, 1);
-        // 6. initial attention from the measurements, pooled over layer4.
-        let init_att = self.init_att.forward_t(&m, train);
-        let pooled = attention_pool(&cnn, &init_att);
-        // 7. control branch heads.
-        let j_ctrl = self
-            .join_ctrl
-            .forward_t(&Tensor::cat(&[&pooled, &m], 1), train);
-        let pred_value_ctrl = self.value_branch_ctrl.forward_t(&j_ctrl, train);
-        let pred_features_ctrl = self.feature_branch_ctrl.forward_t(&j_ctrl, train);
-        let action_index = self
-            .policy_head
-            .forward_t(&j_ctrl, train)
-            .apply(&self.action_head);
+    }
+
+    /// Steps 2–8 of [`Tcp::forward_t`] from the perception's outputs:
+    /// `feature_emb` B×fc_dim and `cnn` (layer4) B×8w×gh×gw, in any dtype
+    /// and memory layout; `state`, `target_point` and both features are
+    /// cast to the heads' dtype. What [`crate::infer::InferenceModel`]
+    /// runs after its own (BatchNorm-folded) perception.
+    pub fn heads_t(
+        &self,
+        feature_emb: &Tensor,
+        cnn: &Tensor,
+        state: &Tensor,
+        target_point: &Tensor,
+        train: bool,
+    ) -> HeadOutput {
+        let d = self.driving_t(feature_emb, cnn, state, target_point, train, true);
+        let kind = self.perception_kind();
+        let cnn = as_kind(cnn, kind);
+        let DrivingStage {
+            j_traj,
+            pred_wp,
+            hidden,
+            init_att,
+            j_ctrl,
+            action_index,
+            extras,
+        } = d;
+        let [
+            pred_speed,
+            pred_value_traj,
+            pred_features_traj,
+            pred_value_ctrl,
+            pred_features_ctrl,
+        ] = extras.expect("driving_t(full = true) computes the extras");
+        let b = j_ctrl.size()[0];
         // 8. control GRU: x = j_ctrl, h = 0.
         let mut x = j_ctrl.shallow_clone();
-        let mut h = Tensor::zeros([b, self.cfg.hidden_dim], (kind, image.device()));
+        let mut h = Tensor::zeros([b, self.cfg.hidden_dim], (kind, j_ctrl.device()));
         let mut logits = action_index.shallow_clone();
         let (mut fut_logits, mut fut_feat) = (Vec::new(), Vec::new());
         for zt in &hidden {
@@ -299,8 +390,7 @@ impl Tcp {
             fut_feat.push(self.feature_branch_ctrl.forward_t(&x, train));
             fut_logits.push(logits.shallow_clone());
         }
-        let [layer1, layer2, layer3, layer4] = r.layers;
-        TcpOutput {
+        HeadOutput {
             pred_wp,
             pred_speed,
             pred_value_traj,
@@ -310,16 +400,103 @@ impl Tcp {
             action_index,
             future_action_index: Tensor::stack(&fut_logits, 1),
             future_feature: Tensor::stack(&fut_feat, 1),
-            stem: r.stem,
-            layer1,
-            layer2,
-            layer3,
-            layer4,
-            feature_emb,
             j_traj,
             j_ctrl,
             traj_hidden: Tensor::stack(&hidden, 1),
             init_att,
+        }
+    }
+
+    /// Only what a driving agent reads (`pred_wp`, `action_index`), from the
+    /// perception's outputs as in [`Tcp::heads_t`]: steps 3, 4 (join),
+    /// 5, 6 and 7 up to the action head; the speed, value and feature heads
+    /// and the control GRU (step 8, which only feeds the future-action
+    /// outputs) are skipped. The values equal [`Tcp::heads_t`]'s.
+    pub fn driving_heads_t(
+        &self,
+        feature_emb: &Tensor,
+        cnn: &Tensor,
+        state: &Tensor,
+        target_point: &Tensor,
+    ) -> DrivingOutput {
+        let d = self.driving_t(feature_emb, cnn, state, target_point, false, false);
+        DrivingOutput {
+            pred_wp: d.pred_wp,
+            action_index: d.action_index,
+        }
+    }
+
+    /// Steps 2–7; with `full` also the speed, value and feature heads, in
+    /// the reference's order (so dropout draws in training mode follow it).
+    fn driving_t(
+        &self,
+        feature_emb: &Tensor,
+        cnn: &Tensor,
+        state: &Tensor,
+        target_point: &Tensor,
+        train: bool,
+        full: bool,
+    ) -> DrivingStage {
+        let kind = self.perception_kind();
+        let feature_emb = as_kind(feature_emb, kind);
+        let cnn = as_kind(cnn, kind);
+        let state = as_kind(state, kind);
+        let tp = as_kind(target_point, kind);
+        let b = feature_emb.size()[0];
+        let t_len = self.cfg.pred_len;
+        // 2. speed; 3. measurements.
+        let pred_speed = full.then(|| self.speed_branch.forward_t(&feature_emb, train));
+        let m = self.measurements.forward_t(&state, train);
+        // 4. trajectory branch heads.
+        let j_traj = self
+            .join_traj
+            .forward_t(&Tensor::cat(&[&feature_emb, &m], 1), train);
+        let traj_extras = full.then(|| {
+            (
+                self.value_branch_traj.forward_t(&j_traj, train),
+                self.feature_branch_traj.forward_t(&j_traj, train),
+            )
+        });
+        // 5. trajectory GRU: z = j_traj, x = 0; z = GRU([x, tp], z); x += output_traj(z).
+        let mut z = j_traj.shallow_clone();
+        let mut x = Tensor::zeros([b, 2], (kind, feature_emb.device()));
+        let (mut wps, mut hidden) = (Vec::new(), Vec::new());
+        for _ in 0..t_len {
+            z = self.decoder_traj.step(&Tensor::cat(&[&x, &tp], 1), &z);
+            x = &x + z.apply(&self.output_traj);
+            hidden.push(z.shallow_clone());
+            wps.push(x.shallow_clone());
+        }
+        let pred_wp = Tensor::stack(&wps, 1);
+        // 6. initial attention from the measurements, pooled over layer4.
+        let init_att = self.init_att.forward_t(&m, train);
+        let pooled = attention_pool(&cnn, &init_att);
+        // 7. control branch heads.
+        let j_ctrl = self
+            .join_ctrl
+            .forward_t(&Tensor::cat(&[&pooled, &m], 1), train);
+        let ctrl_extras = full.then(|| {
+            (
+                self.value_branch_ctrl.forward_t(&j_ctrl, train),
+                self.feature_branch_ctrl.forward_t(&j_ctrl, train),
+            )
+        });
+        let action_index = self
+            .policy_head
+            .forward_t(&j_ctrl, train)
+            .apply(&self.action_head);
+        let extras = match (pred_speed, traj_extras, ctrl_extras) {
+            (Some(s), Some((vt, ft)), Some((vc, fc))) => Some([s, vt, ft, vc, fc]),
+            _ => None,
+        };
+        DrivingStage {
+            j_traj,
+            pred_wp,
+            hidden,
+            init_att,
+            j_ctrl,
+            action_index,
+            extras,
         }
     }
 

@@ -19,11 +19,13 @@ fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
 /// `downsample` (1×1 conv + BN) shortcut.
 #[derive(Debug)]
 pub struct BasicBlock {
-    conv1: nn::Conv2D,
-    bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
-    bn2: nn::BatchNorm,
-    downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    pub(crate) conv1: nn::Conv2D,
+    pub(crate) bn1: nn::BatchNorm,
+    pub(crate) conv2: nn::Conv2D,
+    pub(crate) bn2: nn::BatchNorm,
+    pub(crate) downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    /// Stride of `conv1` and of the `downsample` conv (1 or 2).
+    pub(crate) stride: i64,
 }
 
 impl BasicBlock {
@@ -40,6 +42,7 @@ impl BasicBlock {
             conv2: conv(&p / "conv2", o, o, 3, 1, 1),
             bn2: bn(&p / "bn2", o),
             downsample,
+            stride,
         }
     }
 
@@ -69,10 +72,10 @@ pub struct ResNetOutput {
 /// A ResNet of BasicBlocks with torchvision key names.
 #[derive(Debug)]
 pub struct ResNet {
-    conv1: nn::Conv2D,
-    bn1: nn::BatchNorm,
-    stages: Vec<Vec<BasicBlock>>,
-    fc: nn::Linear,
+    pub(crate) conv1: nn::Conv2D,
+    pub(crate) bn1: nn::BatchNorm,
+    pub(crate) stages: Vec<Vec<BasicBlock>>,
+    pub(crate) fc: nn::Linear,
 }
 
 impl ResNet {
