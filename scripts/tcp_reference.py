@@ -14,9 +14,14 @@ baseline. Modes:
       OUT_DIR/inputs.safetensors (image, state, target_point) and
       OUT_DIR/outputs.safetensors (eval-mode outputs, float32).
   --bench --preset P [--iters N] [--warmup N] [--threads T] [--height H --width W]
-      prints one JSON line: median batch-1 eval latency (fp32, bf16
-      autocast, bf16 channels-last) and train-step time per sample at batch 4.
+      prints one JSON line: median batch-1 eval latency (eager fp32, bf16
+      autocast, bf16 channels-last; the same with BatchNorm folded into the
+      convs; traced + torch.jit.freeze + optimize_for_inference in fp32 and
+      bf16 channels-last; infer_eager_best_ms = the fastest eager one) and
+      train-step time per sample at batch 4.
   --count --preset P   prints the parameter count.
+  --arch JSON (with any mode) replaces preset P's architecture (keys of
+      PRESETS), so any config can be built; P then only names it.
   --modules --preset P prints the heads' leaf modules (perception excluded)
       as a JSON list of [name, repr], for comparison with upstream's
       (crates/bkd-tcp/tests/upstream.rs).
@@ -273,6 +278,21 @@ def _median_time(fn, iters, warmup):
     return statistics.median(ts)
 
 
+def fold_bn(model):
+    """Folds each conv + BatchNorm pair of the perception (eval mode) and
+    replaces the BatchNorm by an identity; returns the model."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+    r = model.perception
+    r.conv1, r.bn1 = fuse_conv_bn_eval(r.conv1, r.bn1), nn.Identity()
+    for s in range(1, 5):
+        for b in getattr(r, f"layer{s}"):
+            b.conv1, b.bn1 = fuse_conv_bn_eval(b.conv1, b.bn1), nn.Identity()
+            b.conv2, b.bn2 = fuse_conv_bn_eval(b.conv2, b.bn2), nn.Identity()
+            if b.downsample is not None:
+                b.downsample = nn.Sequential(fuse_conv_bn_eval(b.downsample[0], b.downsample[1]))
+    return model
+
+
 def bench(a):
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -298,6 +318,29 @@ def bench(a):
         xb = (xb[0].contiguous(memory_format=torch.channels_last),) + xb[1:]
         res["infer_bf16_cl_ms"] = 1e3 * _median_time(lambda: mb(*xb), a.iters, a.warmup)
         del mb
+        # The same eager paths with every conv + BatchNorm pair folded
+        # (torch.nn.utils.fusion.fuse_conv_bn_eval), PyTorch's own version
+        # of what bkd's inference path does.
+        mf = fold_bn(build(a.preset, a.height, a.width).eval())
+        res["infer_fp32_folded_ms"] = 1e3 * _median_time(lambda: mf(*x1), a.iters, a.warmup)
+        mf = mf.to(torch.bfloat16).to(memory_format=torch.channels_last)
+        res["infer_bf16_cl_folded_ms"] = 1e3 * _median_time(lambda: mf(*xb), a.iters, a.warmup)
+        del mf
+        # Beyond eager: traced, frozen (folds BatchNorm, inlines weights) and
+        # optimize_for_inference (oneDNN weight prepacking and fusions).
+        for name, mk, xin in (("fp32", lambda m: m, x1),
+                              ("bf16_cl", lambda m: m.to(torch.bfloat16).to(memory_format=torch.channels_last), xb)):
+            try:
+                mj = mk(build(a.preset, a.height, a.width).eval())
+                mj = torch.jit.trace(mj, xin, strict=False, check_trace=False)
+                mj = torch.jit.optimize_for_inference(torch.jit.freeze(mj))
+                res[f"infer_jit_frozen_{name}_ms"] = 1e3 * _median_time(lambda: mj(*xin), a.iters, a.warmup)
+                del mj
+            except Exception as e:  # reported, not fatal: the eager figures stand
+                res[f"infer_jit_frozen_{name}_error"] = f"{type(e).__name__}: {e}"[:300]
+    eager = [res[k] for k in ("infer_fp32_ms", "infer_bf16_autocast_ms", "infer_bf16_cl_ms",
+                              "infer_fp32_folded_ms", "infer_bf16_cl_folded_ms")]
+    res["infer_eager_best_ms"] = min(eager)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     x4 = inputs(4)
@@ -327,7 +370,15 @@ def main():
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--arch", metavar="JSON",
+                    help="override the preset's architecture: a JSON object with the PRESETS keys "
+                         "(blocks, width, fc, m, j, h), e.g. from `bkd bench models --config`")
     a = ap.parse_args()
+    if a.arch:
+        arch = json.loads(a.arch)
+        if sorted(arch) != sorted(PRESETS[a.preset]):
+            ap.error(f"--arch needs exactly the keys {sorted(PRESETS[a.preset])}, got {sorted(arch)}")
+        PRESETS[a.preset] = arch
     if a.parity:
         torch.set_num_threads(a.threads)
         parity(a)

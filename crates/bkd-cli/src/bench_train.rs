@@ -147,6 +147,10 @@ fn step_ms(a: &Args, d: &Distiller, b: &Batch, cached: bool, autocast: bool) -> 
 fn torch_train_ms(p: Preset, a: &Args) -> Result<f64> {
     let m = crate::bench_models::Args {
         presets: Vec::new(),
+        configs: Vec::new(),
+        paths: Vec::new(),
+        no_train: false,
+        profile: false,
         iters: (2 * a.iters).max(2),
         warmup: a.warmup,
         threads: a.threads,
