@@ -305,5 +305,13 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         s.routes_total,
         e.out.join("results.json").display()
     );
+    if let Some(l) = policy.model_latency()
+        && l.frames > 0
+    {
+        println!(
+            "model latency: {:.2} ms per frame (mean of {} frames, max {:.2} ms)",
+            l.mean_ms, l.frames, l.max_ms
+        );
+    }
     Ok(())
 }

@@ -64,6 +64,11 @@ pub trait Policy {
     }
     /// One control. `world` is privileged state: only the expert may read it.
     fn act(&mut self, frame: &SensorFrame, world: &World) -> Result<Control, SimError>;
+    /// Per-frame model latency so far, for policies that run a model
+    /// (default none).
+    fn model_latency(&self) -> Option<crate::tcp_policy::ModelLatency> {
+        None
+    }
 }
 
 /// The privileged expert as a policy.

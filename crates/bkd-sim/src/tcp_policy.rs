@@ -13,10 +13,60 @@ use crate::world::{Control, World};
 use bkd_data::ImageConfig;
 use bkd_tcp::actions::NUM_ACTIONS;
 use bkd_tcp::fusion::PostProcess;
+use bkd_tcp::infer::{InferOptions, InferenceModel};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
 use std::path::Path;
+use std::time::Instant;
 use tch::{Device, Kind, Tensor};
+
+/// Which pass a [`TcpPolicy`] runs the model with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelPath {
+    /// The eval-mode model as trained (`Tcp::forward_t`, every output).
+    Eager,
+    /// bkd-tcp's inference path ([`InferenceModel::drive`]): BatchNorm
+    /// folded, weights converted once, only the waypoints and the current
+    /// action computed.
+    Folded(InferOptions),
+}
+
+impl ModelPath {
+    /// The default: the folded path with [`InferOptions::fastest`] for
+    /// `device` (bf16 channels-last on CUDA and AMX CPUs, fp32 otherwise).
+    pub fn fastest(device: Device) -> Self {
+        ModelPath::Folded(InferOptions::fastest(device))
+    }
+
+    /// `eager` or the folded path's name (`folded-bf16-cl`, …).
+    pub fn name(&self) -> String {
+        match self {
+            ModelPath::Eager => "eager".into(),
+            ModelPath::Folded(o) => o.name(),
+        }
+    }
+}
+
+/// Per-frame model latency of a policy so far: the model call only (input
+/// tensors built → waypoints and logits on the host), not the image
+/// preparation or the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ModelLatency {
+    /// Frames timed.
+    pub frames: u64,
+    /// Mean milliseconds per frame.
+    pub mean_ms: f64,
+    /// Largest milliseconds of one frame.
+    pub max_ms: f64,
+}
+
+impl ModelLatency {
+    fn add(&mut self, ms: f64) {
+        self.frames += 1;
+        self.mean_ms += (ms - self.mean_ms) / self.frames as f64;
+        self.max_ms = self.max_ms.max(ms);
+    }
+}
 
 /// How a closed-loop TCP-style policy turns waypoints and action logits
 /// into a control: the fusion mode (reference controller constants,
@@ -99,6 +149,10 @@ impl ControlStage {
 /// A TCP model driving.
 pub struct TcpPolicy {
     model: TcpModel,
+    /// The folded path when [`ModelPath::Folded`].
+    folded: Option<InferenceModel>,
+    path: ModelPath,
+    latency: ModelLatency,
     cfg: TcpConfig,
     stage: ControlStage,
     options: ControlOptions,
@@ -112,6 +166,7 @@ impl std::fmt::Debug for TcpPolicy {
         f.debug_struct("TcpPolicy")
             .field("name", &self.name)
             .field("options", &self.options)
+            .field("path", &self.path.name())
             .finish()
     }
 }
@@ -148,15 +203,14 @@ impl TcpPolicy {
             width: cfg.image_width as usize,
             ..Default::default()
         };
-        Ok(Self {
+        Self::assemble(
             model,
             cfg,
-            stage: ControlStage::new(options),
             options,
             image,
             device,
-            name: format!("tcp {preset} ({})", options.describe()),
-        })
+            format!("tcp {preset} ({})", options.describe()),
+        )
     }
 
     /// A policy from an architecture (any input size: images are built at
@@ -175,35 +229,157 @@ impl TcpPolicy {
             width: cfg.image_width as usize,
             ..Default::default()
         };
-        Ok(Self {
+        Self::assemble(
             model,
-            cfg: cfg.clone(),
+            cfg.clone(),
+            options,
+            image,
+            device,
+            format!("tcp {name} ({})", options.describe()),
+        )
+    }
+
+    fn assemble(
+        model: TcpModel,
+        cfg: TcpConfig,
+        options: ControlOptions,
+        image: ImageConfig,
+        device: Device,
+        name: String,
+    ) -> Result<Self, SimError> {
+        let mut p = Self {
+            model,
+            folded: None,
+            path: ModelPath::Eager,
+            latency: ModelLatency::default(),
+            cfg,
             stage: ControlStage::new(options),
             options,
             image,
             device,
-            name: format!("tcp {name} ({})", options.describe()),
-        })
+            name,
+        };
+        p.set_model_path(ModelPath::fastest(device))?;
+        Ok(p)
     }
 
-    /// The model's 3×H×W input for a frame: each camera JPEG-encoded at
-    /// q20 and decoded again (as the reference agent does, so closed-loop
-    /// images match the training data), then bkd-data's image builder.
-    fn image_tensor(&self, frame: &SensorFrame) -> Result<Tensor, SimError> {
+    /// Switches the model pass (the constructors pick
+    /// [`ModelPath::fastest`]); a folded path is built from the loaded
+    /// weights now, once. Resets the latency statistics.
+    pub fn set_model_path(&mut self, path: ModelPath) -> Result<(), SimError> {
+        self.folded = match path {
+            ModelPath::Eager => None,
+            ModelPath::Folded(o) => Some(
+                InferenceModel::new(&self.model, InferOptions { device: self.device, ..o })
+                    .map_err(|e| SimError::Config(format!("inference path {}: {e}", o.name())))?,
+            ),
+        };
+        self.path = path;
+        self.latency = ModelLatency::default();
+        Ok(())
+    }
+
+    /// The model pass in use.
+    pub fn model_path(&self) -> ModelPath {
+        self.path
+    }
+
+    /// Model latency per frame so far (see [`ModelLatency`]).
+    pub fn model_latency(&self) -> ModelLatency {
+        self.latency
+    }
+
+    /// One frame as [`Policy::act`] runs it, with the time of each step:
+    /// JPEG-encode the cameras at q20 and decode them again (as the
+    /// reference agent does, so closed-loop images match the training data)
+    /// with bkd-data's image builder (crop, join, resize, normalise), the
+    /// model call, and the controller + fusion.
+    pub fn act_timed(&mut self, frame: &SensorFrame) -> Result<(Control, FrameTiming), SimError> {
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
         let jpegs = frame
             .images
             .iter()
             .map(|img| encode_jpeg(img, JPEG_QUALITY))
             .collect::<Result<Vec<_>, _>>()?;
+        let encode_ms = ms(t);
+        let t = Instant::now();
         let refs: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();
         let names: Vec<&Path> = CAMERA_DIRS.iter().map(Path::new).collect();
         let chw = bkd_data::image::build_image_from_jpegs(&refs, &names, &self.image)
             .map_err(|e| SimError::Policy(format!("image: {e}")))?;
         let (h, w) = (self.image.height as i64, self.image.width as i64);
-        Ok(Tensor::from_slice(&chw)
+        let image = Tensor::from_slice(&chw)
             .view([1, 3, h, w])
-            .to_device(self.device))
+            .to_device(self.device);
+        let decode_ms = ms(t);
+        let t = Instant::now();
+        let tp = [frame.target_point[0] as f32, frame.target_point[1] as f32];
+        let state = bkd_tcp::input::state_vector(frame.speed as f32, tp, frame.command)
+            .ok_or_else(|| SimError::Policy(format!("invalid command {}", frame.command)))?;
+        let state = Tensor::from_slice(&state)
+            .view([1, bkd_tcp::input::STATE_DIM as i64])
+            .to_device(self.device);
+        let tpt = Tensor::from_slice(&tp).view([1, 2]).to_device(self.device);
+        let (wp, lg) = match &self.folded {
+            Some(m) => {
+                let d = m
+                    .drive(&image, &state, &tpt)
+                    .map_err(|e| SimError::Policy(format!("model: {e}")))?;
+                (d.pred_wp, d.action_index)
+            }
+            None => {
+                let o = tch::no_grad(|| self.model.model.forward_t(&image, &state, &tpt, false));
+                (o.pred_wp, o.action_index)
+            }
+        };
+        let wp = wp.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
+        let wp: Vec<f32> =
+            Vec::<f32>::try_from(&wp).map_err(|e| SimError::Policy(format!("waypoints: {e}")))?;
+        let lg = lg.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
+        let lg: Vec<f32> =
+            Vec::<f32>::try_from(&lg).map_err(|e| SimError::Policy(format!("logits: {e}")))?;
+        let model_ms = ms(t);
+        self.latency.add(model_ms);
+        let t = Instant::now();
+        if wp.len() != 2 * self.cfg.pred_len as usize {
+            return Err(SimError::Policy(format!(
+                "expected {} waypoints, got {} values",
+                self.cfg.pred_len,
+                wp.len()
+            )));
+        }
+        let wps: Vec<[f32; 2]> = wp.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let logits: [f32; NUM_ACTIONS] = lg
+            .try_into()
+            .map_err(|_| SimError::Policy(format!("expected {NUM_ACTIONS} action logits")))?;
+        let c = self.stage.control(&wps, &logits, frame.speed as f32, tp);
+        let control_ms = ms(t);
+        Ok((
+            c,
+            FrameTiming {
+                encode_ms,
+                decode_ms,
+                model_ms,
+                control_ms,
+            },
+        ))
     }
+}
+
+/// Where one [`TcpPolicy::act_timed`] frame's time went, milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameTiming {
+    /// JPEG q20 encoding of the camera images.
+    pub encode_ms: f64,
+    /// Decoding them and building the model's input (crop, join, resize,
+    /// normalise) into a tensor on the device.
+    pub decode_ms: f64,
+    /// The model call, input tensors → waypoints and logits on the host
+    /// (what [`ModelLatency`] counts).
+    pub model_ms: f64,
+    /// Controller and fusion.
+    pub control_ms: f64,
 }
 
 impl Policy for TcpPolicy {
@@ -214,36 +390,11 @@ impl Policy for TcpPolicy {
         self.stage.reset();
         Ok(())
     }
+    fn model_latency(&self) -> Option<ModelLatency> {
+        Some(self.latency)
+    }
     fn act(&mut self, frame: &SensorFrame, _world: &World) -> Result<Control, SimError> {
-        let image = self.image_tensor(frame)?;
-        let tp = [frame.target_point[0] as f32, frame.target_point[1] as f32];
-        let state = bkd_tcp::input::state_vector(frame.speed as f32, tp, frame.command)
-            .ok_or_else(|| SimError::Policy(format!("invalid command {}", frame.command)))?;
-        let state = Tensor::from_slice(&state)
-            .view([1, bkd_tcp::input::STATE_DIM as i64])
-            .to_device(self.device);
-        let tpt = Tensor::from_slice(&tp).view([1, 2]).to_device(self.device);
-        let out = tch::no_grad(|| self.model.model.forward_t(&image, &state, &tpt, false));
-        let wp = out
-            .pred_wp
-            .to_kind(Kind::Float)
-            .to_device(Device::Cpu)
-            .view([-1]);
-        let wp: Vec<f32> =
-            Vec::<f32>::try_from(&wp).map_err(|e| SimError::Policy(format!("waypoints: {e}")))?;
-        let wps: Vec<[f32; 2]> = wp.chunks(2).map(|c| [c[0], c[1]]).collect();
-        let lg = out
-            .action_index
-            .to_kind(Kind::Float)
-            .to_device(Device::Cpu)
-            .view([-1]);
-        let lg: Vec<f32> =
-            Vec::<f32>::try_from(&lg).map_err(|e| SimError::Policy(format!("logits: {e}")))?;
-        let logits: [f32; NUM_ACTIONS] = lg
-            .try_into()
-            .map_err(|_| SimError::Policy(format!("expected {NUM_ACTIONS} action logits")))?;
-        let _ = self.cfg.pred_len;
-        Ok(self.stage.control(&wps, &logits, frame.speed as f32, tp))
+        Ok(self.act_timed(frame)?.0)
     }
 }
 
@@ -295,5 +446,50 @@ mod tests {
         assert!(parse_fusion("bogus").is_err());
         assert!(parse_post("bogus").is_err());
         assert_eq!(parse_post("bench2drive").unwrap(), PostProcess::BENCH2DRIVE);
+    }
+
+    /// The folded fp32 path drives exactly as the eager model (controls
+    /// within 1e-4), the default path is the fastest one for the device,
+    /// and the model latency is counted per frame.
+    #[test]
+    fn folded_path_drives_as_the_eager_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = Preset::Tcp5m.config().with_input(64, 160);
+        let w = dir.path().join("w.safetensors");
+        tch::manual_seed(3);
+        TcpModel::new(&cfg, Device::Cpu)
+            .unwrap()
+            .save(&w, bkd_core::checkpoint::StorageDtype::F32)
+            .unwrap();
+        let opts = ControlOptions {
+            mode: FusionMode::Merge,
+            post: PostProcess::None,
+        };
+        let mut eager = TcpPolicy::from_config(&cfg, &w, opts, Device::Cpu, "s").unwrap();
+        assert_eq!(eager.model_path(), ModelPath::fastest(Device::Cpu));
+        eager.set_model_path(ModelPath::Eager).unwrap();
+        let mut folded = TcpPolicy::from_config(&cfg, &w, opts, Device::Cpu, "s").unwrap();
+        folded
+            .set_model_path(ModelPath::Folded(InferOptions::fp32(Device::Cpu)))
+            .unwrap();
+        let sc = Scenario::build(ScenarioKind::LaneFollowing, 1).unwrap();
+        let mut cams = Cameras::new(160, 90);
+        let frame = SensorFrame {
+            images: cams.render(&sc.world),
+            speed: 3.0,
+            target_point: [20.0, 0.5],
+            command: 4,
+            frame: 0,
+        };
+        for _ in 0..2 {
+            let a = eager.act(&frame, &sc.world).unwrap();
+            let (b, t) = folded.act_timed(&frame).unwrap();
+            for (x, y) in [(a.throttle, b.throttle), (a.steer, b.steer), (a.brake, b.brake)] {
+                assert!((x - y).abs() <= 1e-4, "eager {a:?} folded {b:?}");
+            }
+            assert!(t.model_ms > 0.0 && t.encode_ms > 0.0 && t.decode_ms > 0.0);
+        }
+        assert_eq!(folded.model_latency().frames, 2);
+        assert_eq!(Policy::model_latency(&eager).map(|l| l.frames), Some(2));
     }
 }
