@@ -393,10 +393,7 @@ pub fn run(a: Args) -> Result<()> {
                     }
                 }
             }
-            println!(
-                "  {:<26} {:>9.2}",
-                "torch eager best", tbest
-            );
+            println!("  {:<26} {:>9.2}", "torch eager best", tbest);
         }
         let train = if a.no_train {
             None

@@ -2,12 +2,26 @@
 //! one simulation step (expert + traffic) plus rendering the three front
 //! cameras and JPEG-encoding them at quality 20 — at Bench2Drive's
 //! 1600×900 and at the demo resolution. Single-threaded, so the figure is
-//! per core. Timings are printed and written as JSON; nothing asserts them.
+//! per core.
+//!
+//! Then the per-frame cost of closed-loop evaluation with a TCP policy
+//! (`--model`, weights from `--weights` or random for timing): the policy
+//! drives the ego car (a real closed loop: its control steps the world, the
+//! route planner gives target point and command as `bkd eval` does), split
+//! into sim step, render of the three cameras at `--loop-size` (eval's
+//! default 1600×900), JPEG encode, decode + input build at the model's
+//! input size, model, controller, once per model path (`--loop-paths`),
+//! with `--threads` intra-op threads for the model. Timings are printed and
+//! written as JSON; nothing asserts them.
 
 use anyhow::{Context, Result};
+use bkd_sim::eval::{EVAL_DT, RouteInfo, SensorFrame, to_ego};
 use bkd_sim::expert::Expert;
-use bkd_sim::scenario::{Scenario, ScenarioKind};
+use bkd_sim::route::RoutePlanner;
+use bkd_sim::scenario::{Scenario, ScenarioKind, route_set};
 use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
+use bkd_sim::tcp_policy::{ControlOptions, FrameTiming, ModelPath, TcpPolicy};
+use bkd_tcp::infer::{InferOptions, Layout, Precision};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -23,6 +37,131 @@ pub struct Args {
     /// Write the timings here as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Closed-loop frames per model path (0 skips the closed-loop part).
+    #[arg(long, default_value_t = 20)]
+    loop_frames: usize,
+    /// Model preset of the closed-loop part.
+    #[arg(long, default_value = "tcp-5.4m")]
+    model: String,
+    /// Its weights (safetensors); default: random weights (timing only).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Camera size of the closed-loop part, WxH (`bkd eval`'s default).
+    #[arg(long, default_value = "1600x900")]
+    loop_size: String,
+    /// Model paths of the closed-loop part: `eager`, `fastest`, or a folded
+    /// path's name (`folded-fp32`, `folded-fp32-cl`, `folded-bf16-cl`,
+    /// `folded-bf16-mkldnn`, …).
+    #[arg(long, value_delimiter = ',', default_values_t = vec!["eager".to_string(), "fastest".to_string()])]
+    loop_paths: Vec<String>,
+    /// Intra-op threads of the model.
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+}
+
+fn parse_path(s: &str) -> Result<ModelPath> {
+    if s == "eager" {
+        return Ok(ModelPath::Eager);
+    }
+    if s == "fastest" {
+        return Ok(ModelPath::fastest(tch::Device::Cpu));
+    }
+    for precision in [Precision::Float, Precision::BFloat16] {
+        for layout in [Layout::Contiguous, Layout::ChannelsLast, Layout::Mkldnn] {
+            let o = InferOptions {
+                precision,
+                layout,
+                device: tch::Device::Cpu,
+            };
+            if o.name() == s {
+                return Ok(ModelPath::Folded(o));
+            }
+        }
+    }
+    anyhow::bail!("--loop-paths '{s}': use eager, fastest or folded-{{fp32,bf16}}[-cl|-mkldnn]")
+}
+
+/// Mean milliseconds per closed-loop frame by step.
+#[derive(Debug, Default, serde::Serialize)]
+struct LoopRow {
+    path: String,
+    frames: usize,
+    sim_ms: f64,
+    render_ms: f64,
+    encode_ms: f64,
+    decode_ms: f64,
+    model_ms: f64,
+    control_ms: f64,
+}
+
+fn closed_loop(a: &Args, path: ModelPath, weights: &std::path::Path) -> Result<LoopRow> {
+    let (w, h) = parse_size(&a.loop_size)?;
+    let mut pol = TcpPolicy::load(
+        &a.model,
+        weights,
+        ControlOptions::default(),
+        tch::Device::Cpu,
+    )?;
+    pol.set_model_path(path)?;
+    let spec = route_set(1, 3)
+        .into_iter()
+        .find(|r| r.kind == ScenarioKind::SignalizedJunctionLeftTurn)
+        .context("route set has no SignalizedJunctionLeftTurn")?;
+    let sc = Scenario::build(spec.kind, spec.seed)?;
+    let mut world = sc.world.clone();
+    world.dt = EVAL_DT;
+    bkd_sim::eval::Policy::reset(
+        &mut pol,
+        &RouteInfo {
+            spec,
+            route: sc.route.clone(),
+        },
+    )?;
+    let mut far = RoutePlanner::new(&sc.route.plan, 4.0, 50.0);
+    let mut cams = Cameras::new(w, h);
+    let mut row = LoopRow {
+        path: path.name(),
+        ..Default::default()
+    };
+    // one untimed warm-up frame (first-call allocations, oneDNN primitives)
+    for i in 0..=a.loop_frames {
+        let t0 = Instant::now();
+        let (tp, cmd) = far.run_step(world.ego.pos);
+        let images = cams.render(&world);
+        let t1 = Instant::now();
+        let frame = SensorFrame {
+            images,
+            speed: world.ego.speed,
+            target_point: to_ego(&world, tp),
+            command: cmd,
+            frame: world.frame,
+        };
+        let (c, t): (_, FrameTiming) = pol.act_timed(&frame)?;
+        let t2 = Instant::now();
+        world.step(&c);
+        let t3 = Instant::now();
+        if i > 0 {
+            row.frames += 1;
+            row.render_ms += (t1 - t0).as_secs_f64() * 1e3;
+            row.sim_ms += (t3 - t2).as_secs_f64() * 1e3;
+            row.encode_ms += t.encode_ms;
+            row.decode_ms += t.decode_ms;
+            row.model_ms += t.model_ms;
+            row.control_ms += t.control_ms;
+        }
+    }
+    let n = row.frames.max(1) as f64;
+    for v in [
+        &mut row.sim_ms,
+        &mut row.render_ms,
+        &mut row.encode_ms,
+        &mut row.decode_ms,
+        &mut row.model_ms,
+        &mut row.control_ms,
+    ] {
+        *v /= n;
+    }
+    Ok(row)
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -79,8 +218,67 @@ pub fn run(a: Args) -> Result<()> {
             "sim_ms": t_sim / n * 1e3, "render_ms": t_render / n * 1e3, "jpeg_ms": t_jpeg / n * 1e3,
         }));
     }
+    let mut loops = vec![];
+    if a.loop_frames > 0 {
+        tch::set_num_threads(a.threads);
+        let paths = a
+            .loop_paths
+            .iter()
+            .map(|s| parse_path(s))
+            .collect::<Result<Vec<_>>>()?;
+        let dir = tempfile::tempdir()?;
+        let weights = match &a.weights {
+            Some(w) => w.clone(),
+            None => {
+                let p: bkd_tcp::Preset = a.model.parse()?;
+                let w = dir.path().join("random.safetensors");
+                tch::manual_seed(0);
+                bkd_tcp::weights::TcpModel::new(&p.config(), tch::Device::Cpu)?
+                    .save(&w, bkd_core::checkpoint::StorageDtype::F32)?;
+                w
+            }
+        };
+        println!(
+            "closed loop: {} driving (fusion only_traj), cameras {}, {} frames after 1 warm-up, model on {} threads{}",
+            a.model,
+            a.loop_size,
+            a.loop_frames,
+            a.threads,
+            if a.weights.is_none() {
+                ", random weights"
+            } else {
+                ""
+            }
+        );
+        println!(
+            "  {:<20} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8}",
+            "path", "sim", "render", "encode", "decode", "model", "control", "total ms", "frames/s"
+        );
+        for p in paths {
+            let r = closed_loop(&a, p, &weights)?;
+            let total =
+                r.sim_ms + r.render_ms + r.encode_ms + r.decode_ms + r.model_ms + r.control_ms;
+            println!(
+                "  {:<20} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.3} {:>9.2} {:>8.1}",
+                r.path,
+                r.sim_ms,
+                r.render_ms,
+                r.encode_ms,
+                r.decode_ms,
+                r.model_ms,
+                r.control_ms,
+                total,
+                1e3 / total.max(1e-9)
+            );
+            loops.push(r);
+        }
+        println!(
+            "  (per frame, ms; render, encode, decode and sim run on one thread; bkd eval adds the route monitor)"
+        );
+    }
     if let Some(p) = &a.json {
-        std::fs::write(p, serde_json::to_vec_pretty(&rows)?)
+        let v = serde_json::json!({"world": rows, "closed_loop": loops});
+        std::fs::write(p, serde_json::to_vec_pretty(&v)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())

@@ -270,8 +270,14 @@ impl TcpPolicy {
         self.folded = match path {
             ModelPath::Eager => None,
             ModelPath::Folded(o) => Some(
-                InferenceModel::new(&self.model, InferOptions { device: self.device, ..o })
-                    .map_err(|e| SimError::Config(format!("inference path {}: {e}", o.name())))?,
+                InferenceModel::new(
+                    &self.model,
+                    InferOptions {
+                        device: self.device,
+                        ..o
+                    },
+                )
+                .map_err(|e| SimError::Config(format!("inference path {}: {e}", o.name())))?,
             ),
         };
         self.path = path;
@@ -484,7 +490,11 @@ mod tests {
         for _ in 0..2 {
             let a = eager.act(&frame, &sc.world).unwrap();
             let (b, t) = folded.act_timed(&frame).unwrap();
-            for (x, y) in [(a.throttle, b.throttle), (a.steer, b.steer), (a.brake, b.brake)] {
+            for (x, y) in [
+                (a.throttle, b.throttle),
+                (a.steer, b.steer),
+                (a.brake, b.brake),
+            ] {
                 assert!((x - y).abs() <= 1e-4, "eager {a:?} folded {b:?}");
             }
             assert!(t.model_ms > 0.0 && t.encode_ms > 0.0 && t.decode_ms > 0.0);

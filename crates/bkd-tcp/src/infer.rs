@@ -187,7 +187,10 @@ impl FoldedConv {
                 if o.device != Device::Cpu {
                     return Err(Error::Input {
                         name: "layout",
-                        reason: format!("the oneDNN (mkldnn) layout is CPU-only, not {:?}", o.device),
+                        reason: format!(
+                            "the oneDNN (mkldnn) layout is CPU-only, not {:?}",
+                            o.device
+                        ),
                     });
                 }
                 let wm = w
@@ -358,7 +361,11 @@ impl InferenceModel {
                 o2.copy_(&x.permute([0, 2, 3, 1]));
                 out.permute([0, 3, 1, 2])
             }
-            Layout::Mkldnn => x.to_kind(Kind::Float).contiguous().f_to_mkldnn(kind).expect("to_mkldnn of a dense CPU float tensor"),
+            Layout::Mkldnn => x
+                .to_kind(Kind::Float)
+                .contiguous()
+                .f_to_mkldnn(kind)
+                .expect("to_mkldnn of a dense CPU float tensor"),
         }
     }
 

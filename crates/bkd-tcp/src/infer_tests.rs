@@ -65,7 +65,11 @@ fn fp32_paths_match_the_eval_model() {
             let e = rel_err(g, w);
             assert!(e <= 1e-4, "{} {name}: relative error {e:.2e}", o.name());
         }
-        assert!(rel_err(&got.layer4, &want.layer4) <= 1e-4, "{} layer4", o.name());
+        assert!(
+            rel_err(&got.layer4, &want.layer4) <= 1e-4,
+            "{} layer4",
+            o.name()
+        );
         assert!(rel_err(&got.feature_emb, &want.feature_emb) <= 1e-4);
         // the lean driving pass gives the same two outputs
         let d = im.drive(&x.0, &x.1, &x.2).unwrap();
@@ -108,7 +112,11 @@ fn bf16_paths_are_close_to_the_eval_model() {
             "{}: waypoints max |err| {wp_err:.4} m (largest |wp| {wp_scale:.3} m), logits {lg_err:.4} (range {lg_range:.3}), probabilities {p_err:.5}",
             o.name()
         );
-        assert!(wp_err <= 0.01 + 0.01 * wp_scale, "{} waypoints {wp_err}", o.name());
+        assert!(
+            wp_err <= 0.01 + 0.01 * wp_scale,
+            "{} waypoints {wp_err}",
+            o.name()
+        );
         assert!(lg_err <= 0.01 * lg_range, "{} logits {lg_err}", o.name());
         assert!(p_err <= 0.005, "{} probabilities {p_err}", o.name());
     }
@@ -122,7 +130,13 @@ fn bad_inputs_are_named_errors() {
     let wrong = Tensor::zeros([2, 3, 64, 100], (Kind::Float, Device::Cpu));
     let e = im.drive(&wrong, &x.1, &x.2).unwrap_err().to_string();
     assert!(e.contains("image"), "{e}");
-    let e = im.forward(&x.0, &x.1.narrow(1, 0, 5), &x.2).unwrap_err().to_string();
+    let e = im
+        .forward(&x.0, &x.1.narrow(1, 0, 5), &x.2)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("state"), "{e}");
-    assert_eq!(InferOptions::bf16_channels_last(Device::Cpu).name(), "folded-bf16-cl");
+    assert_eq!(
+        InferOptions::bf16_channels_last(Device::Cpu).name(),
+        "folded-bf16-cl"
+    );
 }
