@@ -47,7 +47,7 @@ PRESETS = {
     "tcp-26.6m": dict(blocks=[3, 4, 6, 3], width=64, fc=1000, m=128, j=512, h=256),
     "tcp-16.6m": dict(blocks=[2, 2, 2, 2], width=64, fc=1000, m=128, j=512, h=256),
     "tcp-10.3m": dict(blocks=[1, 1, 1, 1], width=64, fc=1000, m=128, j=512, h=256),
-    "tcp-5.4m": dict(blocks=[2, 2, 2, 2], width=40, fc=1000, m=32, j=128, h=64),
+    "tcp-5.4m": dict(blocks=[2, 2, 2, 2], width=32, fc=256, m=96, j=384, h=192),
 }
 FEATURE_DIM = 1536
 NUM_ACTIONS = 39

@@ -8,7 +8,8 @@
 //! frozen + optimize_for_inference) with the same thread count in the same
 //! run. The paths are timed in interleaved rounds (each round runs every
 //! path once), so slow drifts of a shared machine hit all of them alike;
-//! the median per path is reported. `--profile` prints each folded path's
+//! the median per path is reported; all networks of one run share the
+//! rounds, so `--config` candidates are compared A/B. `--profile` prints each folded path's
 //! time per perception stage as shares of its pass (`docs/models.md`,
 //! "Inference path"). Timings are printed, never asserted.
 
@@ -125,7 +126,7 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
     }
     if want("eager-bf16-cl") {
         // The eager model in bf16 with every 4-D weight and the input
-        // re-strided channels-last (reference/perf-notes.md's trick).
+        // re-strided channels-last (`weights::to_channels_last`).
         let mut mb = TcpModel::new(cfg, Device::Cpu)?;
         mb.vs.copy(&m32.vs)?;
         mb.vs.bfloat16();
@@ -177,7 +178,7 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
 }
 
 /// Median ms per path over interleaved rounds.
-fn time_interleaved(paths: &[PathRun], a: &Args) -> Result<Vec<f64>> {
+fn time_interleaved(paths: &[&PathRun], a: &Args) -> Result<Vec<f64>> {
     let mut ts = vec![Vec::new(); paths.len()];
     for round in 0..a.warmup + a.iters.max(1) {
         for (i, p) in paths.iter().enumerate() {
@@ -344,12 +345,20 @@ pub fn run(a: Args) -> Result<()> {
         "bench models: {}×{}, {} threads, batch 1, median of {} interleaved rounds after {} warm-up (train: batch 4, per sample)",
         a.height, a.width, a.threads, a.iters, a.warmup
     );
-    let mut report = Vec::new();
+    // Every path of every network first, then timed in one interleaved
+    // series of rounds, so that networks compared A/B see the same machine.
+    let mut built = Vec::new();
     for (label, cfg) in models {
         let cfg = cfg.with_input(a.height, a.width);
         let params = bkd_tcp::parameter_count(&TcpModel::new(&cfg, Device::Cpu)?.vs);
         let paths = build_paths(&cfg, &a)?;
-        let ms = time_interleaved(&paths, &a)?;
+        built.push((label, cfg, params, paths));
+    }
+    let flat: Vec<&PathRun> = built.iter().flat_map(|b| b.3.iter()).collect();
+    let mut all_ms = time_interleaved(&flat, &a)?.into_iter();
+    let mut report = Vec::new();
+    for (label, cfg, params, paths) in built {
+        let ms: Vec<f64> = all_ms.by_ref().take(paths.len()).collect();
         let torch = if a.no_pytorch {
             None
         } else {

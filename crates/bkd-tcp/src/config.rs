@@ -7,7 +7,7 @@
 //! | `tcp-26.6m` | ResNet-34, width 64 | 128 / 512 / 256 | 26,593,444 |
 //! | `tcp-16.6m` | ResNet-18, width 64 | 128 / 512 / 256 | 16,485,284 |
 //! | `tcp-10.3m` | ResNet-10, width 64 | 128 / 512 / 256 | 10,214,564 |
-//! | `tcp-5.4m`  | ResNet-18, width 40 | 32 / 128 / 64 (÷4) | 5,367,596 |
+//! | `tcp-5.4m`  | ResNet-18, width 32, fc 256 | 96 / 384 / 192 (÷4/3) | 5,361,084 |
 //!
 //! The 1536-d feature heads ([`FEATURE_DIM`]), the 39 actions
 //! ([`crate::actions::NUM_ACTIONS`]) and the 9-d state are fixed by the data.
@@ -95,15 +95,18 @@ impl TcpConfig {
         }
     }
 
-    /// Student on a ResNet-18 of width 40 (5/8 of torchvision's) with every
-    /// hidden width of the heads divided by 4: 5,367,596 parameters.
+    /// Student on a ResNet-18 of width 32 (half of torchvision's; every
+    /// channel count a multiple of 16, oneDNN's AVX-512 block) with an fc
+    /// of 256 and every hidden width of the heads divided by 4/3:
+    /// 5,361,084 parameters (`models/tcp-5.4m.toml` has the derivation).
     pub fn student_5m() -> Self {
         TcpConfig {
             resnet_blocks: [2, 2, 2, 2],
-            resnet_width: 40,
-            measurement_dim: 32,
-            join_dim: 128,
-            hidden_dim: 64,
+            resnet_width: 32,
+            fc_dim: 256,
+            measurement_dim: 96,
+            join_dim: 384,
+            hidden_dim: 192,
             ..Self::teacher_26m()
         }
     }

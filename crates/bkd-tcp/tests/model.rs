@@ -18,7 +18,7 @@ fn inputs(b: i64, h: i64, w: i64) -> (Tensor, Tensor, Tensor) {
 
 #[test]
 fn parameter_counts_of_presets() {
-    let want = [26_593_444i64, 16_485_284, 10_214_564, 5_367_596];
+    let want = [26_593_444i64, 16_485_284, 10_214_564, 5_361_084];
     for (p, w) in Preset::ALL.into_iter().zip(want) {
         let m = TcpModel::new(&p.config(), Device::Cpu).unwrap();
         let n = parameter_count(&m.vs);
@@ -161,14 +161,14 @@ fn output_shapes_full_size_smallest_preset() {
     m.model.check_inputs(&i, &s, &tp).unwrap();
     let out = tch::no_grad(|| m.model.forward_t(&i, &s, &tp, false));
     assert_shapes(&out, 1, 4, 232);
-    assert_eq!(out.layer4.size(), vec![1, 320, 8, 29]);
-    assert_eq!(out.stem.size(), vec![1, 40, 64, 225]);
-    assert_eq!(out.layer1.size(), vec![1, 40, 64, 225]);
-    assert_eq!(out.layer2.size(), vec![1, 80, 32, 113]);
-    assert_eq!(out.layer3.size(), vec![1, 160, 16, 57]);
-    assert_eq!(out.feature_emb.size(), vec![1, 1000]);
-    assert_eq!(out.j_traj.size(), vec![1, 64]);
-    assert_eq!(out.j_ctrl.size(), vec![1, 64]);
+    assert_eq!(out.layer4.size(), vec![1, 256, 8, 29]);
+    assert_eq!(out.stem.size(), vec![1, 32, 64, 225]);
+    assert_eq!(out.layer1.size(), vec![1, 32, 64, 225]);
+    assert_eq!(out.layer2.size(), vec![1, 64, 32, 113]);
+    assert_eq!(out.layer3.size(), vec![1, 128, 16, 57]);
+    assert_eq!(out.feature_emb.size(), vec![1, 256]);
+    assert_eq!(out.j_traj.size(), vec![1, 192]);
+    assert_eq!(out.j_ctrl.size(), vec![1, 192]);
     // Softmax attention sums to one.
     let s = out
         .init_att
@@ -293,5 +293,5 @@ fn strict_load_lists_wrong_shape_missing_and_unexpected() {
     ] {
         assert!(e.contains(needle), "'{needle}' not in: {e}");
     }
-    assert!(e.contains("[38, 64]") && e.contains("[39, 64]"), "{e}");
+    assert!(e.contains("[38, 192]") && e.contains("[39, 192]"), "{e}");
 }
