@@ -7,7 +7,7 @@
 //! Then the per-frame cost of closed-loop evaluation with a TCP policy
 //! (`--model`, weights from `--weights` or random for timing): the policy
 //! drives the ego car (a real closed loop: its control steps the world, the
-//! route planner gives target point and command as `bkd eval` does), split
+//! route planner gives target point and command as `bkd sim eval` does), split
 //! into sim step, render of the three cameras at `--loop-size` (eval's
 //! default 1600×900), JPEG encode, decode + input build at the model's
 //! input size, model, controller, once per model path (`--loop-paths`),
@@ -46,7 +46,7 @@ pub struct Args {
     /// Its weights (safetensors); default: random weights (timing only).
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// Camera size of the closed-loop part, WxH (`bkd eval`'s default).
+    /// Camera size of the closed-loop part, WxH (`bkd sim eval`'s default).
     #[arg(long, default_value = "1600x900")]
     loop_size: String,
     /// Model paths of the closed-loop part: `eager`, `fastest`, or a folded
@@ -273,7 +273,7 @@ pub fn run(a: Args) -> Result<()> {
             loops.push(r);
         }
         println!(
-            "  (per frame, ms; render, encode, decode and sim run on one thread; bkd eval adds the route monitor)"
+            "  (per frame, ms; render, encode, decode and sim run on one thread; bkd sim eval adds the route monitor)"
         );
     }
     if let Some(p) = &a.json {
