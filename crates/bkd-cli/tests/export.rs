@@ -97,8 +97,8 @@ fn export_loads_in_pytorch_strictly_and_torchscript_matches_rust() {
     assert_eq!(cfg["preset"], "tcp-5.4m");
     assert_eq!(cfg["architecture"]["image_height"], 64);
     assert_eq!(cfg["architecture"]["image_width"], 96);
-    assert_eq!(cfg["architecture"]["hidden_dim"], 64);
-    assert_eq!(cfg["architecture"]["resnet_width"], 40);
+    assert_eq!(cfg["architecture"]["hidden_dim"], 192);
+    assert_eq!(cfg["architecture"]["resnet_width"], 32);
     assert_eq!(
         cfg["image"]["crop_columns_1600"][1],
         serde_json::json!([200, 1400])
