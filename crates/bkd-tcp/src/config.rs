@@ -250,7 +250,7 @@ impl Preset {
             Preset::Tcp26m => "ResNet-34 (w64)",
             Preset::Tcp16m => "ResNet-18 (w64)",
             Preset::Tcp10m => "ResNet-10 (w64)",
-            Preset::Tcp5m => "ResNet-18 (w40), heads ÷4",
+            Preset::Tcp5m => "ResNet-18 (w32, fc 256), heads ÷4/3",
         }
     }
 
