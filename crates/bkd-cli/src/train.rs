@@ -4,7 +4,8 @@
 
 use anyhow::{Context, Result, bail};
 use bkd_distill::config::RunConfig;
-use bkd_distill::train::{RunOptions, Summary, files, resume, train};
+use bkd_distill::dist::Dist;
+use bkd_distill::train::{RunOptions, Summary, files, resume_dist, train_dist};
 use std::path::PathBuf;
 
 /// Arguments shared by `bkd train` and `bkd distill`.
@@ -36,6 +37,52 @@ pub struct RunArgs {
     /// continues it).
     #[arg(long)]
     pub stop_after: Option<u64>,
+    /// Data-parallel on this machine: start N worker processes (ranks) of
+    /// this command over c10d/Gloo (docs/distributed.md). Ignored inside a
+    /// job that a launcher started (WORLD_SIZE set: torchrun, SLURM).
+    #[arg(long, default_value_t = 1)]
+    pub nproc: usize,
+    /// Distributed runs: a rank that does not answer a collective (or the
+    /// rendezvous) within this many seconds makes the others fail.
+    #[arg(long, default_value_t = 1800)]
+    pub dist_timeout: u64,
+}
+
+/// `--nproc N` outside a launched job: starts the N ranks (this program,
+/// same arguments, torchrun's environment) and waits for them. `None`:
+/// this process is a rank itself (or a single process) and runs.
+fn launch_ranks(a: &RunArgs) -> Result<Option<()>> {
+    if a.nproc <= 1 || std::env::var_os(bkd_dist::vars::WORLD_SIZE).is_some() {
+        return Ok(None);
+    }
+    let exe = std::env::current_exe().context("locating the bkd executable")?;
+    let args: Vec<std::ffi::OsString> = std::env::args_os().skip(1).collect();
+    let port = match std::env::var(bkd_dist::vars::MASTER_PORT) {
+        Ok(p) => p
+            .parse()
+            .with_context(|| format!("MASTER_PORT={p:?} is not a port"))?,
+        Err(_) => bkd_dist::free_port()?,
+    };
+    println!("launching {} ranks (c10d/Gloo, 127.0.0.1:{port})", a.nproc);
+    let report = bkd_dist::launch(
+        &exe,
+        &args,
+        a.nproc,
+        port,
+        &[],
+        std::time::Duration::from_secs(a.dist_timeout.min(60) + 5),
+    )?;
+    if let Some(r) = report.first_failed {
+        bail!(
+            "rank {r} failed (exit {}); the other ranks were stopped; exit codes per rank: {:?}",
+            report.codes[r].map_or("by signal".into(), |c| c.to_string()),
+            report.codes
+        );
+    }
+    if report.codes.iter().any(|c| *c != Some(0)) {
+        bail!("ranks ended with exit codes {:?}", report.codes);
+    }
+    Ok(Some(()))
 }
 
 /// Arguments of `bkd train`.
@@ -74,11 +121,33 @@ fn print_summary(s: &Summary) {
     );
 }
 
-fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> {
+fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Summary>> {
+    if launch_ranks(a)?.is_some() {
+        return Ok(None);
+    }
+    let dist = Dist::from_env(std::time::Duration::from_secs(a.dist_timeout))?;
+    let (rank, world) = (dist.rank(), dist.world_size());
+    let local = bkd_dist::DistEnv::from_env()?.map_or(0, |e| e.local_rank);
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
+    } else if world > 1 {
+        // Ranks on one machine share its cores.
+        let local_world = std::env::var("LOCAL_WORLD_SIZE")
+            .ok()
+            .and_then(|v| v.parse::<usize>().ok())
+            .unwrap_or(world)
+            .max(1);
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        tch::set_num_threads((cores / local_world).max(1) as i32);
     }
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let mut device = bkd_core::device::parse_device(&a.device)?;
+    if world > 1
+        && device == tch::Device::Cuda(0)
+        && !a.device.trim().eq_ignore_ascii_case("cuda:0")
+    {
+        // `cuda` / `auto` in a job: one GPU per local rank.
+        device = tch::Device::Cuda(local);
+    }
     let out = a.out.clone().context("--out RUN is required")?;
     let data = match &a.data {
         Some(d) => d.clone(),
@@ -113,7 +182,7 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> 
         if a.config.is_some() || !a.set.is_empty() {
             bail!("--resume continues with RUN/config.toml; drop --config and --set");
         }
-        resume(&opts)?
+        resume_dist(&opts, &dist).with_context(|| rank_of(rank, world))?
     } else {
         let path = a
             .config
@@ -127,10 +196,20 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> 
                 cfg.variant
             );
         }
-        train(&cfg, &opts)?
+        train_dist(&cfg, &opts, &dist).with_context(|| rank_of(rank, world))?
     };
-    print_summary(&summary);
-    Ok(summary)
+    if rank == 0 {
+        print_summary(&summary);
+    }
+    Ok(Some(summary))
+}
+
+fn rank_of(rank: usize, world: usize) -> String {
+    if world > 1 {
+        format!("rank {rank} of {world}")
+    } else {
+        "training".into()
+    }
 }
 
 /// Runs `bkd train`.
@@ -147,7 +226,7 @@ pub fn run_distill(a: DistillArgs) -> Result<()> {
         && !r.resume
         && r.set.is_empty()
         && a.teacher.is_none();
-    if bare {
+    if bare && r.nproc <= 1 {
         return crate::main_job::run(&a.main, &r.device, r.threads);
     }
     run(r, a.teacher.clone(), "distill").map(|_| ())

@@ -293,7 +293,14 @@ impl Loader {
     /// leave holes: batches are filled from the following samples, so every
     /// batch but the last has `batch_size` samples.
     pub fn epoch(&self, epoch: u64) -> EpochIter {
-        let order = epoch_order(self.dataset.len(), &self.cfg, epoch);
+        self.epoch_with_order(epoch, epoch_order(self.dataset.len(), &self.cfg, epoch))
+    }
+
+    /// As [`Loader::epoch`], over the sample indices `order` instead of the
+    /// epoch's own order (a distributed rank's shard of it; indices must be
+    /// below the dataset's length). `epoch` still seeds the per-sample
+    /// augmentation.
+    pub fn epoch_with_order(&self, epoch: u64, order: Vec<usize>) -> EpochIter {
         let window = self.cfg.prefetch.max(self.cfg.workers).max(1);
         let (job_tx, job_rx) = bounded::<(usize, usize)>(window);
         let (res_tx, res_rx) = bounded::<(usize, Result<Sample>)>(window);

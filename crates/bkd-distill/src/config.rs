@@ -202,6 +202,9 @@ pub struct RunConfig {
     /// Logging.
     #[serde(default)]
     pub log: LogConfig,
+    /// Data-parallel settings (`crate::dist`, docs/distributed.md).
+    #[serde(default)]
+    pub dist: crate::dist::DistSettings,
 }
 
 fn default_variant() -> Variant {
@@ -317,6 +320,7 @@ impl RunConfig {
             _ => {}
         }
         self.optim.validate()?;
+        self.dist.validate(self.model.dropout)?;
         self.schedule.validate(self.optim.lr)?;
         self.checkpoint.validate()?;
         self.guard.validate()?;

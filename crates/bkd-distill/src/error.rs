@@ -23,6 +23,10 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
+    /// A distributed (c10d) error from `bkd-dist`: a rank that died or did
+    /// not answer within the timeout, a bad environment.
+    #[error("distributed: {0}")]
+    Dist(#[from] bkd_dist::Error),
     /// A configuration value out of range or inconsistent (`field` as
     /// spelled in the TOML, dotted).
     #[error("config '{field}': {detail}")]

@@ -14,11 +14,13 @@
 //! - [`log`], [`curves`]: JSONL logs and PNG curves.
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
+//! - [`dist`]: data-parallel training on c10d (`docs/distributed.md`).
 //! - [`metrics`]: open-loop validation metrics.
 
 pub mod cache;
 pub mod config;
 pub mod curves;
+pub mod dist;
 pub mod error;
 pub mod guard;
 pub mod log;

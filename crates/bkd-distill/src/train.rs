@@ -44,6 +44,7 @@ use tch::{Device, Tensor};
 
 use crate::cache::{CacheKey, TeacherCache};
 use crate::config::{Precision, RunConfig};
+use crate::dist::{BatchNormMode, Dist};
 use crate::error::{Error, Result};
 use crate::guard::{Decision, NanGuard};
 use crate::log::{LogWriter, StepRecord, ValRecord};
@@ -232,7 +233,17 @@ fn fit_states(loader: &Loader, states: &PlanningStates) -> Result<PlanningStates
 
 /// Starts a new run in `opts.out` (which must not hold a run yet).
 pub fn train(cfg: &RunConfig, opts: &RunOptions) -> Result<Summary> {
+    train_dist(cfg, opts, &Dist::single())
+}
+
+/// [`train`] as one rank of a data-parallel job (`crate::dist`,
+/// docs/distributed.md); with [`Dist::single`] it is [`train`]. Only rank
+/// 0 writes the run folder.
+pub fn train_dist(cfg: &RunConfig, opts: &RunOptions, dist: &Dist) -> Result<Summary> {
     cfg.validate()?;
+    if !dist.is_main() {
+        return run_loop(cfg, opts, false, dist);
+    }
     if opts.out.join(files::CONFIG).exists() {
         return Err(Error::config(
             "out",
@@ -244,15 +255,26 @@ pub fn train(cfg: &RunConfig, opts: &RunOptions) -> Result<Summary> {
     }
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     write_file(&opts.out.join(files::CONFIG), &cfg.to_toml()?)?;
-    run_loop(cfg, opts, false)
+    run_loop(cfg, opts, false, dist)
 }
 
 /// Continues the run in `opts.out` from its newest complete checkpoint,
 /// with the config it was started with (`RUN/config.toml`).
 pub fn resume(opts: &RunOptions) -> Result<Summary> {
-    let cfg = RunConfig::load(&opts.out.join(files::CONFIG), &[])?;
-    run_loop(&cfg, opts, true)
+    resume_dist(opts, &Dist::single())
 }
+
+/// [`resume`] as one rank of a data-parallel job; the number of ranks may
+/// differ from the run's so far (docs/distributed.md, "Resuming"). Every
+/// rank reads the run folder (shared storage across machines).
+pub fn resume_dist(opts: &RunOptions, dist: &Dist) -> Result<Summary> {
+    let cfg = RunConfig::load(&opts.out.join(files::CONFIG), &[])?;
+    run_loop(&cfg, opts, true, dist)
+}
+
+/// `TrainState::extra` key of the number of ranks that wrote a
+/// checkpoint (absent: one); `batch_in_epoch` counts its global batches.
+const WORLD_SIZE_KEY: &str = "world_size";
 
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
@@ -349,9 +371,13 @@ fn teacher_for_batch(
     Ok(live)
 }
 
-fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summary> {
+fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> Result<Summary> {
     let started = Instant::now();
     let device = opts.device;
+    let (rank, world) = (dist.rank(), dist.world_size());
+    let main = dist.is_main();
+    let bucket_bytes = cfg.dist.bucket_bytes();
+    let train_mode = cfg.dist.batch_norm != BatchNormMode::Frozen;
     if cfg.precision == Precision::Bf16 && !device.is_cuda() {
         return Err(Error::config(
             "precision",
@@ -394,14 +420,21 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             )
         })
         .transpose()?;
-    let per_epoch = train_ds.len() / cfg.loader.batch_size;
+    // One step: a global batch of `world` ranks × `batch_size` samples.
+    let global_batch = cfg.loader.batch_size * world;
+    let per_epoch = train_ds.len() / global_batch;
     if per_epoch == 0 {
         return Err(Error::config(
             "loader.batch_size",
             format!(
-                "the training clips give {} samples, fewer than one batch of {}",
+                "the training clips give {} samples, fewer than one batch of {}{}",
                 train_ds.len(),
-                cfg.loader.batch_size
+                global_batch,
+                if world > 1 {
+                    format!(" ({world} ranks × {})", cfg.loader.batch_size)
+                } else {
+                    String::new()
+                }
             ),
         ));
     }
@@ -438,7 +471,9 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             } else {
                 base
             };
-            st.save(&buckets_path)?;
+            if main {
+                st.save(&buckets_path)?;
+            }
             Some(st)
         }
     };
@@ -446,6 +481,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     let mut opt = Optimizer::new(d.parameters(), cfg.optim.clone())?;
     let model_vars = named(&d.student.vs);
     let kd_vars = named(&d.kd.vs);
+    let dist_params = if world > 1 { d.parameters() } else { Vec::new() };
 
     // State: fresh, or from the newest complete checkpoint.
     let mut st = TrainState {
@@ -469,8 +505,38 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
         restore(&kd_vars, loaded.kd, &loaded.path.join(state::KD_FILE))?;
         opt.load_state_tensors(loaded.optim)?;
         st = loaded.train;
+        // A checkpoint of another number of ranks: its batch_in_epoch
+        // counts global batches of its own size; continue at the same
+        // sample position of the epoch (rounded down to a whole batch).
+        let saved_world = st
+            .extra
+            .remove(WORLD_SIZE_KEY)
+            .and_then(|v| v.as_u64())
+            .unwrap_or(1) as usize;
+        if saved_world != world {
+            let pos = st.batch_in_epoch * saved_world * cfg.loader.batch_size;
+            st.batch_in_epoch = pos / global_batch;
+            if main {
+                println!(
+                    "resume: checkpoint of {saved_world} rank(s), now {world}: epoch {} continues at sample {} of its order{}",
+                    st.epoch,
+                    st.batch_in_epoch * global_batch,
+                    if pos % global_batch != 0 {
+                        format!(" ({} samples read again)", pos % global_batch)
+                    } else {
+                        String::new()
+                    }
+                );
+            }
+        }
         let val_done = st.last_val_step == Some(st.global_step);
-        LogWriter::resume(&log_path, st.global_step, val_done)?.0
+        if main {
+            Some(LogWriter::resume(&log_path, st.global_step, val_done)?.0)
+        } else {
+            None
+        }
+    } else if !main {
+        None
     } else {
         let run = serde_json::json!({
             "commit": git_commit(),
@@ -486,6 +552,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             "train_samples": train_ds.len(),
             "val_samples": val_ds.as_ref().map_or(0, |d| d.len()),
             "threads": tch::get_num_threads(),
+            "world_size": world,
             "started_unix_s": std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
@@ -495,8 +562,18 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             &out.join(files::RUN),
             &serde_json::to_string_pretty(&run).unwrap_or_default(),
         )?;
-        LogWriter::create(&log_path)?
+        Some(LogWriter::create(&log_path)?)
     };
+    // Every rank starts from rank 0's weights (they agree already when
+    // seeded alike; this makes it a guarantee).
+    if world > 1 {
+        let all: Vec<Tensor> = model_vars
+            .iter()
+            .chain(kd_vars.iter())
+            .map(|(_, t)| t.shallow_clone())
+            .collect();
+        dist.broadcast_from_main(&all, bucket_bytes)?;
+    }
     let mut guard = NanGuard::with_state(cfg.guard.clone(), st.guard.clone());
 
     // Teacher cache (distillation with deterministic inputs).
@@ -523,7 +600,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     };
 
     let progress = Progress::new(
-        opts.progress,
+        opts.progress && main,
         total,
         st.global_step,
         cfg.log.print_every_steps,
@@ -538,25 +615,48 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     let mut stopped = false;
     let steps_at_start = st.global_step;
     let mut last_saved = resuming.then_some(st.global_step);
-    let save = |st: &TrainState, opt: &Optimizer, best: bool| -> Result<PathBuf> {
+    let save = |st: &TrainState, opt: &Optimizer, best: bool| -> Result<()> {
+        if !main {
+            return Ok(());
+        }
         let optim = opt.state_tensors();
+        let mut with_world;
+        let train = if world > 1 {
+            with_world = st.clone();
+            with_world
+                .extra
+                .insert(WORLD_SIZE_KEY.into(), serde_json::json!(world));
+            &with_world
+        } else {
+            st
+        };
         state::save(
             out,
             &CheckpointParts {
                 model: &model_vars,
                 kd: &kd_vars,
                 optim: &optim,
-                train: st,
+                train,
                 schedule: &cfg.schedule,
             },
             best,
             cfg.checkpoint.keep_last,
         )
+        .map(|_| ())
     };
     let budget_epochs = cfg.budget.epochs.unwrap_or(usize::MAX);
 
     'epochs: while st.epoch < budget_epochs && st.global_step < total {
-        let mut it = train_loader.epoch(st.epoch as u64);
+        let mut it = if world > 1 {
+            let order =
+                bkd_data::loader::epoch_order(train_ds.len(), &lcfg, st.epoch as u64);
+            train_loader.epoch_with_order(
+                st.epoch as u64,
+                dist.shard(&order, per_epoch, cfg.loader.batch_size),
+            )
+        } else {
+            train_loader.epoch(st.epoch as u64)
+        };
         // Skip the batches a checkpoint had consumed (same order: a pure
         // function of seed and epoch).
         for _ in 0..st.batch_in_epoch {
@@ -587,10 +687,17 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             if opts.inject_nan_at.contains(&st.global_step) {
                 b.state = b.state.full_like(f64::NAN);
             }
-            tch::manual_seed(state::seed_for_step(cfg.seed, st.global_step));
+            // Rank r > 0 draws its own dropout/IB noise (rank 0, and a
+            // single process, draw the run's).
+            let seed = if rank == 0 {
+                cfg.seed
+            } else {
+                cfg.seed ^ (rank as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            };
+            tch::manual_seed(state::seed_for_step(seed, st.global_step));
             let cached = teacher_for_batch(&d, cache.as_ref(), &b)?;
             let out_step = tch::autocast(cfg.precision == Precision::Bf16, || {
-                d.loss(&b, cached.as_ref(), true)
+                d.loss(&b, cached.as_ref(), train_mode)
             })?;
             let scale = acc.loss_scale();
             if scale == 1.0 {
@@ -598,7 +705,13 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             } else {
                 out_step.objective.total.f_mul_scalar(scale)?.backward();
             }
-            let parts = out_step.objective.parts()?;
+            let mut parts = out_step.objective.parts()?;
+            if world > 1 {
+                // The global batch's gradient and objective: every rank
+                // then takes the same (guarded) step.
+                dist.average_gradients(&dist_params, bucket_bytes)?;
+                dist.average_parts(&mut parts)?;
+            }
             let grads_ok = opt.grads_finite()?;
             let decision = guard.check(&parts, grads_ok)?;
             let lr = cfg
@@ -634,7 +747,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
             let step_s = t0.elapsed().as_secs_f64();
             wait_total += wait_s;
             step_total += step_s;
-            let sps = b.len() as f64 / step_s.max(1e-9);
+            let sps = (b.len() * world) as f64 / step_s.max(1e-9);
             let total_loss = parts[0].value;
             if skip_term.is_none() {
                 first_loss.get_or_insert(total_loss);
@@ -643,7 +756,8 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                     recent.remove(0);
                 }
             }
-            log.step(StepRecord::new(
+            if let Some(log) = log.as_mut() {
+                log.step(StepRecord::new(
                 st.global_step,
                 st.epoch,
                 st.batch_in_epoch,
@@ -653,17 +767,19 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 sps,
                 wait_s * 1e3,
                 skip_term,
-            ))?;
+                ))?;
+            }
             st.global_step += 1;
             st.batch_in_epoch += 1;
-            st.samples_seen += b.len() as u64;
+            st.samples_seen += (b.len() * world) as u64;
             st.guard = guard.state().clone();
             progress.step(st.global_step, total, total_loss, sps);
             if cfg.checkpoint.due(st.global_step) && acc.pending() == 0 {
                 save(&st, &opt, false)?;
                 last_saved = Some(st.global_step);
             }
-            if cfg.log.curves_every_steps > 0
+            if main
+                && cfg.log.curves_every_steps > 0
                 && st.global_step.is_multiple_of(cfg.log.curves_every_steps)
             {
                 crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
@@ -678,6 +794,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
         st.batch_in_epoch = 0;
         let mut best = false;
         if let Some(vl) = &val_loader
+            && main
             && cfg.validation.every_epochs > 0
             && st.epoch.is_multiple_of(cfg.validation.every_epochs)
         {
@@ -686,11 +803,13 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
                 "epoch {}: val_loss {:.4}, ADE {:.3} m, FDE {:.3} m, action accuracy {:.3}",
                 st.epoch, m.val_loss, m.ade, m.fde, m.action_accuracy
             ));
-            log.val(ValRecord {
-                step: st.global_step,
-                epoch: st.epoch - 1,
-                metrics: m.clone(),
-            })?;
+            if let Some(log) = log.as_mut() {
+                log.val(ValRecord {
+                    step: st.global_step,
+                    epoch: st.epoch - 1,
+                    metrics: m.clone(),
+                })?;
+            }
             st.last_val_step = Some(st.global_step);
             if m.val_loss.is_finite() && st.best_val_loss.is_none_or(|b| m.val_loss < b) {
                 st.best_val_loss = Some(m.val_loss);
@@ -707,7 +826,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
     }
     progress.finish();
     let finished = !stopped;
-    if finished {
+    if finished && main {
         if acc.pending() == 0 && last_saved != Some(st.global_step) {
             save(&st, &opt, false)?;
         }
@@ -743,7 +862,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool) -> Result<Summar
         model: out.join(files::MODEL),
         seconds: started.elapsed().as_secs_f64(),
     };
-    if finished {
+    if finished && main {
         write_file(
             &out.join(files::SUMMARY),
             &serde_json::to_string_pretty(&summary).unwrap_or_default(),

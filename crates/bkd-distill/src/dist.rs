@@ -1,0 +1,246 @@
+//! Data-parallel training (`docs/distributed.md`): the run's distributed
+//! settings (`[dist]`), and [`Dist`], the handle the loop takes — one
+//! process (the default), or a rank of a c10d process group
+//! ([`bkd_dist::ProcessGroup`]).
+//!
+//! With W ranks and `loader.batch_size = b`, one step consumes a global
+//! batch of W·b samples: the epoch's order is the one a single process
+//! would use (`bkd_data::loader::epoch_order`, a function of seed and
+//! epoch), global batch k is `order[k·W·b .. (k+1)·W·b]`, and rank r reads
+//! its slice `[k·W·b + r·b, k·W·b + (r+1)·b)`. After backward the
+//! gradients are averaged over the ranks (bucketed all-reduce), so every
+//! rank takes the same optimiser step, and that step equals a single
+//! process's with batch W·b wherever the per-sample losses do not depend
+//! on the rest of the batch (BatchNorm in training mode does:
+//! `batch_norm = "frozen"`).
+
+use bkd_core::objective::ObjectivePart;
+use bkd_dist::ProcessGroup;
+use serde::{Deserialize, Serialize};
+use tch::Tensor;
+
+use crate::error::{Error, Result};
+
+/// How BatchNorm behaves when training (TOML `[dist] batch_norm`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BatchNormMode {
+    /// Batch statistics of each rank's own b samples, running statistics
+    /// updated per rank (rank 0's are the ones saved). The default, as
+    /// PyTorch DDP without SyncBatchNorm.
+    #[default]
+    PerRank,
+    /// Student and KD modules run in evaluation mode during training:
+    /// BatchNorm normalises with (and keeps) its running statistics, so a
+    /// sample's loss does not depend on its batch and W ranks × b equal one
+    /// process × W·b. Evaluation mode also switches off dropout and the
+    /// IB's sampling, so it needs `model.dropout = 0` and is meant for
+    /// fine-tuning from weights with meaningful statistics and for
+    /// equivalence checks.
+    Frozen,
+}
+
+/// Distributed settings (TOML table `[dist]`); they apply to a single
+/// process as well, so a one-process run and a W-rank run of one config
+/// train the same way.
+///
+/// ```text
+/// batch_norm = "per_rank"   # or "frozen"
+/// bucket_mb = 25.0          # gradient all-reduce bucket size
+/// ```
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistSettings {
+    /// BatchNorm in training (default per rank).
+    pub batch_norm: BatchNormMode,
+    /// Gradients are flattened into buckets of at most this many MB (2^20
+    /// bytes) and all-reduced one bucket at a time (default 25, PyTorch
+    /// DDP's `bucket_cap_mb`).
+    pub bucket_mb: f64,
+}
+
+impl Default for DistSettings {
+    fn default() -> Self {
+        Self {
+            batch_norm: BatchNormMode::PerRank,
+            bucket_mb: 25.0,
+        }
+    }
+}
+
+impl DistSettings {
+    /// Checks the values (and `model.dropout` for the frozen mode).
+    pub fn validate(&self, model_dropout: f64) -> Result<()> {
+        if !(self.bucket_mb.is_finite() && self.bucket_mb > 0.0 && self.bucket_mb <= 4096.0) {
+            return Err(Error::config(
+                "dist.bucket_mb",
+                format!("must be in (0, 4096], got {}", self.bucket_mb),
+            ));
+        }
+        if self.batch_norm == BatchNormMode::Frozen && model_dropout != 0.0 {
+            return Err(Error::config(
+                "dist.batch_norm",
+                format!(
+                    "\"frozen\" trains in evaluation mode, which also switches dropout off; \
+                     set model.dropout = 0 (it is {})",
+                    model_dropout
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The bucket size in bytes.
+    pub fn bucket_bytes(&self) -> usize {
+        (self.bucket_mb * 1024.0 * 1024.0) as usize
+    }
+}
+
+/// Where the loop runs: one process, or one rank of a process group.
+#[derive(Debug, Default)]
+pub struct Dist {
+    group: Option<ProcessGroup>,
+}
+
+impl Dist {
+    /// A single process (world size 1, no collectives).
+    pub fn single() -> Self {
+        Self { group: None }
+    }
+
+    /// A rank of `group` (a group of size 1 behaves as [`Dist::single`]).
+    pub fn new(group: ProcessGroup) -> Self {
+        Self { group: Some(group) }
+    }
+
+    /// Joins the job described by the torchrun environment
+    /// (`bkd_dist::DistEnv`) with this collective timeout, or a single
+    /// process when `WORLD_SIZE` is unset.
+    pub fn from_env(timeout: std::time::Duration) -> Result<Self> {
+        match bkd_dist::DistEnv::from_env()? {
+            None => Ok(Self::single()),
+            Some(env) if env.world_size == 1 => Ok(Self::single()),
+            Some(env) => Ok(Self::new(ProcessGroup::new_gloo(
+                &bkd_dist::GroupConfig::from_env(&env, timeout),
+            )?)),
+        }
+    }
+
+    /// This process's rank.
+    pub fn rank(&self) -> usize {
+        self.group.as_ref().map_or(0, |g| g.rank())
+    }
+
+    /// Number of ranks.
+    pub fn world_size(&self) -> usize {
+        self.group.as_ref().map_or(1, |g| g.world_size())
+    }
+
+    /// Whether this is rank 0 (the one that logs, validates and saves).
+    pub fn is_main(&self) -> bool {
+        self.rank() == 0
+    }
+
+    /// The process group, if distributed.
+    pub fn group(&self) -> Option<&ProcessGroup> {
+        self.group.as_ref().filter(|g| g.world_size() > 1)
+    }
+
+    /// This rank's sample indices of an epoch: `order` (the whole epoch's
+    /// order) cut into `per_epoch` global batches of `world · b`, of which
+    /// this rank takes slice `rank` of each (see the module docs).
+    pub fn shard(&self, order: &[usize], per_epoch: usize, b: usize) -> Vec<usize> {
+        shard(order, per_epoch, b, self.rank(), self.world_size())
+    }
+
+    /// Overwrites `tensors` (all variables, buffers included) with rank
+    /// 0's values.
+    pub fn broadcast_from_main(&self, tensors: &[Tensor], bucket_bytes: usize) -> Result<()> {
+        if let Some(g) = self.group() {
+            g.broadcast_all_(tensors, 0, bucket_bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Averages the defined gradients of `params` over the ranks (every
+    /// rank has the same parameters, hence the same list).
+    pub fn average_gradients(&self, params: &[(String, Tensor)], bucket_bytes: usize) -> Result<()> {
+        if let Some(g) = self.group() {
+            let grads: Vec<Tensor> = params
+                .iter()
+                .map(|(_, p)| p.grad())
+                .filter(|g| g.defined())
+                .collect();
+            g.all_reduce_mean_(&grads, bucket_bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Replaces each part's value by its mean over the ranks (the global
+    /// batch's objective, which is what is logged and guarded).
+    pub fn average_parts(&self, parts: &mut [ObjectivePart]) -> Result<()> {
+        if let Some(g) = self.group() {
+            let values: Vec<f64> = parts.iter().map(|p| p.value).collect();
+            let t = Tensor::from_slice(&values);
+            g.all_reduce_mean_(std::slice::from_ref(&t), usize::MAX)?;
+            let mean = Vec::<f64>::try_from(&t)?;
+            for (p, v) in parts.iter_mut().zip(mean) {
+                p.value = v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits for every rank.
+    pub fn barrier(&self) -> Result<()> {
+        if let Some(g) = self.group() {
+            g.barrier()?;
+        }
+        Ok(())
+    }
+}
+
+/// [`Dist::shard`] for an explicit rank and world size.
+pub fn shard(order: &[usize], per_epoch: usize, b: usize, rank: usize, world: usize) -> Vec<usize> {
+    let gb = world * b;
+    (0..per_epoch)
+        .filter(|k| (k + 1) * gb <= order.len())
+        .flat_map(|k| order[k * gb + rank * b..k * gb + (rank + 1) * b].iter().copied())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_are_disjoint_slices_of_the_global_batches() {
+        let order: Vec<usize> = (100..111).collect(); // 11 samples
+        let (b, w) = (2, 2);
+        let per_epoch = order.len() / (w * b); // 2 global batches
+        let s0 = shard(&order, per_epoch, b, 0, w);
+        let s1 = shard(&order, per_epoch, b, 1, w);
+        assert_eq!(s0, vec![100, 101, 104, 105]);
+        assert_eq!(s1, vec![102, 103, 106, 107]);
+        // One rank: the order itself, cut to whole batches.
+        assert_eq!(shard(&order, 5, 2, 0, 1), order[..10].to_vec());
+    }
+
+    #[test]
+    fn frozen_needs_no_dropout() {
+        let s = DistSettings {
+            batch_norm: BatchNormMode::Frozen,
+            ..DistSettings::default()
+        };
+        assert!(s.validate(0.0).is_ok());
+        let e = s.validate(0.5).unwrap_err();
+        assert!(e.to_string().contains("dist.batch_norm"), "{e}");
+        let e = DistSettings {
+            bucket_mb: 0.0,
+            ..DistSettings::default()
+        }
+        .validate(0.0)
+        .unwrap_err();
+        assert!(e.to_string().contains("dist.bucket_mb"), "{e}");
+    }
+}
