@@ -74,7 +74,7 @@ fn launch_ranks(a: &RunArgs) -> Result<Option<()>> {
     )?;
     if let Some(r) = report.first_failed {
         bail!(
-            "rank {r} failed (exit {}); the other ranks were stopped; exit codes per rank: {:?}",
+            "rank {r} failed first (exit {}); exit codes per rank (None: ended by a signal, or stopped by the launcher): {:?}",
             report.codes[r].map_or("by signal".into(), |c| c.to_string()),
             report.codes
         );
