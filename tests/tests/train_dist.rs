@@ -101,7 +101,10 @@ fn worker() {
         Err(e) => format!("err {:.3} {e}", t0.elapsed().as_secs_f64()),
     };
     std::fs::write(
-        out.parent().unwrap().join(format!("{}-rank-{rank}.txt", out.file_name().unwrap().to_string_lossy())),
+        out.parent().unwrap().join(format!(
+            "{}-rank-{rank}.txt",
+            out.file_name().unwrap().to_string_lossy()
+        )),
         text,
     )
     .unwrap();
@@ -139,12 +142,18 @@ fn run(job: Job<'_>) -> (Vec<Option<i32>>, Vec<String>) {
         env.push(("BKD_TD_DIE_AFTER".into(), n.to_string()));
     }
     let port = bkd_dist::free_port().unwrap();
-    let report = bkd_dist::launch(&exe, &args, job.nproc, port, &env, Duration::from_secs(120)).unwrap();
+    let report =
+        bkd_dist::launch(&exe, &args, job.nproc, port, &env, Duration::from_secs(120)).unwrap();
     let name = job.out.file_name().unwrap().to_string_lossy().to_string();
     let lines = (0..job.nproc)
         .map(|r| {
-            std::fs::read_to_string(job.out.parent().unwrap().join(format!("{name}-rank-{r}.txt")))
-                .unwrap_or_else(|_| "missing".into())
+            std::fs::read_to_string(
+                job.out
+                    .parent()
+                    .unwrap()
+                    .join(format!("{name}-rank-{r}.txt")),
+            )
+            .unwrap_or_else(|_| "missing".into())
         })
         .collect();
     (report.codes, lines)
@@ -210,7 +219,10 @@ fn two_ranks_equal_one_process_with_the_global_batch() {
     let d_small = max_diff(&ws, &w1);
     eprintln!("max |Δw|: 2 ranks × 2 vs 1 × 4: {d:e}; 1 × 2 vs 1 × 4: {d_small:e}");
     assert!(d < 1e-5, "2 ranks × 2 vs 1 × 4: max |Δw| = {d}");
-    assert!(d_small > 100.0 * d.max(1e-7), "the check cannot tell batches apart: {d_small} vs {d}");
+    assert!(
+        d_small > 100.0 * d.max(1e-7),
+        "the check cannot tell batches apart: {d_small} vs {d}"
+    );
     // The logged objective is the global batch's.
     let l2 = bkd_distill::log::read_log(&two.join("log.jsonl")).unwrap();
     let l1 = bkd_distill::log::read_log(&one.join("log.jsonl")).unwrap();
@@ -218,7 +230,11 @@ fn two_ranks_equal_one_process_with_the_global_batch() {
     assert_eq!(s2.len(), 4);
     for (a, b) in s2.iter().zip(&s1) {
         let (x, y) = (a.terms["total"], b.terms["total"]);
-        assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "step {}: {x} vs {y}", a.step);
+        assert!(
+            (x - y).abs() <= 1e-5 * y.abs().max(1.0),
+            "step {}: {x} vs {y}",
+            a.step
+        );
     }
 }
 
@@ -275,7 +291,10 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
     // the final files, as if it had been killed after step 2.
     let ck = out.join("checkpoints");
     let st2 = bkd_distill::state::load(&ck.join("step-000000002")).unwrap();
-    assert_eq!(st2.train.extra.get("world_size"), Some(&serde_json::json!(2)));
+    assert_eq!(
+        st2.train.extra.get("world_size"),
+        Some(&serde_json::json!(2))
+    );
     assert_eq!(st2.train.samples_seen, 8);
     for e in std::fs::read_dir(&ck).unwrap() {
         let p = e.unwrap().path();

@@ -164,7 +164,11 @@ impl Dist {
 
     /// Averages the defined gradients of `params` over the ranks (every
     /// rank has the same parameters, hence the same list).
-    pub fn average_gradients(&self, params: &[(String, Tensor)], bucket_bytes: usize) -> Result<()> {
+    pub fn average_gradients(
+        &self,
+        params: &[(String, Tensor)],
+        bucket_bytes: usize,
+    ) -> Result<()> {
         if let Some(g) = self.group() {
             let grads: Vec<Tensor> = params
                 .iter()
@@ -205,7 +209,11 @@ pub fn shard(order: &[usize], per_epoch: usize, b: usize, rank: usize, world: us
     let gb = world * b;
     (0..per_epoch)
         .filter(|k| (k + 1) * gb <= order.len())
-        .flat_map(|k| order[k * gb + rank * b..k * gb + (rank + 1) * b].iter().copied())
+        .flat_map(|k| {
+            order[k * gb + rank * b..k * gb + (rank + 1) * b]
+                .iter()
+                .copied()
+        })
         .collect()
 }
 

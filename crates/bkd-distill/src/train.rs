@@ -481,7 +481,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     let mut opt = Optimizer::new(d.parameters(), cfg.optim.clone())?;
     let model_vars = named(&d.student.vs);
     let kd_vars = named(&d.kd.vs);
-    let dist_params = if world > 1 { d.parameters() } else { Vec::new() };
+    let dist_params = if world > 1 {
+        d.parameters()
+    } else {
+        Vec::new()
+    };
 
     // State: fresh, or from the newest complete checkpoint.
     let mut st = TrainState {
@@ -521,7 +525,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                     "resume: checkpoint of {saved_world} rank(s), now {world}: epoch {} continues at sample {} of its order{}",
                     st.epoch,
                     st.batch_in_epoch * global_batch,
-                    if pos % global_batch != 0 {
+                    if !pos.is_multiple_of(global_batch) {
                         format!(" ({} samples read again)", pos % global_batch)
                     } else {
                         String::new()
@@ -648,8 +652,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
 
     'epochs: while st.epoch < budget_epochs && st.global_step < total {
         let mut it = if world > 1 {
-            let order =
-                bkd_data::loader::epoch_order(train_ds.len(), &lcfg, st.epoch as u64);
+            let order = bkd_data::loader::epoch_order(train_ds.len(), &lcfg, st.epoch as u64);
             train_loader.epoch_with_order(
                 st.epoch as u64,
                 dist.shard(&order, per_epoch, cfg.loader.batch_size),
@@ -758,15 +761,15 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             }
             if let Some(log) = log.as_mut() {
                 log.step(StepRecord::new(
-                st.global_step,
-                st.epoch,
-                st.batch_in_epoch,
-                &parts,
-                lr,
-                grad_norm,
-                sps,
-                wait_s * 1e3,
-                skip_term,
+                    st.global_step,
+                    st.epoch,
+                    st.batch_in_epoch,
+                    &parts,
+                    lr,
+                    grad_norm,
+                    sps,
+                    wait_s * 1e3,
+                    skip_term,
                 ))?;
             }
             st.global_step += 1;
