@@ -163,18 +163,33 @@ impl Dist {
     }
 
     /// Averages the defined gradients of `params` over the ranks (every
-    /// rank has the same parameters, hence the same list).
+    /// rank has the same parameters, hence the same list). Which gradients
+    /// are defined is checked to agree across the ranks first (a term that
+    /// ran on some ranks only would otherwise misalign the buckets): a
+    /// parameter with a gradient on some ranks only is an error naming it.
     pub fn average_gradients(
         &self,
         params: &[(String, Tensor)],
         bucket_bytes: usize,
     ) -> Result<()> {
         if let Some(g) = self.group() {
-            let grads: Vec<Tensor> = params
+            let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).collect();
+            let defined: Vec<f32> = grads
                 .iter()
-                .map(|(_, p)| p.grad())
-                .filter(|g| g.defined())
+                .map(|g| f32::from(u8::from(g.defined())))
                 .collect();
+            let mut count = Tensor::from_slice(&defined);
+            g.all_reduce_sum_(&mut count)?;
+            let count = Vec::<f32>::try_from(&count)?;
+            let w = self.world_size() as f32;
+            if let Some(i) = count.iter().position(|c| *c != 0.0 && *c != w) {
+                return Err(Error::Optim(format!(
+                    "parameter '{}' has a gradient on {} of {} ranks this step; \
+                     data-parallel training needs the same graph on every rank",
+                    params[i].0, count[i], w
+                )));
+            }
+            let grads: Vec<Tensor> = grads.into_iter().filter(|g| g.defined()).collect();
             g.all_reduce_mean_(&grads, bucket_bytes)?;
         }
         Ok(())
