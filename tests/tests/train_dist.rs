@@ -56,6 +56,28 @@ every_steps = 2
 curves_every_steps = 0
 "#;
 
+/// Appended to [`RUN`] for distillation (with `--set variant=...`): the
+/// teacher's architecture (that of the model) and small KD modules.
+const KD: &str = r#"
+[teacher]
+resnet_blocks = [1, 1, 1, 1]
+resnet_width = 8
+fc_dim = 64
+measurement_dim = 16
+join_dim = 32
+hidden_dim = 32
+dropout = 0.0
+image_height = 32
+image_width = 96
+[kd.attention]
+stem_channels = 8
+stage_channels = [8, 16, 16]
+bev_feature = 16
+query_hidden = [32]
+key_hidden = [16]
+d = 16
+"#;
+
 /// One rank (or the single process): `BKD_TD_*` say what to run; the
 /// outcome goes to `OUT/rank-R.txt` ("ok" or "err <message>").
 #[test]
@@ -79,7 +101,7 @@ fn worker() {
     let opts = RunOptions {
         data: PathBuf::from(get("BKD_TD_DATA")),
         out: out.clone(),
-        teacher: None,
+        teacher: std::env::var("BKD_TD_TEACHER").ok().map(PathBuf::from),
         device: Device::Cpu,
         progress: false,
         stop_after: die_after.filter(|_| rank == 1),
@@ -89,7 +111,12 @@ fn worker() {
     let res = if get("BKD_TD_MODE") == "resume" {
         resume_dist(&opts, &dist)
     } else {
-        let cfg = RunConfig::from_toml_str(RUN, "test", &sets).unwrap();
+        let text = if std::env::var("BKD_TD_TEACHER").is_ok() {
+            format!("{RUN}{KD}")
+        } else {
+            RUN.to_string()
+        };
+        let cfg = RunConfig::from_toml_str(&text, "test", &sets).unwrap();
         train_dist(&cfg, &opts, &dist)
     };
     if die_after.is_some() && rank == 1 {
@@ -112,6 +139,7 @@ fn worker() {
 
 struct Job<'a> {
     data: &'a Path,
+    teacher: Option<&'a Path>,
     out: &'a Path,
     nproc: usize,
     set: &'a [&'a str],
@@ -138,6 +166,9 @@ fn run(job: Job<'_>) -> (Vec<Option<i32>>, Vec<String>) {
         // One intra-op thread per rank: the two ranks share the machine.
         ("OMP_NUM_THREADS".into(), "1".into()),
     ];
+    if let Some(t) = job.teacher {
+        env.push(("BKD_TD_TEACHER".into(), t.display().to_string()));
+    }
     if let Some(n) = job.die_after {
         env.push(("BKD_TD_DIE_AFTER".into(), n.to_string()));
     }
@@ -162,6 +193,7 @@ fn run(job: Job<'_>) -> (Vec<Option<i32>>, Vec<String>) {
 fn train_job<'a>(data: &'a Path, out: &'a Path, nproc: usize, set: &'a [&'a str]) -> Job<'a> {
     Job {
         data,
+        teacher: None,
         out,
         nproc,
         set,
@@ -251,6 +283,7 @@ fn a_dead_rank_stops_the_other_with_an_error() {
     let out = dir.path().join("run");
     let (codes, lines) = run(Job {
         data: &data,
+        teacher: None,
         out: &out,
         nproc: 2,
         set: &[],
@@ -279,6 +312,7 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
     let out = dir.path().join("run");
     let (c, l) = run(Job {
         data: &data,
+        teacher: None,
         out: &out,
         nproc: 2,
         set: &["checkpoint.every_steps=2", "budget.max_steps=6"],
@@ -311,6 +345,7 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
     }
     let (c, l) = run(Job {
         data: &data,
+        teacher: None,
         out: &out,
         nproc: 1,
         set: &[],
@@ -328,4 +363,50 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
     let log = bkd_distill::log::read_log(&out.join("log.jsonl")).unwrap();
     let steps: Vec<u64> = log.steps().map(|r| r.step).collect();
     assert_eq!(steps, (0..6).collect::<Vec<_>>());
+}
+
+/// Two ranks distil (BucketKD, teacher cache on) from a teacher trained by
+/// two ranks: both finish, and the shared cache holds one entry per sample
+/// the two ranks read.
+#[test]
+fn two_ranks_distil_with_a_shared_teacher_cache() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
+    let teacher_run = dir.path().join("teacher");
+    let (c, l) = run(train_job(&data, &teacher_run, 2, &["budget.max_steps=2"]));
+    ok(&c, &l);
+    let student = dir.path().join("student");
+    let teacher = teacher_run.join("model.safetensors");
+    let (c, l) = run(Job {
+        teacher: Some(&teacher),
+        ..train_job(
+            &data,
+            &student,
+            2,
+            &["variant=\"bucketkd\"", "budget.max_steps=3"],
+        )
+    });
+    ok(&c, &l);
+    assert!(l[0].starts_with("ok 3 "), "{l:?}");
+    let entries = walk_files(&dir.path().join("teacher-cache").join("entries"));
+    // 3 steps × 2 ranks × 2 samples, all distinct (disjoint shards).
+    assert_eq!(entries, 12);
+}
+
+fn walk_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .map(|p| {
+            if p.is_dir() {
+                walk_files(&p)
+            } else {
+                usize::from(p.extension().is_some_and(|x| x == "bkdc"))
+            }
+        })
+        .sum()
 }

@@ -598,7 +598,16 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 "m1": spec.m1, "data_root": opts.data,
             }),
         )?;
-        Some(TeacherCache::open(&dir, &key)?)
+        // Shared by the ranks: rank 0 opens it first (writing or checking
+        // its key), the others after it, so none sees a half-made folder.
+        if world > 1 && !main {
+            dist.barrier()?;
+        }
+        let c = TeacherCache::open(&dir, &key)?;
+        if world > 1 && main {
+            dist.barrier()?;
+        }
+        Some(c)
     } else {
         None
     };
