@@ -294,7 +294,7 @@ fn a_dead_rank_stops_the_other_with_an_error() {
     assert_eq!(codes[1], Some(7), "{codes:?}");
     let l = &lines[0];
     assert!(l.starts_with("err "), "rank 0: {l}");
-    assert!(l.contains("distributed") && l.contains("c10d"), "{l}");
+    assert!(l.contains("c10d allreduce"), "{l}");
     let secs: f64 = l.split_whitespace().nth(1).unwrap().parse().unwrap();
     assert!(secs < 20.0 + 10.0, "rank 0 failed only after {secs} s");
 }

@@ -25,7 +25,7 @@ pub enum Error {
     Data(#[from] bkd_data::Error),
     /// A distributed (c10d) error from `bkd-dist`: a rank that died or did
     /// not answer within the timeout, a bad environment.
-    #[error("distributed: {0}")]
+    #[error(transparent)]
     Dist(#[from] bkd_dist::Error),
     /// A configuration value out of range or inconsistent (`field` as
     /// spelled in the TOML, dotted).
