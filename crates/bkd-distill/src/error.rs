@@ -36,6 +36,10 @@ pub enum Error {
         /// What is wrong with it.
         detail: String,
     },
+    /// A distributed (c10d) error from `bkd-dist`: a rank that died or did
+    /// not answer within the timeout, a bad environment.
+    #[error(transparent)]
+    Dist(#[from] bkd_dist::Error),
     /// A configuration value out of range or inconsistent (`field` as
     /// spelled in the TOML, dotted).
     #[error("config '{field}': {detail}")]

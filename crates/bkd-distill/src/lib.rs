@@ -18,10 +18,12 @@
 //!   frame mask).
 //! - [`eval`]: evaluation of a trained model (open loop, closed loop on
 //!   bkd-sim, cost) and comparison across models.
+//! - [`dist`]: data-parallel training on c10d (`docs/distributed.md`).
 
 pub mod cache;
 pub mod config;
 pub mod curves;
+pub mod dist;
 pub mod error;
 pub mod eval;
 pub mod guard;
