@@ -8,6 +8,7 @@ use bkd_sim::clip::{ClipInfo, GenConfig, generate};
 use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate, file_fnv1a64};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::route_set;
+use bkd_tcp::{FusionMode, PostProcess};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -75,13 +76,13 @@ struct EvalArgs {
     weights: Option<PathBuf>,
     /// TCP output fusion (tcp, oracle): only_traj, only_ctrl or merge.
     #[arg(long, default_value = "only_traj")]
-    fusion: String,
+    fusion: FusionMode,
     /// After fusion (tcp, oracle): `none`, or `bench2drive` for the
     /// Bench2Drive agent's limits (throttle cap, binary brake, zero first
     /// frame), as the agent runs in CARLA. The synthetic loop's default is
     /// none (docs/sim.md, "Agent limits").
     #[arg(long, default_value = "none")]
-    agent_limits: String,
+    agent_limits: PostProcess,
     /// Number of routes of the set to run (default: all 45).
     #[arg(long)]
     routes: Option<usize>,
@@ -196,8 +197,8 @@ fn run_gen(g: GenArgs) -> Result<()> {
 
 fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
     let options = bkd_sim::tcp_policy::ControlOptions {
-        mode: bkd_sim::tcp_policy::parse_fusion(&e.fusion)?,
-        post: bkd_sim::tcp_policy::parse_post(&e.agent_limits)?,
+        mode: e.fusion,
+        post: e.agent_limits,
     };
     match e.policy {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
@@ -228,10 +229,8 @@ fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
     };
     let mut r = RunRecord::plain(name, e.seed, e.per_type, routes, e.width, e.height);
     if e.policy != PolicyKind::Expert {
-        let mode = bkd_sim::tcp_policy::parse_fusion(&e.fusion)?;
-        r.fusion = Some(bkd_sim::tcp_policy::fusion_name(mode).into());
-        let post = bkd_sim::tcp_policy::parse_post(&e.agent_limits)?;
-        r.agent_limits = Some(post.name().into());
+        r.fusion = Some(e.fusion.name().into());
+        r.agent_limits = Some(e.agent_limits.name().into());
     }
     if e.policy == PolicyKind::Tcp {
         r.model = e.model.clone();

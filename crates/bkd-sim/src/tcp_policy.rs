@@ -53,11 +53,6 @@ impl ControlOptions {
     }
 }
 
-/// The name of a fusion mode as `--fusion` takes it.
-pub fn fusion_name(m: FusionMode) -> &'static str {
-    m.name()
-}
-
 /// Waypoints + action logits → control, shared by [`TcpPolicy`] and the
 /// oracle ([`crate::oracle::OraclePolicy`]) so both go through exactly the
 /// same controller, fusion and post-processing.
@@ -114,18 +109,6 @@ impl std::fmt::Debug for TcpPolicy {
             .field("options", &self.options)
             .finish()
     }
-}
-
-/// Parses `only_traj`, `only_ctrl` or `merge` (bkd-tcp's `FromStr`).
-pub fn parse_fusion(s: &str) -> Result<FusionMode, SimError> {
-    s.parse()
-        .map_err(|e| SimError::Config(format!("--fusion '{s}': {e}")))
-}
-
-/// Parses `none` or `bench2drive` (the agent limits after fusion).
-pub fn parse_post(s: &str) -> Result<PostProcess, SimError> {
-    s.parse()
-        .map_err(|e| SimError::Config(format!("--agent-limits '{s}': {e}")))
 }
 
 impl TcpPolicy {
@@ -292,8 +275,5 @@ mod tests {
                     && (-1.0..=1.0).contains(&c.steer)
             );
         }
-        assert!(parse_fusion("bogus").is_err());
-        assert!(parse_post("bogus").is_err());
-        assert_eq!(parse_post("bench2drive").unwrap(), PostProcess::BENCH2DRIVE);
     }
 }
