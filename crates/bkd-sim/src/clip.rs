@@ -384,14 +384,9 @@ pub fn write_clip(
         // applied during the last step (decided at the previous frame)
         let reading = imu.measure(&world);
         let anno = annotation(&world, route, &cmds, reading, sc.weather, width, height);
-        let text = serde_json::to_vec(&anno).map_err(|e| SimError::Json {
-            path: dir.clone(),
-            detail: e.to_string(),
-        })?;
-        write(
-            &dir.join(format!("anno/{frames:05}.json.gz")),
-            &gzip(&text)?,
-        )?;
+        let anno_file = dir.join(format!("anno/{frames:05}.json.gz"));
+        let text = serde_json::to_vec(&anno).map_err(|e| SimError::json(&anno_file, e))?;
+        write(&anno_file, &gzip(&text)?)?;
         let imgs = cams.render(&world);
         for (img, sub) in imgs.iter().zip(CAMERA_DIRS) {
             write(
@@ -421,10 +416,8 @@ pub fn write_clip(
         "end_reason": end,
         "generator": "bkd-sim (synthetic stand-in for CARLA 0.9.15 + Think2Drive)",
     });
-    let text = serde_json::to_vec_pretty(&meta).map_err(|e| SimError::Json {
-        path: dir.clone(),
-        detail: e.to_string(),
-    })?;
+    let text =
+        serde_json::to_vec_pretty(&meta).map_err(|e| SimError::json(dir.join("meta.json"), e))?;
     write(&dir.join("meta.json"), &text)?;
     let replaced = fin.exists();
     if replaced {

@@ -219,10 +219,12 @@ fn prepare_run_folder(cfg: &EvalConfig) -> Result<(), SimError> {
     let rec = cfg.out.join("run.json");
     let routes = cfg.out.join("routes");
     let old: Option<RunRecord> = match std::fs::read(&rec) {
-        Ok(b) => Some(serde_json::from_slice(&b).map_err(|e| SimError::Json {
-            path: rec.clone(),
-            detail: format!("{e} (use --restart to discard this run folder)"),
-        })?),
+        Ok(b) => Some(
+            serde_json::from_slice(&b).map_err(|source| SimError::RunRecord {
+                path: rec.clone(),
+                source,
+            })?,
+        ),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
         Err(e) => return Err(SimError::io(&rec, e)),
     };
@@ -266,10 +268,7 @@ fn prepare_run_folder(cfg: &EvalConfig) -> Result<(), SimError> {
         }
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| SimError::io(&cfg.out, e))?;
-    let text = serde_json::to_vec_pretty(&cfg.record).map_err(|e| SimError::Json {
-        path: rec.clone(),
-        detail: e.to_string(),
-    })?;
+    let text = serde_json::to_vec_pretty(&cfg.record).map_err(|e| SimError::json(&rec, e))?;
     std::fs::write(&rec, text).map_err(|e| SimError::io(&rec, e))
 }
 
@@ -426,9 +425,9 @@ pub fn save_topdown(
         .chain(tracks.ego.iter().copied())
         .collect();
     let bounds = TopDownPlot::bounds_of(&pts, 25.0);
-    let mut plot = TopDownPlot::new(bounds, 4.0).map_err(|e| SimError::Image {
+    let mut plot = TopDownPlot::new(bounds, 4.0).map_err(|source| SimError::Render {
         path: path.into(),
-        detail: e.to_string(),
+        source,
     })?;
     let scene = world.render_scene(true);
     plot.ground(&scene);
@@ -460,9 +459,9 @@ pub fn save_topdown(
         [0, 0, 0],
         2,
     );
-    plot.save_png(path).map_err(|e| SimError::Image {
+    plot.save_png(path).map_err(|source| SimError::Render {
         path: path.into(),
-        detail: e.to_string(),
+        source,
     })
 }
 
@@ -527,10 +526,7 @@ pub fn evaluate(
                 .join(format!("route_{:03}.png", spec.id));
             save_topdown(&p, w, route, tracks, &res)?;
         }
-        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::Json {
-            path: f.clone(),
-            detail: e.to_string(),
-        })?;
+        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::json(&f, e))?;
         let tmp = f.with_extension("json.tmp");
         std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
         std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
@@ -555,10 +551,7 @@ pub fn evaluate(
         routes: results,
     };
     let f = cfg.out.join("results.json");
-    let text = serde_json::to_vec_pretty(&out).map_err(|e| SimError::Json {
-        path: f.clone(),
-        detail: e.to_string(),
-    })?;
+    let text = serde_json::to_vec_pretty(&out).map_err(|e| SimError::json(&f, e))?;
     std::fs::write(&f, text).map_err(|e| SimError::io(&f, e))?;
     let f = cfg.out.join("results.md");
     std::fs::write(&f, results_markdown(&out)).map_err(|e| SimError::io(&f, e))?;

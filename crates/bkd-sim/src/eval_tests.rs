@@ -539,3 +539,18 @@ fn run_folder_records_its_run_and_resumes_byte_identically() {
     .to_string();
     assert!(err.contains("no run.json"), "{err}");
 }
+
+#[test]
+fn a_corrupt_run_record_is_refused_with_its_parse_error_as_source() {
+    use std::error::Error as _;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("run.json"), b"{ not json").unwrap();
+    let err = evaluate(&[], &mut MustNotRun, &cfg(dir.path()), &mut |_, _, _, _| {}).unwrap_err();
+    match &err {
+        SimError::RunRecord { path, .. } => assert!(path.ends_with("run.json"), "{path:?}"),
+        e => panic!("expected SimError::RunRecord, got {e:?}"),
+    }
+    let source = err.source().expect("the JSON error is kept");
+    assert!(source.is::<serde_json::Error>(), "{source:?}");
+    assert!(err.to_string().contains("--restart"), "{err}");
+}

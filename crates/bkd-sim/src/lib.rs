@@ -32,7 +32,8 @@ mod eval_tests;
 
 use std::path::PathBuf;
 
-/// Errors of `bkd-sim`.
+/// Errors of `bkd-sim`. Each variant that wraps a library's error keeps it
+/// as its [`std::error::Error::source`], with the file it concerns.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// A file could not be read or written.
@@ -41,23 +42,77 @@ pub enum SimError {
         /// The file.
         path: PathBuf,
         /// What went wrong.
+        #[source]
         source: std::io::Error,
     },
     /// A JSON file could not be encoded or parsed.
-    #[error("{path}: {detail}")]
+    #[error("{path}: {source}")]
     Json {
         /// The file.
         path: PathBuf,
         /// What went wrong.
-        detail: String,
+        #[source]
+        source: serde_json::Error,
     },
-    /// An image could not be encoded or written.
-    #[error("{path}: image: {detail}")]
-    Image {
-        /// The file.
+    /// A run folder's `run.json` does not parse.
+    #[error("{path}: {source} (use --restart to discard this run folder)")]
+    RunRecord {
+        /// The `run.json` file.
         path: PathBuf,
         /// What went wrong.
-        detail: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// An image could not be JPEG-encoded.
+    #[error("{path}: image: {source}")]
+    JpegEncode {
+        /// The file (`<memory>` for an in-memory image).
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: jpeg_encoder::EncodingError,
+    },
+    /// An image could not be decoded.
+    #[error("{path}: image: {source}")]
+    ImageDecode {
+        /// The file (`<memory>` for in-memory bytes).
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: image::ImageError,
+    },
+    /// A top-down plot could not be drawn or written.
+    #[error("{path}: image: {source}")]
+    Render {
+        /// The PNG file.
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: render::RenderError,
+    },
+    /// A TCP preset name that is not one of bkd-tcp's presets.
+    #[error("{0}")]
+    Tcp(#[source] bkd_tcp::Error),
+    /// TCP weights could not be loaded.
+    #[error("{path}: {source}")]
+    Weights {
+        /// The weights file.
+        path: PathBuf,
+        /// What went wrong.
+        #[source]
+        source: bkd_tcp::Error,
+    },
+    /// bkd-data could not build a policy's input image.
+    #[error("policy: image: {0}")]
+    PolicyImage(#[source] bkd_data::Error),
+    /// A libtorch call of a policy failed.
+    #[error("policy: {what}: {source}")]
+    Torch {
+        /// What was being done (`waypoints`, `logits`).
+        what: &'static str,
+        /// What went wrong.
+        #[source]
+        source: tch::TchError,
     },
     /// A route could not be built on the map.
     #[error("route: {0}")]
@@ -74,6 +129,14 @@ impl SimError {
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         SimError::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// A JSON error on `path`.
+    pub fn json(path: impl Into<PathBuf>, source: serde_json::Error) -> Self {
+        SimError::Json {
             path: path.into(),
             source,
         }

@@ -75,9 +75,9 @@ pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, SimError> {
             h as u16,
             jpeg_encoder::ColorType::Rgb,
         )
-        .map_err(|e| SimError::Image {
+        .map_err(|source| SimError::JpegEncode {
             path: "<memory>".into(),
-            detail: e.to_string(),
+            source,
         })?;
     Ok(out)
 }
@@ -86,9 +86,9 @@ pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, SimError> {
 pub fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage, SimError> {
     image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
         .map(|i| i.to_rgb8())
-        .map_err(|e| SimError::Image {
+        .map_err(|source| SimError::ImageDecode {
             path: "<memory>".into(),
-            detail: e.to_string(),
+            source,
         })
 }
 
@@ -349,6 +349,16 @@ mod tests {
         assert!(s["LIDAR_TOP"].get("lidar2ego").is_some());
         let l = &s["LIDAR_TOP"]["location"];
         assert!((l[2].as_f64().unwrap() - 1.84).abs() < 1e-9);
+    }
+
+    #[test]
+    fn image_errors_keep_their_source() {
+        use std::error::Error as _;
+        let err = decode_jpeg(b"not a jpeg").unwrap_err();
+        assert!(matches!(err, SimError::ImageDecode { .. }), "{err:?}");
+        assert!(err.source().unwrap().is::<image::ImageError>());
+        let err = encode_jpeg(&RgbImage::new(70_000, 1), JPEG_QUALITY).unwrap_err();
+        assert!(matches!(err, SimError::Config(_)), "{err:?}");
     }
 
     #[test]

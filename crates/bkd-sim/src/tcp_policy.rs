@@ -120,12 +120,12 @@ impl TcpPolicy {
         options: ControlOptions,
         device: Device,
     ) -> Result<Self, SimError> {
-        let p: Preset = preset
-            .parse()
-            .map_err(|e| SimError::Config(format!("--model '{preset}': {e}")))?;
+        let p: Preset = preset.parse().map_err(SimError::Tcp)?;
         let cfg = p.config();
-        let model = TcpModel::load(&cfg, device, weights)
-            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let model = TcpModel::load(&cfg, device, weights).map_err(|source| SimError::Weights {
+            path: weights.into(),
+            source,
+        })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
             width: cfg.image_width as usize,
@@ -151,8 +151,10 @@ impl TcpPolicy {
         device: Device,
         name: &str,
     ) -> Result<Self, SimError> {
-        let model = TcpModel::load(cfg, device, weights)
-            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let model = TcpModel::load(cfg, device, weights).map_err(|source| SimError::Weights {
+            path: weights.into(),
+            source,
+        })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
             width: cfg.image_width as usize,
@@ -181,7 +183,7 @@ impl TcpPolicy {
         let refs: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();
         let names: Vec<&Path> = CAMERA_DIRS.iter().map(Path::new).collect();
         let chw = bkd_data::image::build_image_from_jpegs(&refs, &names, &self.image)
-            .map_err(|e| SimError::Policy(format!("image: {e}")))?;
+            .map_err(SimError::PolicyImage)?;
         let (h, w) = (self.image.height as i64, self.image.width as i64);
         Ok(Tensor::from_slice(&chw)
             .view([1, 3, h, w])
@@ -212,16 +214,20 @@ impl Policy for TcpPolicy {
             .to_kind(Kind::Float)
             .to_device(Device::Cpu)
             .view([-1]);
-        let wp: Vec<f32> =
-            Vec::<f32>::try_from(&wp).map_err(|e| SimError::Policy(format!("waypoints: {e}")))?;
+        let wp: Vec<f32> = Vec::<f32>::try_from(&wp).map_err(|source| SimError::Torch {
+            what: "waypoints",
+            source,
+        })?;
         let wps: Vec<[f32; 2]> = wp.chunks(2).map(|c| [c[0], c[1]]).collect();
         let lg = out
             .action_index
             .to_kind(Kind::Float)
             .to_device(Device::Cpu)
             .view([-1]);
-        let lg: Vec<f32> =
-            Vec::<f32>::try_from(&lg).map_err(|e| SimError::Policy(format!("logits: {e}")))?;
+        let lg: Vec<f32> = Vec::<f32>::try_from(&lg).map_err(|source| SimError::Torch {
+            what: "logits",
+            source,
+        })?;
         let logits: [f32; NUM_ACTIONS] = lg
             .try_into()
             .map_err(|_| SimError::Policy(format!("expected {NUM_ACTIONS} action logits")))?;
