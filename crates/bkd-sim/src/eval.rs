@@ -313,14 +313,15 @@ pub fn run_route(
     policy: &mut dyn Policy,
     cfg: &EvalConfig,
 ) -> (RouteResult, Option<(World, Route, Tracks)>) {
+    // every way a route can fail to run ends here: score 0, the reason kept
+    let failed = |length_m: f64, frames: u64, reason: String| {
+        let mut r = RouteResult::failed(spec.id, spec.kind.name(), spec.seed, length_m, reason);
+        r.frames = frames;
+        r
+    };
     let sc = match Scenario::build(spec.kind, spec.seed) {
         Ok(s) => s,
-        Err(e) => {
-            return (
-                RouteResult::failed(spec.id, spec.kind.name(), spec.seed, 0.0, e.to_string()),
-                None,
-            );
-        }
+        Err(e) => return (failed(0.0, 0, e.to_string()), None),
     };
     let route = sc.route.clone();
     let mut world = sc.world.clone();
@@ -330,16 +331,7 @@ pub fn run_route(
         spec: *spec,
         route: route.clone(),
     }) {
-        return (
-            RouteResult::failed(
-                spec.id,
-                name,
-                spec.seed,
-                route.length(),
-                format!("reset: {e}"),
-            ),
-            None,
-        );
+        return (failed(route.length(), 0, format!("reset: {e}")), None);
     }
     let mut mon = RouteMonitor::new(&route, sc.zone, cfg.criteria, world.ego.pos);
     let mut far = RoutePlanner::new(&route.plan, 4.0, 50.0);
@@ -364,26 +356,12 @@ pub fn run_route(
         };
         let control = match policy.act(&frame, &world) {
             Ok(c) if c.is_finite() => c,
-            Ok(c) => {
-                let mut r = RouteResult::failed(
-                    spec.id,
-                    name,
-                    spec.seed,
-                    route.length(),
-                    format!("non-finite control {c:?} at frame {}", world.frame),
-                );
-                r.frames = world.frame;
-                return (r, Some((world, route, tracks)));
-            }
-            Err(e) => {
-                let mut r = RouteResult::failed(
-                    spec.id,
-                    name,
-                    spec.seed,
-                    route.length(),
-                    format!("frame {}: {e}", world.frame),
-                );
-                r.frames = world.frame;
+            outcome => {
+                let reason = match outcome {
+                    Ok(c) => format!("non-finite control {c:?} at frame {}", world.frame),
+                    Err(e) => format!("frame {}: {e}", world.frame),
+                };
+                let r = failed(route.length(), world.frame, reason);
                 return (r, Some((world, route, tracks)));
             }
         };
