@@ -89,8 +89,9 @@ fn same_seed_same_clips() -> anyhow::Result<()> {
 /// clip's own `sensors` matrices (Bench2Drive's: CARLA-axis `world2cam`,
 /// the (y, −z, x) swap, K), lands on the object in the clip's JPEG: the
 /// projected box region differs from the ground/sky right beside it, far
-/// more than the same region moved sideways by two box widths does. And
-/// the projection agrees with bkd-sim's own (`project_bench2drive`).
+/// more than the same region moved sideways by two box widths does. (That
+/// this projection is the renderer's pixel for pixel is bkd-sim's
+/// `sensors` test.)
 #[test]
 fn boxes_projected_with_the_clips_own_matrices_land_on_the_objects() -> anyhow::Result<()> {
     use bkd_data::camera::Camera;
@@ -139,7 +140,7 @@ fn boxes_projected_with_the_clips_own_matrices_land_on_the_objects() -> anyhow::
             let img = bkd_data::image::decode_jpeg(&std::fs::read(&jpg)?, &jpg, 8)?;
             // Projected rectangles (u0, v0, u1, v1, depth, is_hazard, is_target).
             let mut rects = Vec::new();
-            for (k, b) in frame.bounding_boxes.iter().enumerate().skip(1) {
+            for b in frame.bounding_boxes.iter().skip(1) {
                 let hazard = bkd_data::scene::is_hazard(b);
                 let target = b.class == "vehicle" || hazard;
                 if !(target || b.class == "walker") || b.center.len() < 3 || b.extent.len() < 3 {
@@ -163,18 +164,7 @@ fn boxes_projected_with_the_clips_own_matrices_land_on_the_objects() -> anyhow::
                 let Some(uv) = uv.into_iter().collect::<Option<Vec<_>>>() else {
                     continue;
                 };
-                // The same pixel as bkd-sim's own projection of the centre.
                 let mine = cam.project_world([c[0], c[1], c[2]]).unwrap();
-                let theirs = bkd_sim::sensors::project_bench2drive(
-                    cam.world2cam.as_ref().unwrap(),
-                    &cam.intrinsic,
-                    [c[0], c[1], c[2]],
-                )
-                .unwrap();
-                assert!(
-                    (mine.0 - theirs[0]).abs() < 1e-6 && (mine.1 - theirs[1]).abs() < 1e-6,
-                    "box {k}"
-                );
                 let us = uv.iter().map(|p| p.0);
                 let vs = uv.iter().map(|p| p.1);
                 let (u0, u1) = (

@@ -172,48 +172,34 @@ impl Polyline {
     }
     /// Projects a point on the nearest segment.
     pub fn project(&self, p: V2) -> Projection {
-        let mut best = Projection {
-            s: 0.0,
-            lateral: 0.0,
-            dist: f64::INFINITY,
-        };
         if self.pts.len() < 2 {
-            if let Some(&q) = self.pts.first() {
-                best.dist = p.dist(q);
-            }
-            return best;
+            let dist = self.pts.first().map_or(f64::INFINITY, |&q| p.dist(q));
+            return Projection {
+                s: 0.0,
+                lateral: 0.0,
+                dist,
+            };
         }
-        for i in 0..self.pts.len() - 1 {
-            let (a, b) = (self.pts[i], self.pts[i + 1]);
-            let ab = b - a;
-            let l2 = ab.dot(ab);
-            let t = ((p - a).dot(ab) / l2).clamp(0.0, 1.0);
-            let f = a + ab * t;
-            let d = p.dist(f);
-            if d < best.dist {
-                let dir = ab.unit();
-                best = Projection {
-                    s: self.cum[i] + t * l2.sqrt(),
-                    lateral: (p - a).dot(dir.right()),
-                    dist: d,
-                };
-            }
-        }
-        best
+        self.project_segments(p, 0, self.pts.len() - 2)
     }
     /// Projects `p` only onto segments overlapping `[s_lo, s_hi]` (faster
     /// and unambiguous for self-approaching lines).
     pub fn project_window(&self, p: V2, s_lo: f64, s_hi: f64) -> Projection {
-        let mut best = Projection {
-            s: 0.0,
-            lateral: 0.0,
-            dist: f64::INFINITY,
-        };
         if self.pts.len() < 2 {
             return self.project(p);
         }
         let i0 = self.seg_at(s_lo.max(0.0));
         let i1 = self.seg_at(s_hi.min(self.length()));
+        self.project_segments(p, i0, i1)
+    }
+    /// The nearest foot point of `p` on segments `i0..=i1` (the first
+    /// segment wins a tie); `dist` is infinite when the range is empty.
+    fn project_segments(&self, p: V2, i0: usize, i1: usize) -> Projection {
+        let mut best = Projection {
+            s: 0.0,
+            lateral: 0.0,
+            dist: f64::INFINITY,
+        };
         for i in i0..=i1 {
             let (a, b) = (self.pts[i], self.pts[i + 1]);
             let ab = b - a;

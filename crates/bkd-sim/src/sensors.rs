@@ -9,8 +9,9 @@
 //! world points to CARLA's camera axes (x forward, y right, z up), and
 //! `cam2ego` is CARLA's transform matrix of the camera's mounting
 //! (location, pitch/roll/yaw) on the ego. To project, swap the axes to
-//! `(y, −z, x)` before the intrinsic: `[u v 1]ᵀ ∝ K·(y, −z, x)` (see
-//! [`project_bench2drive`]). The `sensors` block also holds the radar and
+//! `(y, −z, x)` before the intrinsic: `[u v 1]ᵀ ∝ K·(y, −z, x)`; the one
+//! implementation of that projection is bkd-data's
+//! `bkd_data::camera::Camera::project_world`, which reads these entries back. The `sensors` block also holds the radar and
 //! lidar entries real clips have (their poses only; no `intrinsic`).
 
 use crate::SimError;
@@ -23,8 +24,6 @@ use serde_json::{Value, json};
 /// Bench2Drive's JPEG quality.
 pub const JPEG_QUALITY: u8 = 20;
 
-/// Names of the three cameras in (front_left, front, front_right) order.
-pub const CAMERA_NAMES: [&str; 3] = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"];
 /// Their image folders under `camera/`.
 pub const CAMERA_DIRS: [&str; 3] = ["rgb_front_left", "rgb_front", "rgb_front_right"];
 
@@ -116,27 +115,6 @@ pub fn matmul4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
         }
     }
     out
-}
-
-/// Pixel `(u, v)` of world point `p` (metres) with Bench2Drive's matrices:
-/// `q = world2cam·[p 1]`, then `[u v 1]ᵀ ∝ K·(q_y, −q_z, q_x)`; `None` when
-/// the point is not in front of the camera (`q_x ≤ 0`).
-pub fn project_bench2drive(
-    world2cam: &[[f64; 4]; 4],
-    k: &[[f64; 3]; 3],
-    p: [f64; 3],
-) -> Option<[f64; 2]> {
-    let q: Vec<f64> = (0..3)
-        .map(|i| (0..3).map(|j| world2cam[i][j] * p[j]).sum::<f64>() + world2cam[i][3])
-        .collect();
-    let c = [q[1], -q[2], q[0]];
-    if c[2] <= 0.0 {
-        return None;
-    }
-    let h: Vec<f64> = (0..3)
-        .map(|i| (0..3).map(|j| k[i][j] * c[j]).sum())
-        .collect();
-    Some([h[0] / h[2], h[1] / h[2]])
 }
 
 /// Bench2Drive's radar mountings on the ego (name, location m, yaw deg), as
@@ -272,6 +250,8 @@ mod tests {
     use super::*;
     use crate::render::camera::project;
     use crate::scenario::{Scenario, ScenarioKind};
+    use bkd_data::camera::Camera;
+    use std::path::Path;
 
     fn mat4(v: &Value) -> [[f64; 4]; 4] {
         let mut m = [[0.0; 4]; 4];
@@ -284,7 +264,7 @@ mod tests {
     }
 
     #[test]
-    fn bench2drive_matrices_project_like_the_renderer() {
+    fn bench2drive_matrices_read_back_project_like_the_renderer() {
         let mut sc = Scenario::build(ScenarioKind::LaneFollowing, 3).unwrap();
         sc.world.ego.yaw = 0.7;
         let (w, h) = (320, 180);
@@ -312,26 +292,28 @@ mod tests {
             let fwd = [pose.yaw.cos() as f64, pose.yaw.sin() as f64];
             assert!((w2c[0][0] - fwd[0]).abs() < 1e-6 && (w2c[0][1] - fwd[1]).abs() < 1e-6);
             assert!((w2c[2][2] - 1.0).abs() < 1e-9);
-            let mut k = [[0.0; 3]; 3];
-            for (i, row) in k.iter_mut().enumerate() {
-                for (j, x) in row.iter_mut().enumerate() {
-                    *x = e["intrinsic"][i][j].as_f64().unwrap();
-                }
-            }
+            // the reader's camera, from the entry as written
+            let entry: bkd_data::anno::SensorEntry = serde_json::from_value(e.clone()).unwrap();
+            let reader = Camera::from_entry(cam.name, &entry, Path::new("sensors"))
+                .unwrap()
+                .unwrap();
+            assert_eq!((reader.width, reader.height), (w as usize, h as usize));
             // a point 15 m ahead of the camera, 2 m right, 0.5 m up
             let p = [
                 pose.position[0] as f64 + 15.0 * fwd[0] - 2.0 * fwd[1],
                 pose.position[1] as f64 + 15.0 * fwd[1] + 2.0 * fwd[0],
                 pose.position[2] as f64 + 0.5,
             ];
-            let uv = project_bench2drive(&w2c, &k, p).unwrap();
+            let (u, v, depth) = reader.project_world(p).unwrap();
+            assert!((depth - 15.0).abs() < 1e-4, "{depth}");
             let r = project(&pose, w, h, [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap();
             assert!(
-                (uv[0] - r[0] as f64).abs() < 1e-2 && (uv[1] - r[1] as f64).abs() < 1e-2,
-                "{uv:?} vs {r:?}"
+                (u - r[0] as f64).abs() < 1e-2 && (v - r[1] as f64).abs() < 1e-2,
+                "{:?} vs {r:?}",
+                (u, v)
             );
             assert!(
-                uv[0] > w as f64 / 2.0 && uv[1] < h as f64 / 2.0,
+                u > w as f64 / 2.0 && v < h as f64 / 2.0,
                 "right and up of centre"
             );
             // behind the camera: no pixel
@@ -340,7 +322,7 @@ mod tests {
                 pose.position[1] as f64 - fwd[1],
                 1.0,
             ];
-            assert!(project_bench2drive(&w2c, &k, back).is_none());
+            assert!(reader.project_world(back).is_none());
         }
         // the entry kinds real clips have, radars and lidar without intrinsic
         for (name, _, _) in BENCH2DRIVE_RADARS {

@@ -63,29 +63,29 @@ pub struct RigCamera {
 }
 
 /// Bench2Drive's three front cameras, in the order (front_left, front,
-/// front_right).
-pub const BENCH2DRIVE_RIG: [RigCamera; 3] = [
-    RigCamera {
-        name: "CAM_FRONT_LEFT",
-        position: [0.27, -0.55, 1.60],
-        yaw_deg: -55.0,
-        fov_deg: 70.0,
-    },
-    RigCamera {
-        name: "CAM_FRONT",
-        position: [0.80, 0.0, 1.60],
-        yaw_deg: 0.0,
-        fov_deg: 70.0,
-    },
-    RigCamera {
-        name: "CAM_FRONT_RIGHT",
-        position: [0.27, 0.55, 1.60],
-        yaw_deg: 55.0,
-        fov_deg: 70.0,
-    },
-];
+/// front_right): bkd-data's mounts ([`bkd_data::camera::FRONT_RIG`], the
+/// reader's standard rig), in the renderer's `f32`.
+pub const BENCH2DRIVE_RIG: [RigCamera; 3] = {
+    let r = bkd_data::camera::FRONT_RIG;
+    [
+        RigCamera::from_mount(r[0]),
+        RigCamera::from_mount(r[1]),
+        RigCamera::from_mount(r[2]),
+    ]
+};
 
 impl RigCamera {
+    /// A camera from a bkd-data mount `(sensors key, (x, y, z) m, yaw°,
+    /// fov°)`.
+    const fn from_mount((name, p, yaw_deg, fov_deg): (&'static str, [f64; 3], f64, f64)) -> Self {
+        RigCamera {
+            name,
+            position: [p[0] as f32, p[1] as f32, p[2] as f32],
+            yaw_deg: yaw_deg as f32,
+            fov_deg: fov_deg as f32,
+        }
+    }
+
     /// The camera's world pose for an ego at `ego_xy` (world metres, on the
     /// ground) with heading `ego_yaw` (radians): position
     /// `ego + x·forward + y·right`, height `z`, yaw `ego_yaw + yaw_deg`.
@@ -897,6 +897,18 @@ mod tests {
 
     #[test]
     fn rig_poses() {
+        // bkd-data's mounts in f32 are exactly Bench2Drive's numbers
+        let want = [
+            ("CAM_FRONT_LEFT", [0.27f32, -0.55, 1.60], -55.0f32),
+            ("CAM_FRONT", [0.80, 0.0, 1.60], 0.0),
+            ("CAM_FRONT_RIGHT", [0.27, 0.55, 1.60], 55.0),
+        ];
+        for (cam, (name, position, yaw_deg)) in BENCH2DRIVE_RIG.iter().zip(want) {
+            assert_eq!(
+                (cam.name, cam.position, cam.yaw_deg, cam.fov_deg),
+                (name, position, yaw_deg, 70.0)
+            );
+        }
         let yaw = 0.4f32;
         let [l, f, r] = bench2drive_rig([10.0, 20.0], yaw);
         assert!((l.yaw - (yaw - 55f32.to_radians())).abs() < 1e-6);
