@@ -92,15 +92,15 @@ pub enum SimError {
     },
     /// A TCP preset name that is not one of bkd-tcp's presets.
     #[error("{0}")]
-    Tcp(#[source] bkd_tcp::Error),
+    Tcp(#[source] Box<bkd_tcp::Error>),
     /// TCP weights could not be loaded.
     #[error("{path}: {source}")]
     Weights {
         /// The weights file.
         path: PathBuf,
-        /// What went wrong.
+        /// What went wrong (boxed: bkd-tcp's error is large).
         #[source]
-        source: bkd_tcp::Error,
+        source: Box<bkd_tcp::Error>,
     },
     /// bkd-data could not build a policy's input image.
     #[error("policy: image: {0}")]

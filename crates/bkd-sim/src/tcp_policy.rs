@@ -120,11 +120,11 @@ impl TcpPolicy {
         options: ControlOptions,
         device: Device,
     ) -> Result<Self, SimError> {
-        let p: Preset = preset.parse().map_err(SimError::Tcp)?;
+        let p: Preset = preset.parse().map_err(|e| SimError::Tcp(Box::new(e)))?;
         let cfg = p.config();
         let model = TcpModel::load(&cfg, device, weights).map_err(|source| SimError::Weights {
             path: weights.into(),
-            source,
+            source: Box::new(source),
         })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
@@ -153,7 +153,7 @@ impl TcpPolicy {
     ) -> Result<Self, SimError> {
         let model = TcpModel::load(cfg, device, weights).map_err(|source| SimError::Weights {
             path: weights.into(),
-            source,
+            source: Box::new(source),
         })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
