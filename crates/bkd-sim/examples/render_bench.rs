@@ -12,7 +12,8 @@
 use std::time::Instant;
 
 use bkd_sim::render::bench::{BENCH_EGO_XY, BENCH_EGO_YAW};
-use bkd_sim::render::camera::{BENCH2DRIVE_RIG, Renderer, bench2drive_rig, render_camera};
+use bkd_sim::render::camera::{Renderer, render_camera};
+use bkd_sim::render::rig::{BENCH2DRIVE_RIG, bench2drive_rig};
 use bkd_sim::render::scene::RenderScene;
 use bkd_sim::render::topdown::{EGO_PATH, Marker, TopDownPlot};
 use bkd_sim::render::{RenderError, bench_scene};

@@ -1,5 +1,5 @@
 //! The three front cameras of Bench2Drive's rig (`docs/sim.md`,
-//! "Clips", via [`crate::render::camera::BENCH2DRIVE_RIG`]): rendering,
+//! "Clips", via [`crate::render::rig::BENCH2DRIVE_RIG`]): rendering,
 //! JPEG quality 20 encoding (as the dataset and the reference agent do),
 //! and the per-camera annotation entries (location, rotation, intrinsic,
 //! world2cam, cam2ego, fov, image size).
@@ -16,7 +16,8 @@
 
 use crate::SimError;
 use crate::geom::V2;
-use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic};
+use crate::render::camera::Renderer;
+use crate::render::rig::{BENCH2DRIVE_RIG, intrinsic};
 use crate::world::World;
 use image::RgbImage;
 use serde_json::{Value, json};
@@ -248,7 +249,7 @@ impl Imu {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::camera::project;
+    use crate::render::rig::project;
     use crate::scenario::{Scenario, ScenarioKind};
     use bkd_data::camera::Camera;
     use std::path::Path;
@@ -273,7 +274,7 @@ mod tests {
         let world2ego = rigid_inverse(&ego);
         for (cam, pose) in BENCH2DRIVE_RIG
             .iter()
-            .zip(crate::render::camera::bench2drive_rig(
+            .zip(crate::render::rig::bench2drive_rig(
                 sc.world.ego.pos.f32(),
                 sc.world.ego.yaw as f32,
             ))

@@ -4,8 +4,10 @@
 //! polygons, shaded boxes, traffic lights) in CARLA's world frame; the
 //! renderer knows nothing of agents or rules.
 //!
+//! * [`rig`]: the camera model (pose → `world2cam`, intrinsics, the
+//!   projection of a point) and Bench2Drive's three-camera rig.
 //! * [`camera`]: the pinhole rasteriser ([`camera::render_camera`],
-//!   [`camera::Renderer`]), the Bench2Drive rig and its matrices.
+//!   [`camera::Renderer`]).
 //! * [`ground`]: the spatial index over ground polygons.
 //! * [`shapes`]: cars, walkers and traffic lights as boxes.
 //! * [`topdown`]: a top-down PNG of a route for people.
@@ -16,6 +18,7 @@ pub mod camera;
 pub mod error;
 mod font;
 pub mod ground;
+pub mod rig;
 pub mod scene;
 pub mod shapes;
 pub mod topdown;
