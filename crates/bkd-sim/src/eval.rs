@@ -7,6 +7,7 @@
 //! shows each drive with its infractions.
 
 use crate::SimError;
+use crate::agents::Control;
 use crate::expert::Expert;
 use crate::geom::V2;
 use crate::metrics::{
@@ -16,7 +17,7 @@ use crate::render::topdown::{Marker, TopDownPlot, track_color};
 use crate::route::{Route, RoutePlanner};
 use crate::scenario::{RouteSpec, Scenario};
 use crate::sensors::Cameras;
-use crate::world::{Control, World};
+use crate::world::World;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

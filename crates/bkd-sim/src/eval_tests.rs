@@ -4,13 +4,14 @@
 //! byte-identical clips for one seed.
 
 use crate::SimError;
+use crate::agents::{Control, EgoParams};
 use crate::eval::{EvalConfig, ExpertPolicy, Policy, RouteInfo, SensorFrame, evaluate, run_route};
 use crate::geom::V2;
 use crate::map::{Layout, Map};
 use crate::metrics::{Criteria, EndReason, EventKind, RouteMonitor};
 use crate::route::Route;
 use crate::scenario::{RouteSpec, ScenarioKind, route_set};
-use crate::world::{Control, EgoParams, SignalTiming, World};
+use crate::world::{SignalTiming, World};
 
 /// A world on the cross map with the ego on the west arm's eastbound right
 /// lane at arc length `s0`, no drag, and a straight `len` m route.

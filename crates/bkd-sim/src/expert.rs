@@ -7,10 +7,11 @@
 //!
 //! Pure pursuit: `δ = atan(2 L sin α / L_d)`; IDM as in [`crate::world::idm`].
 
+use crate::agents::Control;
 use crate::geom::{Polyline, V2, wrap_angle};
 use crate::map::LaneKind;
 use crate::route::Route;
-use crate::world::{Control, EGO_ID, World};
+use crate::world::{EGO_ID, World};
 
 /// Expert parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,7 +3,8 @@
 //! scores planners closed loop with Bench2Drive's metrics
 //! (`docs/sim.md`).
 //!
-//! - [`geom`], [`map`], [`world`]: the world (roads, lane graph, agents, ego).
+//! - [`geom`], [`map`], [`agents`], [`world`]: the world (roads, lane graph,
+//!   the ego and the other actors, how they move together).
 //! - [`route`], [`scenario`]: routes, commands, the 8 scenario types, route set.
 //! - [`expert`]: the privileged rule-based driver.
 //! - [`sensors`]: the camera rig and rendering of the three front cameras.
@@ -13,6 +14,7 @@
 //! - [`oracle`]: the privileged ceiling policy (perfect waypoints through
 //!   TCP's controller), a reference, never a baseline.
 
+pub mod agents;
 pub mod clip;
 pub mod eval;
 pub mod expert;

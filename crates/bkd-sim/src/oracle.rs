@@ -17,11 +17,12 @@
 //! Bench2Drive agent limits.
 
 use crate::SimError;
+use crate::agents::Control;
 use crate::eval::{Policy, RouteInfo, SensorFrame, to_ego};
 use crate::expert::Expert;
 use crate::route::Route;
 use crate::tcp_policy::{ControlOptions, ControlStage};
-use crate::world::{Control, World};
+use crate::world::World;
 use bkd_tcp::actions::{NUM_ACTIONS, nearest_action};
 
 /// Waypoint spacing, steps (0.5 s at 10 Hz, as TCP's labels).

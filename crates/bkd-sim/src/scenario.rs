@@ -6,10 +6,11 @@
 //! default route set (5 routes per type).
 
 use crate::SimError;
+use crate::agents::{Behavior, Spawner, WalkerStart};
 use crate::geom::V2;
 use crate::map::{JUNCTION_HALF, Layout, Map, ROAD_HALF, SIDEWALK, Turn};
 use crate::route::{LaneChange, Route};
-use crate::world::{Behavior, SignalTiming, Spawner, WalkerStart, World};
+use crate::world::{SignalTiming, World};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -7,9 +7,10 @@
 //! action logits go through bkd-tcp's controller and fusion.
 
 use crate::SimError;
+use crate::agents::Control;
 use crate::eval::{Policy, RouteInfo, SensorFrame};
 use crate::sensors::{CAMERA_DIRS, JPEG_QUALITY, encode_jpeg};
-use crate::world::{Control, World};
+use crate::world::World;
 use bkd_data::ImageConfig;
 use bkd_tcp::actions::NUM_ACTIONS;
 use bkd_tcp::fusion::PostProcess;

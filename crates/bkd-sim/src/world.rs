@@ -3,13 +3,19 @@
 //! model (they keep distance, obey lights and turn at junctions), walkers
 //! on sidewalks and crosswalks, parked vehicles, and contact detection.
 //! A stand-in for CARLA's physics and traffic manager, not a replacement.
+//! The actors' types (and the ego's bicycle step) are [`crate::agents`]'s;
+//! what the cameras see of the world is `render/world_scene.rs`
+//! ([`World::render_scene`]).
 //!
 //! IDM: `a = a_max·(1 − (v/v0)^4 − (s*/s)^2)`, `s* = s0 + v·T + v·Δv/(2√(a_max·b))`
 //! (Treiber et al. 2000).
 
-use crate::geom::{Obb, Polyline, V2, wrap_angle};
+use crate::agents::{
+    Behavior, Control, Ego, EgoParams, Parked, Prop, Spawner, Vehicle, Walker, WalkerStart,
+};
+use crate::geom::{Obb, Polyline, V2};
 use crate::map::{LaneKind, Map, Turn};
-use crate::render::scene::{Box3, LightColor, RenderScene, Rgb, TrafficLightGfx};
+use crate::render::scene::Rgb;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -69,268 +75,6 @@ impl SignalTiming {
     }
 }
 
-/// A control command, as CARLA's `VehicleControl`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct Control {
-    /// Throttle in `[0, 1]`.
-    pub throttle: f64,
-    /// Steering in `[−1, 1]`, positive to the right.
-    pub steer: f64,
-    /// Brake in `[0, 1]`.
-    pub brake: f64,
-}
-
-impl Control {
-    /// True when every field is finite.
-    pub fn is_finite(&self) -> bool {
-        self.throttle.is_finite() && self.steer.is_finite() && self.brake.is_finite()
-    }
-}
-
-/// Ego vehicle parameters, after CARLA's `vehicle.lincoln.mkz_2020`
-/// (Bench2Drive's ego; `docs/sim.md`, "Ego dynamics", says where each value
-/// comes from and what is approximated).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EgoParams {
-    /// Wheelbase `L`, metres (the Lincoln MKZ's 2.85 m).
-    pub wheelbase: f64,
-    /// Front-wheel angle at `steer = ±1`, degrees: CARLA's wheel
-    /// `max_steer_angle` (70°, the default of `carla.WheelPhysicsControl`);
-    /// CARLA maps steer linearly onto it.
-    pub max_steer_deg: f64,
-    /// Lateral acceleration the tyres can hold, m/s²: the yaw rate is capped
-    /// at `a_lat / v` (the kinematic model has no slip; at full lock and
-    /// speed a real car slides instead of turning tighter).
-    pub max_lat_accel: f64,
-    /// Acceleration at full throttle, m/s².
-    pub max_accel: f64,
-    /// Deceleration at full brake, m/s².
-    pub max_brake: f64,
-    /// Rolling resistance deceleration, m/s² (only while moving).
-    pub rolling: f64,
-    /// Aerodynamic drag coefficient: deceleration `c·v²`.
-    pub drag: f64,
-    /// Half sizes (length, width, height), metres.
-    pub half: [f64; 3],
-}
-
-impl Default for EgoParams {
-    fn default() -> Self {
-        Self {
-            wheelbase: 2.85,
-            max_steer_deg: 70.0,
-            max_lat_accel: 8.0,
-            max_accel: 4.0,
-            max_brake: 8.0,
-            rolling: 0.1,
-            drag: 0.002,
-            half: [2.45, 1.05, 0.75],
-        }
-    }
-}
-
-/// The ego state.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Ego {
-    /// Box centre on the ground, world metres.
-    pub pos: V2,
-    /// Heading, radians.
-    pub yaw: f64,
-    /// Forward speed, m/s (never negative: no reverse).
-    pub speed: f64,
-    /// Longitudinal acceleration of the last step, m/s².
-    pub accel: f64,
-    /// Yaw rate of the last step, rad/s (positive clockwise from above).
-    pub yaw_rate: f64,
-    /// The last applied control (clamped).
-    pub control: Control,
-}
-
-impl Ego {
-    /// One kinematic-bicycle step: wheel angle `δ = steer·δ_max`; yaw rate
-    /// `ω = v tan δ / L`, capped at `|ω| ≤ a_lat / v`; position and heading
-    /// advance with the speed at the start of the step
-    /// (`x += v cos ψ dt`, `y += v sin ψ dt`, `ψ += ω dt`), then
-    /// `v ← max(0, v + (throttle·a_max − brake·b_max − drag(v)) dt)` with
-    /// `drag(v) = rolling + c·v²` while moving.
-    pub fn step(&mut self, c: &Control, p: &EgoParams, dt: f64) {
-        let c = Control {
-            throttle: c.throttle.clamp(0.0, 1.0),
-            steer: c.steer.clamp(-1.0, 1.0),
-            brake: c.brake.clamp(0.0, 1.0),
-        };
-        let delta = c.steer * p.max_steer_deg.to_radians();
-        let v = self.speed;
-        self.pos = self.pos + V2::from_yaw(self.yaw) * (v * dt);
-        let w = v * delta.tan() / p.wheelbase;
-        let w_max = if v > 1e-9 {
-            p.max_lat_accel / v
-        } else {
-            f64::INFINITY
-        };
-        self.yaw_rate = w.clamp(-w_max, w_max);
-        self.yaw = wrap_angle(self.yaw + self.yaw_rate * dt);
-        let drag = if v > 0.0 {
-            p.rolling + p.drag * v * v
-        } else {
-            0.0
-        };
-        let a = c.throttle * p.max_accel - c.brake * p.max_brake - drag;
-        let nv = (v + a * dt).max(0.0);
-        self.accel = (nv - v) / dt;
-        self.speed = nv;
-        self.control = c;
-    }
-    /// The footprint.
-    pub fn obb(&self, p: &EgoParams) -> Obb {
-        Obb {
-            c: self.pos,
-            yaw: self.yaw,
-            half: [p.half[0], p.half[1]],
-        }
-    }
-}
-
-/// Special behaviour of a scripted vehicle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Behavior {
-    /// Plain lane following.
-    Normal,
-    /// Changes into `target_lane` over `duration` s once it is `gap` m
-    /// ahead of the ego.
-    CutIn {
-        /// Lane to cut into.
-        target_lane: usize,
-        /// Longitudinal lead over the ego that triggers it, metres.
-        gap: f64,
-        /// Lane-change duration, seconds.
-        duration: f64,
-    },
-    /// Brakes at `decel` m/s² to a stop at time `at`, waits `hold` s.
-    HardBrake {
-        /// Start time, seconds.
-        at: f64,
-        /// Deceleration, m/s².
-        decel: f64,
-        /// Standstill time, seconds.
-        hold: f64,
-    },
-}
-
-/// A lane-following vehicle.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Vehicle {
-    /// Actor id.
-    pub id: u32,
-    /// Current lane.
-    pub lane: usize,
-    /// Arc length on the lane.
-    pub s: f64,
-    /// Lateral offset from the lane centre (lane changes), metres.
-    pub offset: f64,
-    /// Rate of change of `offset`, m/s.
-    pub offset_rate: f64,
-    /// Speed, m/s.
-    pub speed: f64,
-    /// Desired speed, m/s.
-    pub v0: f64,
-    /// Half sizes, metres.
-    pub half: [f64; 3],
-    /// Colour.
-    pub color: Rgb,
-    /// Turns to take at the next junctions (default straight / first).
-    pub turns: Vec<Turn>,
-    /// True while braking.
-    pub braking: bool,
-    /// Scripted behaviour.
-    pub behavior: Behavior,
-    /// Time the lane change started (cut-in), if started.
-    pub change_start: Option<f64>,
-    /// Last acceleration, m/s².
-    pub accel: f64,
-}
-
-/// A parked (static) vehicle.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Parked {
-    /// Actor id.
-    pub id: u32,
-    /// Footprint.
-    pub obb: Obb,
-    /// Half height.
-    pub half_z: f64,
-    /// Colour.
-    pub color: Rgb,
-}
-
-/// When a walker starts.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum WalkerStart {
-    /// At simulation time `t`.
-    At(f64),
-    /// When the ego comes within `r` metres of the walker.
-    EgoWithin(f64),
-}
-
-/// A pedestrian walking a polyline.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Walker {
-    /// Actor id.
-    pub id: u32,
-    /// The path.
-    pub path: Polyline,
-    /// Progress, metres.
-    pub s: f64,
-    /// Walking speed, m/s.
-    pub walk_speed: f64,
-    /// Trigger.
-    pub start: WalkerStart,
-    /// Started walking.
-    pub started: bool,
-    /// Current speed, m/s.
-    pub speed: f64,
-}
-
-impl Walker {
-    /// Position.
-    pub fn pos(&self) -> V2 {
-        self.path.point_at(self.s.min(self.path.length()))
-    }
-    /// Heading, radians.
-    pub fn yaw(&self) -> f64 {
-        self.path.heading_at(self.s.min(self.path.length())).yaw()
-    }
-    /// Footprint.
-    pub fn obb(&self) -> Obb {
-        Obb {
-            c: self.pos(),
-            yaw: self.yaw(),
-            half: [0.3, 0.3],
-        }
-    }
-    /// Velocity, m/s.
-    pub fn velocity(&self) -> V2 {
-        self.path.heading_at(self.s.min(self.path.length())) * self.speed
-    }
-}
-
-/// Injects vehicles at a lane start with random headways.
-#[derive(Debug, Clone)]
-pub struct Spawner {
-    /// Lane to spawn on (at s = 0).
-    pub lane: usize,
-    /// Headway range, seconds.
-    pub headway: (f64, f64),
-    /// Desired-speed range, m/s.
-    pub speed: (f64, f64),
-    /// Turn preferences at junctions for spawned vehicles.
-    pub turns: Vec<Turn>,
-    /// Next spawn time.
-    pub next: f64,
-    /// Its random stream.
-    pub rng: ChaCha8Rng,
-}
-
 /// What the ego touched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum ContactKind {
@@ -343,23 +87,6 @@ pub enum ContactKind {
     /// A road-hazard prop (`static.prop.*`: cones, warning signs), an actor
     /// with its own id; scored as a static collision.
     Prop,
-}
-
-/// A road-hazard prop (a cone, a warning sign) standing on the road, as
-/// Bench2Drive's construction and hazard scenarios place them; annotated as
-/// a `traffic_sign` box with its `static.prop.*` type id.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Prop {
-    /// Actor id.
-    pub id: u32,
-    /// CARLA blueprint id, e.g. `static.prop.constructioncone`.
-    pub type_id: &'static str,
-    /// Footprint.
-    pub obb: Obb,
-    /// Half height, metres.
-    pub half_z: f64,
-    /// Colour.
-    pub color: Rgb,
 }
 
 /// The world.
@@ -921,75 +648,6 @@ impl World {
         out
     }
 
-    /// What the cameras see (the ego itself is left out unless `with_ego`).
-    pub fn render_scene(&self, with_ego: bool) -> RenderScene {
-        let mut boxes = self.map.static_boxes();
-        let bx = |c: V2, yaw: f64, h: [f64; 3], color: Rgb| Box3 {
-            center: [c.x as f32, c.y as f32, h[2] as f32],
-            half_extent: [h[0] as f32, h[1] as f32, h[2] as f32],
-            yaw: yaw as f32,
-            color,
-        };
-        if with_ego {
-            boxes.push(bx(
-                self.ego.pos,
-                self.ego.yaw,
-                self.ego_params.half,
-                [240, 240, 240],
-            ));
-        }
-        use crate::render::shapes::{vehicle_boxes, walker_boxes};
-        let h32 = |h: [f64; 3]| [h[0] as f32, h[1] as f32, h[2] as f32];
-        for v in &self.vehicles {
-            let (c, yaw) = self.vehicle_pose(v);
-            boxes.extend(vehicle_boxes(c.f32(), yaw as f32, h32(v.half), v.color));
-        }
-        for p in &self.parked {
-            boxes.extend(vehicle_boxes(
-                p.obb.c.f32(),
-                p.obb.yaw as f32,
-                h32([p.obb.half[0], p.obb.half[1], p.half_z]),
-                p.color,
-            ));
-        }
-        for p in &self.props {
-            boxes.push(bx(
-                p.obb.c,
-                p.obb.yaw,
-                [p.obb.half[0], p.obb.half[1], p.half_z],
-                p.color,
-            ));
-        }
-        for w in &self.walkers {
-            boxes.extend(walker_boxes(
-                w.pos().f32(),
-                w.yaw() as f32,
-                [0.25, 0.3, 0.9],
-                [200, 120, 90],
-            ));
-        }
-        let lights = (0..self.map.lights.len())
-            .map(|i| {
-                let l = &self.map.lights[i];
-                TrafficLightGfx {
-                    position: l.pole.f32(),
-                    yaw: (l.heading.yaw() + std::f64::consts::PI) as f32,
-                    height: 4.0,
-                    color: match self.light_state(i) {
-                        LightState::Red => LightColor::Red,
-                        LightState::Yellow => LightColor::Yellow,
-                        LightState::Green => LightColor::Green,
-                    },
-                }
-            })
-            .collect();
-        RenderScene {
-            ground: self.map.ground.clone(),
-            boxes,
-            lights,
-        }
-    }
-
     /// A deterministic random stream for a spawner.
     pub fn spawner_rng(seed: u64, k: u64) -> ChaCha8Rng {
         ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(k))
@@ -999,87 +657,6 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bicycle_straight_and_circle() {
-        let p = EgoParams {
-            rolling: 0.0,
-            drag: 0.0,
-            ..Default::default()
-        };
-        let mut e = Ego {
-            speed: 10.0,
-            ..Default::default()
-        };
-        for _ in 0..10 {
-            e.step(&Control::default(), &p, 0.1);
-        }
-        assert!((e.pos.x - 10.0).abs() < 1e-9 && e.pos.y.abs() < 1e-12 && e.speed == 10.0);
-        // right steer 0.5 at 5 m/s: yaw rate v·tan(35°)/2.85, clockwise (toward +y)
-        let mut e = Ego {
-            speed: 5.0,
-            ..Default::default()
-        };
-        e.step(
-            &Control {
-                steer: 0.5,
-                ..Default::default()
-            },
-            &p,
-            0.1,
-        );
-        let w = 5.0 * 35f64.to_radians().tan() / 2.85;
-        assert!((e.yaw_rate - w).abs() < 1e-12 && (e.yaw - 0.1 * w).abs() < 1e-12);
-        assert!((e.pos.x - 0.5).abs() < 1e-12);
-        e.step(&Control::default(), &p, 0.1);
-        assert!(e.pos.y > 0.0, "turning right moves toward +y (south)");
-        // full lock at 10 m/s: the yaw rate is capped by the lateral grip
-        let mut e = Ego {
-            speed: 10.0,
-            ..Default::default()
-        };
-        let full = Control {
-            steer: -1.0,
-            ..Default::default()
-        };
-        e.step(&full, &p, 0.1);
-        assert!((e.yaw_rate + p.max_lat_accel / 10.0).abs() < 1e-12);
-        // at 1 m/s the kinematic rate tan(70°)/2.85 is below the cap
-        let mut e = Ego {
-            speed: 1.0,
-            ..Default::default()
-        };
-        e.step(&full, &p, 0.1);
-        assert!((e.yaw_rate + 70f64.to_radians().tan() / 2.85).abs() < 1e-12);
-        // throttle from rest: v = 0.4 after one step, no motion yet
-        let mut e = Ego::default();
-        e.step(
-            &Control {
-                throttle: 1.0,
-                ..Default::default()
-            },
-            &p,
-            0.1,
-        );
-        assert!((e.speed - 0.4).abs() < 1e-12 && e.pos.x == 0.0);
-        // braking never reverses
-        e.step(
-            &Control {
-                brake: 1.0,
-                ..Default::default()
-            },
-            &p,
-            0.1,
-        );
-        assert_eq!(e.speed, 0.0);
-        // drag: 10 m/s coasting with defaults loses (0.1 + 0.002·100)·0.1 m/s
-        let mut e = Ego {
-            speed: 10.0,
-            ..Default::default()
-        };
-        e.step(&Control::default(), &EgoParams::default(), 0.1);
-        assert!((e.speed - (10.0 - 0.03)).abs() < 1e-12);
-    }
 
     #[test]
     fn signal_cycle() {

@@ -1,8 +1,10 @@
 //! Camera and top-down rendering of the synthetic world.
 //!
 //! The world hands the renderer a [`scene::RenderScene`] (flat ground
-//! polygons, shaded boxes, traffic lights) in CARLA's world frame; the
-//! renderer knows nothing of agents or rules.
+//! polygons, shaded boxes, traffic lights) in CARLA's world frame
+//! (`World::render_scene`, in `world_scene.rs`, the one file here that
+//! knows the world); the rest of the renderer knows nothing of agents or
+//! rules.
 //!
 //! * [`rig`]: the camera model (pose → `world2cam`, intrinsics, the
 //!   projection of a point) and Bench2Drive's three-camera rig.
@@ -22,6 +24,7 @@ pub mod rig;
 pub mod scene;
 pub mod shapes;
 pub mod topdown;
+mod world_scene;
 
 pub use bench::bench_scene;
 pub use error::RenderError;
