@@ -226,226 +226,281 @@ fn poly(points: Vec<[f32; 2]>, color: Rgb, layer: u8) -> GroundPolygon {
     }
 }
 
-impl Map {
-    /// Builds a layout; `midblock` adds crosswalks at `(road, distance from
-    /// node a)` (metres).
-    pub fn build(layout: Layout, midblock: &[(usize, f64)]) -> Map {
-        let arm = 200.0;
-        let (pos, edges): (Vec<V2>, Vec<(usize, usize)>) = match layout {
-            Layout::Cross => (
-                vec![
-                    V2::new(0.0, 0.0),
-                    V2::new(-arm, 0.0),
-                    V2::new(arm, 0.0),
-                    V2::new(0.0, -arm),
-                    V2::new(0.0, arm),
-                ],
-                vec![(1, 0), (0, 2), (3, 0), (0, 4)],
-            ),
-            Layout::Tee => (
-                vec![
-                    V2::new(0.0, 0.0),
-                    V2::new(-arm, 0.0),
-                    V2::new(arm, 0.0),
-                    V2::new(0.0, arm),
-                ],
-                vec![(1, 0), (0, 2), (3, 0)],
-            ),
-        };
-        let mut nodes: Vec<Node> = pos
-            .iter()
-            .map(|&p| Node {
-                pos: p,
-                roads: vec![],
-                signalised: false,
-            })
-            .collect();
-        let mut roads = vec![];
-        for (i, &(a, b)) in edges.iter().enumerate() {
-            roads.push(Road {
-                a,
-                b,
-                dir: (pos[b] - pos[a]).unit(),
-            });
-            nodes[a].roads.push(i);
-            nodes[b].roads.push(i);
+/// The node/road graph of a layout: nodes (a junction where three or more
+/// roads meet, signalised in the four-way layout) and straight two-way
+/// roads between them, 200 m arms around the centre junction at the origin.
+fn layout_graph(layout: Layout) -> (Vec<Node>, Vec<Road>) {
+    let arm = 200.0;
+    let (pos, edges): (Vec<V2>, Vec<(usize, usize)>) = match layout {
+        Layout::Cross => (
+            vec![
+                V2::new(0.0, 0.0),
+                V2::new(-arm, 0.0),
+                V2::new(arm, 0.0),
+                V2::new(0.0, -arm),
+                V2::new(0.0, arm),
+            ],
+            vec![(1, 0), (0, 2), (3, 0), (0, 4)],
+        ),
+        Layout::Tee => (
+            vec![
+                V2::new(0.0, 0.0),
+                V2::new(-arm, 0.0),
+                V2::new(arm, 0.0),
+                V2::new(0.0, arm),
+            ],
+            vec![(1, 0), (0, 2), (3, 0)],
+        ),
+    };
+    let mut nodes: Vec<Node> = pos
+        .iter()
+        .map(|&p| Node {
+            pos: p,
+            roads: vec![],
+            signalised: false,
+        })
+        .collect();
+    let mut roads = vec![];
+    for (i, &(a, b)) in edges.iter().enumerate() {
+        roads.push(Road {
+            a,
+            b,
+            dir: (pos[b] - pos[a]).unit(),
+        });
+        nodes[a].roads.push(i);
+        nodes[b].roads.push(i);
+    }
+    for n in nodes.iter_mut() {
+        n.signalised = layout == Layout::Cross && n.roads.len() >= 3;
+    }
+    (nodes, roads)
+}
+
+/// The road lanes, [`LANES_PER_DIR`] per direction on each road, forward
+/// (a → b) lanes first, each trimmed back from a junction by
+/// [`JUNCTION_HALF`] and linked to its left/right neighbours of the same
+/// direction. Lane `index` 0 is nearest the centre line.
+fn road_lanes(nodes: &[Node], roads: &[Road]) -> Vec<Lane> {
+    let trim = |n: usize| {
+        if nodes[n].roads.len() >= 3 {
+            JUNCTION_HALF
+        } else {
+            0.0
         }
-        for n in nodes.iter_mut() {
-            n.signalised = layout == Layout::Cross && n.roads.len() >= 3;
-        }
-        let trim = |n: usize| {
-            if nodes[n].roads.len() >= 3 {
-                JUNCTION_HALF
-            } else {
-                0.0
-            }
-        };
-        // road lanes
-        let mut lanes: Vec<Lane> = vec![];
-        for (ri, r) in roads.iter().enumerate() {
-            let p0 = nodes[r.a].pos + r.dir * trim(r.a);
-            let p1 = nodes[r.b].pos - r.dir * trim(r.b);
-            let rn = r.dir.right();
-            let first = lanes.len();
-            for forward in [true, false] {
-                for index in 0..LANES_PER_DIR {
-                    let off = (index as f64 + 0.5) * LANE_WIDTH;
-                    let (pts, from, to) = if forward {
-                        (vec![p0 + rn * off, p1 + rn * off], r.a, r.b)
-                    } else {
-                        (vec![p1 - rn * off, p0 - rn * off], r.b, r.a)
-                    };
-                    let id = lanes.len();
-                    lanes.push(Lane {
-                        id,
-                        line: Polyline::new(pts),
-                        succ: vec![],
-                        kind: LaneKind::Road {
-                            road: ri,
-                            forward,
-                            index,
-                        },
-                        left: None,
-                        right: None,
-                        from_node: from,
-                        to_node: to,
-                    });
-                }
-            }
-            for k in 0..2 * LANES_PER_DIR {
-                let id = first + k;
-                let idx = k % LANES_PER_DIR;
-                if idx > 0 {
-                    lanes[id].left = Some(id - 1);
-                }
-                if idx + 1 < LANES_PER_DIR {
-                    lanes[id].right = Some(id + 1);
-                }
+    };
+    let mut lanes: Vec<Lane> = vec![];
+    for (ri, r) in roads.iter().enumerate() {
+        let p0 = nodes[r.a].pos + r.dir * trim(r.a);
+        let p1 = nodes[r.b].pos - r.dir * trim(r.b);
+        let rn = r.dir.right();
+        let first = lanes.len();
+        for forward in [true, false] {
+            for index in 0..LANES_PER_DIR {
+                let off = (index as f64 + 0.5) * LANE_WIDTH;
+                let (pts, from, to) = if forward {
+                    (vec![p0 + rn * off, p1 + rn * off], r.a, r.b)
+                } else {
+                    (vec![p1 - rn * off, p0 - rn * off], r.b, r.a)
+                };
+                let id = lanes.len();
+                lanes.push(Lane {
+                    id,
+                    line: Polyline::new(pts),
+                    succ: vec![],
+                    kind: LaneKind::Road {
+                        road: ri,
+                        forward,
+                        index,
+                    },
+                    left: None,
+                    right: None,
+                    from_node: from,
+                    to_node: to,
+                });
             }
         }
-        // junction connectors
-        let n_road_lanes = lanes.len();
-        for (ni, node) in nodes.iter().enumerate() {
-            if !node.is_junction() {
+        for k in 0..2 * LANES_PER_DIR {
+            let id = first + k;
+            let idx = k % LANES_PER_DIR;
+            if idx > 0 {
+                lanes[id].left = Some(id - 1);
+            }
+            if idx + 1 < LANES_PER_DIR {
+                lanes[id].right = Some(id + 1);
+            }
+        }
+    }
+    lanes
+}
+
+/// Appends a connector lane through each junction for every allowed
+/// movement between an incoming and an outgoing road lane
+/// ([`junction_turn`]): a straight segment, or a cubic Bézier for a turn;
+/// the incoming lane gets the connector as a successor, the connector the
+/// outgoing lane.
+fn add_junction_connectors(nodes: &[Node], lanes: &mut Vec<Lane>) {
+    let n_road_lanes = lanes.len();
+    for (ni, node) in nodes.iter().enumerate() {
+        if !node.is_junction() {
+            continue;
+        }
+        for li in 0..n_road_lanes {
+            if lanes[li].to_node != ni {
                 continue;
             }
-            for li in 0..n_road_lanes {
-                if lanes[li].to_node != ni {
+            for lo in 0..n_road_lanes {
+                if lanes[lo].from_node != ni {
                     continue;
                 }
-                for lo in 0..n_road_lanes {
-                    if lanes[lo].from_node != ni {
-                        continue;
-                    }
-                    let (
-                        LaneKind::Road {
-                            road: ri,
-                            index: ii,
-                            ..
-                        },
-                        LaneKind::Road {
-                            road: ro,
-                            index: io,
-                            ..
-                        },
-                    ) = (lanes[li].kind, lanes[lo].kind)
-                    else {
-                        continue;
-                    };
-                    if ri == ro {
-                        continue;
-                    }
-                    let hin = lanes[li].line.heading_at(lanes[li].line.length());
-                    let hout = lanes[lo].line.heading_at(0.0);
-                    let (d, c) = (hin.dot(hout), hin.cross(hout));
-                    let last = LANES_PER_DIR - 1;
-                    let turn = if d > 0.7 && ii == io {
-                        Turn::Straight
-                    } else if c > 0.7 && ii == last && io == last {
-                        Turn::Right
-                    } else if c < -0.7 && ii == 0 && io == 0 {
-                        Turn::Left
-                    } else {
-                        continue;
-                    };
-                    let p0 = *lanes[li].line.pts.last().unwrap_or(&V2::default());
-                    let p3 = lanes[lo].line.pts[0];
-                    let pts = if turn == Turn::Straight {
-                        vec![p0, p3]
-                    } else {
-                        let k = p0.dist(p3) * 0.39;
-                        bezier(p0, p0 + hin * k, p3 - hout * k, p3, 24)
-                    };
-                    let id = lanes.len();
-                    lanes.push(Lane {
-                        id,
-                        line: Polyline::new(pts),
-                        succ: vec![lo],
-                        kind: LaneKind::Junction { node: ni, turn },
-                        left: None,
-                        right: None,
-                        from_node: ni,
-                        to_node: ni,
-                    });
-                    lanes[li].succ.push(id);
-                }
-            }
-        }
-        // lights
-        let mut lights = vec![];
-        for (ni, node) in nodes.iter().enumerate() {
-            if !node.signalised {
-                continue;
-            }
-            for &ri in &node.roads {
-                let incoming: Vec<usize> = (0..n_road_lanes)
-                    .filter(|&l| {
-                        matches!(lanes[l].kind, LaneKind::Road { road, .. } if road == ri)
-                            && lanes[l].to_node == ni
-                    })
-                    .collect();
-                let Some(&l0) = incoming.first() else {
+                let (
+                    LaneKind::Road {
+                        road: ri,
+                        index: ii,
+                        ..
+                    },
+                    LaneKind::Road {
+                        road: ro,
+                        index: io,
+                        ..
+                    },
+                ) = (lanes[li].kind, lanes[lo].kind)
+                else {
                     continue;
                 };
-                let line = &lanes[l0].line;
-                let heading = line.heading_at(line.length());
-                let stop_s = line.length() - STOP_BACK;
-                let along = node.pos - heading * (JUNCTION_HALF + STOP_BACK);
-                let rn = heading.right();
-                lights.push(TrafficLight {
-                    id: lights.len(),
-                    node: ni,
-                    group: if heading.x.abs() > 0.5 { 0 } else { 1 },
-                    lanes: incoming,
-                    heading,
-                    stop_center: along + rn * (ROAD_HALF / 2.0),
-                    stop_s,
-                    pole: along + rn * (ROAD_HALF + 1.0),
+                if ri == ro {
+                    continue;
+                }
+                let hin = lanes[li].line.heading_at(lanes[li].line.length());
+                let hout = lanes[lo].line.heading_at(0.0);
+                let Some(turn) = junction_turn(hin, hout, ii, io) else {
+                    continue;
+                };
+                let p0 = *lanes[li].line.pts.last().unwrap_or(&V2::default());
+                let p3 = lanes[lo].line.pts[0];
+                let pts = if turn == Turn::Straight {
+                    vec![p0, p3]
+                } else {
+                    let k = p0.dist(p3) * 0.39;
+                    bezier(p0, p0 + hin * k, p3 - hout * k, p3, 24)
+                };
+                let id = lanes.len();
+                lanes.push(Lane {
+                    id,
+                    line: Polyline::new(pts),
+                    succ: vec![lo],
+                    kind: LaneKind::Junction { node: ni, turn },
+                    left: None,
+                    right: None,
+                    from_node: ni,
+                    to_node: ni,
                 });
+                lanes[li].succ.push(id);
             }
         }
-        // crosswalks: one on every junction arm, plus mid-block ones
-        let mut crosswalks = vec![];
-        for (ni, node) in nodes.iter().enumerate().filter(|(_, n)| n.is_junction()) {
-            for &ri in &node.roads {
-                let r = &roads[ri];
-                let out = if r.a == ni { r.dir } else { r.dir * -1.0 };
-                crosswalks.push(Crosswalk {
-                    center: node.pos + out * (JUNCTION_HALF + 2.25),
-                    dir: r.dir,
-                    half_along: 1.75,
-                });
-            }
+    }
+}
+
+/// The movement from a lane ending with heading `hin` in lane `ii` into a
+/// lane starting with heading `hout` in lane `io` (lane indices from the
+/// centre line): straight on between lanes of the same index, right turns
+/// from the outermost lane into the outermost, left turns from the innermost
+/// into the innermost; anything else is not a movement (`None`).
+fn junction_turn(hin: V2, hout: V2, ii: usize, io: usize) -> Option<Turn> {
+    let (d, c) = (hin.dot(hout), hin.cross(hout));
+    let last = LANES_PER_DIR - 1;
+    if d > 0.7 && ii == io {
+        Some(Turn::Straight)
+    } else if c > 0.7 && ii == last && io == last {
+        Some(Turn::Right)
+    } else if c < -0.7 && ii == 0 && io == 0 {
+        Some(Turn::Left)
+    } else {
+        None
+    }
+}
+
+/// One traffic light per incoming road of each signalised junction: it
+/// governs that road's incoming lanes (of `road_lanes`, the road lanes
+/// only), with a stop line [`STOP_BACK`] m before the junction; group 0
+/// (east–west) and group 1 (north–south) alternate.
+fn traffic_lights(nodes: &[Node], road_lanes: &[Lane]) -> Vec<TrafficLight> {
+    let mut lights = vec![];
+    for (ni, node) in nodes.iter().enumerate() {
+        if !node.signalised {
+            continue;
         }
-        for &(ri, d) in midblock {
-            if let Some(r) = roads.get(ri) {
-                crosswalks.push(Crosswalk {
-                    center: nodes[r.a].pos + r.dir * d,
-                    dir: r.dir,
-                    half_along: 2.0,
-                });
-            }
+        for &ri in &node.roads {
+            let incoming: Vec<usize> = (0..road_lanes.len())
+                .filter(|&l| {
+                    matches!(road_lanes[l].kind, LaneKind::Road { road, .. } if road == ri)
+                        && road_lanes[l].to_node == ni
+                })
+                .collect();
+            let Some(&l0) = incoming.first() else {
+                continue;
+            };
+            let line = &road_lanes[l0].line;
+            let heading = line.heading_at(line.length());
+            let stop_s = line.length() - STOP_BACK;
+            let along = node.pos - heading * (JUNCTION_HALF + STOP_BACK);
+            let rn = heading.right();
+            lights.push(TrafficLight {
+                id: lights.len(),
+                node: ni,
+                group: if heading.x.abs() > 0.5 { 0 } else { 1 },
+                lanes: incoming,
+                heading,
+                stop_center: along + rn * (ROAD_HALF / 2.0),
+                stop_s,
+                pole: along + rn * (ROAD_HALF + 1.0),
+            });
         }
+    }
+    lights
+}
+
+/// The crosswalks: one on every junction arm, just outside the junction,
+/// plus the mid-block ones at `(road, distance from node a)`.
+fn crosswalks(nodes: &[Node], roads: &[Road], midblock: &[(usize, f64)]) -> Vec<Crosswalk> {
+    let mut crosswalks = vec![];
+    for (ni, node) in nodes.iter().enumerate().filter(|(_, n)| n.is_junction()) {
+        for &ri in &node.roads {
+            let r = &roads[ri];
+            let out = if r.a == ni { r.dir } else { r.dir * -1.0 };
+            crosswalks.push(Crosswalk {
+                center: node.pos + out * (JUNCTION_HALF + 2.25),
+                dir: r.dir,
+                half_along: 1.75,
+            });
+        }
+    }
+    for &(ri, d) in midblock {
+        if let Some(r) = roads.get(ri) {
+            crosswalks.push(Crosswalk {
+                center: nodes[r.a].pos + r.dir * d,
+                dir: r.dir,
+                half_along: 2.0,
+            });
+        }
+    }
+    crosswalks
+}
+
+impl Map {
+    /// Builds a layout; `midblock` adds crosswalks at `(road, distance from
+    /// node a)` (metres). The steps, in order: the node/road graph
+    /// (`layout_graph`), the road lanes (`road_lanes`), the junction
+    /// connectors between them (`add_junction_connectors`), a traffic light
+    /// per arm of a signalised junction (`traffic_lights`), the crosswalks
+    /// (`crosswalks`), then the static boxes and ground polygons drawn from
+    /// all of that (`Map::make_statics`, `Map::make_ground`).
+    pub fn build(layout: Layout, midblock: &[(usize, f64)]) -> Map {
+        let (nodes, roads) = layout_graph(layout);
+        let mut lanes = road_lanes(&nodes, &roads);
+        let n_road_lanes = lanes.len();
+        add_junction_connectors(&nodes, &mut lanes);
+        let lights = traffic_lights(&nodes, &lanes[..n_road_lanes]);
+        let crosswalks = crosswalks(&nodes, &roads, midblock);
         let mut map = Map {
             layout,
             nodes,
