@@ -139,15 +139,7 @@ fn ego_world(map: Map, lane: usize, s: f64) -> World {
     World::new(map, p, yaw)
 }
 
-fn spawner(
-    world: &World,
-    lane: usize,
-    headway: (f64, f64),
-    seed: u64,
-    k: u64,
-    start: f64,
-) -> Spawner {
-    let _ = world;
+fn spawner(lane: usize, headway: (f64, f64), seed: u64, k: u64, start: f64) -> Spawner {
     Spawner {
         lane,
         headway,
@@ -208,280 +200,330 @@ fn add_work_zone(w: &mut World, line: &crate::geom::Polyline, s_sign: f64, s_zon
     }
 }
 
+/// Length of a cross arm's approach lane (the 200 m arm less the junction),
+/// metres.
+const APPROACH_LEN: f64 = 200.0 - JUNCTION_HALF;
+
+/// What a scenario type's step builds: the initial world, the ego's route
+/// and the arc-length span of the route where the scenario happens.
+type Built = (World, Route, (f64, f64));
+
+/// Lane following: the ego on a random approach lane of a random arm behind
+/// a slower leader 22–35 m ahead; the other approach lane and both leaving
+/// lanes filled with traffic.
+fn lane_following(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let idx = rng.gen_range(0..2usize);
+    let lane = approach(&map, arm, idx)?;
+    let s0 = 15.0;
+    let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
+    let mut w = ego_world(map, lane, s0);
+    let lead = s0 + rng.gen_range(22.0..35.0);
+    let v0 = rng.gen_range(6.0..8.0);
+    w.add_vehicle(lane, lead, v0, v0, vec![]);
+    let other = approach(&w.map, arm, 1 - idx)?;
+    let mut r2 = rng.clone();
+    populate(&mut w, &mut r2, other, s0 + 15.0, APPROACH_LEN - 30.0, 35.0);
+    for i in 0..2 {
+        let ol = leaving(&w.map, arm, i)?;
+        let ll = w.map.lanes[ol].line.length();
+        populate(&mut w, &mut r2, ol, 0.0, ll - 40.0, 45.0);
+    }
+    Ok((w, route, (0.0, ROUTE_LEN)))
+}
+
+/// A right turn from the outer lane at the signalised junction, whose light
+/// turns yellow 5–8 s in (red on arrival); cross traffic straight through on
+/// the perpendicular arms, from spawners.
+fn signalized_right_turn(rng: &mut ChaCha8Rng, arm: usize, seed: u64) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = approach(&map, arm, 1)?;
+    let s0 = APPROACH_LEN - rng.gen_range(95.0..105.0);
+    let route = Route::follow(&map, lane, s0, &[Turn::Right], &[], ROUTE_LEN)?;
+    let g = group_of(&map, lane);
+    let mut w = ego_world(map, lane, s0);
+    let tm = SignalTiming {
+        offset: 0.0,
+        green: 12.0,
+        yellow: 3.0,
+        all_red: 2.0,
+    };
+    let t_y = rng.gen_range(5.0..8.0);
+    w.timing[0] = Some(SignalTiming {
+        offset: offset_for_yellow(&tm, g, t_y),
+        ..tm
+    });
+    // cross traffic on the perpendicular arms, straight through
+    let perp = if arm < 2 { [2usize, 3] } else { [0, 1] };
+    let mut r2 = rng.clone();
+    for (k, &p) in perp.iter().enumerate() {
+        for i in 0..2 {
+            let l = approach(&w.map, p, i)?;
+            populate(&mut w, &mut r2, l, 40.0, APPROACH_LEN - 20.0, 40.0);
+            let sp = spawner(l, (5.0, 10.0), seed, (k * 2 + i) as u64, 3.0);
+            w.spawners.push(sp);
+        }
+    }
+    let j = route.next_junction(0.0).unwrap_or((100.0, 120.0));
+    Ok((w, route, (j.0 - 40.0, j.1 + 10.0)))
+}
+
+/// An unprotected left turn from the inner lane on a long green (about
+/// t = 2–32 s) across oncoming flow on the opposite arm.
+fn signalized_left_turn(rng: &mut ChaCha8Rng, arm: usize, seed: u64) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = approach(&map, arm, 0)?;
+    let s0 = APPROACH_LEN - rng.gen_range(85.0..95.0);
+    let route = Route::follow(&map, lane, s0, &[Turn::Left], &[], ROUTE_LEN)?;
+    let g = group_of(&map, lane);
+    let mut w = ego_world(map, lane, s0);
+    let tm = SignalTiming {
+        offset: 0.0,
+        green: 30.0,
+        yellow: 3.0,
+        all_red: 2.0,
+    };
+    // green from about t = 2 s to 32 s for the ego's approach
+    w.timing[0] = Some(SignalTiming {
+        offset: offset_for_yellow(&tm, g, 32.0),
+        ..tm
+    });
+    let opp = opposite(arm);
+    let mut r2 = rng.clone();
+    let l0 = approach(&w.map, opp, 0)?;
+    populate(&mut w, &mut r2, l0, 60.0, APPROACH_LEN - 15.0, 45.0);
+    let sp = spawner(l0, (6.0, 11.0), seed, 1, 2.0);
+    w.spawners.push(sp);
+    let l1 = approach(&w.map, opp, 1)?;
+    populate(&mut w, &mut r2, l1, 90.0, APPROACH_LEN - 15.0, 70.0);
+    let j = route.next_junction(0.0).unwrap_or((90.0, 120.0));
+    Ok((w, route, (j.0 - 40.0, j.1 + 10.0)))
+}
+
+/// Pedestrians crossing 65–90 m ahead: 1–3 at a mid-block crosswalk, or
+/// (30 %) one jaywalker with no crosswalk; each starts when the ego comes
+/// within 26–34 m; background walkers on the sidewalk.
+fn pedestrian_crossing(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let jay = rng.gen_bool(0.3);
+    let idx = rng.gen_range(0..2usize);
+    let s0 = 15.0;
+    let s_cw = s0 + rng.gen_range(65.0..90.0);
+    // a mid-block crosswalk at the lane's s_cw: convert to road distance from node a
+    let probe = Map::build(Layout::Cross, &[]);
+    let lane = approach(&probe, arm, idx)?;
+    let p_cw = probe.lanes[lane].line.point_at(s_cw);
+    let road = &probe.roads[arm];
+    let d_from_a = (p_cw - probe.nodes[road.a].pos).dot(road.dir);
+    let map = if jay {
+        probe
+    } else {
+        Map::build(Layout::Cross, &[(arm, d_from_a)])
+    };
+    let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
+    let line = map.lanes[lane].line.clone();
+    let mut w = ego_world(map, lane, s0);
+    let h = line.heading_at(s_cw);
+    let rn = h.right();
+    let n = if jay { 1 } else { rng.gen_range(1..4usize) };
+    let center = line.point_at(s_cw) - rn * ((idx as f64 + 0.5) * crate::map::LANE_WIDTH);
+    let side = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
+    let walk = ROAD_HALF + SIDEWALK / 2.0;
+    for i in 0..n {
+        let c = center + h * (i as f64 * 1.0 - 1.0);
+        let from = c + rn * (side * walk);
+        let to = c - rn * (side * walk);
+        let r = rng.gen_range(26.0..34.0);
+        w.add_walker(
+            vec![from, to],
+            rng.gen_range(1.2..1.6),
+            WalkerStart::EgoWithin(r),
+        );
+    }
+    // background walkers along the sidewalks
+    for k in 0..3 {
+        let a = line.point_at(s0 + 20.0 + 40.0 * k as f64) + rn * (ROAD_HALF / 2.0 + walk);
+        w.add_walker(vec![a, a + h * 60.0], 1.3, WalkerStart::At(0.0));
+    }
+    let mut r2 = rng.clone();
+    let ol = leaving(&w.map, arm, 0)?;
+    populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
+    Ok((w, route, (s_cw - s0 - 40.0, s_cw - s0 + 10.0)))
+}
+
+/// One or two parked vehicles block the outer lane 65–85 m ahead; the route
+/// changes lane left 32 m before them, past a vehicle in that lane.
+fn parked_obstacle(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = approach(&map, arm, 1)?;
+    let s0 = 15.0;
+    let s_park = s0 + rng.gen_range(65.0..85.0);
+    let ch = LaneChange {
+        lane,
+        s: s_park - 32.0,
+        left: true,
+    };
+    let route = Route::follow(&map, lane, s0, &[], &[ch], ROUTE_LEN)?;
+    let line = map.lanes[lane].line.clone();
+    let mut w = ego_world(map, lane, s0);
+    let p = line.point_at(s_park) + line.heading_at(s_park).right() * 0.3;
+    w.add_parked(p, line.heading_at(s_park).yaw());
+    if rng.gen_bool(0.5) {
+        let p2 = line.point_at(s_park - 8.0) + line.heading_at(s_park).right() * 0.4;
+        w.add_parked(p2, line.heading_at(s_park).yaw() + 0.05);
+    }
+    let l0 = approach(&w.map, arm, 0)?;
+    w.add_vehicle(l0, s0 + rng.gen_range(45.0..60.0), 8.0, 8.5, vec![]);
+    let mut r2 = rng.clone();
+    for i in 0..2 {
+        let ol = leaving(&w.map, arm, i)?;
+        populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
+    }
+    Ok((w, route, (s_park - s0 - 50.0, s_park - s0 + 10.0)))
+}
+
+/// A work zone (a warning sign, a cone taper, 15–25 m of cones) closes the
+/// outer lane 70–90 m ahead; the route changes lane left 30 m before the
+/// sign.
+fn construction_obstacle(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = approach(&map, arm, 1)?;
+    let s0 = 15.0;
+    let s_zone = s0 + rng.gen_range(70.0..90.0);
+    let zone_len = rng.gen_range(15.0..25.0);
+    let s_sign = s_zone - 12.0;
+    let ch = LaneChange {
+        lane,
+        s: s_sign - 30.0,
+        left: true,
+    };
+    let route = Route::follow(&map, lane, s0, &[], &[ch], ROUTE_LEN)?;
+    let line = map.lanes[lane].line.clone();
+    let mut w = ego_world(map, lane, s0);
+    add_work_zone(&mut w, &line, s_sign, s_zone, zone_len);
+    let l0 = approach(&w.map, arm, 0)?;
+    w.add_vehicle(l0, s0 + rng.gen_range(45.0..60.0), 8.0, 8.5, vec![]);
+    let mut r2 = rng.clone();
+    for i in 0..2 {
+        let ol = leaving(&w.map, arm, i)?;
+        populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
+    }
+    Ok((
+        w,
+        route,
+        (s_sign - s0 - 50.0, s_zone + zone_len - s0 + 10.0),
+    ))
+}
+
+/// A faster vehicle in the inner lane beside the ego cuts into the ego's
+/// lane once 11–15 m ahead, over 2–3 s.
+fn highway_cut_in(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let lane = approach(&map, arm, 1)?;
+    let s0 = 15.0;
+    let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
+    let mut w = ego_world(map, lane, s0);
+    let l0 = approach(&w.map, arm, 0)?;
+    let vi = w.add_vehicle(
+        l0,
+        s0 + rng.gen_range(-5.0..5.0),
+        6.0,
+        rng.gen_range(10.0..11.5),
+        vec![],
+    );
+    w.vehicles[vi].behavior = Behavior::CutIn {
+        target_lane: lane,
+        gap: rng.gen_range(11.0..15.0),
+        duration: rng.gen_range(2.0..3.0),
+    };
+    let mut r2 = rng.clone();
+    let ol = leaving(&w.map, arm, 1)?;
+    populate(&mut w, &mut r2, ol, 0.0, 150.0, 45.0);
+    Ok((w, route, (0.0, 100.0)))
+}
+
+/// A leader 20–30 m ahead brakes hard (5.5–7 m/s²) to a stop at
+/// t = 7–10 s and waits 3 s.
+fn hard_brake(rng: &mut ChaCha8Rng, arm: usize) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Cross, &[]);
+    let idx = rng.gen_range(0..2usize);
+    let lane = approach(&map, arm, idx)?;
+    let s0 = 15.0;
+    let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
+    let mut w = ego_world(map, lane, s0);
+    let vi = w.add_vehicle(lane, s0 + rng.gen_range(20.0..30.0), 5.0, 8.0, vec![]);
+    w.vehicles[vi].behavior = Behavior::HardBrake {
+        at: rng.gen_range(7.0..10.0),
+        decel: rng.gen_range(5.5..7.0),
+        hold: 3.0,
+    };
+    let mut r2 = rng.clone();
+    let ol = leaving(&w.map, arm, 0)?;
+    populate(&mut w, &mut r2, ol, 0.0, 150.0, 45.0);
+    Ok((w, route, (0.0, 120.0)))
+}
+
+/// From the stem of the T-junction, a right or left turn into the main
+/// road's traffic in both directions (from spawners sparse enough that a
+/// gap opens within the 60 s timeout).
+fn t_junction_merge(rng: &mut ChaCha8Rng, seed: u64) -> Result<Built, SimError> {
+    let map = Map::build(Layout::Tee, &[]);
+    let right = rng.gen_bool(0.5);
+    // stem road 2 (south → centre)
+    let lane = map
+        .road_lane(2, 0, if right { 1 } else { 0 })
+        .ok_or_else(|| SimError::Route("no stem lane".into()))?;
+    let s0 = APPROACH_LEN - rng.gen_range(85.0..95.0);
+    let turn = if right { Turn::Right } else { Turn::Left };
+    let route = Route::follow(&map, lane, s0, &[turn], &[], ROUTE_LEN)?;
+    let mut w = ego_world(map, lane, s0);
+    let mut r2 = rng.clone();
+    // main road flows: eastbound on road 0 toward 0, westbound on road 1 toward 0
+    for (k, (road, idx)) in [(0usize, 1usize), (1, 1), (0, 0), (1, 0)]
+        .into_iter()
+        .enumerate()
+    {
+        let l = w
+            .map
+            .road_lane(road, 0, idx)
+            .ok_or_else(|| SimError::Route("no main lane".into()))?;
+        let gap = if idx == 1 { 45.0 } else { 80.0 };
+        populate(&mut w, &mut r2, l, 20.0, APPROACH_LEN - 10.0, gap);
+        let sp = spawner(
+            l,
+            // sparse enough that a gap for the merge opens within
+            // the scenario timeout (60 s)
+            if idx == 1 { (7.0, 12.0) } else { (12.0, 20.0) },
+            seed,
+            k as u64,
+            3.0,
+        );
+        w.spawners.push(sp);
+    }
+    let j = route.next_junction(0.0).unwrap_or((90.0, 120.0));
+    Ok((w, route, (j.0 - 40.0, j.1 + 10.0)))
+}
+
 impl Scenario {
-    /// Instances a scenario type from a seed.
+    /// Instances a scenario type from a seed: the scenario's random stream
+    /// draws the weather and the arm the ego starts on, then the type's own
+    /// step (one function per type) builds the map, the ego's route, the
+    /// other actors and the scenario zone.
     pub fn build(kind: ScenarioKind, seed: u64) -> Result<Scenario, SimError> {
         let mut rng = rng_for(kind, seed);
         let weather = rng.gen_range(0..14u32);
         let arm = rng.gen_range(0..4usize);
-        let lane_len = 200.0 - JUNCTION_HALF;
         let (world, route, zone) = match kind {
-            ScenarioKind::LaneFollowing => {
-                let map = Map::build(Layout::Cross, &[]);
-                let idx = rng.gen_range(0..2usize);
-                let lane = approach(&map, arm, idx)?;
-                let s0 = 15.0;
-                let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
-                let mut w = ego_world(map, lane, s0);
-                let lead = s0 + rng.gen_range(22.0..35.0);
-                let v0 = rng.gen_range(6.0..8.0);
-                w.add_vehicle(lane, lead, v0, v0, vec![]);
-                let other = approach(&w.map, arm, 1 - idx)?;
-                let mut r2 = rng.clone();
-                populate(&mut w, &mut r2, other, s0 + 15.0, lane_len - 30.0, 35.0);
-                for i in 0..2 {
-                    let ol = leaving(&w.map, arm, i)?;
-                    let ll = w.map.lanes[ol].line.length();
-                    populate(&mut w, &mut r2, ol, 0.0, ll - 40.0, 45.0);
-                }
-                (w, route, (0.0, ROUTE_LEN))
-            }
+            ScenarioKind::LaneFollowing => lane_following(&mut rng, arm)?,
             ScenarioKind::SignalizedJunctionRightTurn => {
-                let map = Map::build(Layout::Cross, &[]);
-                let lane = approach(&map, arm, 1)?;
-                let s0 = lane_len - rng.gen_range(95.0..105.0);
-                let route = Route::follow(&map, lane, s0, &[Turn::Right], &[], ROUTE_LEN)?;
-                let g = group_of(&map, lane);
-                let mut w = ego_world(map, lane, s0);
-                let tm = SignalTiming {
-                    offset: 0.0,
-                    green: 12.0,
-                    yellow: 3.0,
-                    all_red: 2.0,
-                };
-                let t_y = rng.gen_range(5.0..8.0);
-                w.timing[0] = Some(SignalTiming {
-                    offset: offset_for_yellow(&tm, g, t_y),
-                    ..tm
-                });
-                // cross traffic on the perpendicular arms, straight through
-                let perp = if arm < 2 { [2usize, 3] } else { [0, 1] };
-                let mut r2 = rng.clone();
-                for (k, &p) in perp.iter().enumerate() {
-                    for i in 0..2 {
-                        let l = approach(&w.map, p, i)?;
-                        populate(&mut w, &mut r2, l, 40.0, lane_len - 20.0, 40.0);
-                        let sp = spawner(&w, l, (5.0, 10.0), seed, (k * 2 + i) as u64, 3.0);
-                        w.spawners.push(sp);
-                    }
-                }
-                let j = route.next_junction(0.0).unwrap_or((100.0, 120.0));
-                (w, route, (j.0 - 40.0, j.1 + 10.0))
+                signalized_right_turn(&mut rng, arm, seed)?
             }
-            ScenarioKind::SignalizedJunctionLeftTurn => {
-                let map = Map::build(Layout::Cross, &[]);
-                let lane = approach(&map, arm, 0)?;
-                let s0 = lane_len - rng.gen_range(85.0..95.0);
-                let route = Route::follow(&map, lane, s0, &[Turn::Left], &[], ROUTE_LEN)?;
-                let g = group_of(&map, lane);
-                let mut w = ego_world(map, lane, s0);
-                let tm = SignalTiming {
-                    offset: 0.0,
-                    green: 30.0,
-                    yellow: 3.0,
-                    all_red: 2.0,
-                };
-                // green from about t = 2 s to 32 s for the ego's approach
-                w.timing[0] = Some(SignalTiming {
-                    offset: offset_for_yellow(&tm, g, 32.0),
-                    ..tm
-                });
-                let opp = opposite(arm);
-                let mut r2 = rng.clone();
-                let l0 = approach(&w.map, opp, 0)?;
-                populate(&mut w, &mut r2, l0, 60.0, lane_len - 15.0, 45.0);
-                let sp = spawner(&w, l0, (6.0, 11.0), seed, 1, 2.0);
-                w.spawners.push(sp);
-                let l1 = approach(&w.map, opp, 1)?;
-                populate(&mut w, &mut r2, l1, 90.0, lane_len - 15.0, 70.0);
-                let j = route.next_junction(0.0).unwrap_or((90.0, 120.0));
-                (w, route, (j.0 - 40.0, j.1 + 10.0))
-            }
-            ScenarioKind::PedestrianCrossing => {
-                let jay = rng.gen_bool(0.3);
-                let idx = rng.gen_range(0..2usize);
-                let s0 = 15.0;
-                let s_cw = s0 + rng.gen_range(65.0..90.0);
-                // a mid-block crosswalk at the lane's s_cw: convert to road distance from node a
-                let probe = Map::build(Layout::Cross, &[]);
-                let lane = approach(&probe, arm, idx)?;
-                let p_cw = probe.lanes[lane].line.point_at(s_cw);
-                let road = &probe.roads[arm];
-                let d_from_a = (p_cw - probe.nodes[road.a].pos).dot(road.dir);
-                let map = if jay {
-                    probe
-                } else {
-                    Map::build(Layout::Cross, &[(arm, d_from_a)])
-                };
-                let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
-                let line = map.lanes[lane].line.clone();
-                let mut w = ego_world(map, lane, s0);
-                let h = line.heading_at(s_cw);
-                let rn = h.right();
-                let n = if jay { 1 } else { rng.gen_range(1..4usize) };
-                let center =
-                    line.point_at(s_cw) - rn * ((idx as f64 + 0.5) * crate::map::LANE_WIDTH);
-                let side = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
-                let walk = ROAD_HALF + SIDEWALK / 2.0;
-                for i in 0..n {
-                    let c = center + h * (i as f64 * 1.0 - 1.0);
-                    let from = c + rn * (side * walk);
-                    let to = c - rn * (side * walk);
-                    let r = rng.gen_range(26.0..34.0);
-                    w.add_walker(
-                        vec![from, to],
-                        rng.gen_range(1.2..1.6),
-                        WalkerStart::EgoWithin(r),
-                    );
-                }
-                // background walkers along the sidewalks
-                for k in 0..3 {
-                    let a =
-                        line.point_at(s0 + 20.0 + 40.0 * k as f64) + rn * (ROAD_HALF / 2.0 + walk);
-                    w.add_walker(vec![a, a + h * 60.0], 1.3, WalkerStart::At(0.0));
-                }
-                let mut r2 = rng.clone();
-                let ol = leaving(&w.map, arm, 0)?;
-                populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
-                (w, route, (s_cw - s0 - 40.0, s_cw - s0 + 10.0))
-            }
-            ScenarioKind::ParkedObstacle => {
-                let map = Map::build(Layout::Cross, &[]);
-                let lane = approach(&map, arm, 1)?;
-                let s0 = 15.0;
-                let s_park = s0 + rng.gen_range(65.0..85.0);
-                let ch = LaneChange {
-                    lane,
-                    s: s_park - 32.0,
-                    left: true,
-                };
-                let route = Route::follow(&map, lane, s0, &[], &[ch], ROUTE_LEN)?;
-                let line = map.lanes[lane].line.clone();
-                let mut w = ego_world(map, lane, s0);
-                let p = line.point_at(s_park) + line.heading_at(s_park).right() * 0.3;
-                w.add_parked(p, line.heading_at(s_park).yaw());
-                if rng.gen_bool(0.5) {
-                    let p2 = line.point_at(s_park - 8.0) + line.heading_at(s_park).right() * 0.4;
-                    w.add_parked(p2, line.heading_at(s_park).yaw() + 0.05);
-                }
-                let l0 = approach(&w.map, arm, 0)?;
-                w.add_vehicle(l0, s0 + rng.gen_range(45.0..60.0), 8.0, 8.5, vec![]);
-                let mut r2 = rng.clone();
-                for i in 0..2 {
-                    let ol = leaving(&w.map, arm, i)?;
-                    populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
-                }
-                (w, route, (s_park - s0 - 50.0, s_park - s0 + 10.0))
-            }
-            ScenarioKind::ConstructionObstacle => {
-                let map = Map::build(Layout::Cross, &[]);
-                let lane = approach(&map, arm, 1)?;
-                let s0 = 15.0;
-                let s_zone = s0 + rng.gen_range(70.0..90.0);
-                let zone_len = rng.gen_range(15.0..25.0);
-                let s_sign = s_zone - 12.0;
-                let ch = LaneChange {
-                    lane,
-                    s: s_sign - 30.0,
-                    left: true,
-                };
-                let route = Route::follow(&map, lane, s0, &[], &[ch], ROUTE_LEN)?;
-                let line = map.lanes[lane].line.clone();
-                let mut w = ego_world(map, lane, s0);
-                add_work_zone(&mut w, &line, s_sign, s_zone, zone_len);
-                let l0 = approach(&w.map, arm, 0)?;
-                w.add_vehicle(l0, s0 + rng.gen_range(45.0..60.0), 8.0, 8.5, vec![]);
-                let mut r2 = rng.clone();
-                for i in 0..2 {
-                    let ol = leaving(&w.map, arm, i)?;
-                    populate(&mut w, &mut r2, ol, 0.0, 150.0, 50.0);
-                }
-                (
-                    w,
-                    route,
-                    (s_sign - s0 - 50.0, s_zone + zone_len - s0 + 10.0),
-                )
-            }
-            ScenarioKind::HighwayCutIn => {
-                let map = Map::build(Layout::Cross, &[]);
-                let lane = approach(&map, arm, 1)?;
-                let s0 = 15.0;
-                let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
-                let mut w = ego_world(map, lane, s0);
-                let l0 = approach(&w.map, arm, 0)?;
-                let vi = w.add_vehicle(
-                    l0,
-                    s0 + rng.gen_range(-5.0..5.0),
-                    6.0,
-                    rng.gen_range(10.0..11.5),
-                    vec![],
-                );
-                w.vehicles[vi].behavior = Behavior::CutIn {
-                    target_lane: lane,
-                    gap: rng.gen_range(11.0..15.0),
-                    duration: rng.gen_range(2.0..3.0),
-                };
-                let mut r2 = rng.clone();
-                let ol = leaving(&w.map, arm, 1)?;
-                populate(&mut w, &mut r2, ol, 0.0, 150.0, 45.0);
-                (w, route, (0.0, 100.0))
-            }
-            ScenarioKind::HardBreakRoute => {
-                let map = Map::build(Layout::Cross, &[]);
-                let idx = rng.gen_range(0..2usize);
-                let lane = approach(&map, arm, idx)?;
-                let s0 = 15.0;
-                let route = Route::follow(&map, lane, s0, &[], &[], ROUTE_LEN)?;
-                let mut w = ego_world(map, lane, s0);
-                let vi = w.add_vehicle(lane, s0 + rng.gen_range(20.0..30.0), 5.0, 8.0, vec![]);
-                w.vehicles[vi].behavior = Behavior::HardBrake {
-                    at: rng.gen_range(7.0..10.0),
-                    decel: rng.gen_range(5.5..7.0),
-                    hold: 3.0,
-                };
-                let mut r2 = rng.clone();
-                let ol = leaving(&w.map, arm, 0)?;
-                populate(&mut w, &mut r2, ol, 0.0, 150.0, 45.0);
-                (w, route, (0.0, 120.0))
-            }
-            ScenarioKind::TJunctionMerge => {
-                let map = Map::build(Layout::Tee, &[]);
-                let right = rng.gen_bool(0.5);
-                // stem road 2 (south → centre)
-                let lane = map
-                    .road_lane(2, 0, if right { 1 } else { 0 })
-                    .ok_or_else(|| SimError::Route("no stem lane".into()))?;
-                let s0 = lane_len - rng.gen_range(85.0..95.0);
-                let turn = if right { Turn::Right } else { Turn::Left };
-                let route = Route::follow(&map, lane, s0, &[turn], &[], ROUTE_LEN)?;
-                let mut w = ego_world(map, lane, s0);
-                let mut r2 = rng.clone();
-                // main road flows: eastbound on road 0 toward 0, westbound on road 1 toward 0
-                for (k, (road, idx)) in [(0usize, 1usize), (1, 1), (0, 0), (1, 0)]
-                    .into_iter()
-                    .enumerate()
-                {
-                    let l = w
-                        .map
-                        .road_lane(road, 0, idx)
-                        .ok_or_else(|| SimError::Route("no main lane".into()))?;
-                    let gap = if idx == 1 { 45.0 } else { 80.0 };
-                    populate(&mut w, &mut r2, l, 20.0, lane_len - 10.0, gap);
-                    let sp = spawner(
-                        &w,
-                        l,
-                        // sparse enough that a gap for the merge opens within
-                        // the scenario timeout (60 s)
-                        if idx == 1 { (7.0, 12.0) } else { (12.0, 20.0) },
-                        seed,
-                        k as u64,
-                        3.0,
-                    );
-                    w.spawners.push(sp);
-                }
-                let j = route.next_junction(0.0).unwrap_or((90.0, 120.0));
-                (w, route, (j.0 - 40.0, j.1 + 10.0))
-            }
+            ScenarioKind::SignalizedJunctionLeftTurn => signalized_left_turn(&mut rng, arm, seed)?,
+            ScenarioKind::PedestrianCrossing => pedestrian_crossing(&mut rng, arm)?,
+            ScenarioKind::ParkedObstacle => parked_obstacle(&mut rng, arm)?,
+            ScenarioKind::ConstructionObstacle => construction_obstacle(&mut rng, arm)?,
+            ScenarioKind::HighwayCutIn => highway_cut_in(&mut rng, arm)?,
+            ScenarioKind::HardBreakRoute => hard_brake(&mut rng, arm)?,
+            ScenarioKind::TJunctionMerge => t_junction_merge(&mut rng, seed)?,
         };
         let town = world.map.layout.town();
         Ok(Scenario {
