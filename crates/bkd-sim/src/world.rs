@@ -365,31 +365,37 @@ impl World {
         Polyline::new(pts)
     }
 
-    /// Every obstacle footprint except vehicle `skip` (by id), with velocity.
+    /// Every actor's footprint but the ego's, as `(kind, id, footprint,
+    /// velocity)`: moving vehicles, parked vehicles (kind `Vehicle`, at
+    /// rest), props, walkers, in that order. The one list both the traffic
+    /// ([`World::leader_on_path`]) and the ego's contacts
+    /// ([`World::ego_contacts`]) look through.
+    fn actor_footprints(&self) -> impl Iterator<Item = (ContactKind, u32, Obb, V2)> + '_ {
+        let moving = self.vehicles.iter().map(|v| {
+            let (_, yaw) = self.vehicle_pose(v);
+            let vel = V2::from_yaw(yaw) * v.speed;
+            (ContactKind::Vehicle, v.id, self.vehicle_obb(v), vel)
+        });
+        let parked =
+            (self.parked.iter()).map(|p| (ContactKind::Vehicle, p.id, p.obb, V2::default()));
+        let props = (self.props.iter()).map(|p| (ContactKind::Prop, p.id, p.obb, V2::default()));
+        let walkers =
+            (self.walkers.iter()).map(|w| (ContactKind::Walker, w.id, w.obb(), w.velocity()));
+        moving.chain(parked).chain(props).chain(walkers)
+    }
+
+    /// Every obstacle footprint, the ego's included, except actor `skip`
+    /// (by id), with velocity.
     fn obstacles(&self, skip: u32) -> Vec<(Obb, V2)> {
-        let mut out = vec![];
-        if skip != EGO_ID {
-            out.push((
-                self.ego.obb(&self.ego_params),
-                V2::from_yaw(self.ego.yaw) * self.ego.speed,
-            ));
-        }
-        for v in &self.vehicles {
-            if v.id != skip {
-                let (_, yaw) = self.vehicle_pose(v);
-                out.push((self.vehicle_obb(v), V2::from_yaw(yaw) * v.speed));
-            }
-        }
-        for p in &self.parked {
-            out.push((p.obb, V2::default()));
-        }
-        for p in &self.props {
-            out.push((p.obb, V2::default()));
-        }
-        for w in &self.walkers {
-            out.push((w.obb(), w.velocity()));
-        }
-        out
+        let ego = (
+            self.ego.obb(&self.ego_params),
+            V2::from_yaw(self.ego.yaw) * self.ego.speed,
+        );
+        let others = self.actor_footprints().filter(|a| a.1 != skip);
+        std::iter::once(ego)
+            .filter(|_| skip != EGO_ID)
+            .chain(others.map(|(_, _, obb, vel)| (obb, vel)))
+            .collect()
     }
 
     /// Gap to the nearest stop line with a red (or stoppable yellow) light
@@ -618,27 +624,11 @@ impl World {
     /// Actors whose footprint overlaps the ego's, sorted.
     pub fn ego_contacts(&self) -> Vec<(ContactKind, u32)> {
         let e = self.ego.obb(&self.ego_params);
-        let mut out = vec![];
-        for v in &self.vehicles {
-            if e.overlaps(&self.vehicle_obb(v)) {
-                out.push((ContactKind::Vehicle, v.id));
-            }
-        }
-        for p in &self.parked {
-            if e.overlaps(&p.obb) {
-                out.push((ContactKind::Vehicle, p.id));
-            }
-        }
-        for w in &self.walkers {
-            if e.overlaps(&w.obb()) {
-                out.push((ContactKind::Walker, w.id));
-            }
-        }
-        for p in &self.props {
-            if e.overlaps(&p.obb) {
-                out.push((ContactKind::Prop, p.id));
-            }
-        }
+        let mut out: Vec<(ContactKind, u32)> = self
+            .actor_footprints()
+            .filter(|a| e.overlaps(&a.2))
+            .map(|(kind, id, _, _)| (kind, id))
+            .collect();
         for (i, s) in self.map.statics.iter().enumerate() {
             if e.overlaps(&s.obb) {
                 out.push((ContactKind::Static, STATIC_ID_BASE + i as u32));
