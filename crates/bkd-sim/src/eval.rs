@@ -10,9 +10,7 @@ use crate::SimError;
 use crate::agents::Control;
 use crate::expert::Expert;
 use crate::geom::V2;
-use crate::metrics::{
-    Criteria, EndReason, EventKind, RouteMonitor, RouteResult, Summary, summarise,
-};
+use crate::metrics::{Criteria, EventKind, RouteMonitor, RouteResult, Summary, summarise};
 use crate::render::topdown::{Marker, TopDownPlot, track_color};
 use crate::route::{Route, RoutePlanner};
 use crate::scenario::{RouteSpec, Scenario};
@@ -586,9 +584,4 @@ pub fn results_markdown(r: &EvalResults) -> String {
         );
     }
     t
-}
-
-/// True when a route ended at its goal.
-pub fn completed(r: &RouteResult) -> bool {
-    r.end_reason == EndReason::Completed
 }
