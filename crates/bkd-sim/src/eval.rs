@@ -7,16 +7,15 @@
 //! shows each drive with its infractions.
 
 use crate::SimError;
+use crate::agents::Control;
 use crate::expert::Expert;
 use crate::geom::V2;
-use crate::metrics::{
-    Criteria, EndReason, EventKind, RouteMonitor, RouteResult, Summary, summarise,
-};
+use crate::metrics::{Criteria, EventKind, RouteMonitor, RouteResult, Summary, summarise};
 use crate::render::topdown::{Marker, TopDownPlot, track_color};
 use crate::route::{Route, RoutePlanner};
 use crate::scenario::{RouteSpec, Scenario};
 use crate::sensors::Cameras;
-use crate::world::{Control, World};
+use crate::world::World;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -224,10 +223,12 @@ fn prepare_run_folder(cfg: &EvalConfig) -> Result<(), SimError> {
     let rec = cfg.out.join("run.json");
     let routes = cfg.out.join("routes");
     let old: Option<RunRecord> = match std::fs::read(&rec) {
-        Ok(b) => Some(serde_json::from_slice(&b).map_err(|e| SimError::Json {
-            path: rec.clone(),
-            detail: format!("{e} (use --restart to discard this run folder)"),
-        })?),
+        Ok(b) => Some(
+            serde_json::from_slice(&b).map_err(|source| SimError::RunRecord {
+                path: rec.clone(),
+                source,
+            })?,
+        ),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
         Err(e) => return Err(SimError::io(&rec, e)),
     };
@@ -271,10 +272,7 @@ fn prepare_run_folder(cfg: &EvalConfig) -> Result<(), SimError> {
         }
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| SimError::io(&cfg.out, e))?;
-    let text = serde_json::to_vec_pretty(&cfg.record).map_err(|e| SimError::Json {
-        path: rec.clone(),
-        detail: e.to_string(),
-    })?;
+    let text = serde_json::to_vec_pretty(&cfg.record).map_err(|e| SimError::json(&rec, e))?;
     std::fs::write(&rec, text).map_err(|e| SimError::io(&rec, e))
 }
 
@@ -319,14 +317,15 @@ pub fn run_route(
     policy: &mut dyn Policy,
     cfg: &EvalConfig,
 ) -> (RouteResult, Option<(World, Route, Tracks)>) {
+    // every way a route can fail to run ends here: score 0, the reason kept
+    let failed = |length_m: f64, frames: u64, reason: String| {
+        let mut r = RouteResult::failed(spec.id, spec.kind.name(), spec.seed, length_m, reason);
+        r.frames = frames;
+        r
+    };
     let sc = match Scenario::build(spec.kind, spec.seed) {
         Ok(s) => s,
-        Err(e) => {
-            return (
-                RouteResult::failed(spec.id, spec.kind.name(), spec.seed, 0.0, e.to_string()),
-                None,
-            );
-        }
+        Err(e) => return (failed(0.0, 0, e.to_string()), None),
     };
     let route = sc.route.clone();
     let mut world = sc.world.clone();
@@ -336,16 +335,7 @@ pub fn run_route(
         spec: *spec,
         route: route.clone(),
     }) {
-        return (
-            RouteResult::failed(
-                spec.id,
-                name,
-                spec.seed,
-                route.length(),
-                format!("reset: {e}"),
-            ),
-            None,
-        );
+        return (failed(route.length(), 0, format!("reset: {e}")), None);
     }
     let mut mon = RouteMonitor::new(&route, sc.zone, cfg.criteria, world.ego.pos);
     let mut far = RoutePlanner::new(&route.plan, 4.0, 50.0);
@@ -370,26 +360,12 @@ pub fn run_route(
         };
         let control = match policy.act(&frame, &world) {
             Ok(c) if c.is_finite() => c,
-            Ok(c) => {
-                let mut r = RouteResult::failed(
-                    spec.id,
-                    name,
-                    spec.seed,
-                    route.length(),
-                    format!("non-finite control {c:?} at frame {}", world.frame),
-                );
-                r.frames = world.frame;
-                return (r, Some((world, route, tracks)));
-            }
-            Err(e) => {
-                let mut r = RouteResult::failed(
-                    spec.id,
-                    name,
-                    spec.seed,
-                    route.length(),
-                    format!("frame {}: {e}", world.frame),
-                );
-                r.frames = world.frame;
+            outcome => {
+                let reason = match outcome {
+                    Ok(c) => format!("non-finite control {c:?} at frame {}", world.frame),
+                    Err(e) => format!("frame {}: {e}", world.frame),
+                };
+                let r = failed(route.length(), world.frame, reason);
                 return (r, Some((world, route, tracks)));
             }
         };
@@ -431,9 +407,9 @@ pub fn save_topdown(
         .chain(tracks.ego.iter().copied())
         .collect();
     let bounds = TopDownPlot::bounds_of(&pts, 25.0);
-    let mut plot = TopDownPlot::new(bounds, 4.0).map_err(|e| SimError::Image {
+    let mut plot = TopDownPlot::new(bounds, 4.0).map_err(|source| SimError::Render {
         path: path.into(),
-        detail: e.to_string(),
+        source,
     })?;
     let scene = world.render_scene(true);
     plot.ground(&scene);
@@ -465,9 +441,9 @@ pub fn save_topdown(
         [0, 0, 0],
         2,
     );
-    plot.save_png(path).map_err(|e| SimError::Image {
+    plot.save_png(path).map_err(|source| SimError::Render {
         path: path.into(),
-        detail: e.to_string(),
+        source,
     })
 }
 
@@ -532,10 +508,7 @@ pub fn evaluate(
                 .join(format!("route_{:03}.png", spec.id));
             save_topdown(&p, w, route, tracks, &res)?;
         }
-        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::Json {
-            path: f.clone(),
-            detail: e.to_string(),
-        })?;
+        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::json(&f, e))?;
         let tmp = f.with_extension("json.tmp");
         std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
         std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
@@ -560,10 +533,7 @@ pub fn evaluate(
         routes: results,
     };
     let f = cfg.out.join("results.json");
-    let text = serde_json::to_vec_pretty(&out).map_err(|e| SimError::Json {
-        path: f.clone(),
-        detail: e.to_string(),
-    })?;
+    let text = serde_json::to_vec_pretty(&out).map_err(|e| SimError::json(&f, e))?;
     std::fs::write(&f, text).map_err(|e| SimError::io(&f, e))?;
     let f = cfg.out.join("results.md");
     std::fs::write(&f, results_markdown(&out)).map_err(|e| SimError::io(&f, e))?;
@@ -619,9 +589,4 @@ pub fn results_markdown(r: &EvalResults) -> String {
         );
     }
     t
-}
-
-/// True when a route ended at its goal.
-pub fn completed(r: &RouteResult) -> bool {
-    r.end_reason == EndReason::Completed
 }

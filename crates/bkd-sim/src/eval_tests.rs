@@ -4,13 +4,14 @@
 //! byte-identical clips for one seed.
 
 use crate::SimError;
+use crate::agents::{Control, EgoParams};
 use crate::eval::{EvalConfig, ExpertPolicy, Policy, RouteInfo, SensorFrame, evaluate, run_route};
 use crate::geom::V2;
 use crate::map::{Layout, Map};
 use crate::metrics::{Criteria, EndReason, EventKind, RouteMonitor};
 use crate::route::Route;
 use crate::scenario::{RouteSpec, ScenarioKind, route_set};
-use crate::world::{Control, EgoParams, SignalTiming, World};
+use crate::world::{SignalTiming, World};
 
 /// A world on the cross map with the ego on the west arm's eastbound right
 /// lane at arc length `s0`, no drag, and a straight `len` m route.
@@ -538,4 +539,19 @@ fn run_folder_records_its_run_and_resumes_byte_identically() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("no run.json"), "{err}");
+}
+
+#[test]
+fn a_corrupt_run_record_is_refused_with_its_parse_error_as_source() {
+    use std::error::Error as _;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("run.json"), b"{ not json").unwrap();
+    let err = evaluate(&[], &mut MustNotRun, &cfg(dir.path()), &mut |_, _, _, _| {}).unwrap_err();
+    match &err {
+        SimError::RunRecord { path, .. } => assert!(path.ends_with("run.json"), "{path:?}"),
+        e => panic!("expected SimError::RunRecord, got {e:?}"),
+    }
+    let source = err.source().expect("the JSON error is kept");
+    assert!(source.is::<serde_json::Error>(), "{source:?}");
+    assert!(err.to_string().contains("--restart"), "{err}");
 }

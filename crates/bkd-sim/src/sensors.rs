@@ -1,5 +1,5 @@
 //! The three front cameras of Bench2Drive's rig (`docs/sim.md`,
-//! "Clips", via [`crate::render::camera::BENCH2DRIVE_RIG`]): rendering,
+//! "Clips", via [`crate::render::rig::BENCH2DRIVE_RIG`]): rendering,
 //! JPEG quality 20 encoding (as the dataset and the reference agent do),
 //! and the per-camera annotation entries (location, rotation, intrinsic,
 //! world2cam, cam2ego, fov, image size).
@@ -9,13 +9,15 @@
 //! world points to CARLA's camera axes (x forward, y right, z up), and
 //! `cam2ego` is CARLA's transform matrix of the camera's mounting
 //! (location, pitch/roll/yaw) on the ego. To project, swap the axes to
-//! `(y, −z, x)` before the intrinsic: `[u v 1]ᵀ ∝ K·(y, −z, x)` (see
-//! [`project_bench2drive`]). The `sensors` block also holds the radar and
+//! `(y, −z, x)` before the intrinsic: `[u v 1]ᵀ ∝ K·(y, −z, x)`; the one
+//! implementation of that projection is bkd-data's
+//! `bkd_data::camera::Camera::project_world`, which reads these entries back. The `sensors` block also holds the radar and
 //! lidar entries real clips have (their poses only; no `intrinsic`).
 
 use crate::SimError;
 use crate::geom::V2;
-use crate::render::camera::{BENCH2DRIVE_RIG, Renderer, intrinsic};
+use crate::render::camera::Renderer;
+use crate::render::rig::{BENCH2DRIVE_RIG, intrinsic};
 use crate::world::World;
 use image::RgbImage;
 use serde_json::{Value, json};
@@ -23,8 +25,6 @@ use serde_json::{Value, json};
 /// Bench2Drive's JPEG quality.
 pub const JPEG_QUALITY: u8 = 20;
 
-/// Names of the three cameras in (front_left, front, front_right) order.
-pub const CAMERA_NAMES: [&str; 3] = ["CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"];
 /// Their image folders under `camera/`.
 pub const CAMERA_DIRS: [&str; 3] = ["rgb_front_left", "rgb_front", "rgb_front_right"];
 
@@ -75,9 +75,9 @@ pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, SimError> {
             h as u16,
             jpeg_encoder::ColorType::Rgb,
         )
-        .map_err(|e| SimError::Image {
+        .map_err(|source| SimError::JpegEncode {
             path: "<memory>".into(),
-            detail: e.to_string(),
+            source,
         })?;
     Ok(out)
 }
@@ -86,9 +86,9 @@ pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, SimError> {
 pub fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage, SimError> {
     image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
         .map(|i| i.to_rgb8())
-        .map_err(|e| SimError::Image {
+        .map_err(|source| SimError::ImageDecode {
             path: "<memory>".into(),
-            detail: e.to_string(),
+            source,
         })
 }
 
@@ -116,27 +116,6 @@ pub fn matmul4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
         }
     }
     out
-}
-
-/// Pixel `(u, v)` of world point `p` (metres) with Bench2Drive's matrices:
-/// `q = world2cam·[p 1]`, then `[u v 1]ᵀ ∝ K·(q_y, −q_z, q_x)`; `None` when
-/// the point is not in front of the camera (`q_x ≤ 0`).
-pub fn project_bench2drive(
-    world2cam: &[[f64; 4]; 4],
-    k: &[[f64; 3]; 3],
-    p: [f64; 3],
-) -> Option<[f64; 2]> {
-    let q: Vec<f64> = (0..3)
-        .map(|i| (0..3).map(|j| world2cam[i][j] * p[j]).sum::<f64>() + world2cam[i][3])
-        .collect();
-    let c = [q[1], -q[2], q[0]];
-    if c[2] <= 0.0 {
-        return None;
-    }
-    let h: Vec<f64> = (0..3)
-        .map(|i| (0..3).map(|j| k[i][j] * c[j]).sum())
-        .collect();
-    Some([h[0] / h[2], h[1] / h[2]])
 }
 
 /// Bench2Drive's radar mountings on the ego (name, location m, yaw deg), as
@@ -270,8 +249,10 @@ impl Imu {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::camera::project;
+    use crate::render::rig::project;
     use crate::scenario::{Scenario, ScenarioKind};
+    use bkd_data::camera::Camera;
+    use std::path::Path;
 
     fn mat4(v: &Value) -> [[f64; 4]; 4] {
         let mut m = [[0.0; 4]; 4];
@@ -284,7 +265,7 @@ mod tests {
     }
 
     #[test]
-    fn bench2drive_matrices_project_like_the_renderer() {
+    fn bench2drive_matrices_read_back_project_like_the_renderer() {
         let mut sc = Scenario::build(ScenarioKind::LaneFollowing, 3).unwrap();
         sc.world.ego.yaw = 0.7;
         let (w, h) = (320, 180);
@@ -293,7 +274,7 @@ mod tests {
         let world2ego = rigid_inverse(&ego);
         for (cam, pose) in BENCH2DRIVE_RIG
             .iter()
-            .zip(crate::render::camera::bench2drive_rig(
+            .zip(crate::render::rig::bench2drive_rig(
                 sc.world.ego.pos.f32(),
                 sc.world.ego.yaw as f32,
             ))
@@ -312,26 +293,28 @@ mod tests {
             let fwd = [pose.yaw.cos() as f64, pose.yaw.sin() as f64];
             assert!((w2c[0][0] - fwd[0]).abs() < 1e-6 && (w2c[0][1] - fwd[1]).abs() < 1e-6);
             assert!((w2c[2][2] - 1.0).abs() < 1e-9);
-            let mut k = [[0.0; 3]; 3];
-            for (i, row) in k.iter_mut().enumerate() {
-                for (j, x) in row.iter_mut().enumerate() {
-                    *x = e["intrinsic"][i][j].as_f64().unwrap();
-                }
-            }
+            // the reader's camera, from the entry as written
+            let entry: bkd_data::anno::SensorEntry = serde_json::from_value(e.clone()).unwrap();
+            let reader = Camera::from_entry(cam.name, &entry, Path::new("sensors"))
+                .unwrap()
+                .unwrap();
+            assert_eq!((reader.width, reader.height), (w as usize, h as usize));
             // a point 15 m ahead of the camera, 2 m right, 0.5 m up
             let p = [
                 pose.position[0] as f64 + 15.0 * fwd[0] - 2.0 * fwd[1],
                 pose.position[1] as f64 + 15.0 * fwd[1] + 2.0 * fwd[0],
                 pose.position[2] as f64 + 0.5,
             ];
-            let uv = project_bench2drive(&w2c, &k, p).unwrap();
+            let (u, v, depth) = reader.project_world(p).unwrap();
+            assert!((depth - 15.0).abs() < 1e-4, "{depth}");
             let r = project(&pose, w, h, [p[0] as f32, p[1] as f32, p[2] as f32]).unwrap();
             assert!(
-                (uv[0] - r[0] as f64).abs() < 1e-2 && (uv[1] - r[1] as f64).abs() < 1e-2,
-                "{uv:?} vs {r:?}"
+                (u - r[0] as f64).abs() < 1e-2 && (v - r[1] as f64).abs() < 1e-2,
+                "{:?} vs {r:?}",
+                (u, v)
             );
             assert!(
-                uv[0] > w as f64 / 2.0 && uv[1] < h as f64 / 2.0,
+                u > w as f64 / 2.0 && v < h as f64 / 2.0,
                 "right and up of centre"
             );
             // behind the camera: no pixel
@@ -340,7 +323,7 @@ mod tests {
                 pose.position[1] as f64 - fwd[1],
                 1.0,
             ];
-            assert!(project_bench2drive(&w2c, &k, back).is_none());
+            assert!(reader.project_world(back).is_none());
         }
         // the entry kinds real clips have, radars and lidar without intrinsic
         for (name, _, _) in BENCH2DRIVE_RADARS {
@@ -349,6 +332,16 @@ mod tests {
         assert!(s["LIDAR_TOP"].get("lidar2ego").is_some());
         let l = &s["LIDAR_TOP"]["location"];
         assert!((l[2].as_f64().unwrap() - 1.84).abs() < 1e-9);
+    }
+
+    #[test]
+    fn image_errors_keep_their_source() {
+        use std::error::Error as _;
+        let err = decode_jpeg(b"not a jpeg").unwrap_err();
+        assert!(matches!(err, SimError::ImageDecode { .. }), "{err:?}");
+        assert!(err.source().unwrap().is::<image::ImageError>());
+        let err = encode_jpeg(&RgbImage::new(70_000, 1), JPEG_QUALITY).unwrap_err();
+        assert!(matches!(err, SimError::Config(_)), "{err:?}");
     }
 
     #[test]

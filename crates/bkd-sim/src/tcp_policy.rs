@@ -7,9 +7,10 @@
 //! action logits go through bkd-tcp's controller and fusion.
 
 use crate::SimError;
+use crate::agents::Control;
 use crate::eval::{Policy, RouteInfo, SensorFrame};
 use crate::sensors::{CAMERA_DIRS, JPEG_QUALITY, encode_jpeg};
-use crate::world::{Control, World};
+use crate::world::World;
 use bkd_data::ImageConfig;
 use bkd_tcp::actions::NUM_ACTIONS;
 use bkd_tcp::fusion::PostProcess;
@@ -103,11 +104,6 @@ impl ControlOptions {
     }
 }
 
-/// The name of a fusion mode as `--fusion` takes it.
-pub fn fusion_name(m: FusionMode) -> &'static str {
-    m.name()
-}
-
 /// Waypoints + action logits → control, shared by [`TcpPolicy`] and the
 /// oracle ([`crate::oracle::OraclePolicy`]) so both go through exactly the
 /// same controller, fusion and post-processing.
@@ -171,18 +167,6 @@ impl std::fmt::Debug for TcpPolicy {
     }
 }
 
-/// Parses `only_traj`, `only_ctrl` or `merge` (bkd-tcp's `FromStr`).
-pub fn parse_fusion(s: &str) -> Result<FusionMode, SimError> {
-    s.parse()
-        .map_err(|e| SimError::Config(format!("--fusion '{s}': {e}")))
-}
-
-/// Parses `none` or `bench2drive` (the agent limits after fusion).
-pub fn parse_post(s: &str) -> Result<PostProcess, SimError> {
-    s.parse()
-        .map_err(|e| SimError::Config(format!("--agent-limits '{s}': {e}")))
-}
-
 impl TcpPolicy {
     /// Loads preset `preset` (e.g. `tcp-26.6m`) with weights `weights`
     /// (safetensors, strict) on `device`, driving through `options`.
@@ -192,12 +176,12 @@ impl TcpPolicy {
         options: ControlOptions,
         device: Device,
     ) -> Result<Self, SimError> {
-        let p: Preset = preset
-            .parse()
-            .map_err(|e| SimError::Config(format!("--model '{preset}': {e}")))?;
+        let p: Preset = preset.parse().map_err(|e| SimError::Tcp(Box::new(e)))?;
         let cfg = p.config();
-        let model = TcpModel::load(&cfg, device, weights)
-            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let model = TcpModel::load(&cfg, device, weights).map_err(|source| SimError::Weights {
+            path: weights.into(),
+            source: Box::new(source),
+        })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
             width: cfg.image_width as usize,
@@ -222,8 +206,10 @@ impl TcpPolicy {
         device: Device,
         name: &str,
     ) -> Result<Self, SimError> {
-        let model = TcpModel::load(cfg, device, weights)
-            .map_err(|e| SimError::Config(format!("{}: {e}", weights.display())))?;
+        let model = TcpModel::load(cfg, device, weights).map_err(|source| SimError::Weights {
+            path: weights.into(),
+            source: Box::new(source),
+        })?;
         let image = ImageConfig {
             height: cfg.image_height as usize,
             width: cfg.image_width as usize,
@@ -313,7 +299,7 @@ impl TcpPolicy {
         let refs: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();
         let names: Vec<&Path> = CAMERA_DIRS.iter().map(Path::new).collect();
         let chw = bkd_data::image::build_image_from_jpegs(&refs, &names, &self.image)
-            .map_err(|e| SimError::Policy(format!("image: {e}")))?;
+            .map_err(SimError::PolicyImage)?;
         let (h, w) = (self.image.height as i64, self.image.width as i64);
         let image = Tensor::from_slice(&chw)
             .view([1, 3, h, w])
@@ -341,10 +327,16 @@ impl TcpPolicy {
         };
         let wp = wp.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
         let wp: Vec<f32> =
-            Vec::<f32>::try_from(&wp).map_err(|e| SimError::Policy(format!("waypoints: {e}")))?;
+            Vec::<f32>::try_from(&wp).map_err(|source| SimError::Torch {
+            what: "waypoints",
+            source,
+        })?;
         let lg = lg.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
         let lg: Vec<f32> =
-            Vec::<f32>::try_from(&lg).map_err(|e| SimError::Policy(format!("logits: {e}")))?;
+            Vec::<f32>::try_from(&lg).map_err(|source| SimError::Torch {
+            what: "logits",
+            source,
+        })?;
         let model_ms = ms(t);
         self.latency.add(model_ms);
         let t = Instant::now();
@@ -449,9 +441,6 @@ mod tests {
                     && (-1.0..=1.0).contains(&c.steer)
             );
         }
-        assert!(parse_fusion("bogus").is_err());
-        assert!(parse_post("bogus").is_err());
-        assert_eq!(parse_post("bench2drive").unwrap(), PostProcess::BENCH2DRIVE);
     }
 
     /// The folded fp32 path drives exactly as the eager model (controls
