@@ -12,7 +12,8 @@ use bkd_distill::eval::{
     compare_png, evaluate, from_run,
 };
 use bkd_sim::metrics::Criteria;
-use bkd_sim::tcp_policy::{ControlOptions, parse_fusion, parse_post};
+use bkd_sim::tcp_policy::ControlOptions;
+use bkd_tcp::{FusionMode, PostProcess};
 use bkd_tcp::{Preset, TcpConfig};
 use std::path::{Path, PathBuf};
 
@@ -98,10 +99,10 @@ struct EvalArgs {
     routes: Option<usize>,
     /// Output fusion: only_traj, only_ctrl or merge.
     #[arg(long, default_value = "only_traj")]
-    fusion: String,
+    fusion: FusionMode,
     /// After fusion: none, or bench2drive (the Bench2Drive agent's limits).
     #[arg(long, default_value = "none")]
-    agent_limits: String,
+    agent_limits: PostProcess,
     /// Camera size WxH rendered for the closed loop (default: the smallest
     /// 16:9 camera whose crop and join covers the model input).
     #[arg(long)]
@@ -307,8 +308,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             width,
             height,
             control: ControlOptions {
-                mode: parse_fusion(&a.fusion)?,
-                post: parse_post(&a.agent_limits)?,
+                mode: a.fusion,
+                post: a.agent_limits,
             },
             topdown: !a.no_topdown,
             criteria: match a.route_timeout {

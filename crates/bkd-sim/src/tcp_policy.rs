@@ -326,14 +326,12 @@ impl TcpPolicy {
             }
         };
         let wp = wp.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
-        let wp: Vec<f32> =
-            Vec::<f32>::try_from(&wp).map_err(|source| SimError::Torch {
+        let wp: Vec<f32> = Vec::<f32>::try_from(&wp).map_err(|source| SimError::Torch {
             what: "waypoints",
             source,
         })?;
         let lg = lg.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]);
-        let lg: Vec<f32> =
-            Vec::<f32>::try_from(&lg).map_err(|source| SimError::Torch {
+        let lg: Vec<f32> = Vec::<f32>::try_from(&lg).map_err(|source| SimError::Torch {
             what: "logits",
             source,
         })?;
