@@ -11,8 +11,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bkd_data::fixtures::{ClipSpec, write_clip};
-use bkd_data::image::{CAMERAS, ImageConfig, ImagePath, build_image, decode_jpeg};
-use bkd_data::{DataConfig, Dataset};
+use bkd_data::image::{CAMERAS, ImageConfig, ImagePath, decode_jpeg};
+use bkd_data::{CacheCounters, DataConfig, Dataset, ImageSource};
 
 /// Arguments of `bkd bench data`.
 #[derive(clap::Args, Debug)]
@@ -38,11 +38,20 @@ struct ArgsN {
 /// The reference figure (perf-notes.md): PIL + numpy + torch, one core.
 const REFERENCE_MS: f64 = 43.5;
 
-fn time_images(ds: &Dataset, frames: usize, path: ImagePath) -> Result<(usize, f64)> {
-    let cfg = ImageConfig {
-        image_path: path,
-        ..ds.cfg.image.clone()
-    };
+/// Times `frames` images of `path`; also returns the cache lookups.
+fn time_images(
+    ds: &Dataset,
+    frames: usize,
+    path: ImagePath,
+) -> Result<((usize, f64), CacheCounters)> {
+    let source = ImageSource::new(
+        &ImageConfig {
+            image_path: path,
+            ..ds.cfg.image.clone()
+        },
+        false,
+    );
+    let mut counts = CacheCounters::default();
     let mut jobs: Vec<Vec<PathBuf>> = Vec::new();
     for &(ci, f) in ds.index.iter().take(frames) {
         jobs.push(
@@ -52,25 +61,17 @@ fn time_images(ds: &Dataset, frames: usize, path: ImagePath) -> Result<(usize, f
                 .collect(),
         );
     }
-    // `build_image` only decodes; the cached path goes through the cache.
-    let build = |r: &[&Path]| -> Result<Vec<f32>> {
-        Ok(if path == ImagePath::Cached {
-            bkd_data::cache::build_image_cached(r, &cfg, false)?
-        } else {
-            build_image(r, &cfg)?
-        })
-    };
     // Warm-up (page cache, allocator).
     for j in jobs.iter().take(2) {
         let r: Vec<&Path> = j.iter().map(PathBuf::as_path).collect();
-        build(&r)?;
+        source.image(&r, &mut counts)?;
     }
     let t = Instant::now();
     for j in &jobs {
         let r: Vec<&Path> = j.iter().map(PathBuf::as_path).collect();
-        std::hint::black_box(build(&r)?);
+        std::hint::black_box(source.image(&r, &mut counts)?);
     }
-    Ok((jobs.len(), t.elapsed().as_secs_f64()))
+    Ok(((jobs.len(), t.elapsed().as_secs_f64()), counts))
 }
 
 /// Decode-only time of the same frames at the path's DCT scale.
@@ -160,12 +161,11 @@ pub fn run(a: Args) -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let (exact, fast, prep, cached, whole, dec_full, dec_half) =
         pool.install(|| -> Result<_> {
-            let exact = time_images(&ds, a.frames, ImagePath::Exact)?;
-            let fast = time_images(&ds, a.frames, ImagePath::Fast)?;
+            let (exact, _) = time_images(&ds, a.frames, ImagePath::Exact)?;
+            let (fast, _) = time_images(&ds, a.frames, ImagePath::Fast)?;
             let prep = prepare(&ds, a.frames, a.root.is_none())?;
-            bkd_data::cache::reset_counters();
-            let cached = time_images(&ds, a.frames, ImagePath::Cached)?;
-            let fallbacks = bkd_data::cache::counters().fallbacks();
+            let (cached, counts) = time_images(&ds, a.frames, ImagePath::Cached)?;
+            let fallbacks = counts.fallbacks();
             if fallbacks > 0 {
                 anyhow::bail!("{fallbacks} cached reads fell back to exact after prepare");
             }

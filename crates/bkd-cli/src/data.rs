@@ -114,18 +114,11 @@ fn open(c: &Common) -> Result<Dataset> {
     Ok(Dataset::open(&c.root, cfg)?)
 }
 
-/// With `--image-path cached`, says whether the image came from the cache.
-fn cache_note(ds: &Dataset) -> Result<()> {
-    if ds.cfg.image.image_path == ImagePath::Cached {
-        let c = bkd_data::cache::counters();
-        out!(
-            "image cache: {} hit, {} fell back to exact (missing {}, stale {}, corrupt {})",
-            c.hits,
-            c.fallbacks(),
-            c.missing,
-            c.stale,
-            c.corrupt
-        );
+/// With `--image-path cached`, says whether the sample's image came from
+/// the cache.
+fn cache_note(ds: &Dataset, s: &bkd_data::Sample) -> Result<()> {
+    if ds.image_source().is_cached() {
+        out!("image cache: {}", s.notes.cache);
     }
     Ok(())
 }
@@ -240,7 +233,7 @@ fn run_inner(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
-            cache_note(&ds)?;
+            cache_note(&ds, &s)?;
             let b = collate(std::slice::from_ref(&s), ds.cfg.max_obstacles)?;
             let t: Vec<(&str, tch::Tensor)> = vec![
                 ("image", b.image.squeeze_dim(0)),
@@ -278,7 +271,7 @@ fn run_inner(a: Args) -> Result<()> {
         } => {
             let ds = open(&common)?;
             let s = ds.get(sample)?;
-            cache_note(&ds)?;
+            cache_note(&ds, &s)?;
             let (w, h) = ds.camera_size(sample)?;
             bkd_data::viz::write_png(&s, w, h, &out)?;
             out!(

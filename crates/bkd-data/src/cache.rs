@@ -23,8 +23,10 @@
 //! matches (flipped or overwritten cache bytes are `corrupt`), and every
 //! source JPEG's signature ([`source_signature`]: its length and the XXH3-64
 //! of all its bytes, no decode; any edit of a source is `stale`) matches;
-//! otherwise the reader falls back to the exact path and counts why
-//! ([`counters`]). Files are written to a temp name and renamed (atomic on
+//! otherwise [`load_u8`] says why ([`CacheMiss`]) and the image source
+//! ([`crate::source::ImageSource`]) falls back to the exact path and counts
+//! it in the run's [`CacheCounters`]. This module only reads and writes
+//! the files. Files are written to a temp name and renamed (atomic on
 //! one file system), so a reader never sees a half-written file under the
 //! final name.
 
@@ -35,8 +37,10 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::clip::{discover, read_list};
-use crate::error::{Error, Result, SkipReason, SkipReport};
-use crate::image::{ImageConfig, ImagePath, build_image_u8, normalise};
+use crate::error::{Error, Result, SkipReport};
+use crate::image::{Decode, ImageConfig, decode_join};
+
+pub use crate::error::CacheCounters;
 
 /// Magic bytes of a cache file.
 pub const MAGIC: [u8; 4] = *b"BKDC";
@@ -215,91 +219,6 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
     Ok(bytes)
 }
 
-/// Process-wide counts of cached-path lookups (all threads, since start or
-/// the last [`reset_counters`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct CacheCounters {
-    /// Images read from the cache.
-    pub hits: u64,
-    /// Fallbacks to the exact path: no cache file.
-    pub missing: u64,
-    /// Fallbacks: a source changed or the header is for another config.
-    pub stale: u64,
-    /// Fallbacks (lenient) or errors (strict): a corrupt cache file.
-    pub corrupt: u64,
-}
-
-impl CacheCounters {
-    /// All fallbacks to the exact path.
-    pub fn fallbacks(&self) -> u64 {
-        self.missing + self.stale + self.corrupt
-    }
-}
-
-static HITS: AtomicU64 = AtomicU64::new(0);
-static MISSING: AtomicU64 = AtomicU64::new(0);
-static STALE: AtomicU64 = AtomicU64::new(0);
-static CORRUPT: AtomicU64 = AtomicU64::new(0);
-
-/// The current [`CacheCounters`].
-pub fn counters() -> CacheCounters {
-    CacheCounters {
-        hits: HITS.load(Ordering::Relaxed),
-        missing: MISSING.load(Ordering::Relaxed),
-        stale: STALE.load(Ordering::Relaxed),
-        corrupt: CORRUPT.load(Ordering::Relaxed),
-    }
-}
-
-/// Sets every counter to 0.
-pub fn reset_counters() {
-    for c in [&HITS, &MISSING, &STALE, &CORRUPT] {
-        c.store(0, Ordering::Relaxed);
-    }
-}
-
-fn exact(cfg: &ImageConfig) -> ImageConfig {
-    ImageConfig {
-        image_path: ImagePath::Exact,
-        ..cfg.clone()
-    }
-}
-
-/// The cached u8 CHW image, else the exact path's (counted in
-/// [`counters`]). `strict`: a corrupt cache file is an
-/// `Error::Invalid { reason: image_corrupt, path: <cache file>, field: "cache" }`
-/// instead of a fallback (missing or stale files always fall back).
-pub fn build_image_u8_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) -> Result<Vec<u8>> {
-    match load_u8(cams, cfg) {
-        Ok(v) => {
-            HITS.fetch_add(1, Ordering::Relaxed);
-            Ok(v)
-        }
-        Err(m) => {
-            match m.kind {
-                MissKind::Missing => MISSING.fetch_add(1, Ordering::Relaxed),
-                MissKind::Stale => STALE.fetch_add(1, Ordering::Relaxed),
-                MissKind::Corrupt => CORRUPT.fetch_add(1, Ordering::Relaxed),
-            };
-            if strict && m.kind == MissKind::Corrupt {
-                return Err(Error::invalid(
-                    SkipReason::ImageCorrupt,
-                    &m.path,
-                    "cache",
-                    m.detail,
-                ));
-            }
-            build_image_u8(cams, &exact(cfg))
-        }
-    }
-}
-
-/// [`build_image_u8_cached`], ImageNet-normalised: 3×H×W `f32`, equal bit
-/// for bit to the exact path's [`build_image`].
-pub fn build_image_cached(cams: &[&Path], cfg: &ImageConfig, strict: bool) -> Result<Vec<f32>> {
-    build_image_u8_cached(cams, cfg, strict).map(|v| normalise(&v))
-}
-
 static TMP_SEQ: AtomicU64 = AtomicU64::new(0);
 
 /// Builds the exact-path u8 image of these cameras and writes it to
@@ -309,7 +228,7 @@ pub fn write_cache(cams: &[&Path], cfg: &ImageConfig, path: &Path) -> Result<()>
         .iter()
         .map(|p| source_signature(p))
         .collect::<Result<Vec<_>>>()?;
-    let img = build_image_u8(cams, &exact(cfg))?;
+    let img = decode_join(cams, cfg, Decode::Exact)?;
     let mut bytes = header(cfg, &sigs, xxhash_rust::xxh3::xxh3_64(&img));
     bytes.extend_from_slice(&img);
     let dir = path.parent().unwrap_or(Path::new("."));
@@ -448,8 +367,13 @@ pub fn prepare_dirs(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::SkipReason;
     use crate::fixtures::{ClipSpec, write_clip};
-    use crate::image::build_image;
+    use crate::image::ImagePath;
+
+    fn exact_u8(r: &[&Path], c: &ImageConfig) -> Vec<u8> {
+        decode_join(r, c, Decode::Exact).unwrap()
+    }
 
     fn cams(clip: &Path, f: usize) -> Vec<PathBuf> {
         crate::image::CAMERAS
@@ -513,11 +437,7 @@ mod tests {
             let p = cams(&clip, f);
             let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
             let cached = load_u8(&r, &c).unwrap();
-            assert_eq!(cached, build_image_u8(&r, &exact(&c)).unwrap());
-            let a = build_image_cached(&r, &c, true).unwrap();
-            let b = build_image(&r, &exact(&c)).unwrap();
-            assert_eq!(a.len(), b.len());
-            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+            assert_eq!(cached, exact_u8(&r, &c));
         }
         // Another configuration does not use these files.
         let other = ImageConfig {
@@ -531,8 +451,6 @@ mod tests {
         std::fs::copy(&cams(&clip, 1)[1], &p[1]).unwrap();
         let m = load_u8(&r, &c).unwrap_err();
         assert_eq!(m.kind, MissKind::Stale, "{m:?}");
-        let fell_back = build_image_u8_cached(&r, &c, true).unwrap();
-        assert_eq!(fell_back, build_image_u8(&r, &exact(&c)).unwrap());
         // Same length, one byte changed in the tail: still detected.
         let p2 = cams(&clip, 2);
         let r2: Vec<&Path> = p2.iter().map(PathBuf::as_path).collect();
@@ -584,11 +502,7 @@ mod tests {
         let m = load_u8(&r, &c).unwrap_err();
         assert_eq!(m.kind, MissKind::Corrupt, "{m:?}");
         assert!(m.detail.contains("checksum"), "{}", m.detail);
-        // Lenient: the exact image, not the damaged one.
-        assert_eq!(
-            build_image_u8_cached(&r, &c, false).unwrap(),
-            build_image_u8(&r, &exact(&c)).unwrap()
-        );
+        assert!(m.path.ends_with("00000.u8"), "{m:?}");
     }
 
     #[test]
@@ -611,14 +525,6 @@ mod tests {
         let p = cams(&clip, 0);
         let r: Vec<&Path> = p.iter().map(PathBuf::as_path).collect();
         assert_eq!(load_u8(&r, &c).unwrap_err().kind, MissKind::Corrupt);
-        // Lenient: the exact image; strict: an error naming the cache file.
-        assert_eq!(
-            build_image_u8_cached(&r, &c, false).unwrap(),
-            build_image_u8(&r, &exact(&c)).unwrap()
-        );
-        let e = build_image_cached(&r, &c, true).unwrap_err();
-        assert_eq!(e.skip_reason(), Some(SkipReason::ImageCorrupt));
-        assert!(e.to_string().contains("00000.u8"), "{e}");
         // Bad magic too.
         std::fs::write(&file, b"JUNKJUNKJUNKJUNKJUNKJUNKJUNK").unwrap();
         assert_eq!(load_u8(&r, &c).unwrap_err().kind, MissKind::Corrupt);
@@ -656,31 +562,5 @@ mod tests {
             .flatten()
             .collect();
         assert_eq!(left.len(), 1);
-    }
-
-    #[test]
-    fn dataset_cached_equals_exact() {
-        let t = tempfile::tempdir().unwrap();
-        write_clip(t.path(), "C", &ClipSpec::default()).unwrap();
-        let mk = |p| crate::sample::DataConfig {
-            image: ImageConfig {
-                image_path: p,
-                ..cfg()
-            },
-            ..Default::default()
-        };
-        prepare(t.path(), &cfg(), &|_, _| {}).unwrap();
-        let ex = crate::Dataset::open(t.path(), mk(ImagePath::Exact)).unwrap();
-        let ca = crate::Dataset::open(t.path(), mk(ImagePath::Cached)).unwrap();
-        for k in [0, ex.len() - 1] {
-            let (a, b) = (ex.get(k).unwrap(), ca.get(k).unwrap());
-            assert!(
-                a.image
-                    .iter()
-                    .zip(&b.image)
-                    .all(|(x, y)| x.to_bits() == y.to_bits())
-            );
-            assert_eq!(a, b);
-        }
     }
 }

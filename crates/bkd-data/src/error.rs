@@ -232,6 +232,60 @@ pub struct SkipReport {
     pub notes: BTreeMap<String, usize>,
     /// The same notes per clip name.
     pub clip_notes: BTreeMap<String, BTreeMap<String, usize>>,
+    /// Image-cache lookups of the samples built (all zero unless the
+    /// image path is `cached`).
+    pub cache: CacheCounters,
+}
+
+/// Counts of one run's image-cache lookups (the `cached` image path,
+/// [`crate::source::ImageSource`]): each built image is one hit or one
+/// fallback to the exact path. Kept per sample ([`crate::SampleNotes`])
+/// and summed in the run's [`SkipReport`], so two loaders in one process
+/// count separately.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CacheCounters {
+    /// Images read from the cache.
+    pub hits: u64,
+    /// Fallbacks to the exact path: no cache file.
+    pub missing: u64,
+    /// Fallbacks: a source changed or the header is for another config.
+    pub stale: u64,
+    /// Fallbacks (lenient) or errors (strict): a corrupt cache file.
+    pub corrupt: u64,
+}
+
+impl CacheCounters {
+    /// All fallbacks to the exact path.
+    pub fn fallbacks(&self) -> u64 {
+        self.missing + self.stale + self.corrupt
+    }
+
+    /// All lookups (hits + fallbacks).
+    pub fn lookups(&self) -> u64 {
+        self.hits + self.fallbacks()
+    }
+
+    /// Adds another run's counts.
+    pub fn add(&mut self, o: &CacheCounters) {
+        self.hits += o.hits;
+        self.missing += o.missing;
+        self.stale += o.stale;
+        self.corrupt += o.corrupt;
+    }
+}
+
+impl fmt::Display for CacheCounters {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} hit, {} fell back to exact (missing {}, stale {}, corrupt {})",
+            self.hits,
+            self.fallbacks(),
+            self.missing,
+            self.stale,
+            self.corrupt
+        )
+    }
 }
 
 impl SkipReport {
@@ -293,6 +347,7 @@ impl SkipReport {
     /// Adds another report's counts (examples kept up to the limit).
     pub fn merge(&mut self, other: &SkipReport) {
         self.ok += other.ok;
+        self.cache.add(&other.cache);
         for (r, n) in &other.counts {
             *self.counts.entry(*r).or_default() += n;
         }
@@ -323,6 +378,9 @@ impl fmt::Display for SkipReport {
         }
         for (name, n) in &self.notes {
             writeln!(f, "  note {name}: {n}")?;
+        }
+        if self.cache.lookups() > 0 {
+            writeln!(f, "  image cache: {}", self.cache)?;
         }
         Ok(())
     }

@@ -10,9 +10,11 @@
 //! smallest reduced-DCT scale (1/8, 1/4, 1/2, 1) that keeps at least the
 //! output resolution in both axes, and resizes from there with the same
 //! kernel. Neither path copies the crop or the join: the resize reads the
-//! three decoded buffers through a per-column table. A third, `cached`,
-//! reads the exact path's u8 image from `bkd data prepare`'s files
-//! ([`crate::cache`]).
+//! three decoded buffers through a per-column table. A third choice,
+//! `cached`, reads the exact path's u8 image from `bkd data prepare`'s files
+//! ([`crate::cache`]); which of the three a dataset uses is decided once,
+//! in [`crate::source::ImageSource`]. This module only decodes: it does not
+//! know about the cache.
 
 use std::path::Path;
 
@@ -58,8 +60,30 @@ pub enum ImagePath {
     /// The `bkd data prepare` cache (`<clip>/cache/rgb_{H}x{W}/NNNNN.u8`,
     /// [`crate::cache`]): the exact path's u8 image, read and normalised;
     /// falls back to `exact` when the file is missing, stale or corrupt
-    /// (counted in [`crate::cache::counters`]). Same tensor as `exact`.
+    /// (counted per run, [`crate::error::CacheCounters`]). Same tensor as
+    /// `exact`. Chosen by [`crate::source::ImageSource`].
     Cached,
+}
+
+/// How JPEGs are decoded and resized: the part of an [`ImagePath`] this
+/// module implements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Decode {
+    /// Full-size decode + the reference's resize.
+    Exact,
+    /// Reduced-DCT decode + the same resize.
+    Fast,
+}
+
+impl ImagePath {
+    /// The decode this path uses when it decodes: `cached` holds (and
+    /// falls back to) the exact image, so it decodes exactly.
+    pub fn decode(self) -> Decode {
+        match self {
+            ImagePath::Exact | ImagePath::Cached => Decode::Exact,
+            ImagePath::Fast => Decode::Fast,
+        }
+    }
 }
 
 /// Image options. Defaults: 256×900 (H×W), three cameras, `exact`.
@@ -359,26 +383,41 @@ pub fn fast_scale(_w: usize, h: usize, joined_w: usize, out_h: usize, out_w: usi
 }
 
 /// Builds the normalised 3×H×W image of one frame from the camera JPEG
-/// files (`paths` in [`ImageConfig::cameras`] order). This function only
-/// decodes: `cached` is decided by the caller ([`crate::cache`] reads the
-/// prepared files and falls back here), and is treated as `exact` here.
+/// files (`paths` in [`ImageConfig::cameras`] order), decoding as
+/// `cfg.image_path` does ([`ImagePath::decode`]: `cached` decodes exactly;
+/// reading the cache is [`crate::source::ImageSource`]'s job).
 pub fn build_image(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<f32>> {
-    with_segments(paths, cfg, |segs| {
-        resize_segments_normalised(segs, cfg.height, cfg.width)
-    })
+    decode_join_normalised(paths, cfg, cfg.image_path.decode())
 }
 
 /// [`build_image`] before normalisation: planar u8 CHW.
 pub fn build_image_u8(paths: &[&Path], cfg: &ImageConfig) -> Result<Vec<u8>> {
-    with_segments(paths, cfg, |segs| {
+    decode_join(paths, cfg, cfg.image_path.decode())
+}
+
+/// Decodes, crops, joins and resizes the cameras with `decode` (whatever
+/// `cfg.image_path` says): planar u8 CHW, `3 × cfg.height × cfg.width`.
+pub fn decode_join(paths: &[&Path], cfg: &ImageConfig, decode: Decode) -> Result<Vec<u8>> {
+    with_segments(paths, cfg, decode, |segs| {
         resize_segments(segs, cfg.height, cfg.width)
+    })
+}
+
+/// [`decode_join`] fused with [`normalise`]: 3×H×W `f32`.
+pub fn decode_join_normalised(
+    paths: &[&Path],
+    cfg: &ImageConfig,
+    decode: Decode,
+) -> Result<Vec<f32>> {
+    with_segments(paths, cfg, decode, |segs| {
+        resize_segments_normalised(segs, cfg.height, cfg.width)
     })
 }
 
 /// [`build_image`] from JPEG bytes already in memory (a closed-loop agent's
 /// camera frames, JPEG-encoded as the dataset's are). `names` label each
-/// camera in errors. The `cached` path has no cache for in-memory frames and
-/// decodes exactly, as the cache was written.
+/// camera in errors. In-memory frames have no cache, so `cached` decodes
+/// exactly, as the cache was written.
 pub fn build_image_from_jpegs(
     jpegs: &[&[u8]],
     names: &[&Path],
@@ -397,14 +436,7 @@ pub fn build_image_from_jpegs(
             ),
         ));
     }
-    let cfg = match cfg.image_path {
-        ImagePath::Cached => ImageConfig {
-            image_path: ImagePath::Exact,
-            ..cfg.clone()
-        },
-        _ => cfg.clone(),
-    };
-    segments_of(jpegs, names, &cfg, |segs| {
+    segments_of(jpegs, names, cfg, cfg.image_path.decode(), |segs| {
         resize_segments_normalised(segs, cfg.height, cfg.width)
     })
 }
@@ -413,6 +445,7 @@ pub fn build_image_from_jpegs(
 fn with_segments<T>(
     paths: &[&Path],
     cfg: &ImageConfig,
+    decode: Decode,
     f: impl FnOnce(&[Segment<'_>]) -> T,
 ) -> Result<T> {
     let bytes = paths
@@ -420,7 +453,7 @@ fn with_segments<T>(
         .map(|p| read_bytes(p))
         .collect::<Result<Vec<_>>>()?;
     let refs: Vec<&[u8]> = bytes.iter().map(|b| b.as_slice()).collect();
-    segments_of(&refs, paths, cfg, f)
+    segments_of(&refs, paths, cfg, decode, f)
 }
 
 /// Decodes the cameras' JPEG bytes and hands the crop segments to `f`.
@@ -428,6 +461,7 @@ fn segments_of<T>(
     bytes: &[&[u8]],
     paths: &[&Path],
     cfg: &ImageConfig,
+    decode: Decode,
     f: impl FnOnce(&[Segment<'_>]) -> T,
 ) -> Result<T> {
     let (w, h) = jpeg_size(bytes[0], paths[0])?;
@@ -453,9 +487,9 @@ fn segments_of<T>(
         crop_columns(w).to_vec()
     };
     let joined: usize = crops_full.iter().map(|(a, b)| b - a).sum();
-    let k = match cfg.image_path {
-        ImagePath::Exact | ImagePath::Cached => 8,
-        ImagePath::Fast => fast_scale(w, h, joined, cfg.height, cfg.width),
+    let k = match decode {
+        Decode::Exact => 8,
+        Decode::Fast => fast_scale(w, h, joined, cfg.height, cfg.width),
     };
     let imgs = bytes
         .iter()

@@ -10,7 +10,8 @@
 //! - [`npz`]: expert assessments (`arr_0` of an npz).
 //! - [`geometry`]: the ego frame.
 //! - [`image`]: the three-camera join, exact and fast resize paths.
-//! - [`cache`]: `bkd data prepare`'s resized u8 image caches (the `cached` path).
+//! - [`cache`]: `bkd data prepare`'s resized u8 image caches (the files).
+//! - [`source`]: where a sample's image comes from (decode or cache), chosen once.
 //! - [`scene`]: obstacles, scene facts, the BEV raster.
 //! - [`sample`]: one sample, the [`Dataset`] index.
 //! - [`loader`]: the multi-threaded loader and tensor [`Batch`].
@@ -31,14 +32,16 @@ pub mod loader;
 pub mod npz;
 pub mod sample;
 pub mod scene;
+pub mod source;
 pub mod track;
 mod views;
 pub mod viz;
 
 pub use augment::AugmentConfig;
 pub use camera::Camera;
-pub use error::{Error, Result, SkipReason, SkipReport};
+pub use error::{CacheCounters, Error, Result, SkipReason, SkipReport};
 pub use image::{ImageConfig, ImagePath};
 pub use loader::{Batch, Loader, LoaderConfig, collate};
 pub use sample::{DataConfig, Dataset, Sample, SampleId, SampleNotes};
 pub use scene::BevConfig;
+pub use source::ImageSource;

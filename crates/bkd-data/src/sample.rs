@@ -16,13 +16,14 @@ use crate::anno::{MAX_SPEED, read_frame, validate_frame};
 use crate::augment::AugmentConfig;
 use crate::camera::Camera;
 use crate::clip::{Clip, FUTURE_OFFSETS, discover_checked, read_list};
-use crate::error::{Error, Result, SkipReason, SkipReport};
+use crate::error::{CacheCounters, Error, Result, SkipReason, SkipReport};
 use crate::geometry::EgoFrame;
-use crate::image::{ImageConfig, ImagePath, build_image, build_image_u8, jpeg_size, normalise};
+use crate::image::{ImageConfig, jpeg_size, normalise};
 use crate::npz::{FEATURE_DIM, read_expert};
 use crate::scene::{
     BevConfig, Obstacle, TriggerRule, all_obstacles, bev_raster, nearest_obstacles, scene_facts,
 };
+use crate::source::ImageSource;
 use crate::track::TrackCache;
 
 /// Reader options. Defaults: image 256×900 `exact` path, BEV 180×180 at
@@ -194,6 +195,9 @@ pub struct SampleNotes {
     pub stop_flag_disagrees: bool,
     /// The light trigger test disagreed with the flags.
     pub light_flag_disagrees: bool,
+    /// This sample's image-cache lookup (`cached` path only; summed in
+    /// [`SkipReport::cache`]).
+    pub cache: CacheCounters,
 }
 
 impl SampleNotes {
@@ -211,6 +215,7 @@ impl SampleNotes {
             "light_flag_disagrees",
             self.light_flag_disagrees as usize,
         );
+        r.cache.add(&self.cache);
     }
 }
 
@@ -228,6 +233,8 @@ pub struct Dataset {
     pub index_report: SkipReport,
     /// Parsed per-clip annotations, shared by workers and epochs.
     pub tracks: Arc<TrackCache>,
+    /// Where images come from, chosen once from `cfg.image` and `cfg.strict`.
+    source: ImageSource,
 }
 
 impl Dataset {
@@ -309,18 +316,25 @@ impl Dataset {
             return Err(Error::NoClips(dirs.first().cloned().unwrap_or_default()));
         }
         let tracks = Arc::new(TrackCache::new(cfg.track_cache_frames));
+        let source = ImageSource::new(&cfg.image, cfg.strict);
         Ok(Dataset {
             clips,
             index,
             cfg,
             index_report: report,
             tracks,
+            source,
         })
     }
 
     /// A dataset over a subset of this one's clip folders (same options).
     pub fn subset(&self, dirs: &[PathBuf]) -> Result<Dataset> {
         Dataset::from_dirs(dirs, self.cfg.clone())
+    }
+
+    /// The image source (from `cfg.image` at construction).
+    pub fn image_source(&self) -> &ImageSource {
+        &self.source
     }
 
     /// Number of samples in the index.
@@ -368,21 +382,24 @@ impl Dataset {
     /// `Err(Error::Invalid)` naming the reason, file and field (the loader
     /// skips it unless strict).
     pub fn get(&self, k: usize) -> Result<Sample> {
-        self.build(k, true, None)
+        self.build(k, None)
     }
 
     /// Builds sample `k` for epoch `epoch`: with `augment.enabled`, the
     /// image is augmented deterministically for (seed, epoch, k).
     pub fn get_for_epoch(&self, k: usize, epoch: u64) -> Result<Sample> {
         let aug = self.cfg.augment.enabled.then_some(epoch);
-        self.build(k, true, aug)
+        self.build(k, aug)
     }
 
     /// Checks sample `k`'s files without decoding images (annotations
     /// parsed and range-checked, JPEG headers read and compared, expert
     /// files parsed); returns the sample's notes.
     pub fn check(&self, k: usize) -> Result<SampleNotes> {
-        self.build(k, false, None).map(|s| s.notes)
+        let (sample, scene) = self.labels(k)?;
+        check_camera_files(&scene.cams, &sample.cameras, &self.cfg.image)?;
+        check_sample(&sample, &scene.cur_path, &self.cfg)?;
+        Ok(sample.notes)
     }
 
     /// Checks every sample in parallel; the report counts the clip-level
@@ -410,7 +427,9 @@ impl Dataset {
         Ok(report)
     }
 
-    fn build(&self, k: usize, decode: bool, aug_epoch: Option<u64>) -> Result<Sample> {
+    /// Sample `k` without its image, obstacles and BEV (every label,
+    /// checked), and what the image and scene parts need.
+    fn labels(&self, k: usize) -> Result<(Sample, SceneInputs)> {
         let &(ci, i) = self.index.get(k).ok_or(Error::OutOfRange {
             index: k,
             len: self.len(),
@@ -510,104 +529,34 @@ impl Dataset {
                 cameras.push(c);
             }
         }
-        // Images last: the expensive part, after every cheap check passed.
+        let ego_ext = cur
+            .ego_box()
+            .map(|b| {
+                let e = |j: usize| {
+                    b.extent
+                        .get(j)
+                        .copied()
+                        .filter(|v| v.is_finite() && v.abs() <= crate::anno::MAX_EXTENT)
+                };
+                [
+                    e(0).unwrap_or(2.45).abs() as f32,
+                    e(1).unwrap_or(1.0).abs() as f32,
+                ]
+            })
+            .unwrap_or([2.45, 1.0]);
         let cams: Vec<PathBuf> = cfg
             .image
             .cameras()
             .iter()
             .map(|c| clip.image_path(c, i))
             .collect();
-        let cam_refs: Vec<&Path> = cams.iter().map(PathBuf::as_path).collect();
-        let (image, image_hw, obstacles, bev) = if decode {
-            let image = match aug_epoch {
-                Some(epoch) => {
-                    let mut u8img = if cfg.image.image_path == ImagePath::Cached {
-                        crate::cache::build_image_u8_cached(&cam_refs, &cfg.image, cfg.strict)?
-                    } else {
-                        build_image_u8(&cam_refs, &cfg.image)?
-                    };
-                    crate::augment::augment(
-                        &mut u8img,
-                        cfg.image.height,
-                        cfg.image.width,
-                        &cfg.augment,
-                        epoch,
-                        k as u64,
-                        self.len() as u64,
-                    );
-                    normalise(&u8img)
-                }
-                None if cfg.image.image_path == ImagePath::Cached => {
-                    crate::cache::build_image_cached(&cam_refs, &cfg.image, cfg.strict)?
-                }
-                None => build_image(&cam_refs, &cfg.image)?,
-            };
-            let obstacles = nearest_obstacles(&all, cfg.obstacle_radius, cfg.max_obstacles);
-            let ego_ext = cur
-                .ego_box()
-                .map(|b| {
-                    let e = |j: usize| {
-                        b.extent
-                            .get(j)
-                            .copied()
-                            .filter(|v| v.is_finite() && v.abs() <= crate::anno::MAX_EXTENT)
-                    };
-                    [
-                        e(0).unwrap_or(2.45).abs() as f32,
-                        e(1).unwrap_or(1.0).abs() as f32,
-                    ]
-                })
-                .unwrap_or([2.45, 1.0]);
-            let bev = bev_raster(&cfg.bev, &obstacles, ego_ext, target_point);
-            (image, (cfg.image.height, cfg.image.width), obstacles, bev)
-        } else {
-            let mut first: Option<((usize, usize), &Path)> = None;
-            for (p, key) in cam_refs.iter().zip(cfg.image.cameras()) {
-                let b = std::fs::read(p).map_err(|e| Error::image_io(p, e))?;
-                let size = jpeg_size(&b, p)?;
-                match first {
-                    None => first = Some((size, p)),
-                    Some((s0, p0)) if s0 != size => {
-                        return Err(Error::invalid(
-                            SkipReason::ImageCorrupt,
-                            p,
-                            "size",
-                            format!(
-                                "{}×{} differs from {}: {}×{}",
-                                size.0,
-                                size.1,
-                                p0.display(),
-                                s0.0,
-                                s0.1
-                            ),
-                        ));
-                    }
-                    _ => {}
-                }
-                let sensor = crate::image::sensor_key(key);
-                if let Some(c) = cameras.iter().find(|c| Some(c.name.as_str()) == sensor)
-                    && (c.width, c.height) != size
-                {
-                    return Err(Error::invalid(
-                        SkipReason::ImageCorrupt,
-                        p,
-                        "size",
-                        format!(
-                            "{}×{} but sensors.{}.image_size is {}×{}",
-                            size.0, size.1, c.name, c.width, c.height
-                        ),
-                    ));
-                }
-            }
-            Default::default()
-        };
         let sample = Sample {
             id: SampleId {
                 clip: clip.name.clone(),
                 frame: i,
             },
-            image,
-            image_hw,
+            image: Vec::new(),
+            image_hw: (0, 0),
             state,
             target_point,
             waypoints,
@@ -619,16 +568,107 @@ impl Dataset {
             expert_value,
             expert_features,
             future_features,
-            obstacles,
-            bev,
+            obstacles: Vec::new(),
+            bev: Vec::new(),
             bev_size: cfg.bev.size,
             facts,
             cameras,
             notes,
         };
-        check_sample(&sample, &cur_path, cfg)?;
-        Ok(sample)
+        let scene = SceneInputs {
+            all,
+            ego_ext,
+            cams,
+            cur_path,
+        };
+        Ok((sample, scene))
     }
+
+    /// Builds sample `k`: [`Dataset::labels`], then the image (augmented
+    /// for `aug_epoch`), the nearest obstacles and the BEV raster.
+    fn build(&self, k: usize, aug_epoch: Option<u64>) -> Result<Sample> {
+        let (mut s, scene) = self.labels(k)?;
+        let cfg = &self.cfg;
+        let cam_refs: Vec<&Path> = scene.cams.iter().map(PathBuf::as_path).collect();
+        let counts = &mut s.notes.cache;
+        s.image = match aug_epoch {
+            Some(epoch) => {
+                let mut u8img = self.source.image_u8(&cam_refs, counts)?;
+                crate::augment::augment(
+                    &mut u8img,
+                    cfg.image.height,
+                    cfg.image.width,
+                    &cfg.augment,
+                    epoch,
+                    k as u64,
+                    self.len() as u64,
+                );
+                normalise(&u8img)
+            }
+            None => self.source.image(&cam_refs, counts)?,
+        };
+        s.image_hw = (cfg.image.height, cfg.image.width);
+        s.obstacles = nearest_obstacles(&scene.all, cfg.obstacle_radius, cfg.max_obstacles);
+        s.bev = bev_raster(&cfg.bev, &s.obstacles, scene.ego_ext, s.target_point);
+        check_sample(&s, &scene.cur_path, cfg)?;
+        Ok(s)
+    }
+}
+
+/// What [`Dataset::labels`] leaves for the image and scene parts.
+struct SceneInputs {
+    /// Every obstacle of the frame, ego frame.
+    all: Vec<Obstacle>,
+    /// The ego's (length, width) half extents, metres.
+    ego_ext: [f32; 2],
+    /// The camera JPEGs, [`ImageConfig::cameras`] order.
+    cams: Vec<PathBuf>,
+    /// The current frame's annotation file.
+    cur_path: PathBuf,
+}
+
+/// Reads the camera JPEGs' headers (no decode): all the same size, and the
+/// size the frame's `sensors` block gives, where it gives one.
+fn check_camera_files(cams: &[PathBuf], cameras: &[Camera], cfg: &ImageConfig) -> Result<()> {
+    let mut first: Option<((usize, usize), &Path)> = None;
+    for (p, key) in cams.iter().zip(cfg.cameras()) {
+        let b = std::fs::read(p).map_err(|e| Error::image_io(p, e))?;
+        let size = jpeg_size(&b, p)?;
+        match first {
+            None => first = Some((size, p)),
+            Some((s0, p0)) if s0 != size => {
+                return Err(Error::invalid(
+                    SkipReason::ImageCorrupt,
+                    p,
+                    "size",
+                    format!(
+                        "{}×{} differs from {}: {}×{}",
+                        size.0,
+                        size.1,
+                        p0.display(),
+                        s0.0,
+                        s0.1
+                    ),
+                ));
+            }
+            _ => {}
+        }
+        let sensor = crate::image::sensor_key(key);
+        if let Some(c) = cameras.iter().find(|c| Some(c.name.as_str()) == sensor)
+            && (c.width, c.height) != size
+        {
+            return Err(Error::invalid(
+                SkipReason::ImageCorrupt,
+                p,
+                "size",
+                format!(
+                    "{}×{} but sensors.{}.image_size is {}×{}",
+                    size.0, size.1, c.name, c.width, c.height
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Largest |target point| / |waypoint| coordinate accepted, metres.

@@ -152,3 +152,67 @@ fn augmentation_is_off_by_default_and_reproducible() {
     let other = Loader::new(Arc::new(Dataset::open(dir.path(), c).unwrap()), lc).unwrap();
     assert_ne!(images(&other, 0), a0);
 }
+
+/// Cache counters belong to a run: a train and a validation loader in one
+/// process, built at the same time and read interleaved, each report only
+/// their own samples' lookups.
+#[test]
+fn two_loaders_count_their_own_cache_lookups() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = ClipSpec {
+        frames: 30,
+        width: 160,
+        height: 90,
+        ..Default::default()
+    };
+    let train_clip = write_clip(dir.path(), "Train", &spec).unwrap();
+    let val_clip = write_clip(dir.path(), "Val", &spec).unwrap();
+    let mut c = cfg();
+    c.image.image_path = bkd_data::ImagePath::Cached;
+    // Only the training clip is prepared: its images hit, validation's fall back.
+    let rep = bkd_data::cache::prepare_dirs(&[train_clip.clone()], &c.image, &|_, _| {}).unwrap();
+    assert_eq!(rep.written, 30);
+    let train = Arc::new(Dataset::from_dirs(&[train_clip], c.clone()).unwrap());
+    let val = Arc::new(Dataset::from_dirs(&[val_clip], c).unwrap());
+    let lc = LoaderConfig {
+        batch_size: 1,
+        workers: 2,
+        ..Default::default()
+    };
+    let (lt, lv) = (
+        Loader::new(train, lc.clone()).unwrap(),
+        Loader::new(val, lc).unwrap(),
+    );
+    let (mut et, mut ev) = (lt.epoch(0), lv.epoch(0));
+    loop {
+        let (a, b) = (et.next(), ev.next());
+        if a.is_none() && b.is_none() {
+            break;
+        }
+        a.into_iter().chain(b).for_each(|r| {
+            r.unwrap();
+        });
+    }
+    let (rt, rv) = (et.report().cache, ev.report().cache);
+    assert_eq!(
+        rt,
+        bkd_data::CacheCounters {
+            hits: 4,
+            ..Default::default()
+        }
+    );
+    assert_eq!(
+        rv,
+        bkd_data::CacheCounters {
+            missing: 4,
+            ..Default::default()
+        }
+    );
+    // A second epoch starts its own count.
+    let mut e1 = lt.epoch(1);
+    for b in e1.by_ref() {
+        b.unwrap();
+    }
+    assert_eq!(e1.report().cache.hits, 4);
+    assert!(e1.report().to_string().contains("image cache: 4 hit"));
+}
