@@ -1,8 +1,12 @@
 //! `expert_assessment/NNNNN.npz` (`reference/bench2drive.md`): a zip
 //! (stored or deflate, zip64 extras tolerated) holding `arr_0.npy`, whose
 //! array is concat[expert latent feature (1536), value, discrete action
-//! index]. Parsed for real: zip central directory, local header, npy v1–v3
-//! header, little/big-endian f4/f8 data.
+//! index]. The archive is read with the `zip` crate (stored or deflate,
+//! zip64 as numpy's `savez` writes it, CRC-32 checked); the npy member
+//! (v1–v3 header, little/big-endian f4/f8 data) by [`parse_npy`] here:
+//! `npyz` parses the header dictionary with a general Python-literal
+//! parser that costs ~18 µs a file, 7× this whole read, on the loader's
+//! path (five npz files a sample; docs/data.md, "Expert assessments").
 
 use std::io::Read;
 use std::path::Path;
@@ -33,92 +37,23 @@ fn u16le(b: &[u8], at: usize) -> Option<u16> {
 fn u32le(b: &[u8], at: usize) -> Option<u32> {
     Some(u32::from_le_bytes(b.get(at..at + 4)?.try_into().ok()?))
 }
-fn u64le(b: &[u8], at: usize) -> Option<u64> {
-    Some(u64::from_le_bytes(b.get(at..at + 8)?.try_into().ok()?))
-}
 
-/// Extracts one member of a zip archive held in memory. `what` names the
-/// archive in errors.
+/// Extracts one member of a zip archive held in memory (the `zip` crate:
+/// stored or deflate, zip64, CRC-32 checked). `path` names the archive in
+/// errors: `zip` for a damaged archive, the member's name for a missing or
+/// damaged member.
 pub fn zip_member(zip: &[u8], name: &str, path: &Path) -> Result<Vec<u8>> {
-    // End of central directory: signature 0x06054b50 within the last 64 KiB + 22.
-    let min = zip.len().saturating_sub(22 + 65535);
-    let eocd = (min..=zip.len().saturating_sub(22))
-        .rev()
-        .find(|&i| u32le(zip, i) == Some(0x0605_4b50))
-        .ok_or_else(|| bad(path, "zip", "no end-of-central-directory record"))?;
-    let entries = u16le(zip, eocd + 10).unwrap_or(0) as usize;
-    let mut cd = u32le(zip, eocd + 16).unwrap_or(u32::MAX) as u64;
-    if cd == 0xFFFF_FFFF {
-        // zip64 locator just before the EOCD.
-        let loc = eocd
-            .checked_sub(20)
-            .filter(|&l| u32le(zip, l) == Some(0x0706_4b50))
-            .ok_or_else(|| bad(path, "zip", "zip64 locator missing"))?;
-        let rec = u64le(zip, loc + 8).ok_or_else(|| bad(path, "zip", "truncated"))? as usize;
-        cd = u64le(zip, rec + 48).ok_or_else(|| bad(path, "zip", "truncated zip64 record"))?;
-    }
-    let mut at = cd as usize;
-    for _ in 0..entries.max(1) {
-        if u32le(zip, at) != Some(0x0201_4b50) {
-            break;
-        }
-        let trunc = || bad(path, "zip", "truncated central directory");
-        let method = u16le(zip, at + 10).ok_or_else(trunc)?;
-        let mut csize = u32le(zip, at + 20).ok_or_else(trunc)? as u64;
-        let mut usize_ = u32le(zip, at + 24).ok_or_else(trunc)? as u64;
-        let nlen = u16le(zip, at + 28).ok_or_else(trunc)? as usize;
-        let xlen = u16le(zip, at + 30).ok_or_else(trunc)? as usize;
-        let clen = u16le(zip, at + 32).ok_or_else(trunc)? as usize;
-        let mut local = u32le(zip, at + 42).ok_or_else(trunc)? as u64;
-        let fname = zip.get(at + 46..at + 46 + nlen).ok_or_else(trunc)?;
-        // zip64 extra field (id 1): the 0xFFFFFFFF fields, in order.
-        let extra = zip
-            .get(at + 46 + nlen..at + 46 + nlen + xlen)
-            .ok_or_else(trunc)?;
-        let mut e = 0;
-        while e + 4 <= extra.len() {
-            let id = u16le(extra, e).unwrap_or(0);
-            let sz = u16le(extra, e + 2).unwrap_or(0) as usize;
-            if id == 1 {
-                let mut p = e + 4;
-                for field in [&mut usize_, &mut csize, &mut local] {
-                    if *field == 0xFFFF_FFFF {
-                        *field = u64le(extra, p).ok_or_else(trunc)?;
-                        p += 8;
-                    }
-                }
-            }
-            e += 4 + sz;
-        }
-        if fname == name.as_bytes() {
-            let l = local as usize;
-            if u32le(zip, l) != Some(0x0403_4b50) {
-                return Err(bad(path, name, "bad local file header"));
-            }
-            let lnlen = u16le(zip, l + 26).ok_or_else(trunc)? as usize;
-            let lxlen = u16le(zip, l + 28).ok_or_else(trunc)? as usize;
-            let start = l + 30 + lnlen + lxlen;
-            let data = zip
-                .get(start..start + csize as usize)
-                .ok_or_else(|| bad(path, name, "member data truncated"))?;
-            return match method {
-                0 => Ok(data.to_vec()),
-                8 => {
-                    let mut out = Vec::with_capacity(usize_ as usize);
-                    flate2::read::DeflateDecoder::new(data)
-                        .read_to_end(&mut out)
-                        .map_err(|e| bad(path, name, format!("deflate: {e}")))?;
-                    if out.len() as u64 != usize_ {
-                        return Err(bad(path, name, "deflated size mismatch"));
-                    }
-                    Ok(out)
-                }
-                m => Err(bad(path, name, format!("unsupported zip method {m}"))),
-            };
-        }
-        at += 46 + nlen + xlen + clen;
-    }
-    Err(bad(path, name, "member not in archive"))
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(zip))
+        .map_err(|e| bad(path, "zip", e.to_string()))?;
+    let mut member = archive.by_name(name).map_err(|e| match e {
+        zip::result::ZipError::FileNotFound => bad(path, name, "member not in archive"),
+        e => bad(path, name, e.to_string()),
+    })?;
+    let mut out = Vec::with_capacity(member.size() as usize);
+    member
+        .read_to_end(&mut out)
+        .map_err(|e| bad(path, name, e.to_string()))?;
+    Ok(out)
 }
 
 /// Parses a `.npy` file holding a float array (f4 or f8, either byte order,
@@ -263,63 +198,22 @@ pub fn npy_bytes_f32(v: &[f32]) -> Vec<u8> {
     out
 }
 
-/// Writes a one-member zip (stored, or raw-deflate when `deflate`).
+/// Writes a one-member zip (stored, or deflate when `deflate`).
 pub fn zip_bytes(name: &str, data: &[u8], deflate: bool) -> Vec<u8> {
-    let mut crc = flate2::Crc::new();
-    crc.update(data);
-    let crc = crc.sum();
-    let body = if deflate {
-        use std::io::Write;
-        let mut e = flate2::write::DeflateEncoder::new(Vec::new(), flate2::Compression::fast());
-        let _ = e.write_all(data);
-        e.finish().unwrap_or_default()
+    use std::io::Write;
+    let method = if deflate {
+        zip::CompressionMethod::Deflated
     } else {
-        data.to_vec()
+        zip::CompressionMethod::Stored
     };
-    let method: u16 = if deflate { 8 } else { 0 };
-    let mut out = Vec::new();
-    let put16 = |o: &mut Vec<u8>, v: u16| o.extend_from_slice(&v.to_le_bytes());
-    let put32 = |o: &mut Vec<u8>, v: u32| o.extend_from_slice(&v.to_le_bytes());
-    put32(&mut out, 0x0403_4b50);
-    put16(&mut out, 20);
-    put16(&mut out, 0);
-    put16(&mut out, method);
-    put32(&mut out, 0);
-    put32(&mut out, crc);
-    put32(&mut out, body.len() as u32);
-    put32(&mut out, data.len() as u32);
-    put16(&mut out, name.len() as u16);
-    put16(&mut out, 0);
-    out.extend_from_slice(name.as_bytes());
-    out.extend_from_slice(&body);
-    let cd = out.len() as u32;
-    put32(&mut out, 0x0201_4b50);
-    put16(&mut out, 20);
-    put16(&mut out, 20);
-    put16(&mut out, 0);
-    put16(&mut out, method);
-    put32(&mut out, 0);
-    put32(&mut out, crc);
-    put32(&mut out, body.len() as u32);
-    put32(&mut out, data.len() as u32);
-    put16(&mut out, name.len() as u16);
-    put16(&mut out, 0);
-    put16(&mut out, 0);
-    put16(&mut out, 0);
-    put16(&mut out, 0);
-    put32(&mut out, 0);
-    put32(&mut out, 0);
-    out.extend_from_slice(name.as_bytes());
-    let cd_len = out.len() as u32 - cd;
-    put32(&mut out, 0x0605_4b50);
-    put16(&mut out, 0);
-    put16(&mut out, 0);
-    put16(&mut out, 1);
-    put16(&mut out, 1);
-    put32(&mut out, cd_len);
-    put32(&mut out, cd);
-    put16(&mut out, 0);
-    out
+    let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let opts = zip::write::SimpleFileOptions::default().compression_method(method);
+    let written = w
+        .start_file(name, opts)
+        .map_err(std::io::Error::other)
+        .and_then(|()| w.write_all(data));
+    debug_assert!(written.is_ok());
+    w.finish().map(|c| c.into_inner()).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -391,5 +285,36 @@ mod tests {
                 .to_string()
                 .contains("action index")
         );
+    }
+
+    /// Archives laid out as numpy's `savez` writes them (Python's
+    /// `zipfile`, member opened with `force_zip64=True`: zip64 extra fields
+    /// in the local and central headers), one deflated `<f4`, one stored
+    /// `>f8` (written by the script in `tests/data/README.md`).
+    #[test]
+    fn reads_numpy_layout_archives() {
+        for name in ["zip64_deflate.npz", "zip64_stored_f8be.npz"] {
+            let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/data")
+                .join(name);
+            let e = read_expert(&p).unwrap().unwrap();
+            assert_eq!((e.action_index, e.value), (25, -1.25), "{name}");
+            assert_eq!(e.feature, arr(25.0)[..FEATURE_DIM], "{name}");
+        }
+    }
+
+    /// A flipped byte inside a stored member fails the CRC-32 check (the
+    /// hand-written reader this replaced returned the damaged value).
+    #[test]
+    fn damaged_member_bytes_are_corrupt() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.npz");
+        let mut b = zip_bytes("arr_0.npy", &npy_bytes_f32(&arr(2.0)), false);
+        let mid = b.len() / 2;
+        b[mid] ^= 0x40;
+        std::fs::write(&p, &b).unwrap();
+        let e = read_expert(&p).unwrap_err();
+        assert_eq!(e.skip_reason(), Some(SkipReason::ExpertCorrupt), "{e}");
+        assert!(e.to_string().contains("x.npz"), "{e}");
     }
 }
