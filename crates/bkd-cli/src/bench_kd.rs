@@ -123,7 +123,7 @@ pub(crate) fn synthetic_batch(a: &Args, device: Device) -> Batch {
 /// Runs `bkd bench kd`.
 pub fn run(a: Args) -> Result<()> {
     tch::set_num_threads(a.threads);
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     let sp: Preset = a.student.parse().context("--student")?;
     let tp: Preset = a.teacher.parse().context("--teacher")?;
     let s_cfg = sp.config().with_input(a.height, a.width);

@@ -134,7 +134,7 @@ fn script() -> PathBuf {
 }
 
 pub(crate) fn bench_torch(p: Preset, a: &Args) -> Result<serde_json::Value> {
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg(script())
         .args(["--bench", "--preset", p.name()])
         .args([

@@ -164,7 +164,7 @@ fn torch_train_ms(p: Preset, a: &Args) -> Result<f64> {
 /// Runs `bkd bench train`.
 pub fn run(a: Args) -> Result<()> {
     tch::set_num_threads(a.threads);
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     let presets: Vec<Preset> = if a.presets.is_empty() {
         Preset::ALL.to_vec()
     } else {

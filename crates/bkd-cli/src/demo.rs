@@ -51,7 +51,7 @@ pub struct Args {
 
 /// Runs `bkd demo`.
 pub fn run(a: Args) -> Result<()> {
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     let env = crate::env::report();
     println!(
         "[1/4] libtorch {} on {:?} ({} threads, {} CUDA device(s))",

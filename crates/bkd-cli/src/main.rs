@@ -12,6 +12,7 @@ mod bench_sim;
 mod bench_train;
 mod data;
 mod demo;
+mod device;
 mod env;
 mod export;
 mod main_job;

@@ -148,7 +148,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     if threads > 0 {
         tch::set_num_threads(threads);
     }
-    let device = bkd_core::device::parse_device(device)?;
+    let device = crate::device::parse_device(device)?;
     let started = Instant::now();
     let data = a.root.join("data");
     ensure_data(a, &data)?;

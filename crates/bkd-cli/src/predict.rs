@@ -38,7 +38,7 @@ pub struct Args {
 /// shape or with NaN / infinite values (the tensor named), weights made for
 /// another image size (both sizes named), bad weight values.
 pub fn run(a: Args) -> Result<()> {
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty())
         && !dir.is_dir()
     {

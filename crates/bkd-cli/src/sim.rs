@@ -211,7 +211,7 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
                 .weights
                 .as_deref()
                 .context("--policy tcp needs --weights FILE")?;
-            let device = bkd_core::device::parse_device(&e.device)?;
+            let device = crate::device::parse_device(&e.device)?;
             Ok(Box::new(bkd_sim::tcp_policy::TcpPolicy::load(
                 model, weights, options, device,
             )?))
@@ -256,8 +256,7 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         bail!("--width and --height must be positive");
     }
     // the device is checked for every policy, also those that do not use it
-    bkd_core::device::parse_device(&e.device)
-        .with_context(|| format!("--device '{}'", e.device))?;
+    crate::device::parse_device(&e.device).with_context(|| format!("--device '{}'", e.device))?;
     let mut routes = route_set(e.per_type, e.seed);
     if let Some(n) = e.routes {
         if n > routes.len() {

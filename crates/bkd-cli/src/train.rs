@@ -78,7 +78,7 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Summary> 
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
     }
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     let out = a.out.clone().context("--out RUN is required")?;
     let data = match &a.data {
         Some(d) => d.clone(),

@@ -167,7 +167,7 @@ fn export_loads_in_pytorch_strictly_and_torchscript_matches_rust() {
     )
     .unwrap();
     let y = dir.path().join("y.safetensors");
-    let o = bkd_core::pytorch::python_command()
+    let o = bkd_testsupport::python_command()
         .arg(script())
         .arg("--config")
         .arg(out.join("config.json"))
@@ -371,7 +371,7 @@ write_safetensors({{"image": img, "control": torch.tensor(ctrl, dtype=torch.floa
         out = out.to_str().unwrap(),
         y = y.to_str().unwrap(),
     );
-    let o = bkd_core::pytorch::python_command()
+    let o = bkd_testsupport::python_command()
         .args(["-c", &code])
         .output()
         .unwrap();

@@ -16,12 +16,6 @@ pub enum Error {
         /// What went wrong.
         source: std::io::Error,
     },
-    /// A device name that is neither `cpu`, `cuda` nor `cuda:N`.
-    #[error("unknown device '{0}': use cpu, cuda or cuda:N")]
-    BadDevice(String),
-    /// CUDA was asked for but libtorch sees no GPU.
-    #[error("device '{0}' asked for, but libtorch sees no CUDA device")]
-    NoCuda(String),
     /// The tensors given to a loss term (`losses::ib`, `losses::swd`,
     /// `losses::task`) have shapes or dtypes that do not fit together.
     #[error("loss term '{term}': {detail}")]

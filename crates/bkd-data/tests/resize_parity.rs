@@ -1,7 +1,7 @@
 //! The exact resize path against PyTorch itself: `F.interpolate(mode=
 //! "bilinear", align_corners=False, antialias=False)` on the same u8 array
 //! as float, truncated to u8, compared bit for bit (through
-//! `bkd_core::pytorch::python_command()`, a Python with the linked torch).
+//! `bkd_testsupport::python_command()`, a Python with the linked torch).
 //! And the fast path against the exact one on images with real structure.
 
 use std::path::Path;
@@ -41,7 +41,7 @@ fn torch_resize(dir: &Path, jobs: &[(&Rgb, usize, usize, &str)]) -> Vec<Vec<u8>>
     }
     let jobs_file = dir.join("jobs.txt");
     std::fs::write(&jobs_file, list).unwrap();
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg("-c")
         .arg(SCRIPT)
         .arg(&jobs_file)

@@ -173,7 +173,7 @@ fn model_file_loads_strictly_into_the_pytorch_reference() {
     };
     let ck = state::save(dir.path(), &parts, true, 1).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/check_state_dict.py");
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg(script)
         .args(["--weights", ck.join(state::MODEL_FILE).to_str().unwrap()])
         .args([

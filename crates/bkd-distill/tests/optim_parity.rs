@@ -1,6 +1,6 @@
 //! The tensor Adam/AdamW of `bkd_distill::optim` against `torch.optim.Adam`
 //! and `torch.optim.AdamW` (the installed torch, through
-//! `bkd_core::pytorch::python_command`): `scripts/adam_reference.py` draws
+//! `bkd_testsupport::python_command`): `scripts/adam_reference.py` draws
 //! parameters and a gradient per step, runs PyTorch's optimiser (with
 //! `clip_grad_norm_` where asked) and writes every intermediate value; we
 //! replay the same gradients and learning rates and compare the parameters
@@ -32,7 +32,7 @@ fn run_case(cfg: OptimConfig, lrs: &[f64]) -> f64 {
         OptimKind::Adam => "adam",
         OptimKind::Adamw => "adamw",
     };
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg(script())
         .args(["--out", case.to_str().unwrap(), "--kind", kind])
         .args(["--lrs", &lr_list.join(",")])

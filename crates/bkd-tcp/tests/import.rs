@@ -26,7 +26,7 @@ fn lightning_checkpoint_imports_and_loads_strictly() {
         d = direct.to_str().unwrap()
     );
     let py = |args: &[&str]| {
-        let o = bkd_core::pytorch::python_command()
+        let o = bkd_testsupport::python_command()
             .args(args)
             .output()
             .expect("python runs");
@@ -59,7 +59,7 @@ fn lightning_checkpoint_imports_and_loads_strictly() {
     // A file that is not a checkpoint fails with its name.
     let junk = dir.path().join("junk.ckpt");
     std::fs::write(&junk, b"not a checkpoint").unwrap();
-    let o = bkd_core::pytorch::python_command()
+    let o = bkd_testsupport::python_command()
         .args([
             script.to_str().unwrap(),
             junk.to_str().unwrap(),
@@ -80,7 +80,7 @@ fn lightning_checkpoint_imports_and_loads_strictly() {
             nan.to_str().unwrap()
         ),
     ]);
-    let o = bkd_core::pytorch::python_command()
+    let o = bkd_testsupport::python_command()
         .args([
             script.to_str().unwrap(),
             nan.to_str().unwrap(),

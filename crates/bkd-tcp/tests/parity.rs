@@ -24,7 +24,7 @@ fn read(p: &Path) -> HashMap<String, Tensor> {
 
 fn parity(preset: Preset, h: i64, w: i64) {
     let dir = tempfile::tempdir().unwrap();
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg(script())
         .args([
             "--parity",

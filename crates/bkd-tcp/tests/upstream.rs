@@ -147,7 +147,7 @@ fn teacher_reproduces_upstream_outputs() {
 #[test]
 fn python_reference_heads_are_upstreams() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/tcp_reference.py");
-    let out = bkd_core::pytorch::python_command()
+    let out = bkd_testsupport::python_command()
         .arg(script)
         .args(["--modules", "--preset", "tcp-26.6m"])
         .output()

@@ -1,5 +1,7 @@
-//! Finds a Python that can `import torch`, for parity tests, benchmarks
-//! against PyTorch eager and the checkpoint import script.
+//! `bkd-testsupport`: finds a Python that can `import torch`, for parity
+//! tests, benchmarks against PyTorch eager and the checkpoint import
+//! script. Libraries list this crate as a dev-dependency only; the `bkd`
+//! binary uses it where it runs Python (`bkd export`, `bkd bench models`).
 //!
 //! Order: `BKD_PYTHON` (a python executable); else `python3` with the torch
 //! this crate was linked against put first on `PYTHONPATH` (when libtorch
@@ -10,7 +12,8 @@ use std::path::PathBuf;
 use std::process::Command;
 
 /// The `site-packages`-like folder holding the linked torch, if libtorch
-/// came from a Python wheel (`<site>/torch/lib`).
+/// came from a Python wheel (`<site>/torch/lib`; `BKD_LIBTORCH_LIB` is set
+/// by this crate's build script, `build/torch_link.rs`).
 pub fn linked_torch_site() -> Option<PathBuf> {
     let lib = PathBuf::from(option_env!("BKD_LIBTORCH_LIB")?);
     let torch = lib.parent()?;

@@ -1,7 +1,8 @@
-//! Device selection: the binary picks the device (`--device`), libraries take
-//! it from their `nn::Path`.
+//! Device selection: the binary picks the device (`--device`) and hands
+//! libraries a `tch::Device` (or an `nn::Path` on it); no library parses
+//! device names.
 
-use crate::{Error, Result};
+use anyhow::{Result, bail};
 use tch::Device;
 
 /// Parses `cpu`, `cuda`, `cuda:N` or `auto` (CUDA 0 when present, else CPU).
@@ -15,7 +16,7 @@ pub fn parse_device(s: &str) -> Result<Device> {
         "cuda" | "gpu" => cuda(0, &s),
         _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
             Some(Ok(i)) => cuda(i, &s),
-            _ => Err(Error::BadDevice(s)),
+            _ => bail!("unknown device '{s}' (cpu, cuda, cuda:N or auto)"),
         },
     }
 }
@@ -24,7 +25,7 @@ fn cuda(i: usize, name: &str) -> Result<Device> {
     if tch::Cuda::is_available() && i < tch::Cuda::device_count() as usize {
         Ok(Device::Cuda(i))
     } else {
-        Err(Error::NoCuda(name.to_string()))
+        bail!("device '{name}' asked for, but libtorch sees no such CUDA device")
     }
 }
 
@@ -36,10 +37,11 @@ mod tests {
     fn parses_names() {
         assert_eq!(parse_device("cpu").unwrap(), Device::Cpu);
         assert_eq!(parse_device(" CPU ").unwrap(), Device::Cpu);
-        assert!(matches!(parse_device("tpu"), Err(Error::BadDevice(_))));
-        assert!(matches!(parse_device("cuda:x"), Err(Error::BadDevice(_))));
+        let e = |s: &str| parse_device(s).unwrap_err().to_string();
+        assert!(e("tpu").contains("unknown device 'tpu'"));
+        assert!(e("cuda:x").contains("unknown device"));
         if !tch::Cuda::is_available() {
-            assert!(matches!(parse_device("cuda"), Err(Error::NoCuda(_))));
+            assert!(e("cuda").contains("no such CUDA device"));
             assert_eq!(parse_device("auto").unwrap(), Device::Cpu);
         }
     }
