@@ -16,7 +16,11 @@ pub enum Error {
         /// What went wrong.
         source: std::io::Error,
     },
-    /// A planning-states TOML file could not be parsed.
+    /// A planning-states TOML file could not be read or parsed
+    /// ([`bkd_core::read_toml`]: the file and the source error).
+    #[error(transparent)]
+    Toml(#[from] bkd_core::TomlError),
+    /// Planning-states TOML text could not be parsed.
     #[error("{path}: {source}")]
     TomlRead {
         /// The file (`<string>` when parsed from memory).

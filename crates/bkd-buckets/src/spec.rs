@@ -579,11 +579,9 @@ impl PlanningStates {
     /// Load and validate a planning-states TOML file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
-        let s = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.into(),
-            source,
-        })?;
-        Self::from_toml_str(&s, &path.display().to_string())
+        let p: Self = bkd_core::read_toml(path)?;
+        p.validate(&path.display().to_string())?;
+        Ok(p)
     }
 
     /// Write the set as TOML (a run saves its states, fitted or not, next to

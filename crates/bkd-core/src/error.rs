@@ -53,7 +53,7 @@ pub enum Error {
     },
     /// A distillation variant name that is not one of
     /// `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
-    #[error("unknown variant '{0}': use none, plankd, bucketkd, bucketkd-m1 or bucketkd-m2")]
+    #[error("unknown variant '{0}': use {names}", names = crate::objective::variant_names())]
     UnknownVariant(String),
     /// An objective weight (`alpha_z`, `alpha_r`, `alpha_e`) that is not finite and ≥ 0.
     #[error("objective weight '{field}': must be finite and >= 0, got {value}")]

@@ -2,6 +2,7 @@
 //!
 //! - [`error`]: the crate's error type.
 //! - [`checkpoint`]: strict safetensors load / atomic save.
+//! - [`toml_file`]: the one TOML-file reader ([`read_toml`]).
 //!
 //! Losses (every term of the BucketKD objective, `reference/method.md`) and
 //! strict checkpoint I/O live here as plain functions of tensors; this crate
@@ -14,5 +15,7 @@ pub mod error;
 pub mod losses;
 pub mod objective;
 pub mod tcp_io;
+pub mod toml_file;
 
 pub use error::{Error, Result};
+pub use toml_file::{TomlError, read_toml};

@@ -26,9 +26,11 @@ use crate::error::{Error, Result};
 
 /// Which distillation recipe a run uses (one config switch, method.md
 /// "Variants that must all run from one config switch"). Config / CLI
-/// names: `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
+/// names: `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`,
+/// spelled once, in [`Variant::name`]: serde, [`FromStr`], [`fmt::Display`]
+/// and the unknown-name error all go through it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(into = "&'static str", try_from = "String")]
 pub enum Variant {
     /// The student trained alone on expert labels (`L = L_task` with its
     /// waypoint term).
@@ -178,6 +180,29 @@ impl FromStr for Variant {
             .into_iter()
             .find(|v| v.name() == s)
             .ok_or_else(|| Error::UnknownVariant(s.to_string()))
+    }
+}
+
+impl TryFrom<String> for Variant {
+    type Error = Error;
+
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<Variant> for &'static str {
+    fn from(v: Variant) -> &'static str {
+        v.name()
+    }
+}
+
+/// Every [`Variant::name`], as `a, b, … or e` (for messages).
+pub fn variant_names() -> String {
+    let n: Vec<&str> = Variant::ALL.iter().map(|v| v.name()).collect();
+    match n.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+        _ => n.join(""),
     }
 }
 
@@ -406,6 +431,26 @@ mod tests {
         }
         let e = "bucketkd_m1".parse::<Variant>().unwrap_err();
         assert!(e.to_string().contains("bucketkd_m1"));
+        assert!(
+            e.to_string()
+                .ends_with("use none, plankd, bucketkd, bucketkd-m1 or bucketkd-m2"),
+            "{e}"
+        );
+        // serde goes through the same names (and the same error).
+        #[derive(Debug, Deserialize, Serialize)]
+        struct W {
+            v: Variant,
+        }
+        let t = toml::to_string(&W {
+            v: Variant::BucketkdM1,
+        })
+        .unwrap();
+        assert_eq!(t.trim(), "v = \"bucketkd-m1\"");
+        let e = toml::from_str::<W>("v = \"bucketkd_m2\"").unwrap_err();
+        assert!(
+            e.to_string().contains("unknown variant 'bucketkd_m2'"),
+            "{e}"
+        );
     }
 
     #[test]

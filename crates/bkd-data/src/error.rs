@@ -103,6 +103,10 @@ pub enum Error {
         /// What was wrong.
         detail: String,
     },
+    /// A TOML config file could not be read or parsed
+    /// ([`bkd_core::read_toml`]: the file and the source error).
+    #[error(transparent)]
+    Toml(#[from] bkd_core::TomlError),
     /// A file or folder could not be read for a reason other than bad content.
     #[error("{path}: {source}")]
     Io {

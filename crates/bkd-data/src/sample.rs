@@ -113,12 +113,7 @@ impl DataConfig {
     /// Reads a TOML file (unknown keys rejected) and validates it; errors
     /// name the file.
     pub fn from_toml_file(path: &Path) -> Result<DataConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?;
-        let cfg: DataConfig =
-            toml::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+        let cfg: DataConfig = bkd_core::read_toml(path)?;
         cfg.validate()
             .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
         Ok(cfg)

@@ -215,8 +215,13 @@ impl RunConfig {
     /// Parses TOML text (`origin` names it in errors) after applying
     /// `--set` overrides, and validates the result.
     pub fn from_toml_str(text: &str, origin: &str, overrides: &[String]) -> Result<Self> {
-        let mut value: toml::Table = toml::from_str(text)
+        let value: toml::Table = toml::from_str(text)
             .map_err(|e| Error::config(origin, format!("not valid TOML: {e}")))?;
+        Self::from_table(value, origin, overrides)
+    }
+
+    /// [`RunConfig::from_toml_str`] of a table already parsed.
+    fn from_table(mut value: toml::Table, origin: &str, overrides: &[String]) -> Result<Self> {
         apply_overrides(&mut value, overrides)?;
         let cfg: RunConfig = value
             .try_into()
@@ -227,8 +232,8 @@ impl RunConfig {
 
     /// Reads a TOML file (see [`RunConfig::from_toml_str`]).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        Self::from_toml_str(&text, &path.display().to_string(), overrides)
+        let value: toml::Table = bkd_core::read_toml(path)?;
+        Self::from_table(value, &path.display().to_string(), overrides)
     }
 
     /// The fully resolved config as TOML (every default written out).

@@ -23,6 +23,10 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
+    /// A TOML file could not be read or parsed ([`bkd_core::read_toml`]:
+    /// the file and the source error).
+    #[error(transparent)]
+    Toml(#[from] bkd_core::TomlError),
     /// A configuration value out of range or inconsistent (`field` as
     /// spelled in the TOML, dotted).
     #[error("config '{field}': {detail}")]

@@ -180,16 +180,7 @@ impl TcpConfig {
 
     /// Parses a TOML file holding a `TcpConfig` (unknown fields rejected).
     pub fn from_toml_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Error::Core(bkd_core::Error::Io {
-                path: path.into(),
-                source: e,
-            })
-        })?;
-        let cfg: TcpConfig = toml::from_str(&text).map_err(|e| Error::Toml {
-            path: path.into(),
-            source: e,
-        })?;
+        let cfg: TcpConfig = bkd_core::read_toml(path)?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -301,16 +292,7 @@ impl ModelCard {
     /// Parses a model card TOML (unknown fields rejected, the error names
     /// the file and field).
     pub fn from_toml_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            Error::Core(bkd_core::Error::Io {
-                path: path.into(),
-                source: e,
-            })
-        })?;
-        let card: ModelCard = toml::from_str(&text).map_err(|e| Error::Toml {
-            path: path.into(),
-            source: e,
-        })?;
+        let card: ModelCard = bkd_core::read_toml(path)?;
         card.config.validate()?;
         Ok(card)
     }

@@ -34,14 +34,11 @@ pub enum Error {
         /// The accepted names.
         expected: &'static str,
     },
-    /// A model-card or config TOML file could not be parsed.
-    #[error("{}: {source}", path.display())]
-    Toml {
-        /// The file.
-        path: PathBuf,
-        /// The parser's error (its message names the field and line).
-        source: toml::de::Error,
-    },
+    /// A model-card or config TOML file could not be read or parsed
+    /// ([`bkd_core::read_toml`]: the file and the source error, whose
+    /// message names the field and line).
+    #[error(transparent)]
+    Toml(#[from] bkd_core::TomlError),
     /// Weights whose attention grid (`init_att.2` / `wp_att.2`, the only
     /// size-dependent keys) is for another input size than the model's.
     #[error(
