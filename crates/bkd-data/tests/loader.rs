@@ -170,7 +170,9 @@ fn two_loaders_count_their_own_cache_lookups() {
     let mut c = cfg();
     c.image.image_path = bkd_data::ImagePath::Cached;
     // Only the training clip is prepared: its images hit, validation's fall back.
-    let rep = bkd_data::cache::prepare_dirs(&[train_clip.clone()], &c.image, &|_, _| {}).unwrap();
+    let rep =
+        bkd_data::cache::prepare_dirs(std::slice::from_ref(&train_clip), &c.image, &|_, _| {})
+            .unwrap();
     assert_eq!(rep.written, 30);
     let train = Arc::new(Dataset::from_dirs(&[train_clip], c.clone()).unwrap());
     let val = Arc::new(Dataset::from_dirs(&[val_clip], c).unwrap());
