@@ -180,7 +180,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
     }
-    let device = bkd_core::device::parse_device(&a.device)
+    let device = crate::device::parse_device(&a.device)
         .with_context(|| format!("--device '{}'", a.device))?;
     let out = a.out.clone().context("--out DIR is required")?;
     // model, weights, reader settings and the run's held-out clips

@@ -140,7 +140,7 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Su
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         tch::set_num_threads((cores / local_world).max(1) as i32);
     }
-    let mut device = bkd_core::device::parse_device(&a.device)?;
+    let mut device = crate::device::parse_device(&a.device)?;
     if world > 1
         && device == tch::Device::Cuda(0)
         && !a.device.trim().eq_ignore_ascii_case("cuda:0")

@@ -203,7 +203,7 @@ fn agent_per_frame_path_matches_tcp_policy() {
         .iter()
         .map(|(m, p)| format!("{}/{}", m.name(), p.name()))
         .collect();
-    let o = bkd_core::pytorch::python_command()
+    let o = bkd_testsupport::python_command()
         .arg(&script)
         .arg(&exported)
         .arg(&frames_json)

@@ -16,12 +16,6 @@ pub enum Error {
         /// What went wrong.
         source: std::io::Error,
     },
-    /// A device name that is neither `cpu`, `cuda` nor `cuda:N`.
-    #[error("unknown device '{0}': use cpu, cuda or cuda:N")]
-    BadDevice(String),
-    /// CUDA was asked for but libtorch sees no GPU.
-    #[error("device '{0}' asked for, but libtorch sees no CUDA device")]
-    NoCuda(String),
     /// The tensors given to a loss term (`losses::ib`, `losses::swd`,
     /// `losses::task`) have shapes or dtypes that do not fit together.
     #[error("loss term '{term}': {detail}")]
@@ -59,7 +53,7 @@ pub enum Error {
     },
     /// A distillation variant name that is not one of
     /// `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
-    #[error("unknown variant '{0}': use none, plankd, bucketkd, bucketkd-m1 or bucketkd-m2")]
+    #[error("unknown variant '{0}': use {names}", names = crate::objective::variant_names())]
     UnknownVariant(String),
     /// An objective weight (`alpha_z`, `alpha_r`, `alpha_e`) that is not finite and ≥ 0.
     #[error("objective weight '{field}': must be finite and >= 0, got {value}")]
