@@ -15,11 +15,14 @@
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
 //! - [`metrics`]: open-loop validation metrics.
+//! - [`experiment`]: the experiment runner (dataset, teacher, students ×
+//!   variants × seeds, evaluation, results tables; `docs/experiments.md`).
 
 pub mod cache;
 pub mod config;
 pub mod curves;
 pub mod error;
+pub mod experiment;
 pub mod guard;
 pub mod log;
 pub mod metrics;

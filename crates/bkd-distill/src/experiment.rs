@@ -1,0 +1,643 @@
+//! The experiment runner (`bkd experiment`, `docs/experiments.md`): the
+//! paper's comparison and ablation as one resumable plan of cells.
+//!
+//! 1. `00-data`: training and validation clips recorded by bkd-sim with
+//!    disjoint clip seeds, and the closed-loop route set, whose route seeds
+//!    differ from every clip's (both checked);
+//! 2. the teacher, trained once with variant `none` and evaluated;
+//! 3. every student size × variant × seed: `none` trains alone, the others
+//!    distil from the teacher; each evaluated open loop on the validation
+//!    clips and closed loop on the route set through [`crate::eval`].
+//!
+//! Out folder (`OUT/`):
+//!
+//! | path | what |
+//! |---|---|
+//! | `experiment.toml` | the config it runs (a different one is refused unless allowed) |
+//! | `cells/<id>/done.json` | the done marker: written atomically last, holds what the cell produced ([`CellRecord`]) and the key of its inputs |
+//! | `cells/00-data/{train,val}/clips/` | the recorded clips |
+//! | `cells/<id>/eval/` | the evaluation (`eval.json`, `eval.md`, closed-loop route files) |
+//! | `runs/<id>/` | the training run (`bkd_distill::train`'s run folder, curves included) |
+//! | `runs/teacher-cache/` | the teacher-output cache the distillation runs share |
+//! | `results.md`, `results.json`, `ds_vs_params.png` | the tables and plot ([`results`]) |
+//!
+//! A cell counts as done when its `done.json` exists and its key (a hash of
+//! its resolved inputs: run config, upstream keys, evaluation settings)
+//! equals the current one. A killed experiment resumes at the first cell
+//! without one; a half-finished training run continues through
+//! [`crate::train::resume`] from its newest checkpoint, a finished one is
+//! reused, and the closed loop reuses its finished route files.
+
+pub mod config;
+pub mod data;
+pub mod evaluate;
+pub mod plan;
+pub mod results;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use bkd_tcp::TcpConfig;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::config::RunConfig;
+use crate::train::{self, RunOptions, files};
+pub use config::ExperimentConfig;
+use data::ClipSet;
+use plan::{Cell, CellKind};
+
+/// Errors of the experiment runner.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// A training-engine or evaluation error.
+    #[error(transparent)]
+    Distill(#[from] crate::Error),
+    /// A simulator error (recording clips).
+    #[error(transparent)]
+    Sim(#[from] bkd_sim::SimError),
+    /// A data-reader error.
+    #[error(transparent)]
+    Data(#[from] bkd_data::Error),
+    /// A model error.
+    #[error(transparent)]
+    Tcp(#[from] bkd_tcp::Error),
+    /// A value of the experiment config.
+    #[error("{file}: '{field}': {detail}")]
+    Config {
+        /// The config file.
+        file: String,
+        /// The dotted field.
+        field: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        source: std::io::Error,
+    },
+    /// A JSON file that cannot be parsed or written.
+    #[error("{path}: {detail}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        detail: String,
+    },
+    /// The runner refuses (an existing out folder, a changed config,
+    /// overlapping seeds, a validation clip the reader cannot use).
+    #[error("{0}")]
+    Refused(String),
+}
+
+impl ExperimentError {
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        ExperimentError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+    fn json(path: &Path, e: impl std::fmt::Display) -> Self {
+        ExperimentError::Json {
+            path: path.to_path_buf(),
+            detail: e.to_string(),
+        }
+    }
+}
+
+/// `Result` with [`ExperimentError`].
+pub type Result<T> = std::result::Result<T, ExperimentError>;
+
+/// The config file an out folder records.
+pub const EXPERIMENT_TOML: &str = "experiment.toml";
+/// A cell's done marker.
+pub const DONE: &str = "done.json";
+
+/// Where and how to run.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// The out folder.
+    pub out: PathBuf,
+    /// Continue an existing out folder (else an existing one is refused).
+    pub resume: bool,
+    /// With `resume`: accept a config that differs from the recorded one;
+    /// cells whose inputs changed are redone, the others kept.
+    pub allow_config_change: bool,
+    /// The device of training and evaluation.
+    pub device: Device,
+    /// Progress output of the training runs.
+    pub progress: bool,
+}
+
+/// One route's score (per-route spread and paired comparisons).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RouteScore {
+    /// Route id in the set.
+    pub id: usize,
+    /// Scenario type.
+    pub scenario: String,
+    /// Driving score of the route, 0–100.
+    pub score: f64,
+}
+
+/// What a model's evaluation gave (from [`crate::eval`]'s report).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellMetrics {
+    /// Trainable parameters at the experiment's input size.
+    pub parameters: i64,
+    /// Driving score, 0–100 (mean over routes).
+    pub driving_score: f64,
+    /// Route completion, percent.
+    pub route_completion: f64,
+    /// Infraction score (mean penalty), 0–1.
+    pub infraction_score: f64,
+    /// Share of routes completed without infraction, percent.
+    pub success_rate: f64,
+    /// Collisions per driven km.
+    pub collisions_per_km: f64,
+    /// Infractions per driven km.
+    pub infractions_per_km: f64,
+    /// Every route's driving score, by id.
+    pub routes: Vec<RouteScore>,
+    /// Open loop on the validation clips: mean waypoint L2 over the
+    /// horizons (ADE), metres.
+    pub open_loop_l2: Option<f64>,
+    /// Validation samples counted open loop.
+    pub open_loop_samples: usize,
+    /// The same on the safety-relevant frames only, metres.
+    pub safety_l2: Option<f64>,
+    /// Safety-relevant frames counted.
+    pub safety_frames: usize,
+}
+
+/// What the data cell produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DataRecord {
+    /// Training clip folders (relative to OUT).
+    pub train_clips: Vec<String>,
+    /// Validation clip folders (relative to OUT).
+    pub val_clips: Vec<String>,
+    /// Training samples the reader indexed.
+    pub train_samples: usize,
+    /// Validation samples the reader indexed.
+    pub val_samples: usize,
+    /// The holdout share that makes the loader hold out exactly the validation clips.
+    pub holdout: f64,
+    /// The routes: (id, scenario, seed).
+    pub routes: Vec<(usize, String, u64)>,
+}
+
+/// A cell's done marker (`cells/<id>/done.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CellRecord {
+    /// The cell id.
+    pub id: String,
+    /// What the cell is.
+    pub kind: CellKind,
+    /// Hash of its inputs.
+    pub key: String,
+    /// The data cell's output.
+    pub data: Option<DataRecord>,
+    /// The training run folder (relative to OUT).
+    pub run: Option<String>,
+    /// The evaluated weights (relative to OUT).
+    pub weights: Option<String>,
+    /// The evaluation folder (relative to OUT).
+    pub eval: Option<String>,
+    /// Training steps done.
+    pub steps: u64,
+    /// The training run's `summary.json`.
+    pub train: Option<serde_json::Value>,
+    /// The evaluation's numbers.
+    pub metrics: Option<CellMetrics>,
+    /// Wall-clock seconds of the invocation that finished the cell.
+    pub seconds: f64,
+}
+
+/// What [`run`] did.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// Cells run (fully or from a partial state) in this invocation.
+    pub executed: Vec<String>,
+    /// Cells whose done marker was current.
+    pub reused: Vec<String>,
+    /// `OUT/results.md`.
+    pub results: PathBuf,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+fn key_of(v: &serde_json::Value) -> String {
+    format!(
+        "{:016x}",
+        xxhash_rust::xxh3::xxh3_64(v.to_string().as_bytes())
+    )
+}
+
+fn rel(out: &Path, p: &Path) -> String {
+    p.strip_prefix(out).unwrap_or(p).display().to_string()
+}
+
+/// Reads a cell's done marker (`None` when absent or unreadable).
+pub fn read_record(out: &Path, id: &str) -> Option<CellRecord> {
+    let t = std::fs::read(out.join("cells").join(id).join(DONE)).ok()?;
+    serde_json::from_slice(&t).ok()
+}
+
+fn write_record(out: &Path, r: &CellRecord) -> Result<()> {
+    let p = out.join("cells").join(&r.id).join(DONE);
+    let text = serde_json::to_string_pretty(r).map_err(|e| ExperimentError::json(&p, e))?;
+    crate::state::write_atomic(&p, text.as_bytes())?;
+    Ok(())
+}
+
+fn clear(dir: &Path) -> Result<()> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
+    }
+    Ok(())
+}
+
+/// The top-level tables in which two configs differ.
+fn differing_tables(a: &ExperimentConfig, b: &ExperimentConfig) -> Vec<String> {
+    let (Ok(a), Ok(b)) = (serde_json::to_value(a), serde_json::to_value(b)) else {
+        return vec!["-".into()];
+    };
+    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
+        return vec!["-".into()];
+    };
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .cloned()
+        .collect()
+}
+
+/// Checks the out folder against `cfg` (refusing an existing one without
+/// `resume`, a changed config without `allow_config_change`) and records
+/// `cfg` in it.
+fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<()> {
+    let path = opts.out.join(EXPERIMENT_TOML);
+    if path.exists() {
+        if !opts.resume {
+            return Err(ExperimentError::Refused(format!(
+                "{} already holds an experiment; pass --resume to continue it or choose another --out",
+                opts.out.display()
+            )));
+        }
+        let old = ExperimentConfig::load(&path)?;
+        if &old != cfg {
+            let d = differing_tables(&old, cfg);
+            if !opts.allow_config_change {
+                return Err(ExperimentError::Refused(format!(
+                    "{} was run with another config (differs in: {}); pass --allow-config-change to redo the cells whose inputs changed, or choose another --out",
+                    path.display(),
+                    d.join(", ")
+                )));
+            }
+        }
+    }
+    std::fs::create_dir_all(opts.out.join("cells"))
+        .map_err(|e| ExperimentError::io(&opts.out, e))?;
+    crate::state::write_atomic(&path, cfg.to_toml()?.as_bytes())?;
+    Ok(())
+}
+
+/// The training clip set and the validation clip set of `cfg`.
+pub fn clip_sets(cfg: &ExperimentConfig) -> (ClipSet, ClipSet) {
+    let d = &cfg.data;
+    let set = |clips, seed| ClipSet {
+        clips,
+        frames: d.frames,
+        width: d.camera_width,
+        height: d.camera_height,
+        seed,
+    };
+    (set(d.train_clips, d.train_seed), set(d.val_clips, d.val_seed))
+}
+
+/// The plan's cells (nominal step counts and cost estimates).
+pub fn cells(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
+    plan::plan(cfg)
+}
+
+struct Ctx<'a> {
+    cfg: &'a ExperimentConfig,
+    opts: &'a Options,
+    log: &'a mut dyn FnMut(&str),
+    executed: Vec<String>,
+    reused: Vec<String>,
+}
+
+impl Ctx<'_> {
+    /// The cell's current record when its key matches; clears a stale cell.
+    fn current(&mut self, id: &str, key: &str) -> Result<Option<CellRecord>> {
+        let dir = self.opts.out.join("cells").join(id);
+        match read_record(&self.opts.out, id) {
+            Some(r) if r.key == key => {
+                (self.log)(&format!("[{id}] done (reused)"));
+                self.reused.push(id.into());
+                Ok(Some(r))
+            }
+            Some(_) => {
+                (self.log)(&format!("[{id}] inputs changed: redoing the cell"));
+                clear(&dir)?;
+                clear(&self.opts.out.join("runs").join(id))?;
+                Ok(None)
+            }
+            None => Ok(None),
+        }
+    }
+}
+
+fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
+    let cfg = ctx.cfg;
+    let out = &ctx.opts.out;
+    let key = key_of(&serde_json::json!({"data": cfg.data, "routes": cfg.routes}));
+    if let Some(r) = ctx.current(id, &key)? {
+        return Ok(r);
+    }
+    let started = Instant::now();
+    (ctx.log)(&format!("[{id}] recording clips and fixing the route set"));
+    let (train_set, val_set) = clip_sets(cfg);
+    data::check_clips_disjoint(&train_set, &val_set)?;
+    let routes = data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit);
+    let mut seeds = train_set.clip_seeds();
+    seeds.extend(val_set.clip_seeds());
+    data::check_routes_unseen(&routes, &seeds)?;
+    let dir = out.join("cells").join(id);
+    for (set, sub) in [(&train_set, "train"), (&val_set, "val")] {
+        let recorded = data::ensure_clips(set, &dir.join(sub), &|done, total, info| {
+            eprintln!("  {sub} clip {done}/{total}: {} ({} frames)", info.name, info.frames)
+        })?;
+        if let data::Recorded::Cached = recorded {
+            (ctx.log)(&format!("[{id}] {sub} clips: already recorded"));
+        }
+    }
+    // The reader's view: every validation clip must give samples, so that
+    // the holdout split takes exactly them.
+    let probe = cfg.run_config(None, cfg.teacher.seed, 0.2)?;
+    let open = |sub: &str| bkd_data::Dataset::open(&dir.join(sub), probe.validation_data());
+    let (tr, va) = (open("train")?, open("val")?);
+    if va.clips.len() != cfg.data.val_clips {
+        return Err(ExperimentError::Refused(format!(
+            "{}: the reader indexed {} of {} validation clips (skips: {:?}); record more frames per clip",
+            dir.join("val").display(),
+            va.clips.len(),
+            cfg.data.val_clips,
+            va.index_report
+        )));
+    }
+    if tr.clips.is_empty() {
+        return Err(ExperimentError::Refused(format!(
+            "{}: no training clip gives a sample",
+            dir.join("train").display()
+        )));
+    }
+    let names = |ds: &bkd_data::Dataset| -> Vec<String> {
+        let mut v: Vec<String> = ds.clips.iter().map(|c| rel(out, &c.dir)).collect();
+        v.sort();
+        v
+    };
+    let rec = CellRecord {
+        id: id.into(),
+        kind: CellKind::Data,
+        key,
+        data: Some(DataRecord {
+            train_clips: names(&tr),
+            val_clips: names(&va),
+            train_samples: tr.len(),
+            val_samples: va.len(),
+            holdout: plan::holdout_for(tr.clips.len(), va.clips.len()),
+            routes: routes
+                .iter()
+                .map(|r| (r.id, r.kind.name().to_string(), r.seed))
+                .collect(),
+        }),
+        run: None,
+        weights: None,
+        eval: None,
+        steps: 0,
+        train: None,
+        metrics: None,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    write_record(out, &rec)?;
+    ctx.executed.push(id.into());
+    Ok(rec)
+}
+
+/// Trains (or resumes, or reuses) the run of `rc` in `run_dir`; returns its summary.
+fn train_run(
+    ctx: &mut Ctx,
+    id: &str,
+    rc: &RunConfig,
+    run_dir: &Path,
+    data_root: &Path,
+    teacher: Option<PathBuf>,
+) -> Result<serde_json::Value> {
+    let opts = RunOptions {
+        data: data_root.to_path_buf(),
+        out: run_dir.to_path_buf(),
+        teacher,
+        device: ctx.opts.device,
+        progress: ctx.opts.progress,
+        stop_after: None,
+        inject_nan_at: Vec::new(),
+    };
+    let want = rc.to_toml()?;
+    let same = std::fs::read_to_string(run_dir.join(files::CONFIG)).ok() == Some(want);
+    let summary_path = run_dir.join(files::SUMMARY);
+    if same
+        && run_dir.join(files::MODEL).exists()
+        && let Ok(t) = std::fs::read(&summary_path)
+        && let Ok(v) = serde_json::from_slice::<serde_json::Value>(&t)
+        && v["finished"].as_bool() == Some(true)
+    {
+        (ctx.log)(&format!("[{id}] training: finished run reused"));
+        return Ok(v);
+    }
+    let s = if same && crate::state::latest(run_dir)?.is_some() {
+        (ctx.log)(&format!(
+            "[{id}] training: resuming {} from its newest checkpoint",
+            run_dir.display()
+        ));
+        train::resume(&opts)?
+    } else {
+        clear(run_dir)?;
+        (ctx.log)(&format!("[{id}] training -> {}", run_dir.display()));
+        train::train(rc, &opts)?
+    };
+    serde_json::to_value(&s).map_err(|e| ExperimentError::json(&summary_path, e))
+}
+
+fn parameters(m: &TcpConfig) -> Result<i64> {
+    let model = bkd_tcp::weights::TcpModel::new(m, Device::Cpu)?;
+    Ok(bkd_tcp::model::parameter_count(&model.vs))
+}
+
+/// A training cell: the teacher (`teacher = None`) or a student.
+fn model_cell(
+    ctx: &mut Ctx,
+    cell: &Cell,
+    data: &CellRecord,
+    teacher: Option<&CellRecord>,
+) -> Result<CellRecord> {
+    let cfg = ctx.cfg;
+    let out = ctx.opts.out.clone();
+    let d = data
+        .data
+        .as_ref()
+        .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
+    let (rc, distil) = match cell.kind {
+        CellKind::Teacher { .. } => (cfg.run_config(None, cfg.teacher.seed, d.holdout)?, false),
+        CellKind::Student {
+            size,
+            variant,
+            seed,
+        } => (
+            cfg.run_config(Some((size, variant)), seed, d.holdout)?,
+            variant.spec().distill,
+        ),
+        CellKind::Data => unreachable!("the data cell is not a model cell"),
+    };
+    let upstream = if distil {
+        teacher.map(|t| t.key.clone())
+    } else {
+        None
+    };
+    let key = key_of(&serde_json::json!({
+        "data": data.key, "teacher": upstream, "run": rc.to_toml()?,
+        "closed_loop": cfg.closed_loop, "evaluation": evaluate::VERSION,
+    }));
+    if let Some(r) = ctx.current(&cell.id, &key)? {
+        return Ok(r);
+    }
+    let started = Instant::now();
+    let run_dir = out.join("runs").join(&cell.id);
+    let data_root = out.join("cells").join(&data.id);
+    let teacher_weights = match (distil, teacher) {
+        (false, _) => None,
+        (true, Some(t)) => Some(out.join(t.weights.as_deref().ok_or_else(|| {
+            ExperimentError::Refused(format!("the teacher cell {} recorded no weights", t.id))
+        })?)),
+        (true, None) => {
+            return Err(ExperimentError::Refused(format!(
+                "{} distils but the plan has no teacher",
+                cell.id
+            )));
+        }
+    };
+    let summary = train_run(ctx, &cell.id, &rc, &run_dir, &data_root, teacher_weights)?;
+    // The loader must have held out exactly the validation clips.
+    let run_json = run_dir.join(files::RUN);
+    let run: serde_json::Value = std::fs::read(&run_json)
+        .ok()
+        .and_then(|t| serde_json::from_slice(&t).ok())
+        .ok_or_else(|| ExperimentError::json(&run_json, "missing or not JSON"))?;
+    let mut held: Vec<String> = run["val_clips"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str())
+                .map(|s| rel(&out, Path::new(s)))
+                .collect()
+        })
+        .unwrap_or_default();
+    held.sort();
+    if held != d.val_clips {
+        return Err(ExperimentError::Refused(format!(
+            "{}: the run held out {held:?}, not the validation clips {:?}",
+            run_json.display(),
+            d.val_clips
+        )));
+    }
+    let weights = run_dir.join(files::MODEL);
+    let eval_dir = out.join("cells").join(&cell.id).join("eval");
+    (ctx.log)(&format!("[{}] evaluating -> {}", cell.id, eval_dir.display()));
+    let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
+    let routes = data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit);
+    let mut metrics = evaluate::evaluate_model(
+        &evaluate::ModelEval {
+            name: &cell.id,
+            model: &rc.model,
+            weights: &weights,
+            data: rc.validation_data(),
+            batch_size: rc.validation.batch_size,
+            val_clips: &val_clips,
+            routes: &routes,
+            route_seed: cfg.routes.seed,
+            per_type: cfg.routes.per_type,
+            limit: cfg.routes.limit,
+            camera: (cfg.data.camera_width, cfg.data.camera_height),
+            closed_loop: &cfg.closed_loop,
+            device: ctx.opts.device,
+            out: &eval_dir,
+        },
+        ctx.log,
+    )?;
+    if metrics.parameters <= 0 {
+        metrics.parameters = parameters(&rc.model)?;
+    }
+    let rec = CellRecord {
+        id: cell.id.clone(),
+        kind: cell.kind,
+        key,
+        data: None,
+        run: Some(rel(&out, &run_dir)),
+        weights: Some(rel(&out, &weights)),
+        eval: Some(rel(&out, &eval_dir)),
+        steps: summary["steps"].as_u64().unwrap_or(0),
+        train: Some(summary),
+        metrics: Some(metrics),
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    write_record(&out, &rec)?;
+    ctx.executed.push(cell.id.clone());
+    (ctx.log)(&format!(
+        "[{}] done in {:.0} s: DS {:.2}",
+        cell.id,
+        rec.seconds,
+        rec.metrics.as_ref().map_or(0.0, |m| m.driving_score)
+    ));
+    Ok(rec)
+}
+
+/// Runs (or resumes) the experiment `cfg` in `opts.out`, then writes
+/// `results.md`, `results.json` and `ds_vs_params.png` from the cells' done
+/// markers. `log` gets one line per cell event.
+pub fn run(
+    cfg: &ExperimentConfig,
+    opts: &Options,
+    log: &mut dyn FnMut(&str),
+) -> Result<RunReport> {
+    let started = Instant::now();
+    prepare_out(cfg, opts)?;
+    let cells = plan::plan(cfg)?;
+    let mut ctx = Ctx {
+        cfg,
+        opts,
+        log,
+        executed: Vec::new(),
+        reused: Vec::new(),
+    };
+    let data = data_cell(&mut ctx, &cells[0].id)?;
+    let teacher = model_cell(&mut ctx, &cells[1], &data, None)?;
+    let mut records = vec![data.clone(), teacher.clone()];
+    for cell in &cells[2..] {
+        records.push(model_cell(&mut ctx, cell, &data, Some(&teacher))?);
+    }
+    let results = results::write(cfg, &opts.out, &records)?;
+    Ok(RunReport {
+        executed: ctx.executed,
+        reused: ctx.reused,
+        results,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,400 @@
+//! The experiment config (`configs/experiments/*.toml`, `docs/experiments.md`):
+//! the dataset, the closed-loop route set, the teacher, the students (sizes ×
+//! variants × seeds), the training tables every run shares, and the cost
+//! model `--dry-run` estimates with. Unknown keys are rejected; every cell's
+//! [`RunConfig`] is resolved (and validated) from it by
+//! [`ExperimentConfig::run_config`].
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use bkd_core::objective::Variant;
+use bkd_tcp::{Preset, TcpConfig};
+use serde::{Deserialize, Serialize};
+
+use super::{ExperimentError, Result};
+use crate::config::{RunConfig, apply_overrides};
+
+/// The model input every run of the experiment uses (H×W, pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputSize {
+    /// Image height (the reference: 256).
+    pub height: usize,
+    /// Image width (the reference: 900).
+    pub width: usize,
+}
+
+/// The recorded dataset: training clips and validation clips from bkd-sim,
+/// recorded with different master seeds (their clip seeds are checked to be
+/// disjoint, and disjoint from the route set's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSpec {
+    /// Training clips (clip k has scenario type k mod 9).
+    pub train_clips: usize,
+    /// Validation clips (held out from training; hyper-parameters are
+    /// chosen on these, never on the route set).
+    pub val_clips: usize,
+    /// Frames per clip at most (27 are needed for one sample).
+    pub frames: usize,
+    /// Camera width of the recordings, pixels (Bench2Drive: 1600).
+    pub camera_width: u32,
+    /// Camera height of the recordings, pixels (Bench2Drive: 900).
+    pub camera_height: u32,
+    /// Master seed of the training clips.
+    pub train_seed: u64,
+    /// Master seed of the validation clips.
+    pub val_seed: u64,
+}
+
+/// The closed-loop route set (`bkd_sim::scenario::route_set`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouteSetSpec {
+    /// Master seed of the routes (its route seeds must differ from every clip's).
+    pub seed: u64,
+    /// Instances per scenario type (9 types).
+    pub per_type: usize,
+    /// Run only the first N routes of the set (default: all `9 · per_type`).
+    #[serde(default)]
+    pub limit: Option<usize>,
+}
+
+/// How the closed loop drives (passed to the evaluation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClosedLoopSettings {
+    /// Output fusion: `only_traj` (default, the synthetic loop's), `only_ctrl`, `merge`.
+    pub fusion: String,
+    /// `none` (default) or `bench2drive` agent limits.
+    pub agent_limits: String,
+    /// Write a top-down PNG per route (default false).
+    pub topdown: bool,
+}
+
+impl Default for ClosedLoopSettings {
+    fn default() -> Self {
+        Self {
+            fusion: "only_traj".into(),
+            agent_limits: "none".into(),
+            topdown: false,
+        }
+    }
+}
+
+/// The teacher: one preset, trained once with variant `none`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TeacherSpec {
+    /// Its preset (the paper: `tcp-26.6m`).
+    pub preset: Preset,
+    /// Its seed (default 0).
+    #[serde(default)]
+    pub seed: u64,
+    /// Run-config tables merged over `[train]` for the teacher only.
+    #[serde(default)]
+    pub train: toml::Table,
+}
+
+/// The variants one seed list applies to.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudentRuns {
+    /// The variant (`none` trains alone; the others distil from the teacher).
+    pub variant: Variant,
+    /// Seeds (one cell per size and seed).
+    pub seeds: Vec<u64>,
+}
+
+/// The students: every size × `runs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudentSpec {
+    /// Student presets.
+    pub sizes: Vec<Preset>,
+    /// Run-config tables merged over `[train]` for every student.
+    #[serde(default)]
+    pub train: toml::Table,
+    /// Variants and their seeds.
+    pub runs: Vec<StudentRuns>,
+}
+
+/// The cost model of `--dry-run`: estimates, not measurements. Seconds are
+/// given at `ref_image` and `ref_batch` and scaled linearly by pixels
+/// (H·W) and by batch size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CostModel {
+    /// Where the constants come from (printed with the estimate).
+    pub source: String,
+    /// The input size the constants hold for.
+    pub ref_image: InputSize,
+    /// The batch size the step costs hold for.
+    pub ref_batch: usize,
+    /// Seconds per training step (one batch) of each preset, by name.
+    pub step_s: BTreeMap<String, f64>,
+    /// Extra seconds per distillation step (KD modules, the teacher-output
+    /// cache, the teacher's forward on cache misses), any preset.
+    pub kd_step_extra_s: f64,
+    /// Seconds per closed-loop frame of each preset (three camera renders +
+    /// one forward), by name; also used per open-loop sample.
+    pub frame_s: BTreeMap<String, f64>,
+    /// Frames per closed-loop route (the synthetic routes: about 530 at 20 Hz).
+    pub frames_per_route: f64,
+    /// Seconds per recorded clip frame (the expert's drive and three renders).
+    pub record_frame_s: f64,
+}
+
+/// A whole experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Its name (results.md's title).
+    pub name: String,
+    /// The model input of every run.
+    pub image: InputSize,
+    /// The dataset.
+    pub data: DataSpec,
+    /// The closed-loop routes.
+    pub routes: RouteSetSpec,
+    /// Closed-loop settings.
+    #[serde(default)]
+    pub closed_loop: ClosedLoopSettings,
+    /// Run-config tables every run shares (a partial [`RunConfig`]:
+    /// `[train.loader]`, `[train.budget]`, `[train.optim]`, `[train.data.bev]`, …;
+    /// `variant`, `seed`, `model`, `teacher`, `data.image` and
+    /// `validation.holdout` are set by the runner).
+    #[serde(default)]
+    pub train: toml::Table,
+    /// The teacher.
+    pub teacher: TeacherSpec,
+    /// The students.
+    pub students: StudentSpec,
+    /// The dry-run cost model.
+    pub cost: CostModel,
+}
+
+/// The keys of a run config the runner sets itself.
+const RUNNER_KEYS: [&str; 4] = ["variant", "seed", "model", "teacher"];
+
+fn cfg_err(origin: &str, field: &str, detail: impl Into<String>) -> ExperimentError {
+    ExperimentError::Config {
+        file: origin.into(),
+        field: field.into(),
+        detail: detail.into(),
+    }
+}
+
+/// Merges `over` into `base` recursively (tables merge, other values replace).
+pub fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// A preset's architecture at the experiment's input size.
+pub fn model_at(preset: Preset, image: InputSize) -> TcpConfig {
+    let mut m = preset.config();
+    m.image_height = image.height as i64;
+    m.image_width = image.width as i64;
+    m
+}
+
+impl ExperimentConfig {
+    /// Parses TOML text (`origin` names it in errors) and checks it.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
+        let cfg: ExperimentConfig =
+            toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))?;
+        cfg.check(origin)?;
+        Ok(cfg)
+    }
+
+    /// Reads a TOML file (see [`ExperimentConfig::from_toml_str`]).
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The config as TOML (what the out folder records as `experiment.toml`).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string(self).map_err(|e| cfg_err(&self.name, "-", e.to_string()))
+    }
+
+    fn check(&self, origin: &str) -> Result<()> {
+        let d = &self.data;
+        if d.train_clips == 0 {
+            return Err(cfg_err(origin, "data.train_clips", "must be at least 1"));
+        }
+        if d.val_clips == 0 {
+            return Err(cfg_err(
+                origin,
+                "data.val_clips",
+                "must be at least 1 (open-loop metrics and model selection use them)",
+            ));
+        }
+        if d.frames < 27 {
+            return Err(cfg_err(
+                origin,
+                "data.frames",
+                format!("{} frames give no sample (27 are needed)", d.frames),
+            ));
+        }
+        if d.train_seed == d.val_seed {
+            return Err(cfg_err(
+                origin,
+                "data.val_seed",
+                "must differ from data.train_seed (disjoint clip seeds)",
+            ));
+        }
+        if self.routes.per_type == 0 || self.routes.limit == Some(0) {
+            return Err(cfg_err(origin, "routes", "no closed-loop route"));
+        }
+        if self.students.sizes.is_empty() || self.students.runs.is_empty() {
+            return Err(cfg_err(origin, "students", "no student size or no run"));
+        }
+        for (k, r) in self.students.runs.iter().enumerate() {
+            if r.seeds.is_empty() {
+                return Err(cfg_err(
+                    origin,
+                    &format!("students.runs[{k}].seeds"),
+                    "empty",
+                ));
+            }
+            let mut s = r.seeds.clone();
+            s.sort_unstable();
+            s.dedup();
+            if s.len() != r.seeds.len() {
+                return Err(cfg_err(
+                    origin,
+                    &format!("students.runs[{k}].seeds"),
+                    "a seed is repeated",
+                ));
+            }
+            if self.students.runs[..k].iter().any(|o| o.variant == r.variant) {
+                return Err(cfg_err(
+                    origin,
+                    &format!("students.runs[{k}].variant"),
+                    format!("{} is listed twice", r.variant),
+                ));
+            }
+        }
+        for (table, name) in [
+            (&self.train, "train"),
+            (&self.teacher.train, "teacher.train"),
+            (&self.students.train, "students.train"),
+        ] {
+            for k in RUNNER_KEYS {
+                if table.contains_key(k) {
+                    return Err(cfg_err(
+                        origin,
+                        &format!("{name}.{k}"),
+                        "is set by the experiment runner",
+                    ));
+                }
+            }
+            if let Some(toml::Value::Table(v)) = table.get("validation")
+                && v.contains_key("holdout")
+            {
+                return Err(cfg_err(
+                    origin,
+                    &format!("{name}.validation.holdout"),
+                    "is set by the runner (the validation clips are held out)",
+                ));
+            }
+            if let Some(toml::Value::Table(v)) = table.get("data")
+                && v.contains_key("image")
+            {
+                return Err(cfg_err(
+                    origin,
+                    &format!("{name}.data.image"),
+                    "is set from [image]",
+                ));
+            }
+        }
+        let c = &self.cost;
+        let names = std::iter::once(self.teacher.preset).chain(self.students.sizes.iter().copied());
+        for p in names {
+            for (m, field) in [(&c.step_s, "cost.step_s"), (&c.frame_s, "cost.frame_s")] {
+                match m.get(p.name()) {
+                    Some(v) if v.is_finite() && *v >= 0.0 => {}
+                    _ => {
+                        return Err(cfg_err(
+                            origin,
+                            &format!("{field}.\"{}\"", p.name()),
+                            "missing or not a non-negative number",
+                        ));
+                    }
+                }
+            }
+        }
+        if c.ref_batch == 0 || c.ref_image.height == 0 || c.ref_image.width == 0 {
+            return Err(cfg_err(origin, "cost", "ref_batch and ref_image must be positive"));
+        }
+        // Every run config must resolve (a misspelt key fails here, before
+        // anything runs).
+        self.run_config(None, self.teacher.seed, 0.2)?;
+        for p in &self.students.sizes {
+            for r in &self.students.runs {
+                self.run_config(Some((*p, r.variant)), r.seeds[0], 0.2)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The resolved run config of the teacher (`student = None`) or of a
+    /// student (`Some((size, variant))`), with `seed` and the validation
+    /// `holdout` share.
+    pub fn run_config(
+        &self,
+        student: Option<(Preset, Variant)>,
+        seed: u64,
+        holdout: f64,
+    ) -> Result<RunConfig> {
+        let mut t = self.train.clone();
+        let to_value = |m: &TcpConfig| {
+            toml::Value::try_from(m).map_err(|e| cfg_err(&self.name, "model", e.to_string()))
+        };
+        let (role, variant, model) = match student {
+            None => {
+                merge_tables(&mut t, &self.teacher.train);
+                ("teacher", Variant::None, self.teacher.preset)
+            }
+            Some((size, variant)) => {
+                merge_tables(&mut t, &self.students.train);
+                ("students", variant, size)
+            }
+        };
+        t.insert("variant".into(), toml::Value::String(variant.name().into()));
+        t.insert("seed".into(), toml::Value::Integer(seed as i64));
+        t.insert("model".into(), to_value(&model_at(model, self.image))?);
+        if variant.spec().distill {
+            t.insert(
+                "teacher".into(),
+                to_value(&model_at(self.teacher.preset, self.image))?,
+            );
+        }
+        apply_overrides(
+            &mut t,
+            &[
+                format!("data.image.height={}", self.image.height),
+                format!("data.image.width={}", self.image.width),
+                format!("validation.holdout={holdout}"),
+            ],
+        )?;
+        let origin = format!("{} [{role}]", self.name);
+        let cfg: RunConfig = t
+            .try_into()
+            .map_err(|e: toml::de::Error| cfg_err(&origin, "train", e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}

@@ -1,0 +1,136 @@
+//! One cell's evaluation through [`crate::eval`] (open loop on the
+//! validation clips, all frames and the safety-relevant ones; closed loop
+//! on the route set), reduced to the numbers the tables need
+//! ([`CellMetrics`]). No metric is computed here.
+
+use std::path::{Path, PathBuf};
+
+use bkd_data::DataConfig;
+use bkd_sim::scenario::RouteSpec;
+use bkd_sim::tcp_policy::ControlOptions;
+use bkd_tcp::TcpConfig;
+use tch::Device;
+
+use super::config::ClosedLoopSettings;
+use super::{CellMetrics, ExperimentError, Result, RouteScore};
+use crate::eval::{self, ClosedLoopSpec, EvalRequest, OpenLoopSpec};
+
+/// Bumped when what a cell's evaluation measures changes (part of every
+/// model cell's key, so old done markers are redone).
+pub const VERSION: u32 = 1;
+
+/// The closed loop's control options from the config's names.
+pub fn control_options(s: &ClosedLoopSettings) -> Result<ControlOptions> {
+    let bad = |field: &str, e: String| ExperimentError::Config {
+        file: "experiment".into(),
+        field: format!("closed_loop.{field}"),
+        detail: e,
+    };
+    Ok(ControlOptions {
+        mode: s.fusion.parse().map_err(|e: bkd_tcp::Error| bad("fusion", e.to_string()))?,
+        post: s
+            .agent_limits
+            .parse()
+            .map_err(|e: bkd_tcp::Error| bad("agent_limits", e.to_string()))?,
+    })
+}
+
+/// What to evaluate.
+pub struct ModelEval<'a> {
+    /// Label (the cell id).
+    pub name: &'a str,
+    /// The architecture.
+    pub model: &'a TcpConfig,
+    /// The weights.
+    pub weights: &'a Path,
+    /// Reader settings of the validation clips (the run's).
+    pub data: DataConfig,
+    /// Validation batch size.
+    pub batch_size: usize,
+    /// The validation clips.
+    pub val_clips: &'a [PathBuf],
+    /// The routes the data cell fixed (checked against the spec's).
+    pub routes: &'a [RouteSpec],
+    /// Route-set seed.
+    pub route_seed: u64,
+    /// Instances per type.
+    pub per_type: usize,
+    /// First N routes only.
+    pub limit: Option<usize>,
+    /// Camera (width, height) of the closed loop: the recordings' camera, so
+    /// the model sees the images it was trained on.
+    pub camera: (u32, u32),
+    /// Fusion, agent limits, top-down.
+    pub closed_loop: &'a ClosedLoopSettings,
+    /// The device.
+    pub device: Device,
+    /// The evaluation folder.
+    pub out: &'a Path,
+}
+
+/// Evaluates one model and returns its numbers; `eval.json` and `eval.md`
+/// land in `m.out` (the closed loop resumes route by route there).
+pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMetrics> {
+    let spec = ClosedLoopSpec {
+        route_seed: m.route_seed,
+        per_type: m.per_type,
+        routes: m.limit,
+        width: m.camera.0,
+        height: m.camera.1,
+        control: control_options(m.closed_loop)?,
+        topdown: m.closed_loop.topdown,
+    };
+    let want: Vec<(usize, u64)> = spec.route_specs()?.iter().map(|r| (r.id, r.seed)).collect();
+    let have: Vec<(usize, u64)> = m.routes.iter().map(|r| (r.id, r.seed)).collect();
+    if want != have {
+        return Err(ExperimentError::Refused(format!(
+            "{}: the evaluation's route set differs from the data cell's",
+            m.name
+        )));
+    }
+    let req = EvalRequest {
+        name: m.name.to_string(),
+        model: m.model.clone(),
+        weights: m.weights.to_path_buf(),
+        open_loop: Some(OpenLoopSpec {
+            clips: m.val_clips.to_vec(),
+            data: m.data.clone(),
+            batch_size: m.batch_size,
+            workers: 2,
+        }),
+        closed_loop: Some(spec),
+        latency: None,
+        device: m.device,
+        out: m.out.to_path_buf(),
+        restart: false,
+    };
+    let mut prefixed = |s: &str| log(&format!("[{}]   {s}", m.name));
+    let report = eval::evaluate(&req, &mut prefixed)?;
+    let cl = report.closed_loop.as_ref().ok_or_else(|| {
+        ExperimentError::Refused(format!("{}: the evaluation ran no closed loop", m.name))
+    })?;
+    let ol = report.open_loop.as_ref();
+    let s = &cl.summary;
+    Ok(CellMetrics {
+        parameters: report.model.parameters,
+        driving_score: s.driving_score,
+        route_completion: s.route_completion,
+        infraction_score: s.infraction_score,
+        success_rate: s.success_rate,
+        collisions_per_km: s.collisions_per_km,
+        infractions_per_km: s.infractions_per_km,
+        routes: cl
+            .routes
+            .iter()
+            .map(|r| RouteScore {
+                id: r.id,
+                scenario: r.scenario.clone(),
+                score: r.driving_score,
+            })
+            .collect(),
+        open_loop_l2: ol.map(|o| o.all.ade).filter(|v| v.is_finite()),
+        open_loop_samples: ol.map_or(0, |o| o.all.samples),
+        safety_l2: ol.map(|o| o.safety.ade).filter(|v| v.is_finite()),
+        safety_frames: ol.map_or(0, |o| o.safety.samples),
+    })
+}

@@ -1,0 +1,220 @@
+//! The plan: the ordered cells of an experiment and the dry-run cost
+//! estimate (`docs/experiments.md`, "Cells" and "Cost estimate").
+
+use bkd_core::objective::Variant;
+use bkd_tcp::Preset;
+use serde::{Deserialize, Serialize};
+
+use super::Result;
+use super::config::{ExperimentConfig, InputSize};
+use crate::config::RunConfig;
+
+/// Frames of a clip that give no sample (a sample needs 27 consecutive
+/// annotation frames: the current one, the past and the future horizon).
+pub const FRAMES_PER_SAMPLE: usize = 27;
+
+/// What a cell does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum CellKind {
+    /// Record training and validation clips; fix the route set.
+    Data,
+    /// Train the teacher (variant `none`) and evaluate it.
+    Teacher {
+        /// Its preset.
+        size: Preset,
+    },
+    /// Train (variant `none`) or distil one student and evaluate it.
+    Student {
+        /// Its preset.
+        size: Preset,
+        /// Its variant.
+        variant: Variant,
+        /// Its seed.
+        seed: u64,
+    },
+}
+
+/// One cell of the plan, with its cost estimate.
+#[derive(Debug, Clone, Serialize)]
+pub struct Cell {
+    /// Folder name under `OUT/cells/` (and `OUT/runs/`), e.g. `03-tcp-5.4m-plankd-s1`.
+    pub id: String,
+    /// What it does.
+    pub kind: CellKind,
+    /// Training steps (estimated from the nominal sample count; 0 for data).
+    pub steps: u64,
+    /// Estimated seconds (an estimate from the config's `[cost]`, not a measurement).
+    pub estimate_s: f64,
+}
+
+/// The nominal training and validation sample counts of the dataset
+/// (`frames − 26` per clip; the reader may skip frames it cannot use).
+pub fn nominal_samples(cfg: &ExperimentConfig) -> (usize, usize) {
+    let per = cfg.data.frames.saturating_sub(FRAMES_PER_SAMPLE - 1);
+    (cfg.data.train_clips * per, cfg.data.val_clips * per)
+}
+
+/// The holdout share that makes the training loader's split
+/// (`bkd_distill::train::split_clips`: the last `ceil(holdout · n)` clips in
+/// path order) take exactly the `n_val` validation clips, which sort after
+/// the training clips (`…/train/…` < `…/val/…`).
+pub fn holdout_for(n_train: usize, n_val: usize) -> f64 {
+    (n_val as f64 - 0.5) / (n_train + n_val) as f64
+}
+
+fn scale(pixels: InputSize, reference: InputSize) -> f64 {
+    (pixels.height * pixels.width) as f64 / (reference.height * reference.width) as f64
+}
+
+/// The steps of one run of `rc` over `train_samples`.
+pub fn steps_of(rc: &RunConfig, train_samples: usize) -> u64 {
+    rc.total_steps(train_samples / rc.loader.batch_size.max(1))
+}
+
+/// The estimated seconds of a training run plus its evaluation: steps ×
+/// per-step cost (scaled by pixels and batch size; + the KD extra when
+/// distilling), validation passes and the final open loop × the per-frame
+/// cost per held-out sample, routes × frames per route × the per-frame cost.
+pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps: u64) -> f64 {
+    let c = &cfg.cost;
+    let (train_n, val_n) = nominal_samples(cfg);
+    let px = scale(cfg.image, c.ref_image);
+    let batch = rc.loader.batch_size as f64 / c.ref_batch as f64;
+    let step = c.step_s.get(size.name()).copied().unwrap_or(0.0)
+        + if rc.variant.spec().distill {
+            c.kd_step_extra_s
+        } else {
+            0.0
+        };
+    let frame = c.frame_s.get(size.name()).copied().unwrap_or(0.0);
+    let per_epoch = (train_n / rc.loader.batch_size.max(1)).max(1) as u64;
+    let epochs = steps.div_ceil(per_epoch);
+    let val_passes = match rc.validation.every_epochs {
+        0 => 0,
+        k => epochs / k as u64,
+    } + 1;
+    let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
+    steps as f64 * step * px * batch
+        + val_passes as f64 * val_n as f64 * frame * px
+        + routes as f64 * c.frames_per_route * frame
+}
+
+/// The cells of `cfg` in the order they run: the dataset, the teacher, then
+/// every size × variant × seed (sizes largest first, variants in config
+/// order, seeds ascending). Steps and costs use the nominal sample counts.
+pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
+    let (train_n, _) = nominal_samples(cfg);
+    let holdout = holdout_for(cfg.data.train_clips, cfg.data.val_clips);
+    let mut cells = vec![Cell {
+        id: "00-data".into(),
+        kind: CellKind::Data,
+        steps: 0,
+        estimate_s: ((cfg.data.train_clips + cfg.data.val_clips) * cfg.data.frames) as f64
+            * cfg.cost.record_frame_s,
+    }];
+    let t = cfg.run_config(None, cfg.teacher.seed, holdout)?;
+    let steps = steps_of(&t, train_n);
+    cells.push(Cell {
+        id: format!("01-teacher-{}", cfg.teacher.preset),
+        kind: CellKind::Teacher {
+            size: cfg.teacher.preset,
+        },
+        steps,
+        estimate_s: run_estimate(cfg, &t, cfg.teacher.preset, steps),
+    });
+    let mut sizes = cfg.students.sizes.clone();
+    sizes.sort();
+    sizes.dedup();
+    for size in sizes {
+        for r in &cfg.students.runs {
+            let mut seeds = r.seeds.clone();
+            seeds.sort_unstable();
+            for seed in seeds {
+                let rc = cfg.run_config(Some((size, r.variant)), seed, holdout)?;
+                let steps = steps_of(&rc, train_n);
+                cells.push(Cell {
+                    id: format!("{:02}-{size}-{}-s{seed}", cells.len(), r.variant),
+                    kind: CellKind::Student {
+                        size,
+                        variant: r.variant,
+                        seed,
+                    },
+                    steps,
+                    estimate_s: run_estimate(cfg, &rc, size, steps),
+                });
+            }
+        }
+    }
+    Ok(cells)
+}
+
+/// `h:mm:ss`.
+pub fn hms(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// The dry-run listing: one line per cell and the total, marked as estimates.
+pub fn describe(cfg: &ExperimentConfig, cells: &[Cell]) -> String {
+    let (train_n, val_n) = nominal_samples(cfg);
+    let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
+    let mut s = format!(
+        "experiment {}: {} cells; input {}x{}; {} training clips (~{train_n} samples), {} validation clips (~{val_n} samples), {routes} closed-loop routes\n",
+        cfg.name,
+        cells.len(),
+        cfg.image.height,
+        cfg.image.width,
+        cfg.data.train_clips,
+        cfg.data.val_clips,
+    );
+    for c in cells {
+        let what = match c.kind {
+            CellKind::Data => "record clips, fix the route set".to_string(),
+            CellKind::Teacher { size } => format!("train {size} (none), evaluate"),
+            CellKind::Student {
+                size,
+                variant,
+                seed,
+            } => format!("{size} {variant} seed {seed}, evaluate"),
+        };
+        s.push_str(&format!(
+            "  {:<32} {:<40} {:>7} steps  ~{}\n",
+            c.id,
+            what,
+            c.steps,
+            hms(c.estimate_s)
+        ));
+    }
+    let total: f64 = cells.iter().map(|c| c.estimate_s).sum();
+    s.push_str(&format!(
+        "estimated total ~{} (an ESTIMATE from [cost]: {})\n",
+        hms(total),
+        cfg.cost.source
+    ));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holdout_takes_exactly_the_validation_clips() {
+        for n_train in 1..60 {
+            for n_val in 1..20 {
+                let h = holdout_for(n_train, n_val);
+                let n = n_train + n_val;
+                // bkd_distill::train::split_clips's count
+                let got = ((h * n as f64).ceil() as usize).clamp(1, n - 1);
+                assert_eq!(got, n_val, "{n_train} + {n_val}");
+            }
+        }
+    }
+
+    #[test]
+    fn hms_formats() {
+        assert_eq!(hms(3725.4), "1:02:05");
+        assert_eq!(hms(59.6), "0:01:00");
+    }
+}

@@ -1,0 +1,474 @@
+//! `results.md`, `results.json` and `ds_vs_params.png` from the cells'
+//! done markers (`docs/experiments.md`, "Results"): the main table (per
+//! size and variant, mean ± sample standard deviation over seeds), the
+//! ablation table (Full / M1-only / M2-only), the teacher's row, the share
+//! of the teacher's DS each student keeps, the per-route spread and paired
+//! per-route comparisons, links to every run's training curves.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use bkd_core::objective::Variant;
+use bkd_tcp::Preset;
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::config::ExperimentConfig;
+use super::plan::CellKind;
+use super::{CellMetrics, CellRecord, ExperimentError, Result};
+
+static FONT: std::sync::Once = std::sync::Once::new();
+
+fn register_font() {
+    FONT.call_once(|| {
+        // The embedded TTF is valid; a failure would only lose the labels.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// The plot's file name.
+pub const PLOT: &str = "ds_vs_params.png";
+
+/// Mean and sample standard deviation (n − 1; `None` for one value).
+pub fn mean_std(v: &[f64]) -> (f64, Option<f64>) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let s = (v.len() > 1)
+        .then(|| (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+    (m, s)
+}
+
+/// The per-route standard error of a mean over routes: sd(x) / sqrt(n).
+pub fn standard_error(x: &[f64]) -> Option<f64> {
+    let (_, s) = mean_std(x);
+    s.map(|s| s / (x.len() as f64).sqrt())
+}
+
+/// A row's aggregated numbers.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// Preset.
+    pub size: Preset,
+    /// Variant (`none` for the teacher).
+    pub variant: Variant,
+    /// Whether this is the teacher.
+    pub teacher: bool,
+    /// Seeds aggregated.
+    pub seeds: Vec<u64>,
+    /// Parameters.
+    pub parameters: i64,
+    /// (mean, std) of DS, RC, success, collisions/km, infractions/km,
+    /// open-loop L2, safety-frame L2, by name.
+    pub stats: BTreeMap<String, (f64, Option<f64>)>,
+    /// Per-route DS averaged over the seeds, by route id.
+    pub route_ds: BTreeMap<usize, f64>,
+    /// Standard error of the row's DS from the per-route spread.
+    pub route_se: Option<f64>,
+}
+
+const COLS: [&str; 7] = [
+    "ds",
+    "rc",
+    "success",
+    "collisions_km",
+    "infractions_km",
+    "l2",
+    "safety_l2",
+];
+
+fn values(m: &CellMetrics) -> [Option<f64>; 7] {
+    [
+        Some(m.driving_score),
+        Some(m.route_completion),
+        Some(m.success_rate),
+        Some(m.collisions_per_km),
+        Some(m.infractions_per_km),
+        m.open_loop_l2,
+        m.safety_l2,
+    ]
+}
+
+fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> Option<Row> {
+    let ms: Vec<(&CellRecord, &CellMetrics)> = cells
+        .iter()
+        .filter_map(|c| c.metrics.as_ref().map(|m| (*c, m)))
+        .collect();
+    if ms.is_empty() {
+        return None;
+    }
+    let mut stats = BTreeMap::new();
+    for (k, name) in COLS.iter().enumerate() {
+        let v: Vec<f64> = ms.iter().filter_map(|(_, m)| values(m)[k]).collect();
+        if !v.is_empty() {
+            stats.insert(name.to_string(), mean_std(&v));
+        }
+    }
+    let mut per: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+    for (_, m) in &ms {
+        for r in &m.routes {
+            per.entry(r.id).or_default().push(r.score);
+        }
+    }
+    let route_ds: BTreeMap<usize, f64> = per
+        .into_iter()
+        .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len() as f64))
+        .collect();
+    let rv: Vec<f64> = route_ds.values().copied().collect();
+    Some(Row {
+        size,
+        variant,
+        teacher,
+        seeds: ms
+            .iter()
+            .filter_map(|(c, _)| match c.kind {
+                CellKind::Student { seed, .. } => Some(seed),
+                _ => None,
+            })
+            .collect(),
+        parameters: ms[0].1.parameters,
+        stats,
+        route_ds,
+        route_se: standard_error(&rv),
+    })
+}
+
+/// Every row: the teacher first, then students by size (largest first) and
+/// variant (config order).
+pub fn rows(cfg: &ExperimentConfig, records: &[CellRecord]) -> Vec<Row> {
+    let mut out = Vec::new();
+    let teacher: Vec<&CellRecord> = records
+        .iter()
+        .filter(|r| matches!(r.kind, CellKind::Teacher { .. }))
+        .collect();
+    if let Some(r) = row(cfg.teacher.preset, Variant::None, true, &teacher) {
+        out.push(r);
+    }
+    let mut sizes = cfg.students.sizes.clone();
+    sizes.sort();
+    sizes.dedup();
+    for size in sizes {
+        for run in &cfg.students.runs {
+            let cells: Vec<&CellRecord> = records
+                .iter()
+                .filter(|r| {
+                    matches!(r.kind, CellKind::Student { size: s, variant: v, .. } if s == size && v == run.variant)
+                })
+                .collect();
+            if let Some(r) = row(size, run.variant, false, &cells) {
+                out.push(r);
+            }
+        }
+    }
+    out
+}
+
+fn pm(s: Option<&(f64, Option<f64>)>, digits: usize) -> String {
+    match s {
+        None => "-".into(),
+        Some((m, None)) => format!("{m:.digits$}"),
+        Some((m, Some(sd))) => format!("{m:.digits$} ± {sd:.digits$}"),
+    }
+}
+
+/// A paired per-route comparison of two rows on the routes both drove:
+/// (mean difference a − b, its standard error, routes).
+pub fn paired(a: &Row, b: &Row) -> Option<(f64, Option<f64>, usize)> {
+    let d: Vec<f64> = a
+        .route_ds
+        .iter()
+        .filter_map(|(k, x)| b.route_ds.get(k).map(|y| x - y))
+        .collect();
+    if d.is_empty() {
+        return None;
+    }
+    let (m, _) = mean_std(&d);
+    Some((m, standard_error(&d), d.len()))
+}
+
+fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>) -> String {
+    match se {
+        None => "one route or identical routes: no spread to judge by".into(),
+        Some(se) if diff.abs() <= 2.0 * se => format!(
+            "**within the per-route noise** (|Δ| = {:.1} ≤ 2 SE = {:.1}): this set cannot tell {a} and {b} apart",
+            diff.abs(),
+            2.0 * se
+        ),
+        Some(se) => format!(
+            "{} ahead by more than 2 SE ({:.1} > {:.1})",
+            if diff > 0.0 { a } else { b },
+            diff.abs(),
+            2.0 * se
+        ),
+    }
+}
+
+fn label(r: &Row) -> String {
+    if r.teacher {
+        format!("{} (teacher)", r.size)
+    } else {
+        format!("{} {}", r.size, r.variant)
+    }
+}
+
+/// The markdown of `results.md`.
+pub fn markdown(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord], rows: &[Row]) -> String {
+    let mut s = format!("# Experiment `{}`\n\n", cfg.name);
+    let data = records.iter().find_map(|r| r.data.as_ref());
+    if let Some(d) = data {
+        s.push_str(&format!(
+            "Input {}×{}; {} training clips ({} samples, seed {}), {} validation clips ({} samples, seed {}); {} closed-loop routes (seed {}, no route seed equals a clip seed). Open-loop columns are on the validation clips; closed-loop columns on the routes. Hyper-parameters come from the config and were chosen on the validation clips only.\n\n",
+            cfg.image.height,
+            cfg.image.width,
+            d.train_clips.len(),
+            d.train_samples,
+            cfg.data.train_seed,
+            d.val_clips.len(),
+            d.val_samples,
+            cfg.data.val_seed,
+            d.routes.len(),
+            cfg.routes.seed,
+        ));
+    }
+    let teacher_ds = rows
+        .iter()
+        .find(|r| r.teacher)
+        .and_then(|r| r.stats.get("ds"))
+        .map(|x| x.0);
+    s.push_str("## Main table\n\nMean ± sample standard deviation over seeds (no ± with one seed). DS, RC, success in %, per km of driving; L2 = mean waypoint L2 over the 4 horizons, m. Route SE = standard error of the DS from the per-route spread (std of the per-route DS, averaged over seeds, / √routes).\n\n");
+    s.push_str("| model | seeds | params | DS | RC | success | collisions/km | infractions/km | open-loop L2 | safety-frame L2 | DS / teacher DS | route SE |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in rows {
+        let ds = r.stats.get("ds").map(|x| x.0);
+        let share = match (ds, teacher_ds) {
+            (Some(d), Some(t)) if t > 0.0 => format!("{:.0} %", 100.0 * d / t),
+            _ => "-".into(),
+        };
+        s.push_str(&format!(
+            "| {} | {} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            label(r),
+            if r.teacher { "-".into() } else { r.seeds.len().to_string() },
+            r.parameters as f64 / 1e6,
+            pm(r.stats.get("ds"), 1),
+            pm(r.stats.get("rc"), 1),
+            pm(r.stats.get("success"), 1),
+            pm(r.stats.get("collisions_km"), 2),
+            pm(r.stats.get("infractions_km"), 2),
+            pm(r.stats.get("l2"), 3),
+            pm(r.stats.get("safety_l2"), 3),
+            share,
+            r.route_se.map_or("-".into(), |x| format!("{x:.1}")),
+        ));
+    }
+    // Ablation.
+    let find = |size: Preset, v: Variant| rows.iter().find(|r| !r.teacher && r.size == size && r.variant == v);
+    let mut sizes: Vec<Preset> = rows.iter().filter(|r| !r.teacher).map(|r| r.size).collect();
+    sizes.dedup();
+    let mut abl = String::new();
+    for &size in &sizes {
+        for (name, v) in [
+            ("Full (M1 + M2)", Variant::Bucketkd),
+            ("M1 only", Variant::BucketkdM1),
+            ("M2 only", Variant::BucketkdM2),
+        ] {
+            if let Some(r) = find(size, v) {
+                abl.push_str(&format!(
+                    "| {size} | {name} | {} | {} | {} | {} | {} | {} | {} |\n",
+                    r.seeds.len(),
+                    pm(r.stats.get("ds"), 1),
+                    pm(r.stats.get("rc"), 1),
+                    pm(r.stats.get("success"), 1),
+                    pm(r.stats.get("collisions_km"), 2),
+                    pm(r.stats.get("l2"), 3),
+                    pm(r.stats.get("safety_l2"), 3),
+                ));
+            }
+        }
+    }
+    if !abl.is_empty() {
+        s.push_str("\n## Ablation\n\n| student | modules | seeds | DS | RC | success | collisions/km | open-loop L2 | safety-frame L2 |\n|---|---|---|---|---|---|---|---|---|\n");
+        s.push_str(&abl);
+    }
+    // Noise: paired per-route comparisons.
+    let pairs = [
+        (Variant::Bucketkd, Variant::Plankd),
+        (Variant::Bucketkd, Variant::None),
+        (Variant::Plankd, Variant::None),
+        (Variant::Bucketkd, Variant::BucketkdM1),
+        (Variant::Bucketkd, Variant::BucketkdM2),
+    ];
+    let mut noise = String::new();
+    for &size in &sizes {
+        for (a, b) in pairs {
+            if let (Some(ra), Some(rb)) = (find(size, a), find(size, b))
+                && let Some((d, se, n)) = paired(ra, rb)
+            {
+                noise.push_str(&format!(
+                    "| {size} | {a} − {b} | {d:+.1} | {} | {n} | {} |\n",
+                    se.map_or("-".into(), |x| format!("{x:.1}")),
+                    verdict(a.name(), b.name(), d, se)
+                ));
+            }
+        }
+    }
+    if !noise.is_empty() {
+        s.push_str("\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 SE. Seed-to-seed spread is the ± of the main table.\n\n| student | A − B | Δ DS | SE | routes | reading |\n|---|---|---|---|---|---|\n");
+        s.push_str(&noise);
+    }
+    s.push_str(&format!(
+        "\n## Plot\n\n![DS against student parameters]({PLOT})\n\nDS (mean over seeds, bars: ± std) against parameters per variant; the teacher as a single point.\n"
+    ));
+    s.push_str("\n## Cells\n\nTraining curves are written by each training run (`runs/<cell>/curves/`).\n\n| cell | steps | DS | open-loop L2 | curves | evaluation | seconds |\n|---|---|---|---|---|---|---|\n");
+    for r in records.iter().filter(|r| r.run.is_some()) {
+        let run = r.run.clone().unwrap_or_default();
+        let m = r.metrics.as_ref();
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | [loss]({run}/curves/loss.png), [val]({run}/curves/val.png) | [{}]({}/eval.md) | {:.0} |\n",
+            r.id,
+            r.steps,
+            m.map_or("-".into(), |m| format!("{:.1}", m.driving_score)),
+            m.and_then(|m| m.open_loop_l2).map_or("-".into(), |x| format!("{x:.3}")),
+            r.eval.clone().unwrap_or_default(),
+            r.eval.clone().unwrap_or_default(),
+            r.seconds,
+        ));
+    }
+    let _ = out;
+    s
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
+    ExperimentError::Distill(crate::Error::Plot {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    })
+}
+
+/// Draws DS (mean ± std over seeds) against parameters (millions), one
+/// line per variant, the teacher as a point.
+pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
+    register_font();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp-{}.png", std::process::id()));
+    {
+        let root = BitMapBackend::new(&tmp, (1000, 700)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
+        let xs: Vec<f64> = rows.iter().map(|r| r.parameters as f64 / 1e6).collect();
+        let x1 = xs.iter().cloned().fold(1.0f64, f64::max) * 1.1;
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Driving score against parameters", ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x1, 0.0..105.0)
+            .map_err(|e| plot_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("parameters (millions)")
+            .y_desc("driving score")
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        let mut variants: Vec<Variant> = Vec::new();
+        for r in rows.iter().filter(|r| !r.teacher) {
+            if !variants.contains(&r.variant) {
+                variants.push(r.variant);
+            }
+        }
+        let mut series: Vec<(String, Vec<&Row>, RGBAColor)> = variants
+            .iter()
+            .enumerate()
+            .map(|(k, v)| {
+                let mut pts: Vec<&Row> = rows.iter().filter(|r| !r.teacher && r.variant == *v).collect();
+                pts.sort_by_key(|r| r.parameters);
+                (v.name().to_string(), pts, Palette99::pick(k).to_rgba())
+            })
+            .collect();
+        if let Some(t) = rows.iter().find(|r| r.teacher) {
+            series.push((format!("teacher {}", t.size), vec![t], BLACK.to_rgba()));
+        }
+        for (name, pts, color) in &series {
+            let xy: Vec<(f64, f64)> = pts
+                .iter()
+                .filter_map(|r| r.stats.get("ds").map(|d| (r.parameters as f64 / 1e6, d.0)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(xy.clone(), color.stroke_width(2)))
+                .map_err(|e| plot_err(path, e))?
+                .label(name.clone())
+                .legend({
+                    let c = *color;
+                    move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                });
+            chart
+                .draw_series(xy.iter().map(|p| Circle::new(*p, 5, color.filled())))
+                .map_err(|e| plot_err(path, e))?;
+            for r in pts {
+                if let Some((m, Some(sd))) = r.stats.get("ds") {
+                    let x = r.parameters as f64 / 1e6;
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![(x, m - sd), (x, m + sd)],
+                            color.stroke_width(2),
+                        )))
+                        .map_err(|e| plot_err(path, e))?;
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .position(SeriesLabelPosition::LowerRight)
+            .draw()
+            .map_err(|e| plot_err(path, e))?;
+        root.present().map_err(|e| plot_err(path, e))?;
+    }
+    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))?;
+    Ok(())
+}
+
+/// Writes `results.md`, `results.json` and the plot into `out`; returns
+/// the path of `results.md`.
+pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Result<PathBuf> {
+    let rows = rows(cfg, records);
+    let md = markdown(cfg, out, records, &rows);
+    let path = out.join("results.md");
+    crate::state::write_atomic(&path, md.as_bytes())?;
+    let json = out.join("results.json");
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "experiment": cfg.name, "rows": rows, "cells": records,
+    }))
+    .map_err(|e| ExperimentError::json(&json, e))?;
+    crate::state::write_atomic(&json, text.as_bytes())?;
+    if !rows.is_empty() {
+        plot(&rows, &out.join(PLOT))?;
+    }
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_std_and_standard_error() {
+        let (m, s) = mean_std(&[1.0, 2.0, 3.0]);
+        assert!((m - 2.0).abs() < 1e-12);
+        assert!((s.unwrap() - 1.0).abs() < 1e-12);
+        assert_eq!(mean_std(&[4.0]).1, None);
+        assert!((standard_error(&[1.0, 2.0, 3.0]).unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn verdict_calls_within_noise() {
+        assert!(verdict("a", "b", 1.0, Some(1.0)).contains("within"));
+        assert!(verdict("a", "b", -3.0, Some(1.0)).starts_with("b ahead"));
+    }
+}
