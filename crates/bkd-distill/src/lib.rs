@@ -14,7 +14,10 @@
 //! - [`log`], [`curves`]: JSONL logs and PNG curves.
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
-//! - [`metrics`]: open-loop validation metrics.
+//! - [`metrics`]: open-loop validation metrics (and the safety-relevant
+//!   frame mask).
+//! - [`eval`]: evaluation of a trained model (open loop, closed loop on
+//!   bkd-sim, cost) and comparison across models.
 //! - [`experiment`]: the experiment runner (dataset, teacher, students ×
 //!   variants × seeds, evaluation, results tables; `docs/experiments.md`).
 
@@ -22,6 +25,7 @@ pub mod cache;
 pub mod config;
 pub mod curves;
 pub mod error;
+pub mod eval;
 pub mod experiment;
 pub mod guard;
 pub mod log;
