@@ -13,6 +13,7 @@ mod bench_train;
 mod data;
 mod demo;
 mod env;
+mod experiment;
 mod export;
 mod main_job;
 mod models;
@@ -55,6 +56,8 @@ enum Cmd {
     /// Distil a student from a teacher (any variant); with no arguments,
     /// the main job: synthetic data, teacher, bucketkd vs none, comparison.
     Distill(train::DistillArgs),
+    /// The paper's comparison and ablation: data, teacher, students × variants × seeds, evaluation, results.md (resumable).
+    Experiment(experiment::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -70,5 +73,6 @@ fn main() -> anyhow::Result<()> {
         Cmd::Demo(a) => demo::run(a),
         Cmd::Train(a) => train::run_train(a),
         Cmd::Distill(a) => train::run_distill(a),
+        Cmd::Experiment(a) => experiment::run(a),
     }
 }

@@ -16,17 +16,15 @@
 //! configs/main/*.toml, embedded in the binary) so that it finishes in
 //! minutes on a CPU; the code path is the full-size one.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use bkd_core::objective::Variant;
 use bkd_distill::config::RunConfig;
+use bkd_distill::experiment::{self, data::ClipSet, data::Recorded};
 use bkd_distill::train::{RunOptions, Summary, train};
-use bkd_sim::clip::{GenConfig, clip_spec, generate};
+use bkd_sim::clip::clip_spec;
 use bkd_sim::eval::{EvalConfig, RunRecord, evaluate, file_fnv1a64};
 use bkd_sim::metrics::Criteria;
-use bkd_sim::scenario::{ScenarioKind, route_set};
 
-/// Scenario types of the synthetic world (one route each per `per_type`).
-const SCENARIO_TYPES: usize = ScenarioKind::ALL.len();
 use bkd_sim::tcp_policy::{ControlOptions, TcpPolicy};
 use bkd_tcp::TcpConfig;
 use std::path::{Path, PathBuf};
@@ -90,44 +88,29 @@ struct Row {
 }
 
 fn ensure_data(a: &Args, dir: &Path) -> Result<()> {
-    let marker = dir.join("generated.json");
-    let want = serde_json::json!({
-        "clips": a.clips, "frames": a.frames, "width": a.cam_width,
-        "height": a.cam_height, "seed": a.data_seed,
-    });
-    if let Ok(t) = std::fs::read_to_string(&marker)
-        && serde_json::from_str::<serde_json::Value>(&t).ok().as_ref() == Some(&want)
-    {
-        println!("[1/5] synthetic data: cached in {}", dir.display());
-        return Ok(());
-    }
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).with_context(|| format!("clearing {}", dir.display()))?;
-    }
     let t = Instant::now();
-    let infos = generate(
-        &GenConfig {
-            out: dir.join("clips"),
-            clips: a.clips,
-            seed: a.data_seed,
-            width: a.cam_width,
-            height: a.cam_height,
-            max_frames: Some(a.frames),
-        },
-        &|done, total, info| {
-            eprintln!(
-                "  clip {done}/{total}: {} ({} frames)",
-                info.name, info.frames
-            )
-        },
-    )?;
-    std::fs::write(&marker, serde_json::to_string_pretty(&want)?)?;
-    println!(
-        "[1/5] synthetic data: {} clips recorded in {:.0} s -> {}",
-        infos.len(),
-        t.elapsed().as_secs_f64(),
-        dir.display()
-    );
+    let set = ClipSet {
+        clips: a.clips,
+        frames: a.frames,
+        width: a.cam_width,
+        height: a.cam_height,
+        seed: a.data_seed,
+    };
+    let progress = |done: usize, total: usize, info: &bkd_sim::clip::ClipInfo| {
+        eprintln!(
+            "  clip {done}/{total}: {} ({} frames)",
+            info.name, info.frames
+        )
+    };
+    match experiment::data::ensure_clips(&set, dir, &progress)? {
+        Recorded::Cached => println!("[1/5] synthetic data: cached in {}", dir.display()),
+        Recorded::Fresh(infos) => println!(
+            "[1/5] synthetic data: {} clips recorded in {:.0} s -> {}",
+            infos.len(),
+            t.elapsed().as_secs_f64(),
+            dir.display()
+        ),
+    }
     Ok(())
 }
 
@@ -158,17 +141,12 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     let train_seeds: Vec<u64> = (0..a.clips)
         .map(|k| clip_spec(k, a.data_seed).seed)
         .collect();
-    let routes: Vec<_> = route_set(a.routes.div_ceil(SCENARIO_TYPES).max(1), a.route_seed)
-        .into_iter()
-        .take(a.routes)
-        .collect();
-    if let Some(r) = routes.iter().find(|r| train_seeds.contains(&r.seed)) {
-        bail!(
-            "closed-loop route {} reuses a training clip's seed {}; pick another --route-seed",
-            r.id,
-            r.seed
-        );
-    }
+    let routes = experiment::data::routes(
+        experiment::data::per_type_for(a.routes),
+        a.route_seed,
+        Some(a.routes),
+    );
+    experiment::data::check_routes_unseen(&routes, &train_seeds)?;
 
     let opts = |out: PathBuf, teacher: Option<PathBuf>| RunOptions {
         data: clips.clone(),
@@ -238,7 +216,7 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     }
     // The privileged ceiling (perfect waypoints through the same controller):
     // a reference for what the routes allow, never a baseline.
-    let per_type = a.routes.div_ceil(SCENARIO_TYPES).max(1);
+    let per_type = experiment::data::per_type_for(a.routes);
     let closed_loop = |policy: &mut dyn bkd_sim::eval::Policy,
                        name: &str,
                        record: RunRecord|

@@ -258,6 +258,20 @@ impl ExperimentConfig {
         if self.routes.per_type == 0 || self.routes.limit == Some(0) {
             return Err(cfg_err(origin, "routes", "no closed-loop route"));
         }
+        let n_routes = 9 * self.routes.per_type;
+        if let Some(n) = self.routes.limit
+            && n > n_routes
+        {
+            return Err(cfg_err(
+                origin,
+                "routes.limit",
+                format!("{n}: the set has {n_routes} routes (9 × per_type)"),
+            ));
+        }
+        super::evaluate::control_options(&self.closed_loop).map_err(|e| match e {
+            ExperimentError::Config { field, detail, .. } => cfg_err(origin, &field, detail),
+            other => other,
+        })?;
         if self.students.sizes.is_empty() || self.students.runs.is_empty() {
             return Err(cfg_err(origin, "students", "no student size or no run"));
         }
