@@ -312,14 +312,17 @@ fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<()> {
 /// The training clip set and the validation clip set of `cfg`.
 pub fn clip_sets(cfg: &ExperimentConfig) -> (ClipSet, ClipSet) {
     let d = &cfg.data;
-    let set = |clips, seed| ClipSet {
+    let set = |clips, frames, seed| ClipSet {
         clips,
-        frames: d.frames,
+        frames,
         width: d.camera_width,
         height: d.camera_height,
         seed,
     };
-    (set(d.train_clips, d.train_seed), set(d.val_clips, d.val_seed))
+    (
+        set(d.train_clips, d.frames, d.train_seed),
+        set(d.val_clips, d.val_frames(), d.val_seed),
+    )
 }
 
 /// The plan's cells (nominal step counts and cost estimates).
@@ -374,7 +377,10 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     let dir = out.join("cells").join(id);
     for (set, sub) in [(&train_set, "train"), (&val_set, "val")] {
         let recorded = data::ensure_clips(set, &dir.join(sub), &|done, total, info| {
-            eprintln!("  {sub} clip {done}/{total}: {} ({} frames)", info.name, info.frames)
+            eprintln!(
+                "  {sub} clip {done}/{total}: {} ({} frames)",
+                info.name, info.frames
+            )
         })?;
         if let data::Recorded::Cached = recorded {
             (ctx.log)(&format!("[{id}] {sub} clips: already recorded"));
@@ -560,7 +566,11 @@ fn model_cell(
     }
     let weights = run_dir.join(files::MODEL);
     let eval_dir = out.join("cells").join(&cell.id).join("eval");
-    (ctx.log)(&format!("[{}] evaluating -> {}", cell.id, eval_dir.display()));
+    (ctx.log)(&format!(
+        "[{}] evaluating -> {}",
+        cell.id,
+        eval_dir.display()
+    ));
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
     let routes = data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit);
     let mut metrics = evaluate::evaluate_model(
@@ -612,11 +622,7 @@ fn model_cell(
 /// Runs (or resumes) the experiment `cfg` in `opts.out`, then writes
 /// `results.md`, `results.json` and `ds_vs_params.png` from the cells' done
 /// markers. `log` gets one line per cell event.
-pub fn run(
-    cfg: &ExperimentConfig,
-    opts: &Options,
-    log: &mut dyn FnMut(&str),
-) -> Result<RunReport> {
+pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) -> Result<RunReport> {
     let started = Instant::now();
     prepare_out(cfg, opts)?;
     let cells = plan::plan(cfg)?;

@@ -36,8 +36,11 @@ pub struct DataSpec {
     /// Validation clips (held out from training; hyper-parameters are
     /// chosen on these, never on the route set).
     pub val_clips: usize,
-    /// Frames per clip at most (27 are needed for one sample).
+    /// Frames per training clip at most (27 are needed for one sample).
     pub frames: usize,
+    /// Frames per validation clip at most (default: `frames`).
+    #[serde(default)]
+    pub val_frames: Option<usize>,
     /// Camera width of the recordings, pixels (Bench2Drive: 1600).
     pub camera_width: u32,
     /// Camera height of the recordings, pixels (Bench2Drive: 900).
@@ -46,6 +49,13 @@ pub struct DataSpec {
     pub train_seed: u64,
     /// Master seed of the validation clips.
     pub val_seed: u64,
+}
+
+impl DataSpec {
+    /// Frames per validation clip.
+    pub fn val_frames(&self) -> usize {
+        self.val_frames.unwrap_or(self.frames)
+    }
 }
 
 /// The closed-loop route set (`bkd_sim::scenario::route_set`).
@@ -92,6 +102,10 @@ pub struct TeacherSpec {
     /// Its seed (default 0).
     #[serde(default)]
     pub seed: u64,
+    /// Architecture fields merged over the preset's config (default none;
+    /// for tests with tiny models — the preset stays the row's label).
+    #[serde(default)]
+    pub model: toml::Table,
     /// Run-config tables merged over `[train]` for the teacher only.
     #[serde(default)]
     pub train: toml::Table,
@@ -116,6 +130,10 @@ pub struct StudentSpec {
     /// Run-config tables merged over `[train]` for every student.
     #[serde(default)]
     pub train: toml::Table,
+    /// Architecture fields merged over every student preset's config
+    /// (default none; for tests with tiny models).
+    #[serde(default)]
+    pub model: toml::Table,
     /// Variants and their seeds.
     pub runs: Vec<StudentRuns>,
 }
@@ -241,12 +259,17 @@ impl ExperimentConfig {
                 "must be at least 1 (open-loop metrics and model selection use them)",
             ));
         }
-        if d.frames < 27 {
-            return Err(cfg_err(
-                origin,
-                "data.frames",
-                format!("{} frames give no sample (27 are needed)", d.frames),
-            ));
+        for (n, field) in [
+            (d.frames, "data.frames"),
+            (d.val_frames(), "data.val_frames"),
+        ] {
+            if n < 27 {
+                return Err(cfg_err(
+                    origin,
+                    field,
+                    format!("{n} frames give no sample (27 are needed)"),
+                ));
+            }
         }
         if d.train_seed == d.val_seed {
             return Err(cfg_err(
@@ -293,7 +316,10 @@ impl ExperimentConfig {
                     "a seed is repeated",
                 ));
             }
-            if self.students.runs[..k].iter().any(|o| o.variant == r.variant) {
+            if self.students.runs[..k]
+                .iter()
+                .any(|o| o.variant == r.variant)
+            {
                 return Err(cfg_err(
                     origin,
                     &format!("students.runs[{k}].variant"),
@@ -334,6 +360,20 @@ impl ExperimentConfig {
                 ));
             }
         }
+        for (m, name) in [
+            (&self.teacher.model, "teacher.model"),
+            (&self.students.model, "students.model"),
+        ] {
+            for k in ["image_height", "image_width"] {
+                if m.contains_key(k) {
+                    return Err(cfg_err(
+                        origin,
+                        &format!("{name}.{k}"),
+                        "is set from [image]",
+                    ));
+                }
+            }
+        }
         let c = &self.cost;
         let names = std::iter::once(self.teacher.preset).chain(self.students.sizes.iter().copied());
         for p in names {
@@ -351,7 +391,11 @@ impl ExperimentConfig {
             }
         }
         if c.ref_batch == 0 || c.ref_image.height == 0 || c.ref_image.width == 0 {
-            return Err(cfg_err(origin, "cost", "ref_batch and ref_image must be positive"));
+            return Err(cfg_err(
+                origin,
+                "cost",
+                "ref_batch and ref_image must be positive",
+            ));
         }
         // Every run config must resolve (a misspelt key fails here, before
         // anything runs).
@@ -374,26 +418,36 @@ impl ExperimentConfig {
         holdout: f64,
     ) -> Result<RunConfig> {
         let mut t = self.train.clone();
-        let to_value = |m: &TcpConfig| {
-            toml::Value::try_from(m).map_err(|e| cfg_err(&self.name, "model", e.to_string()))
+        let arch = |p: Preset, over: &toml::Table| -> Result<toml::Value> {
+            let mut v = toml::Value::try_from(model_at(p, self.image))
+                .map_err(|e| cfg_err(&self.name, "model", e.to_string()))?;
+            if let toml::Value::Table(t) = &mut v {
+                merge_tables(t, over);
+            }
+            Ok(v)
         };
-        let (role, variant, model) = match student {
+        let (role, variant, model, over) = match student {
             None => {
                 merge_tables(&mut t, &self.teacher.train);
-                ("teacher", Variant::None, self.teacher.preset)
+                (
+                    "teacher",
+                    Variant::None,
+                    self.teacher.preset,
+                    &self.teacher.model,
+                )
             }
             Some((size, variant)) => {
                 merge_tables(&mut t, &self.students.train);
-                ("students", variant, size)
+                ("students", variant, size, &self.students.model)
             }
         };
         t.insert("variant".into(), toml::Value::String(variant.name().into()));
         t.insert("seed".into(), toml::Value::Integer(seed as i64));
-        t.insert("model".into(), to_value(&model_at(model, self.image))?);
+        t.insert("model".into(), arch(model, over)?);
         if variant.spec().distill {
             t.insert(
                 "teacher".into(),
-                to_value(&model_at(self.teacher.preset, self.image))?,
+                arch(self.teacher.preset, &self.teacher.model)?,
             );
         }
         apply_overrides(

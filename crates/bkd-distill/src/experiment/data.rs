@@ -32,7 +32,9 @@ pub struct ClipSet {
 impl ClipSet {
     /// The per-clip route seeds this set records.
     pub fn clip_seeds(&self) -> Vec<u64> {
-        (0..self.clips).map(|k| clip_spec(k, self.seed).seed).collect()
+        (0..self.clips)
+            .map(|k| clip_spec(k, self.seed).seed)
+            .collect()
     }
 }
 
@@ -137,7 +139,10 @@ mod tests {
             seed: 0,
         };
         assert!(check_clips_disjoint(&a, &a).is_err());
-        let b = ClipSet { seed: 1, ..a.clone() };
+        let b = ClipSet {
+            seed: 1,
+            ..a.clone()
+        };
         assert!(check_clips_disjoint(&a, &b).is_ok());
     }
 }

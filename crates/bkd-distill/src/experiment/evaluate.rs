@@ -27,7 +27,10 @@ pub fn control_options(s: &ClosedLoopSettings) -> Result<ControlOptions> {
         detail: e,
     };
     Ok(ControlOptions {
-        mode: s.fusion.parse().map_err(|e: bkd_tcp::Error| bad("fusion", e.to_string()))?,
+        mode: s
+            .fusion
+            .parse()
+            .map_err(|e: bkd_tcp::Error| bad("fusion", e.to_string()))?,
         post: s
             .agent_limits
             .parse()

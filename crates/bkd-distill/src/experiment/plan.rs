@@ -51,8 +51,11 @@ pub struct Cell {
 /// The nominal training and validation sample counts of the dataset
 /// (`frames − 26` per clip; the reader may skip frames it cannot use).
 pub fn nominal_samples(cfg: &ExperimentConfig) -> (usize, usize) {
-    let per = cfg.data.frames.saturating_sub(FRAMES_PER_SAMPLE - 1);
-    (cfg.data.train_clips * per, cfg.data.val_clips * per)
+    let per = |f: usize| f.saturating_sub(FRAMES_PER_SAMPLE - 1);
+    (
+        cfg.data.train_clips * per(cfg.data.frames),
+        cfg.data.val_clips * per(cfg.data.val_frames()),
+    )
 }
 
 /// The holdout share that makes the training loader's split
@@ -110,7 +113,8 @@ pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
         id: "00-data".into(),
         kind: CellKind::Data,
         steps: 0,
-        estimate_s: ((cfg.data.train_clips + cfg.data.val_clips) * cfg.data.frames) as f64
+        estimate_s: (cfg.data.train_clips * cfg.data.frames
+            + cfg.data.val_clips * cfg.data.val_frames()) as f64
             * cfg.cost.record_frame_s,
     }];
     let t = cfg.run_config(None, cfg.teacher.seed, holdout)?;

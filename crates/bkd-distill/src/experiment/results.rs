@@ -37,8 +37,8 @@ pub const PLOT: &str = "ds_vs_params.png";
 pub fn mean_std(v: &[f64]) -> (f64, Option<f64>) {
     let n = v.len() as f64;
     let m = v.iter().sum::<f64>() / n;
-    let s = (v.len() > 1)
-        .then(|| (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+    let s =
+        (v.len() > 1).then(|| (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
     (m, s)
 }
 
@@ -215,7 +215,12 @@ fn label(r: &Row) -> String {
 }
 
 /// The markdown of `results.md`.
-pub fn markdown(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord], rows: &[Row]) -> String {
+pub fn markdown(
+    cfg: &ExperimentConfig,
+    out: &Path,
+    records: &[CellRecord],
+    rows: &[Row],
+) -> String {
     let mut s = format!("# Experiment `{}`\n\n", cfg.name);
     let data = records.iter().find_map(|r| r.data.as_ref());
     if let Some(d) = data {
@@ -249,7 +254,11 @@ pub fn markdown(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord], rows
         s.push_str(&format!(
             "| {} | {} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             label(r),
-            if r.teacher { "-".into() } else { r.seeds.len().to_string() },
+            if r.teacher {
+                "-".into()
+            } else {
+                r.seeds.len().to_string()
+            },
             r.parameters as f64 / 1e6,
             pm(r.stats.get("ds"), 1),
             pm(r.stats.get("rc"), 1),
@@ -263,7 +272,10 @@ pub fn markdown(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord], rows
         ));
     }
     // Ablation.
-    let find = |size: Preset, v: Variant| rows.iter().find(|r| !r.teacher && r.size == size && r.variant == v);
+    let find = |size: Preset, v: Variant| {
+        rows.iter()
+            .find(|r| !r.teacher && r.size == size && r.variant == v)
+    };
     let mut sizes: Vec<Preset> = rows.iter().filter(|r| !r.teacher).map(|r| r.size).collect();
     sizes.dedup();
     let mut abl = String::new();
@@ -384,7 +396,10 @@ pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
             .iter()
             .enumerate()
             .map(|(k, v)| {
-                let mut pts: Vec<&Row> = rows.iter().filter(|r| !r.teacher && r.variant == *v).collect();
+                let mut pts: Vec<&Row> = rows
+                    .iter()
+                    .filter(|r| !r.teacher && r.variant == *v)
+                    .collect();
                 pts.sort_by_key(|r| r.parameters);
                 (v.name().to_string(), pts, Palette99::pick(k).to_rgba())
             })

@@ -1,0 +1,154 @@
+//! The experiment runner end to end on `configs/experiments/smoke.toml`
+//! (3 clips, 32×96, tiny architectures, 2 steps per run, 1 route, none +
+//! bucketkd × 1 seed):
+//! every cell runs and writes its done marker, results.md and the plot are
+//! written, an existing out folder and a changed config are refused, and
+//! `--resume` after deleting one cell's marker reruns only that cell. Also:
+//! the paper config parses and plans its 47 cells.
+
+use std::path::PathBuf;
+
+use bkd_distill::experiment::{
+    self, DONE, ExperimentConfig, ExperimentError, Options, plan::CellKind,
+};
+
+type R = Result<(), Box<dyn std::error::Error>>;
+
+fn config(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs/experiments")
+        .join(format!("{name}.toml"))
+}
+
+fn opts(out: PathBuf, resume: bool) -> Options {
+    Options {
+        out,
+        resume,
+        allow_config_change: false,
+        device: tch::Device::Cpu,
+        progress: false,
+    }
+}
+
+#[test]
+fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
+    // Tiny models: one intra-op thread is faster than two contended ones.
+    tch::set_num_threads(1);
+    let cfg = ExperimentConfig::load(&config("smoke"))?;
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let ids: Vec<String> = experiment::cells(&cfg)?.into_iter().map(|c| c.id).collect();
+    assert_eq!(ids.len(), 4, "data, teacher, none, bucketkd: {ids:?}");
+
+    let first = experiment::run(&cfg, &opts(out.clone(), false), &mut |s| eprintln!("{s}"))?;
+    assert_eq!(first.executed, ids);
+    assert!(first.reused.is_empty());
+    for id in &ids {
+        let rec = experiment::read_record(&out, id).ok_or(format!("{id}: no done marker"))?;
+        assert_eq!(&rec.id, id);
+        match rec.kind {
+            CellKind::Data => {
+                let d = rec.data.as_ref().ok_or("data cell without data")?;
+                assert_eq!(
+                    (d.train_clips.len(), d.val_clips.len(), d.routes.len()),
+                    (2, 1, 1)
+                );
+                assert!(d.val_clips.iter().all(|c| c.contains("/val/")));
+            }
+            _ => {
+                let m = rec.metrics.as_ref().ok_or(format!("{id}: no metrics"))?;
+                assert_eq!(rec.steps, 2);
+                assert_eq!(m.routes.len(), 1);
+                assert!((0.0..=100.0).contains(&m.driving_score));
+                assert!(m.open_loop_samples > 0 && m.open_loop_l2.is_some_and(f64::is_finite));
+                assert!(m.parameters > 1000);
+                let run = out.join(rec.run.as_deref().ok_or("no run")?);
+                assert!(run.join("model.safetensors").is_file());
+                assert!(
+                    out.join(rec.eval.as_deref().ok_or("no eval")?)
+                        .join("eval.json")
+                        .is_file()
+                );
+            }
+        }
+    }
+    let md = std::fs::read_to_string(&first.results)?;
+    for want in [
+        "## Main table",
+        "tcp-26.6m (teacher)",
+        "tcp-5.4m none",
+        "tcp-5.4m bucketkd",
+        "bucketkd − none",
+    ] {
+        assert!(md.contains(want), "results.md lacks {want:?}:\n{md}");
+    }
+    assert!(out.join(experiment::results::PLOT).is_file());
+
+    // An existing out folder without --resume, and a changed config, are refused.
+    let again = experiment::run(&cfg, &opts(out.clone(), false), &mut |_| {});
+    assert!(
+        matches!(again, Err(ExperimentError::Refused(_))),
+        "{again:?}"
+    );
+    let mut changed = cfg.clone();
+    changed.routes.seed += 1;
+    let refused = experiment::run(&changed, &opts(out.clone(), true), &mut |_| {});
+    match refused {
+        Err(ExperimentError::Refused(m)) => assert!(m.contains("routes"), "{m}"),
+        other => panic!("a changed config was not refused: {other:?}"),
+    }
+
+    // Resume after losing one cell's marker: only that cell runs again.
+    let victim = ids[3].clone();
+    std::fs::remove_file(out.join("cells").join(&victim).join(DONE))?;
+    let second = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {})?;
+    assert_eq!(second.executed, vec![victim.clone()]);
+    assert_eq!(second.reused, ids[..3].to_vec());
+    assert!(experiment::read_record(&out, &victim).is_some());
+    Ok(())
+}
+
+#[test]
+fn paper_config_plans_every_cell() -> R {
+    let cfg = ExperimentConfig::load(&config("paper"))?;
+    let cells = experiment::cells(&cfg)?;
+    // data + teacher + 3 sizes × 5 variants × 3 seeds
+    assert_eq!(cells.len(), 2 + 3 * 5 * 3);
+    let mut ids: Vec<&str> = cells.iter().map(|c| c.id.as_str()).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert_eq!(ids.len(), cells.len(), "cell ids are unique");
+    assert!(cells.iter().all(|c| c.estimate_s > 0.0));
+    let text = experiment::plan::describe(&cfg, &cells);
+    assert!(text.contains("ESTIMATE"));
+    for name in ["cpu-small", "gpu-short"] {
+        let c = ExperimentConfig::load(&config(name))?;
+        let n = experiment::cells(&c)?.len();
+        assert!(n >= 7, "{name}: {n} cells");
+    }
+    Ok(())
+}
+
+#[test]
+fn bad_configs_name_the_field() -> R {
+    let text = std::fs::read_to_string(config("smoke"))?;
+    let cases = [
+        ("val_seed = 12", "val_seed = 11", "data.val_seed"),
+        (
+            "[train.validation]",
+            "[train.validation]\nholdout = 0.3",
+            "validation.holdout",
+        ),
+        ("[train.optim]", "[train.optim]\nlrr = 1.0", "lrr"),
+        ("limit = 1", "limit = 10", "routes.limit"),
+    ];
+    for (from, to, field) in cases {
+        let bad = text.replacen(from, to, 1);
+        assert_ne!(bad, text);
+        let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml")
+            .err()
+            .ok_or(format!("accepted with {to:?}"))?;
+        assert!(e.to_string().contains(field), "{field}: {e}");
+    }
+    Ok(())
+}
