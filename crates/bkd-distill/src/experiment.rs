@@ -376,14 +376,13 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     data::check_routes_unseen(&routes, &seeds)?;
     let dir = out.join("cells").join(id);
     for (set, sub) in [(&train_set, "train"), (&val_set, "val")] {
-        let recorded = data::ensure_clips(set, &dir.join(sub), &|done, total, info| {
-            eprintln!(
-                "  {sub} clip {done}/{total}: {} ({} frames)",
-                info.name, info.frames
-            )
-        })?;
-        if let data::Recorded::Cached = recorded {
-            (ctx.log)(&format!("[{id}] {sub} clips: already recorded"));
+        match data::ensure_clips(set, &dir.join(sub), &|_, _, _| {})? {
+            data::Recorded::Cached => (ctx.log)(&format!("[{id}] {sub} clips: already recorded")),
+            data::Recorded::Fresh(infos) => (ctx.log)(&format!(
+                "[{id}] {sub} clips: {} recorded ({} frames)",
+                infos.len(),
+                infos.iter().map(|i| i.frames).sum::<usize>()
+            )),
         }
     }
     // The reader's view: every validation clip must give samples, so that

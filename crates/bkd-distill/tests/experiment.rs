@@ -2,8 +2,10 @@
 //! (3 clips, 32×96, tiny architectures, 2 steps per run, 1 route, none +
 //! bucketkd × 1 seed):
 //! every cell runs and writes its done marker, results.md and the plot are
-//! written, an existing out folder and a changed config are refused, and
-//! `--resume` after deleting one cell's marker reruns only that cell. Also:
+//! written, an existing out folder and a changed config are refused,
+//! `--resume` after deleting one cell's marker reruns only that cell, and a
+//! training run killed half-way resumes from its checkpoint to the same
+//! weights. Also:
 //! the paper config parses and plans its 47 cells.
 
 use std::path::PathBuf;
@@ -105,6 +107,27 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     assert_eq!(second.executed, vec![victim.clone()]);
     assert_eq!(second.reused, ids[..3].to_vec());
     assert!(experiment::read_record(&out, &victim).is_some());
+
+    // A training run killed after step 1 (its step-2 checkpoint, final
+    // weights and summary gone, no done marker): resume continues it through
+    // train::resume and ends with the same weights as the uninterrupted run.
+    let half = ids[2].clone();
+    let run = out.join("runs").join(&half);
+    let before = std::fs::read(run.join("model.safetensors"))?;
+    std::fs::remove_dir_all(run.join("checkpoints/step-000000002"))?;
+    std::fs::remove_file(run.join("model.safetensors"))?;
+    std::fs::remove_file(run.join("summary.json"))?;
+    std::fs::remove_file(out.join("cells").join(&half).join(DONE))?;
+    let mut lines = Vec::new();
+    let third = experiment::run(&cfg, &opts(out.clone(), true), &mut |s| {
+        lines.push(s.to_string())
+    })?;
+    assert_eq!(third.executed, vec![half.clone()]);
+    assert!(
+        lines.iter().any(|l| l.contains("resuming")),
+        "not resumed from the checkpoint: {lines:?}"
+    );
+    assert_eq!(std::fs::read(run.join("model.safetensors"))?, before);
     Ok(())
 }
 

@@ -238,6 +238,9 @@ pub fn markdown(
             cfg.routes.seed,
         ));
     }
+    if !cfg.teacher.model.is_empty() || !cfg.students.model.is_empty() {
+        s.push_str("**The architectures are overridden** (`[teacher.model]` / `[students.model]`): the preset names label rows, the parameter column is the real count.\n\n");
+    }
     let teacher_ds = rows
         .iter()
         .find(|r| r.teacher)
