@@ -13,6 +13,7 @@ mod bench_train;
 mod data;
 mod demo;
 mod env;
+mod eval;
 mod experiment;
 mod export;
 mod main_job;
@@ -41,6 +42,8 @@ enum Cmd {
     Models(models::Args),
     /// Eval-mode TCP forward on tensors from a safetensors file (parity checks).
     Predict(predict::Args),
+    /// Evaluate a trained model (open loop, closed loop, cost); `eval compare` tabulates several.
+    Eval(eval::Args),
     /// Export weights for PyTorch and a Bench2Drive agent (safetensors, TorchScript, config.json).
     Export(export::Args),
     /// Bench2Drive-format data: index, dump and show samples.
@@ -66,6 +69,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Env(a) => env::run(a),
         Cmd::Models(a) => models::run(a),
         Cmd::Predict(a) => predict::run(a),
+        Cmd::Eval(a) => eval::run(a),
         Cmd::Export(a) => export::run(a),
         Cmd::Data(a) => data::run(a),
         Cmd::Sim(a) => sim::run(a),
