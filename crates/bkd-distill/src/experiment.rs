@@ -510,7 +510,12 @@ fn model_cell(
             cfg.run_config(Some((size, variant)), seed, d.holdout)?,
             variant.spec().distill,
         ),
-        CellKind::Data => unreachable!("the data cell is not a model cell"),
+        CellKind::Data => {
+            return Err(ExperimentError::Refused(format!(
+                "{}: the data cell is not a model cell",
+                cell.id
+            )));
+        }
     };
     let upstream = if distil {
         teacher.map(|t| t.key.clone())

@@ -466,3 +466,42 @@ impl ExperimentConfig {
         Ok(cfg)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SMOKE: &str = include_str!("../../../../configs/experiments/smoke.toml");
+
+    #[test]
+    fn run_configs_are_resolved_per_role() {
+        let cfg = ExperimentConfig::from_toml_str(SMOKE, "smoke.toml").unwrap();
+        let t = cfg.run_config(None, 0, 0.25).unwrap();
+        assert_eq!(t.variant, Variant::None);
+        assert!(t.teacher.is_none());
+        assert_eq!((t.model.image_height, t.model.image_width), (32, 96));
+        assert_eq!(t.model.resnet_width, 16, "[teacher.model] merged");
+        assert_eq!(t.validation.holdout, 0.25);
+        assert_eq!((t.data.image.height, t.data.image.width), (32, 96));
+        let s = cfg
+            .run_config(Some((Preset::Tcp5m, Variant::Bucketkd)), 2, 0.25)
+            .unwrap();
+        assert_eq!((s.variant, s.seed), (Variant::Bucketkd, 2));
+        assert_eq!(s.model.resnet_width, 8, "[students.model] merged");
+        assert_eq!(s.teacher.as_ref().map(|m| m.resnet_width), Some(16));
+        let plain = cfg
+            .run_config(Some((Preset::Tcp5m, Variant::None)), 0, 0.25)
+            .unwrap();
+        assert!(plain.teacher.is_none());
+    }
+
+    #[test]
+    fn merge_is_deep() {
+        let mut a: toml::Table = toml::from_str("[x]\na = 1\nb = 2").unwrap();
+        let b: toml::Table = toml::from_str("[x]\nb = 3\n[y]\nc = 4").unwrap();
+        merge_tables(&mut a, &b);
+        assert_eq!(a["x"]["a"].as_integer(), Some(1));
+        assert_eq!(a["x"]["b"].as_integer(), Some(3));
+        assert_eq!(a["y"]["c"].as_integer(), Some(4));
+    }
+}
