@@ -339,7 +339,8 @@ struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    /// The cell's current record when its key matches; clears a stale cell.
+    /// The cell's current record when its key matches; a stale cell is
+    /// refused, or cleared with `allow_config_change`.
     fn current(&mut self, id: &str, key: &str) -> Result<Option<CellRecord>> {
         let dir = self.opts.out.join("cells").join(id);
         match read_record(&self.opts.out, id) {
@@ -348,6 +349,9 @@ impl Ctx<'_> {
                 self.reused.push(id.into());
                 Ok(Some(r))
             }
+            Some(_) if !self.opts.allow_config_change => Err(ExperimentError::Refused(format!(
+                "cell {id}: its resolved inputs differ from those its done marker was written with (a changed default or evaluation); pass --allow-config-change to redo it"
+            ))),
             Some(_) => {
                 (self.log)(&format!("[{id}] inputs changed: redoing the cell"));
                 clear(&dir)?;

@@ -5,7 +5,8 @@
 //! written, an existing out folder and a changed config are refused,
 //! `--resume` after deleting one cell's marker reruns only that cell, and a
 //! training run killed half-way resumes from its checkpoint to the same
-//! weights. Also:
+//! weights, and an allowed config change redoes only the cells it touches.
+//! Also:
 //! the paper config parses and plans its 47 cells.
 
 use std::path::PathBuf;
@@ -128,6 +129,20 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
         "not resumed from the checkpoint: {lines:?}"
     );
     assert_eq!(std::fs::read(run.join("model.safetensors"))?, before);
+
+    // A changed student learning rate, allowed: only the students are redone.
+    let mut lr = cfg.clone();
+    let optim = toml::Table::from_iter([("lr".to_string(), toml::Value::Float(5e-4))]);
+    lr.students
+        .train
+        .insert("optim".into(), toml::Value::Table(optim));
+    let allowed = Options {
+        allow_config_change: true,
+        ..opts(out.clone(), true)
+    };
+    let fourth = experiment::run(&lr, &allowed, &mut |_| {})?;
+    assert_eq!(fourth.executed, ids[2..].to_vec());
+    assert_eq!(fourth.reused, ids[..2].to_vec());
     Ok(())
 }
 
