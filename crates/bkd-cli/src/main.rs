@@ -15,6 +15,7 @@ mod demo;
 mod device;
 mod env;
 mod eval;
+mod experiment;
 mod export;
 mod main_job;
 mod models;
@@ -59,6 +60,8 @@ enum Cmd {
     /// Distil a student from a teacher (any variant); with no arguments,
     /// the main job: synthetic data, teacher, bucketkd vs none, comparison.
     Distill(train::DistillArgs),
+    /// The paper's comparison and ablation: data, teacher, students × variants × seeds, evaluation, results.md (resumable).
+    Experiment(experiment::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -75,5 +78,6 @@ fn main() -> anyhow::Result<()> {
         Cmd::Demo(a) => demo::run(a),
         Cmd::Train(a) => train::run_train(a),
         Cmd::Distill(a) => train::run_distill(a),
+        Cmd::Experiment(a) => experiment::run(a),
     }
 }

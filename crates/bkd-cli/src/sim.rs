@@ -234,6 +234,9 @@ fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
     }
     if e.policy == PolicyKind::Tcp {
         r.model = e.model.clone();
+        r.model_path = Some(
+            bkd_sim::tcp_policy::ModelPath::fastest(crate::device::parse_device(&e.device)?).name(),
+        );
         if let Some(w) = &e.weights {
             r.weights = Some(w.display().to_string());
             r.weights_fnv1a64 = Some(file_fnv1a64(w)?);

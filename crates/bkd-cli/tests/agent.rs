@@ -19,7 +19,8 @@ use bkd_sim::expert::Expert;
 use bkd_sim::route::RoutePlanner;
 use bkd_sim::scenario::{RouteSpec, Scenario, ScenarioKind};
 use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
-use bkd_sim::tcp_policy::{ControlOptions, TcpPolicy};
+use bkd_sim::tcp_policy::{ControlOptions, ModelPath, TcpPolicy};
+use bkd_tcp::infer::InferOptions;
 use bkd_tcp::fusion::{FusionMode, PostProcess};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{Preset, TcpConfig};
@@ -105,12 +106,18 @@ fn agent_per_frame_path_matches_tcp_policy() {
         String::from_utf8_lossy(&o.stderr)
     );
 
-    // Rust: one TcpPolicy per fusion mode, Bench2Drive's agent limits.
+    // Rust: one TcpPolicy per fusion mode, Bench2Drive's agent limits. The
+    // agent runs the exported fp32 TorchScript, so the policy runs an fp32
+    // path too (its default is bf16 on AMX CPUs, whose rounding moves the
+    // controls by ~1e-3, more than this test's tolerance).
     let mut policies: Vec<TcpPolicy> = RUNS
         .iter()
         .map(|&(mode, post)| {
             let o = ControlOptions { mode, post };
-            TcpPolicy::from_config(&cfg, &w, o, Device::Cpu, "agent-check").unwrap()
+            let mut p = TcpPolicy::from_config(&cfg, &w, o, Device::Cpu, "agent-check").unwrap();
+            p.set_model_path(ModelPath::Folded(InferOptions::fp32(Device::Cpu)))
+                .unwrap();
+            p
         })
         .collect();
     // An expert drive through a signalised left turn; frames recorded once

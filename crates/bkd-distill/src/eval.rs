@@ -493,6 +493,7 @@ fn closed_loop(
     record.weights_fnv1a64 = Some(info.weights_fnv1a64.clone());
     record.fusion = Some(spec.control.mode.name().into());
     record.agent_limits = Some(spec.control.post.name().into());
+    record.model_path = Some(bkd_sim::tcp_policy::ModelPath::fastest(req.device).name());
     let cfg = EvalConfig {
         out: dir.clone(),
         width: spec.width,

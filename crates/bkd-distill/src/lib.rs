@@ -19,6 +19,8 @@
 //! - [`eval`]: evaluation of a trained model (open loop, closed loop on
 //!   bkd-sim, cost) and comparison across models.
 //! - [`dist`]: data-parallel training on c10d (`docs/distributed.md`).
+//! - [`experiment`]: the experiment runner (dataset, teacher, students ×
+//!   variants × seeds, evaluation, results tables; `docs/experiments.md`).
 
 pub mod cache;
 pub mod config;
@@ -26,6 +28,7 @@ pub mod curves;
 pub mod dist;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod guard;
 pub mod log;
 pub mod metrics;

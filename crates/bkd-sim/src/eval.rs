@@ -136,6 +136,12 @@ pub struct RunRecord {
     /// What follows the fusion (TCP-style policies): `none` or
     /// `bench2drive` (the agent limits).
     pub agent_limits: Option<String>,
+    /// The model's inference path (`eager`, `folded-fp32-cl`,
+    /// `folded-bf16-cl`, …: [`crate::tcp_policy::ModelPath::name`]); bf16
+    /// paths drive slightly differently from fp32 ones, so a run folder
+    /// records which one it was scored with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_path: Option<String>,
     /// Route-set seed.
     pub route_seed: u64,
     /// Instances per scenario type.
@@ -165,6 +171,7 @@ impl RunRecord {
             weights_fnv1a64: None,
             fusion: None,
             agent_limits: None,
+            model_path: None,
             route_seed,
             per_type,
             routes,
