@@ -56,7 +56,7 @@ pub fn run(a: Args) -> Result<()> {
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
     }
-    let device = bkd_core::device::parse_device(&a.device)?;
+    let device = crate::device::parse_device(&a.device)?;
     println!(
         "experiment {}: {} cells -> {} (estimated ~{}, an estimate)",
         cfg.name,

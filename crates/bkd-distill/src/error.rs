@@ -16,7 +16,7 @@ pub enum Error {
     Tcp(#[from] bkd_tcp::Error),
     /// A planning-state / IB error from `bkd-buckets`.
     #[error(transparent)]
-    Buckets(#[from] bkd_buckets::Error),
+    Buckets(Box<bkd_buckets::Error>),
     /// An attention / safety-kernel error from `bkd-swd`.
     #[error(transparent)]
     Swd(#[from] bkd_swd::Error),
@@ -26,7 +26,7 @@ pub enum Error {
     /// A closed-loop error from `bkd-sim` (a route folder, a policy that
     /// cannot be built; failing routes are scored 0 instead).
     #[error(transparent)]
-    Sim(#[from] bkd_sim::SimError),
+    Sim(Box<bkd_sim::SimError>),
     /// Evaluation input that cannot be used (a missing clip folder, a run
     /// folder without weights), naming the file.
     #[error("{path}: {detail}")]
@@ -149,3 +149,18 @@ impl Error {
 
 /// `Result` with this crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;
+
+// The planning-state and simulator errors are boxed so that `Error` stays
+// under clippy's large-error bound (they hold paths and source errors
+// inline); `?` converts them as it would with `#[from]`.
+impl From<bkd_buckets::Error> for Error {
+    fn from(e: bkd_buckets::Error) -> Self {
+        Error::Buckets(Box::new(e))
+    }
+}
+
+impl From<bkd_sim::SimError> for Error {
+    fn from(e: bkd_sim::SimError) -> Self {
+        Error::Sim(Box::new(e))
+    }
+}

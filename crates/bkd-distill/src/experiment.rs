@@ -47,12 +47,19 @@ pub use config::ExperimentConfig;
 use data::ClipSet;
 use plan::{Cell, CellKind};
 
+impl From<crate::Error> for ExperimentError {
+    fn from(e: crate::Error) -> Self {
+        ExperimentError::Distill(Box::new(e))
+    }
+}
+
 /// Errors of the experiment runner.
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
-    /// A training-engine or evaluation error.
+    /// A training-engine or evaluation error (boxed: the engine's error
+    /// holds the simulator's, data reader's and model's errors inline).
     #[error(transparent)]
-    Distill(#[from] crate::Error),
+    Distill(Box<crate::Error>),
     /// A simulator error (recording clips).
     #[error(transparent)]
     Sim(#[from] bkd_sim::SimError),

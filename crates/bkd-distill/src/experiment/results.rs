@@ -355,10 +355,11 @@ pub fn markdown(
 }
 
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
-    ExperimentError::Distill(crate::Error::Plot {
+    crate::Error::Plot {
         path: path.to_path_buf(),
         detail: e.to_string(),
-    })
+    }
+    .into()
 }
 
 /// Draws DS (mean ± std over seeds) against parameters (millions), one
