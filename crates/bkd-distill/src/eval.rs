@@ -37,7 +37,7 @@ use crate::metrics::{OpenLoop, OpenLoopMetrics, SAFETY_RADIUS_M, safety_frames_f
 use crate::{Error, Result};
 
 pub use compare::{compare, compare_png};
-pub use latency::{InferencePath, LatencyReport, LatencySpec, LatencyStats, PlainPath};
+pub use latency::{FoldedPath, InferencePath, LatencyReport, LatencySpec, LatencyStats, PlainPath};
 pub use run::{RunModel, from_run};
 
 /// File names inside an evaluation folder.
@@ -280,11 +280,12 @@ pub fn camera_for_input(height: i64, width: i64, front_only: bool) -> (u32, u32)
     }
 }
 
-/// Runs the evaluation `req` asks for with the plain inference path
-/// ([`PlainPath`]) and writes `eval.json` and `eval.md` into `req.out`.
+/// Runs the evaluation `req` asks for, its latency on the path the closed
+/// loop drives with ([`FoldedPath`]; [`evaluate_with`] takes another, e.g.
+/// [`PlainPath`], the eager model), and writes `eval.json` and `eval.md` into `req.out`.
 /// `progress` gets one line per stage and per closed-loop route.
 pub fn evaluate(req: &EvalRequest, progress: &mut dyn FnMut(&str)) -> Result<EvalReport> {
-    evaluate_with(req, &PlainPath, progress)
+    evaluate_with(req, &FoldedPath, progress)
 }
 
 /// [`evaluate`] with another inference path for the latency measurement

@@ -216,6 +216,48 @@ impl InferencePath for PlainPath {
     }
 }
 
+/// What the closed loop runs (`TcpPolicy`'s default): bkd-tcp's
+/// inference path, BatchNorm folded into the convolutions, weights
+/// converted once to channels-last at the measured precision, and only the
+/// driving outputs (`InferenceModel::drive`: waypoints and the current
+/// action). fp32 here is `folded-fp32-cl`, bf16 `folded-bf16-cl`.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FoldedPath;
+
+impl InferencePath for FoldedPath {
+    fn name(&self) -> String {
+        "folded-drive (channels-last)".into()
+    }
+
+    fn prepare<'a>(
+        &self,
+        model: &'a TcpModel,
+        cfg: &TcpConfig,
+        kind: Kind,
+        device: Device,
+    ) -> std::result::Result<Forward<'a>, String> {
+        use bkd_tcp::infer::{InferOptions, InferenceModel, Layout, Precision};
+        let precision = match kind {
+            Kind::Float => Precision::Float,
+            Kind::BFloat16 => Precision::BFloat16,
+            k => return Err(format!("no folded path at {k:?}")),
+        };
+        let opts = InferOptions {
+            precision,
+            layout: Layout::ChannelsLast,
+            device,
+        };
+        let m = InferenceModel::new(model, opts).map_err(|e| e.to_string())?;
+        // fp32 inputs: the path converts the image once per call itself.
+        let [img, state, tp] = inputs(cfg, Kind::Float, device);
+        m.drive(&img, &state, &tp).map_err(|e| e.to_string())?;
+        Ok(Box::new(move || {
+            m.drive(&img, &state, &tp)?;
+            Ok(())
+        }))
+    }
+}
+
 fn sync(device: Device) {
     if let Device::Cuda(i) = device {
         tch::Cuda::synchronize(i as i64);
@@ -331,6 +373,9 @@ mod tests {
         assert!(r.fp32.median_ms > 0.0);
         // bf16 either ran or says why not; never both, never neither.
         assert_eq!(r.bf16.is_some(), r.bf16_unavailable.is_none(), "{r:?}");
+        let r = measure(&FoldedPath, &m, &cfg, &spec, Device::Cpu).unwrap();
+        assert!(r.path.starts_with("folded"), "{r:?}");
+        assert!(r.fp32.median_ms > 0.0 && r.bf16.is_some(), "{r:?}");
         let r = measure(&NoBf16, &m, &cfg, &spec, Device::Cpu).unwrap();
         assert_eq!(r.path, "no-bf16");
         assert_eq!(r.bf16_unavailable.as_deref(), Some("no bf16 here"));
