@@ -34,7 +34,8 @@ pub enum ModelPath {
 
 impl ModelPath {
     /// The default: the folded path with [`InferOptions::fastest`] for
-    /// `device` (bf16 channels-last on CUDA and AMX CPUs, fp32 otherwise).
+    /// `device` (bf16 oneDNN-blocked on AMX CPUs, bf16 channels-last on CUDA,
+    /// fp32 channels-last otherwise).
     pub fn fastest(device: Device) -> Self {
         ModelPath::Folded(InferOptions::fastest(device))
     }

@@ -82,12 +82,20 @@ impl InferOptions {
     }
 
     /// The fastest path that stays accurate (errors in `docs/models.md`,
-    /// "Inference path") for `device`: bf16 channels-last on CUDA and on
-    /// CPUs with AMX-BF16 (`amx_bf16` in `/proc/cpuinfo`), fp32
+    /// "Inference path") for `device`: on CPUs with AMX-BF16 (`amx_bf16` in
+    /// `/proc/cpuinfo`) bf16 in oneDNN's blocked layout (prepacked weights;
+    /// the fastest row of `bkd bench models` there, `docs/models.md`,
+    /// "Speed"), on CUDA bf16 channels-last (oneDNN is CPU-only), fp32
     /// channels-last otherwise.
     pub fn fastest(device: Device) -> Self {
-        if device.is_cuda() || cpu_has_amx_bf16() {
+        if device.is_cuda() {
             Self::bf16_channels_last(device)
+        } else if cpu_has_amx_bf16() {
+            InferOptions {
+                precision: Precision::BFloat16,
+                layout: Layout::Mkldnn,
+                device,
+            }
         } else {
             InferOptions {
                 precision: Precision::Float,

@@ -218,15 +218,16 @@ impl InferencePath for PlainPath {
 
 /// What the closed loop runs (`TcpPolicy`'s default): bkd-tcp's
 /// inference path, BatchNorm folded into the convolutions, weights
-/// converted once to channels-last at the measured precision, and only the
-/// driving outputs (`InferenceModel::drive`: waypoints and the current
-/// action). fp32 here is `folded-fp32-cl`, bf16 `folded-bf16-cl`.
+/// converted once at the measured precision to oneDNN's blocked layout on
+/// a CPU (`folded-fp32-mkldnn`, `folded-bf16-mkldnn`) or channels-last on
+/// CUDA (`folded-*-cl`), and only the driving outputs
+/// (`InferenceModel::drive`: waypoints and the current action).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct FoldedPath;
 
 impl InferencePath for FoldedPath {
     fn name(&self) -> String {
-        "folded-drive (channels-last)".into()
+        "folded-drive (oneDNN layout on CPU, channels-last on CUDA)".into()
     }
 
     fn prepare<'a>(
@@ -242,9 +243,14 @@ impl InferencePath for FoldedPath {
             Kind::BFloat16 => Precision::BFloat16,
             k => return Err(format!("no folded path at {k:?}")),
         };
+        let layout = if device.is_cuda() {
+            Layout::ChannelsLast
+        } else {
+            Layout::Mkldnn
+        };
         let opts = InferOptions {
             precision,
-            layout: Layout::ChannelsLast,
+            layout,
             device,
         };
         let m = InferenceModel::new(model, opts).map_err(|e| e.to_string())?;
