@@ -4,7 +4,6 @@
 //! DejaVu font as `crate::curves` draws).
 
 use std::path::Path;
-use std::sync::Once;
 
 use plotters::prelude::*;
 
@@ -195,19 +194,6 @@ pub fn compare(reports: &[(String, EvalReport)]) -> String {
     t
 }
 
-static FONT: Once = Once::new();
-
-fn register_font() {
-    FONT.call_once(|| {
-        // The embedded TTF is valid; a failure would only lose the labels.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
-}
-
 fn bars<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     title: &str,
@@ -268,7 +254,7 @@ fn bars<DB: DrawingBackend>(
 /// km, one bar per `(label, report)` (a report without closed loop shows
 /// `-`). Written to a temporary name and renamed.
 pub fn compare_png(reports: &[(String, EvalReport)], path: &Path) -> Result<()> {
-    register_font();
+    crate::curves::register_font();
     let names: Vec<String> = reports.iter().map(|(n, _)| n.clone()).collect();
     let get = |g: fn(&bkd_sim::metrics::Summary) -> f64| -> Vec<Option<f64>> {
         reports

@@ -17,19 +17,6 @@ use super::config::ExperimentConfig;
 use super::plan::CellKind;
 use super::{CellMetrics, CellRecord, ExperimentError, Result};
 
-static FONT: std::sync::Once = std::sync::Once::new();
-
-fn register_font() {
-    FONT.call_once(|| {
-        // The embedded TTF is valid; a failure would only lose the labels.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
-}
-
 /// The plot's file name.
 pub const PLOT: &str = "ds_vs_params.png";
 
@@ -365,7 +352,7 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
 /// Draws DS (mean ± std over seeds) against parameters (millions), one
 /// line per variant, the teacher as a point.
 pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
-    register_font();
+    crate::curves::register_font();
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
