@@ -178,24 +178,7 @@ impl TcpPolicy {
         device: Device,
     ) -> Result<Self, SimError> {
         let p: Preset = preset.parse().map_err(|e| SimError::Tcp(Box::new(e)))?;
-        let cfg = p.config();
-        let model = TcpModel::load(&cfg, device, weights).map_err(|source| SimError::Weights {
-            path: weights.into(),
-            source: Box::new(source),
-        })?;
-        let image = ImageConfig {
-            height: cfg.image_height as usize,
-            width: cfg.image_width as usize,
-            ..Default::default()
-        };
-        Self::assemble(
-            model,
-            cfg,
-            options,
-            image,
-            device,
-            format!("tcp {preset} ({})", options.describe()),
-        )
+        Self::from_config(&p.config(), weights, options, device, preset)
     }
 
     /// A policy from an architecture (any input size: images are built at
