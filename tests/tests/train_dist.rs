@@ -1,6 +1,6 @@
 //! The data-parallel loop over c10d/Gloo on localhost (`docs/distributed.md`):
 //! two ranks with batch b end with the weights of one process with batch
-//! 2b (BatchNorm frozen, no dropout), a rank that dies makes the other fail
+//! 2b (BatchNorm frozen or synchronised, no dropout), a rank that dies makes the other fail
 //! within the timeout, and a two-rank checkpoint resumes on one rank.
 //!
 //! The test process re-runs its own binary as the ranks (through
@@ -268,6 +268,85 @@ fn two_ranks_equal_one_process_with_the_global_batch() {
             a.step
         );
     }
+}
+
+/// Synchronised BatchNorm in training mode: two ranks × batch 2 = one
+/// process × batch 4 with plain BatchNorm (batch statistics of all 4, the
+/// same running statistics), step for step; per-rank BatchNorm on two
+/// ranks does not.
+#[test]
+fn synchronised_batch_norm_makes_two_ranks_one_batch() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
+    let job = |out, nproc, set| train_job(&data, out, nproc, set);
+    let sync = dir.path().join("sync");
+    let (c, l) = run(job(&sync, 2, &["dist.batch_norm=\"sync\""]));
+    ok(&c, &l);
+    let one = dir.path().join("one");
+    let (c, l) = run(job(&one, 1, &["loader.batch_size=4"]));
+    ok(&c, &l);
+    let per_rank = dir.path().join("per_rank");
+    let (c, l) = run(job(&per_rank, 2, &[]));
+    ok(&c, &l);
+    let (w2, w1, wp) = (weights(&sync), weights(&one), weights(&per_rank));
+    assert!(
+        w1.iter().any(|(k, _)| k.ends_with("running_var")),
+        "the comparison covers the running statistics"
+    );
+    let d = max_diff(&w2, &w1);
+    let d_per_rank = max_diff(&wp, &w1);
+    eprintln!("max |Δw| vs 1 × 4: 2 ranks sync {d:e}; 2 ranks per-rank {d_per_rank:e}");
+    assert!(d < 1e-4, "2 ranks × 2 (sync) vs 1 × 4: max |Δw| = {d}");
+    assert!(
+        d_per_rank > 100.0 * d.max(1e-7),
+        "the check cannot tell per-rank from synchronised BatchNorm: {d_per_rank} vs {d}"
+    );
+    let l2 = bkd_distill::log::read_log(&sync.join("log.jsonl")).unwrap();
+    let l1 = bkd_distill::log::read_log(&one.join("log.jsonl")).unwrap();
+    let (s2, s1): (Vec<_>, Vec<_>) = (l2.steps().collect(), l1.steps().collect());
+    assert_eq!(s2.len(), 4);
+    for (a, b) in s2.iter().zip(&s1) {
+        let (x, y) = (a.terms["total"], b.terms["total"]);
+        assert!(
+            (x - y).abs() <= 1e-4 * y.abs().max(1.0),
+            "step {}: {x} vs {y}",
+            a.step
+        );
+    }
+}
+
+/// With synchronised BatchNorm the first collective of a step is inside
+/// the forward pass: rank 1 vanishing after its first step still makes
+/// rank 0 fail with c10d's error, not hang or panic.
+#[test]
+fn a_dead_rank_stops_a_synchronised_batch_norm_run() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
+    let out = dir.path().join("run");
+    let (codes, lines) = run(Job {
+        data: &data,
+        teacher: None,
+        out: &out,
+        nproc: 2,
+        set: &["dist.batch_norm=\"sync\""],
+        mode: "train",
+        die_after: Some(1),
+        timeout_s: 20,
+    });
+    assert_eq!(codes[1], Some(7), "{codes:?}");
+    let l = &lines[0];
+    assert!(l.starts_with("err "), "rank 0: {l}");
+    assert!(l.contains("c10d sync batch norm"), "{l}");
+    let secs: f64 = l.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(secs < 20.0 + 10.0, "rank 0 failed only after {secs} s");
 }
 
 /// Rank 1 vanishes after its first step; rank 0 fails with c10d's error

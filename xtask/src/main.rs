@@ -163,8 +163,73 @@ fn ensure_libtorch(root: &Path) -> Res<PathBuf> {
         }
     }
     let dir = cached_or_install()?;
+    if let Some(install) = dir.parent().and_then(Path::parent) {
+        ensure_cuda_headers(install);
+    }
     point_link(&link, &dir)?;
     Ok(dir)
+}
+
+/// The CUDA toolkit's header-only packages that c10d's NCCL header needs
+/// and the torch wheel's dependencies lack (`crt/`, and CCCL's `nv/`), at
+/// the versions torch 2.11.0's `cuda-toolkit==13.0.2` pins.
+const CUDA_HEADER_PACKAGES: [&str; 2] = ["nvidia-cuda-crt==13.0.88", "nvidia-cuda-cccl==13.0.85"];
+
+/// Installs [`CUDA_HEADER_PACKAGES`] into `<install>/cuda-headers` once
+/// (about 3 MB), so that bkd-dist builds its NCCL process group. Optional:
+/// on failure it says so and the build goes on without NCCL.
+fn ensure_cuda_headers(install: &Path) {
+    let final_dir = install.join("cuda-headers");
+    if final_dir.join("COMPLETE").exists() {
+        return;
+    }
+    let partial = install.join(format!("cuda-headers.partial-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&partial);
+    let warn = |why: String| {
+        eprintln!(
+            "xtask: warning: the CUDA headers for NCCL were not installed ({why}); \
+             bkd-dist builds without its NCCL process group (Gloo only)"
+        );
+    };
+    let Ok(python) = find_python() else {
+        warn("no python3 with pip".into());
+        return;
+    };
+    eprintln!(
+        "xtask: installing the CUDA headers NCCL needs ({}) ...",
+        CUDA_HEADER_PACKAGES.join(", ")
+    );
+    let status = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--no-input",
+            "--disable-pip-version-check",
+        ])
+        .args(["--no-deps", "--no-warn-script-location", "--target"])
+        .arg(&partial)
+        .args(CUDA_HEADER_PACKAGES)
+        .status();
+    match status {
+        Ok(s) if s.success() => {}
+        Ok(s) => {
+            let _ = fs::remove_dir_all(&partial);
+            return warn(format!("pip: {s}"));
+        }
+        Err(e) => return warn(format!("cannot run pip: {e}")),
+    }
+    if let Err(e) = fs::write(
+        partial.join("COMPLETE"),
+        CUDA_HEADER_PACKAGES.join("\n") + "\n",
+    ) {
+        let _ = fs::remove_dir_all(&partial);
+        return warn(format!("cannot write the COMPLETE marker: {e}"));
+    }
+    if fs::rename(&partial, &final_dir).is_err() {
+        // Another process finished first (or the folder is in the way).
+        let _ = fs::remove_dir_all(&partial);
+    }
 }
 
 fn cache_root() -> Res<PathBuf> {

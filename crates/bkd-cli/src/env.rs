@@ -29,6 +29,9 @@ pub struct EnvReport {
     pub cuda_devices: i64,
     /// cuDNN available and its version (0 when absent).
     pub cudnn: Option<i64>,
+    /// c10d backends this build of bkd-dist has (`gloo`, and `nccl` when it
+    /// was built with the CUDA and NCCL headers).
+    pub c10d_backends: Vec<String>,
     /// Intra-op threads.
     pub threads: i32,
     /// MKL / oneDNN / OpenMP present in this libtorch.
@@ -70,6 +73,10 @@ pub fn report() -> EnvReport {
             .is_some_and(|l| l.join("libtorch_cuda.so").exists()),
         cuda_devices,
         cudnn: tch::Cuda::cudnn_is_available().then(tch::utils::version_cudnn),
+        c10d_backends: std::iter::once("gloo")
+            .chain(bkd_dist::has_nccl().then_some("nccl"))
+            .map(String::from)
+            .collect(),
         threads: tch::get_num_threads(),
         mkl: tch::utils::has_mkl(),
         mkldnn: tch::utils::has_mkldnn(),
@@ -101,6 +108,7 @@ pub fn run(a: Args) -> Result<()> {
             r.cuda_devices,
             r.cudnn.map_or("absent".to_string(), |v| v.to_string())
         );
+        println!("c10d: {}", r.c10d_backends.join(", "));
         println!(
             "threads: {} (mkl {}, onednn {}, openmp {})",
             r.threads, r.mkl, r.mkldnn, r.openmp

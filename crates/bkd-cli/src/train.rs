@@ -46,6 +46,10 @@ pub struct RunArgs {
     /// rendezvous) within this many seconds makes the others fail.
     #[arg(long, default_value_t = 1800)]
     pub dist_timeout: u64,
+    /// Distributed runs: the c10d backend. `auto`: NCCL when the ranks run
+    /// on CUDA and this build has NCCL, else Gloo.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "gloo", "nccl"])]
+    pub dist_backend: String,
 }
 
 /// `--nproc N` outside a launched job: starts the N ranks (this program,
@@ -63,7 +67,7 @@ fn launch_ranks(a: &RunArgs) -> Result<Option<()>> {
             .with_context(|| format!("MASTER_PORT={p:?} is not a port"))?,
         Err(_) => bkd_dist::free_port()?,
     };
-    println!("launching {} ranks (c10d/Gloo, 127.0.0.1:{port})", a.nproc);
+    println!("launching {} ranks (c10d, 127.0.0.1:{port})", a.nproc);
     let report = bkd_dist::launch(
         &exe,
         &args,
@@ -125,9 +129,9 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Su
     if launch_ranks(a)?.is_some() {
         return Ok(None);
     }
-    let dist = Dist::from_env(std::time::Duration::from_secs(a.dist_timeout))?;
-    let (rank, world) = (dist.rank(), dist.world_size());
-    let local = bkd_dist::DistEnv::from_env()?.map_or(0, |e| e.local_rank);
+    let env = bkd_dist::DistEnv::from_env()?;
+    let world = env.as_ref().map_or(1, |e| e.world_size);
+    let local = env.as_ref().map_or(0, |e| e.local_rank);
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
     } else if world > 1 {
@@ -148,6 +152,14 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Su
         // `cuda` / `auto` in a job: one GPU per local rank.
         device = tch::Device::Cuda(local);
     }
+    let backend = match (a.dist_backend.as_str(), device) {
+        ("nccl", tch::Device::Cuda(d)) => bkd_dist::Backend::Nccl(d),
+        ("nccl", _) => bail!("--dist-backend nccl needs --device cuda (NCCL moves CUDA tensors)"),
+        ("auto", tch::Device::Cuda(d)) if bkd_dist::has_nccl() => bkd_dist::Backend::Nccl(d),
+        _ => bkd_dist::Backend::Gloo,
+    };
+    let dist = Dist::from_env_with(std::time::Duration::from_secs(a.dist_timeout), backend)?;
+    let rank = dist.rank();
     let out = a.out.clone().context("--out RUN is required")?;
     let data = match &a.data {
         Some(d) => d.clone(),

@@ -33,10 +33,32 @@ unsafe extern "C" {
         threads: i32,
         out: *mut *mut RawGroup,
     ) -> *mut c_char;
+    fn bkd_dist_new_nccl(
+        host: *const c_char,
+        port: u16,
+        rank: i32,
+        world: i32,
+        timeout_ms: i64,
+        cuda_device: i32,
+        out: *mut *mut RawGroup,
+    ) -> *mut c_char;
+    fn bkd_dist_has_nccl() -> i32;
     fn bkd_dist_allreduce_sum(g: *mut RawGroup, t: *mut C_tensor) -> *mut c_char;
     fn bkd_dist_broadcast(g: *mut RawGroup, t: *mut C_tensor, root: i32) -> *mut c_char;
     fn bkd_dist_barrier(g: *mut RawGroup) -> *mut c_char;
     fn bkd_dist_free(g: *mut RawGroup) -> *mut c_char;
+    #[allow(clippy::too_many_arguments)]
+    fn bkd_dist_sync_batch_norm(
+        g: *mut RawGroup,
+        x: *mut C_tensor,
+        weight: *mut C_tensor,
+        bias: *mut C_tensor,
+        running_mean: *mut C_tensor,
+        running_var: *mut C_tensor,
+        momentum: f64,
+        eps: f64,
+        out: *mut *mut C_tensor,
+    ) -> *mut c_char;
 }
 
 /// Turns the shim's error string (or null) into a result, freeing it.
@@ -108,6 +130,25 @@ pub struct ProcessGroup {
     rank: usize,
     world_size: usize,
     timeout: Duration,
+    backend: Backend,
+}
+
+/// The c10d backend of a [`ProcessGroup`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// `ProcessGroupGloo`: CPU tensors (CUDA tensors go through host
+    /// memory); any machine.
+    Gloo,
+    /// `ProcessGroupNCCL` on this CUDA device: CUDA tensors of that device
+    /// (CPU tensors handed to a collective are copied there and back).
+    Nccl(usize),
+}
+
+/// Whether this build of the shim has NCCL (its build script found the
+/// CUDA runtime and NCCL headers beside libtorch).
+pub fn has_nccl() -> bool {
+    // SAFETY: a pure query.
+    unsafe { bkd_dist_has_nccl() != 0 }
 }
 
 impl std::fmt::Debug for ProcessGroup {
@@ -116,6 +157,7 @@ impl std::fmt::Debug for ProcessGroup {
             .field("rank", &self.rank)
             .field("world_size", &self.world_size)
             .field("timeout", &self.timeout)
+            .field("backend", &self.backend)
             .finish()
     }
 }
@@ -172,7 +214,49 @@ impl ProcessGroup {
             rank: cfg.rank,
             world_size: cfg.world_size,
             timeout: cfg.timeout,
+            backend: Backend::Gloo,
         })
+    }
+
+    /// Joins an NCCL group (rendezvous as [`ProcessGroup::new_gloo`]; the
+    /// Gloo socket settings do not apply) whose rank works on CUDA device
+    /// `cuda_device`, which it makes current. Fails with an error, not an
+    /// abort, on a machine without that device, and in a build without
+    /// NCCL ([`has_nccl`]).
+    pub fn new_nccl(cfg: &GroupConfig, cuda_device: usize) -> Result<Self> {
+        if cfg.world_size == 0 || cfg.rank >= cfg.world_size {
+            return Err(Error::Env {
+                var: crate::vars::RANK,
+                value: cfg.rank.to_string(),
+                detail: format!("not below WORLD_SIZE = {}", cfg.world_size),
+            });
+        }
+        let host = cstring(crate::vars::MASTER_ADDR, &cfg.master_addr)?;
+        let mut raw = std::ptr::null_mut();
+        // SAFETY: as in new_gloo.
+        check(unsafe {
+            bkd_dist_new_nccl(
+                host.as_ptr(),
+                cfg.master_port,
+                cfg.rank as i32,
+                cfg.world_size as i32,
+                cfg.timeout.as_millis().min(i64::MAX as u128) as i64,
+                cuda_device.min(i32::MAX as usize) as i32,
+                &mut raw,
+            )
+        })?;
+        Ok(Self {
+            raw,
+            rank: cfg.rank,
+            world_size: cfg.world_size,
+            timeout: cfg.timeout,
+            backend: Backend::Nccl(cuda_device),
+        })
+    }
+
+    /// The group's backend.
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     /// This process's rank.
@@ -194,8 +278,29 @@ impl ProcessGroup {
     /// contiguous).
     pub fn all_reduce_sum_(&self, t: &mut Tensor) -> Result<()> {
         check_dense("all_reduce", t)?;
-        // SAFETY: `t` is a live tensor handle (`torch::Tensor*`) for the call.
-        check(unsafe { bkd_dist_allreduce_sum(self.raw, t.as_mut_ptr()) })
+        self.on_device(t, |raw, t| {
+            // SAFETY: `t` is a live tensor handle (`torch::Tensor*`) for
+            // the call.
+            check(unsafe { bkd_dist_allreduce_sum(raw, t.as_mut_ptr()) })
+        })
+    }
+
+    /// Runs `op` on `t`, or for an NCCL group on a copy of `t` on its CUDA
+    /// device that is copied back (NCCL takes device tensors only).
+    fn on_device(
+        &self,
+        t: &mut Tensor,
+        op: impl FnOnce(*mut RawGroup, &mut Tensor) -> Result<()>,
+    ) -> Result<()> {
+        match self.backend {
+            Backend::Nccl(d) if t.device() != tch::Device::Cuda(d) => {
+                let mut on = t.f_to_device(tch::Device::Cuda(d))?;
+                op(self.raw, &mut on)?;
+                tch::no_grad(|| t.f_copy_(&on))?;
+                Ok(())
+            }
+            _ => op(self.raw, t),
+        }
     }
 
     /// In place: `t ← t of rank root` on every rank.
@@ -207,8 +312,10 @@ impl ProcessGroup {
                 detail: format!("root {root} not below world size {}", self.world_size),
             });
         }
-        // SAFETY: as in all_reduce_sum_.
-        check(unsafe { bkd_dist_broadcast(self.raw, t.as_mut_ptr(), root as i32) })
+        self.on_device(t, |raw, t| {
+            // SAFETY: as in all_reduce_sum_.
+            check(unsafe { bkd_dist_broadcast(raw, t.as_mut_ptr(), root as i32) })
+        })
     }
 
     /// Returns once every rank has called it.
@@ -281,6 +388,55 @@ impl ProcessGroup {
             }
             Ok(())
         })
+    }
+
+    /// Synchronised BatchNorm in training mode (PyTorch's `SyncBatchNorm`):
+    /// normalises `xs` (N×C×…) with the mean and biased variance of all
+    /// ranks' batches together (two all-reduces of C values in the forward
+    /// pass) and updates `running_mean` / `running_var` with them (unbiased
+    /// variance, `momentum` as PyTorch's: `r ← (1 − m)·r + m·stat`); its
+    /// backward pass all-reduces Σdy and Σdy·x̂ per channel, so the input
+    /// gradient is the global batch's. `weight`/`bias` get this rank's own
+    /// gradient sums, which the data-parallel gradient average then turns
+    /// into the global batch's. Every rank must call it the same number of
+    /// times in the same order (the same network), and the group must
+    /// outlive the backward pass. Statistics are computed in fp32 (sums
+    /// all-reduced in fp64); the output has `xs`'s dtype.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sync_batch_norm(
+        &self,
+        xs: &Tensor,
+        weight: Option<&Tensor>,
+        bias: Option<&Tensor>,
+        running_mean: Option<&Tensor>,
+        running_var: Option<&Tensor>,
+        momentum: f64,
+        eps: f64,
+    ) -> Result<Tensor> {
+        fn ptr(t: Option<&Tensor>) -> *mut C_tensor {
+            t.map_or(std::ptr::null_mut(), |t| t.as_ptr() as *mut C_tensor)
+        }
+        let mut out: *mut C_tensor = std::ptr::null_mut();
+        // SAFETY: every handle is a live `torch::Tensor*` for the call (the
+        // shim copies the at::Tensor it points to, updating the running
+        // statistics' storage in place, which tch's API allows through a
+        // shared handle); on success `out` is a new handle that the
+        // returned Tensor owns and frees.
+        check(unsafe {
+            bkd_dist_sync_batch_norm(
+                self.raw,
+                xs.as_ptr() as *mut C_tensor,
+                ptr(weight),
+                ptr(bias),
+                ptr(running_mean),
+                ptr(running_var),
+                momentum,
+                eps,
+                &mut out,
+            )
+        })?;
+        // SAFETY: `out` is non-null on success and owned by nobody else.
+        Ok(unsafe { Tensor::from_ptr(out) })
     }
 
     /// Shuts the group down now, reporting a failure (dropping does the

@@ -211,3 +211,158 @@ fn a_stalled_rank_makes_the_other_time_out() {
     eprintln!("rank 0 saw after {secs} s: {msg}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// The whole batch both ranks hold: 6 samples × 3 channels × 2 × 5, rank r
+/// takes samples 3r..3r+3; seeded, so both ranks build the same one.
+fn sync_bn_batch() -> (Tensor, Tensor, Tensor, Tensor) {
+    tch::manual_seed(11);
+    let opts = (Kind::Float, tch::Device::Cpu);
+    let x = Tensor::randn([6, 3, 2, 5], opts) * 2.0 + 0.5;
+    let gamma = Tensor::from_slice(&[0.5f32, 1.5, -1.0]);
+    let beta = Tensor::from_slice(&[0.1f32, -0.2, 0.3]);
+    // A loss that weights every output differently, so the input gradient
+    // is not trivially zero.
+    let w = Tensor::randn([6, 3, 2, 5], opts);
+    (x, gamma, beta, w)
+}
+
+#[test]
+fn worker_sync_batch_norm() {
+    if !is_role("worker_sync_batch_norm") {
+        return;
+    }
+    let (env, pg, out) = my_role().unwrap();
+    let r = env.rank as i64;
+    let (x, gamma, beta, w) = sync_bn_batch();
+    let opts = (Kind::Float, tch::Device::Cpu);
+    // Reference: plain BatchNorm on the whole batch in this process.
+    let xr = x.copy().set_requires_grad(true);
+    let (gr, br) = (
+        gamma.copy().set_requires_grad(true),
+        beta.copy().set_requires_grad(true),
+    );
+    let (rm_ref, rv_ref) = (Tensor::zeros([3], opts), Tensor::ones([3], opts));
+    let yr = Tensor::batch_norm(
+        &xr,
+        Some(&gr),
+        Some(&br),
+        Some(&rm_ref),
+        Some(&rv_ref),
+        true,
+        0.1,
+        1e-5,
+        false,
+    );
+    (&yr * &w).sum(Kind::Float).backward();
+    // This rank's half through the synchronised op.
+    let xs = x.narrow(0, 3 * r, 3).copy().set_requires_grad(true);
+    let (gs, bs) = (
+        gamma.copy().set_requires_grad(true),
+        beta.copy().set_requires_grad(true),
+    );
+    let (rm, rv) = (Tensor::zeros([3], opts), Tensor::ones([3], opts));
+    let ys = pg
+        .sync_batch_norm(&xs, Some(&gs), Some(&bs), Some(&rm), Some(&rv), 0.1, 1e-5)
+        .unwrap();
+    (&ys * w.narrow(0, 3 * r, 3)).sum(Kind::Float).backward();
+    let close = |a: &Tensor, b: &Tensor, what: &str| {
+        let d = (a - b).abs().max().double_value(&[]);
+        assert!(d < 1e-5, "{what}: max |Δ| = {d}");
+    };
+    close(&ys, &yr.narrow(0, 3 * r, 3), "output");
+    close(&rm, &rm_ref, "running mean");
+    close(&rv, &rv_ref, "running var (unbiased over both ranks)");
+    close(&xs.grad(), &xr.grad().narrow(0, 3 * r, 3), "input gradient");
+    // γ, β: this rank's own sums; over the ranks they add up to the whole
+    // batch's gradient.
+    let (mut dg, mut db) = (gs.grad(), bs.grad());
+    pg.all_reduce_sum_(&mut dg).unwrap();
+    pg.all_reduce_sum_(&mut db).unwrap();
+    close(&dg, &gr.grad(), "γ gradient");
+    close(&db, &br.grad(), "β gradient");
+    // Per-rank statistics would differ (the check can tell).
+    let local = Tensor::batch_norm(
+        &xs.detach(),
+        Some(&gamma),
+        Some(&beta),
+        None::<&Tensor>,
+        None::<&Tensor>,
+        true,
+        0.1,
+        1e-5,
+        false,
+    );
+    let d = (&local - &ys.detach()).abs().max().double_value(&[]);
+    assert!(d > 1e-3, "per-rank and synchronised outputs agree: {d}");
+    pg.shutdown().unwrap();
+    std::fs::write(out.join(format!("ok-{}", env.rank)), "ok").unwrap();
+}
+
+/// Two ranks × 3 samples through the synchronised BatchNorm equal one
+/// process's BatchNorm on all 6: output, running statistics, input
+/// gradient and (summed over the ranks) γ and β gradients.
+#[test]
+fn sync_batch_norm_over_two_ranks_equals_one_batch() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let (report, dir, _) = run_ranks("worker_sync_batch_norm", 60);
+    assert_eq!(report.codes, vec![Some(0), Some(0)], "{report:?}");
+    for r in 0..2 {
+        assert!(
+            dir.join(format!("ok-{r}")).exists(),
+            "rank {r} did not finish"
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// NCCL: without a CUDA device (or in a build without NCCL) joining an
+/// NCCL group is an error that says why, not an abort; with one, a
+/// one-rank group all-reduces, broadcasts and passes a barrier on it.
+#[test]
+fn nccl_group_errors_without_a_gpu_and_works_with_one() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let cfg = GroupConfig {
+        master_addr: "127.0.0.1".into(),
+        master_port: free_port().unwrap(),
+        rank: 0,
+        world_size: 1,
+        timeout: Duration::from_secs(30),
+        socket_ifname: None,
+        socket_host: None,
+        threads: 0,
+    };
+    let gpus = tch::Cuda::device_count();
+    match ProcessGroup::new_nccl(&cfg, 0) {
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(msg.contains("c10d nccl init"), "{msg}");
+            if bkd_dist::has_nccl() {
+                assert_eq!(gpus, 0, "NCCL failed with {gpus} GPU(s): {msg}");
+                assert!(msg.contains("sees 0 CUDA device"), "{msg}");
+            } else {
+                assert!(msg.contains("has no NCCL"), "{msg}");
+            }
+            eprintln!("as expected without a GPU: {msg}");
+        }
+        Ok(pg) => {
+            assert!(bkd_dist::has_nccl() && gpus > 0);
+            assert_eq!(pg.backend(), bkd_dist::Backend::Nccl(0));
+            let mut t = Tensor::from_slice(&[1f32, 2., 3.]).to_device(tch::Device::Cuda(0));
+            pg.all_reduce_sum_(&mut t).unwrap();
+            assert_eq!(
+                Vec::<f32>::try_from(&t.to_device(tch::Device::Cpu)).unwrap(),
+                vec![1., 2., 3.]
+            );
+            // A CPU tensor is staged through the device and copied back.
+            let mut c = Tensor::from_slice(&[4f64, 5.]);
+            pg.broadcast_(&mut c, 0).unwrap();
+            assert_eq!(Vec::<f64>::try_from(&c).unwrap(), vec![4., 5.]);
+            pg.barrier().unwrap();
+            pg.shutdown().unwrap();
+        }
+    }
+}

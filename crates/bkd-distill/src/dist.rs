@@ -11,10 +11,14 @@
 //! gradients are averaged over the ranks (bucketed all-reduce), so every
 //! rank takes the same optimiser step, and that step equals a single
 //! process's with batch W·b wherever the per-sample losses do not depend
-//! on the rest of the batch (BatchNorm in training mode does:
-//! `batch_norm = "frozen"`).
+//! on the rest of the batch. BatchNorm in training mode does, unless its
+//! statistics are those of the global batch: `batch_norm = "sync"`
+//! (synchronised BatchNorm, [`ProcessGroup::sync_batch_norm`]) or
+//! `"frozen"` (running statistics).
 
 use bkd_core::objective::ObjectivePart;
+use std::rc::Rc;
+
 use bkd_dist::ProcessGroup;
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
@@ -38,6 +42,16 @@ pub enum BatchNormMode {
     /// fine-tuning from weights with meaningful statistics and for
     /// equivalence checks.
     Frozen,
+    /// Synchronised BatchNorm, as the reference trains
+    /// (`torch.nn.SyncBatchNorm`): every training-mode BatchNorm of the
+    /// student and the KD modules normalises with the statistics of all
+    /// ranks' batches together (all-reduced in its forward pass, its input
+    /// gradient all-reduced in backward), and every rank updates the same
+    /// running statistics. With dropout 0 and no sampling (variant `none`,
+    /// `model.dropout = 0`) W ranks × b then equal one process × W·b up to
+    /// float rounding. Costs three small all-reduces per BatchNorm layer
+    /// and step (two in forward, one in backward). In a single process it is plain BatchNorm.
+    Sync,
 }
 
 /// Distributed settings (TOML table `[dist]`); they apply to a single
@@ -45,7 +59,7 @@ pub enum BatchNormMode {
 /// train the same way.
 ///
 /// ```text
-/// batch_norm = "per_rank"   # or "frozen"
+/// batch_norm = "per_rank"   # or "sync", "frozen"
 /// bucket_mb = 25.0          # gradient all-reduce bucket size
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -99,7 +113,7 @@ impl DistSettings {
 /// Where the loop runs: one process, or one rank of a process group.
 #[derive(Debug, Default)]
 pub struct Dist {
-    group: Option<ProcessGroup>,
+    group: Option<Rc<ProcessGroup>>,
 }
 
 impl Dist {
@@ -110,19 +124,31 @@ impl Dist {
 
     /// A rank of `group` (a group of size 1 behaves as [`Dist::single`]).
     pub fn new(group: ProcessGroup) -> Self {
-        Self { group: Some(group) }
+        Self {
+            group: Some(Rc::new(group)),
+        }
     }
 
     /// Joins the job described by the torchrun environment
     /// (`bkd_dist::DistEnv`) with this collective timeout, or a single
     /// process when `WORLD_SIZE` is unset.
     pub fn from_env(timeout: std::time::Duration) -> Result<Self> {
+        Self::from_env_with(timeout, bkd_dist::Backend::Gloo)
+    }
+
+    /// [`Dist::from_env`] with the given backend (`Backend::Nccl(d)`: this
+    /// rank works on CUDA device d).
+    pub fn from_env_with(timeout: std::time::Duration, backend: bkd_dist::Backend) -> Result<Self> {
         match bkd_dist::DistEnv::from_env()? {
             None => Ok(Self::single()),
             Some(env) if env.world_size == 1 => Ok(Self::single()),
-            Some(env) => Ok(Self::new(ProcessGroup::new_gloo(
-                &bkd_dist::GroupConfig::from_env(&env, timeout),
-            )?)),
+            Some(env) => {
+                let cfg = bkd_dist::GroupConfig::from_env(&env, timeout);
+                Ok(Self::new(match backend {
+                    bkd_dist::Backend::Gloo => ProcessGroup::new_gloo(&cfg)?,
+                    bkd_dist::Backend::Nccl(d) => ProcessGroup::new_nccl(&cfg, d)?,
+                }))
+            }
         }
     }
 
@@ -143,7 +169,15 @@ impl Dist {
 
     /// The process group, if distributed.
     pub fn group(&self) -> Option<&ProcessGroup> {
-        self.group.as_ref().filter(|g| g.world_size() > 1)
+        self.group.as_deref().filter(|g| g.world_size() > 1)
+    }
+
+    /// The synchronised-BatchNorm hook for this group (`None` in a single
+    /// process, where synchronised BatchNorm is plain BatchNorm): install it
+    /// with `bkd_nn::install_batch_norm_sync` around the training steps.
+    pub fn batch_norm_sync(&self) -> Option<Rc<dyn bkd_nn::BatchNormSync>> {
+        let g = self.group.as_ref().filter(|g| g.world_size() > 1)?;
+        Some(Rc::new(GroupBatchNorm(Rc::clone(g))))
     }
 
     /// This rank's sample indices of an epoch: `order` (the whole epoch's
@@ -216,6 +250,29 @@ impl Dist {
             g.barrier()?;
         }
         Ok(())
+    }
+}
+
+/// Synchronised BatchNorm over a process group ([`Dist::batch_norm_sync`]).
+struct GroupBatchNorm(Rc<ProcessGroup>);
+
+impl bkd_nn::BatchNormSync for GroupBatchNorm {
+    fn batch_norm(
+        &self,
+        xs: &Tensor,
+        bn: &bkd_nn::BatchNorm2d,
+    ) -> std::result::Result<Tensor, String> {
+        self.0
+            .sync_batch_norm(
+                xs,
+                bn.ws.as_ref(),
+                bn.bs.as_ref(),
+                Some(&bn.running_mean),
+                Some(&bn.running_var),
+                bn.momentum,
+                bn.eps,
+            )
+            .map_err(|e| e.to_string())
     }
 }
 

@@ -499,6 +499,12 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     let mut opt = Optimizer::new(d.parameters(), cfg.optim.clone())?;
     let model_vars = named(&d.student.vs);
     let kd_vars = named(&d.kd.vs);
+    // Synchronised BatchNorm: every training-mode BatchNorm forward on this
+    // thread goes through the process group until the loop returns.
+    let _bn_sync = (cfg.dist.batch_norm == BatchNormMode::Sync)
+        .then(|| dist.batch_norm_sync())
+        .flatten()
+        .map(bkd_nn::install_batch_norm_sync);
     let dist_params = if world > 1 {
         d.parameters()
     } else {
@@ -728,12 +734,18 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             let cached = teacher_for_batch(&d, cache.as_ref(), &b)?;
             let out_step = tch::autocast(cfg.precision == Precision::Bf16, || {
                 d.loss(&b, cached.as_ref(), train_mode)
-            })?;
+            });
+            if let Some(msg) = bkd_nn::take_batch_norm_sync_error() {
+                return Err(Error::Dist(bkd_dist::Error::C10d(msg)));
+            }
+            let out_step = out_step?;
             let scale = acc.loss_scale();
+            // f_backward: a synchronised BatchNorm's all-reduce in backward
+            // that fails (a peer gone) comes back as an error.
             if scale == 1.0 {
-                out_step.objective.total.backward();
+                out_step.objective.total.f_backward()?;
             } else {
-                out_step.objective.total.f_mul_scalar(scale)?.backward();
+                out_step.objective.total.f_mul_scalar(scale)?.f_backward()?;
             }
             let mut parts = out_step.objective.parts()?;
             if world > 1 {

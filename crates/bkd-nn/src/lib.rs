@@ -117,19 +117,126 @@ pub fn conv2d_torchvision(p: nn::Path, s: ConvSpec) -> nn::Conv2D {
 
 /// `nn.BatchNorm2d(c)` with PyTorch's defaults: eps 1e-5, momentum 0.1,
 /// γ = 1, β = 0, running mean 0, running var 1.
-pub fn batch_norm2d(p: nn::Path, c: i64) -> nn::BatchNorm {
-    nn::batch_norm2d(
-        p,
-        c,
-        nn::BatchNormConfig {
-            cudnn_enabled: true,
-            eps: 1e-5,
-            momentum: 0.1,
-            affine: true,
-            ws_init: nn::Init::Const(1.0),
-            bs_init: nn::Init::Const(0.0),
-        },
-    )
+pub fn batch_norm2d(p: nn::Path, c: i64) -> BatchNorm2d {
+    let (eps, momentum) = (1e-5, 0.1);
+    BatchNorm2d {
+        eps,
+        momentum,
+        inner: nn::batch_norm2d(
+            p,
+            c,
+            nn::BatchNormConfig {
+                cudnn_enabled: true,
+                eps,
+                momentum,
+                affine: true,
+                ws_init: nn::Init::Const(1.0),
+                bs_init: nn::Init::Const(0.0),
+            },
+        ),
+    }
+}
+
+/// `nn.BatchNorm2d`: tch's [`nn::BatchNorm`] (keys `weight`, `bias`,
+/// `running_mean`, `running_var`, `num_batches_tracked`; it derefs to it),
+/// whose training-mode forward goes through the thread's
+/// [`BatchNormSync`] when one is installed ([`install_batch_norm_sync`]):
+/// that is how data-parallel training synchronises the batch statistics
+/// of every BatchNorm in a model without the model knowing.
+#[derive(Debug)]
+pub struct BatchNorm2d {
+    /// The layer and its variables.
+    pub inner: nn::BatchNorm,
+    /// ε added to the variance (the value `inner` was built with).
+    pub eps: f64,
+    /// Running-statistics momentum m: `r ← (1 − m)·r + m·batch statistic`.
+    pub momentum: f64,
+}
+
+impl std::ops::Deref for BatchNorm2d {
+    type Target = nn::BatchNorm;
+    fn deref(&self) -> &nn::BatchNorm {
+        &self.inner
+    }
+}
+
+impl nn::ModuleT for BatchNorm2d {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        if train {
+            if let Some(y) = sync::forward(xs, self) {
+                return y;
+            }
+        }
+        self.inner.forward_t(xs, train)
+    }
+}
+
+/// A training-mode BatchNorm that computes its statistics over more than
+/// this process's batch (bkd-distill implements it with a c10d process
+/// group: synchronised BatchNorm).
+pub trait BatchNormSync {
+    /// `bn`'s training-mode forward pass on `xs` (N×C×H×W), updating its
+    /// running statistics; an error (a collective that failed) is kept by
+    /// the hook and reported by [`take_batch_norm_sync_error`].
+    fn batch_norm(&self, xs: &Tensor, bn: &BatchNorm2d) -> Result<Tensor, String>;
+}
+
+/// Installs `s` for every training-mode [`BatchNorm2d`] forward pass on
+/// this thread until the returned guard is dropped (the previous hook, if
+/// any, is restored then).
+pub fn install_batch_norm_sync(s: std::rc::Rc<dyn BatchNormSync>) -> BatchNormSyncGuard {
+    let previous = sync::HOOK.with(|h| h.borrow_mut().replace(s));
+    BatchNormSyncGuard { previous }
+}
+
+/// The first error of the installed hook since the last call, if any.
+/// After an error the hook is bypassed (plain per-process BatchNorm, no
+/// collectives) until the error is taken, so a forward pass that lost a
+/// peer finishes quickly and the caller reports the error.
+pub fn take_batch_norm_sync_error() -> Option<String> {
+    sync::ERROR.with(|e| e.borrow_mut().take())
+}
+
+/// Keeps a [`BatchNormSync`] installed; dropping it uninstalls it.
+#[must_use = "the hook is uninstalled when the guard is dropped"]
+pub struct BatchNormSyncGuard {
+    previous: Option<std::rc::Rc<dyn BatchNormSync>>,
+}
+
+impl Drop for BatchNormSyncGuard {
+    fn drop(&mut self) {
+        let previous = self.previous.take();
+        sync::HOOK.with(|h| *h.borrow_mut() = previous);
+    }
+}
+
+mod sync {
+    use std::cell::RefCell;
+    use std::rc::Rc;
+
+    use tch::Tensor;
+
+    use super::{BatchNorm2d, BatchNormSync};
+
+    thread_local! {
+        pub(super) static HOOK: RefCell<Option<Rc<dyn BatchNormSync>>> = const { RefCell::new(None) };
+        pub(super) static ERROR: RefCell<Option<String>> = const { RefCell::new(None) };
+    }
+
+    /// The hook's output, or `None` (no hook, or an error pending).
+    pub(super) fn forward(xs: &Tensor, bn: &BatchNorm2d) -> Option<Tensor> {
+        if ERROR.with(|e| e.borrow().is_some()) {
+            return None;
+        }
+        let hook = HOOK.with(|h| h.borrow().clone())?;
+        match hook.batch_norm(xs, bn) {
+            Ok(y) => Some(y),
+            Err(msg) => {
+                ERROR.with(|e| *e.borrow_mut() = Some(msg));
+                None
+            }
+        }
+    }
 }
 
 /// One element of a [`Sequential`], at the index it has in the reference.

@@ -141,3 +141,65 @@ fn sequential_keys_follow_indices() {
     let y = leaky_relu(&x, 0.1);
     assert_eq!(Vec::<f32>::try_from(y).unwrap(), [-0.2, 3.0]);
 }
+
+/// A hook that records its calls and doubles the plain output, or fails.
+struct Doubling {
+    calls: std::cell::Cell<usize>,
+    fail: bool,
+}
+
+impl BatchNormSync for Doubling {
+    fn batch_norm(&self, xs: &Tensor, bn: &BatchNorm2d) -> Result<Tensor, String> {
+        self.calls.set(self.calls.get() + 1);
+        if self.fail {
+            return Err("peer gone".into());
+        }
+        Ok(tch::nn::ModuleT::forward_t(&bn.inner, xs, true) * 2.0)
+    }
+}
+
+#[test]
+fn batch_norm_sync_hook_runs_in_training_mode_only_and_reports_errors() {
+    let vs = VarStore::new(Device::Cpu);
+    let bn = batch_norm2d(vs.root() / "bn", 3);
+    let x = Tensor::randn([4, 3, 2, 2], (Kind::Float, Device::Cpu));
+    let plain = x.apply_t(&bn, true);
+    let hook = std::rc::Rc::new(Doubling {
+        calls: 0.into(),
+        fail: false,
+    });
+    {
+        let _g = install_batch_norm_sync(hook.clone());
+        let y = x.apply_t(&bn, true);
+        assert!(y.allclose(&(&plain * 2.0), 1e-6, 1e-6, false));
+        assert_eq!(hook.calls.get(), 1);
+        // Evaluation mode uses the running statistics: no hook.
+        let _ = x.apply_t(&bn, false);
+        assert_eq!(hook.calls.get(), 1);
+    }
+    // Uninstalled with the guard.
+    let y = x.apply_t(&bn, true);
+    assert!(y.allclose(&plain, 1e-6, 1e-6, false));
+    assert_eq!(hook.calls.get(), 1);
+    assert!(take_batch_norm_sync_error().is_none());
+
+    // A failing hook: the error is kept, later layers bypass the hook, and
+    // taking the error re-arms it.
+    let failing = std::rc::Rc::new(Doubling {
+        calls: 0.into(),
+        fail: true,
+    });
+    let _g = install_batch_norm_sync(failing.clone());
+    let y = x.apply_t(&bn, true);
+    assert!(
+        y.allclose(&plain, 1e-6, 1e-6, false),
+        "falls back to plain BN"
+    );
+    let _ = x.apply_t(&bn, true);
+    assert_eq!(failing.calls.get(), 1, "bypassed while an error is pending");
+    assert_eq!(take_batch_norm_sync_error().as_deref(), Some("peer gone"));
+    assert!(take_batch_norm_sync_error().is_none());
+    let _ = x.apply_t(&bn, true);
+    assert_eq!(failing.calls.get(), 2);
+    let _ = take_batch_norm_sync_error();
+}

@@ -211,10 +211,10 @@ impl Conv {
 #[derive(Debug)]
 struct BasicBlock {
     conv1: Conv,
-    bn1: nn::BatchNorm,
+    bn1: bkd_nn::BatchNorm2d,
     conv2: Conv,
-    bn2: nn::BatchNorm,
-    downsample: Option<(Conv, nn::BatchNorm)>,
+    bn2: bkd_nn::BatchNorm2d,
+    downsample: Option<(Conv, bkd_nn::BatchNorm2d)>,
 }
 
 impl BasicBlock {
@@ -251,7 +251,7 @@ impl BasicBlock {
 struct BevEncoder {
     precision: Precision,
     conv1: Conv,
-    bn1: nn::BatchNorm,
+    bn1: bkd_nn::BatchNorm2d,
     stages: Vec<Vec<BasicBlock>>,
     fc: nn::Linear,
 }

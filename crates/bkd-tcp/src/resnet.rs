@@ -11,7 +11,7 @@ fn conv(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, padding: i64) -> nn::C
     bkd_nn::conv2d_torchvision(p, bkd_nn::ConvSpec::no_bias(i, o, k, stride, padding))
 }
 
-fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
+fn bn(p: nn::Path, c: i64) -> bkd_nn::BatchNorm2d {
     bkd_nn::batch_norm2d(p, c)
 }
 
@@ -20,10 +20,10 @@ fn bn(p: nn::Path, c: i64) -> nn::BatchNorm {
 #[derive(Debug)]
 pub struct BasicBlock {
     pub(crate) conv1: nn::Conv2D,
-    pub(crate) bn1: nn::BatchNorm,
+    pub(crate) bn1: bkd_nn::BatchNorm2d,
     pub(crate) conv2: nn::Conv2D,
-    pub(crate) bn2: nn::BatchNorm,
-    pub(crate) downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    pub(crate) bn2: bkd_nn::BatchNorm2d,
+    pub(crate) downsample: Option<(nn::Conv2D, bkd_nn::BatchNorm2d)>,
     /// Stride of `conv1` and of the `downsample` conv (1 or 2).
     pub(crate) stride: i64,
 }
@@ -73,7 +73,7 @@ pub struct ResNetOutput {
 #[derive(Debug)]
 pub struct ResNet {
     pub(crate) conv1: nn::Conv2D,
-    pub(crate) bn1: nn::BatchNorm,
+    pub(crate) bn1: bkd_nn::BatchNorm2d,
     pub(crate) stages: Vec<Vec<BasicBlock>>,
     pub(crate) fc: nn::Linear,
 }
