@@ -89,18 +89,18 @@ fn main() {
             .try_compile("bkd_dist_shim")
     };
     let mut nccl = nccl_includes(&root);
-    if let Some(dirs) = &nccl {
-        if let Err(e) = shim(Some(dirs)) {
-            println!(
-                "cargo:warning=bkd-dist: the shim did not compile with NCCL ({e}); building it with Gloo only"
-            );
-            nccl = None;
-        }
+    if let Some(dirs) = &nccl
+        && let Err(e) = shim(Some(dirs))
+    {
+        println!(
+            "cargo:warning=bkd-dist: the shim did not compile with NCCL ({e}); building it with Gloo only"
+        );
+        nccl = None;
     }
-    if nccl.is_none() {
-        if let Err(e) = shim(None) {
-            panic!("bkd-dist: compiling shim/dist.cpp failed: {e}");
-        }
+    if nccl.is_none()
+        && let Err(e) = shim(None)
+    {
+        panic!("bkd-dist: compiling shim/dist.cpp failed: {e}");
     }
     println!("cargo:rustc-link-search=native={}", lib.display());
     println!("cargo:rustc-link-lib=torch_cpu");
