@@ -162,10 +162,8 @@ impl std::ops::Deref for BatchNorm2d {
 
 impl nn::ModuleT for BatchNorm2d {
     fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
-        if train {
-            if let Some(y) = sync::forward(xs, self) {
-                return y;
-            }
+        if train && let Some(y) = sync::forward(xs, self) {
+            return y;
         }
         self.inner.forward_t(xs, train)
     }
