@@ -225,6 +225,49 @@ fn ok(codes: &[Option<i32>], lines: &[String]) {
     assert!(lines.iter().all(|l| l.starts_with("ok")), "{lines:?}");
 }
 
+/// The logged objective of run `a` equals run `b`'s step for step (4
+/// steps), within `rel` relative: the global batch's objective.
+fn same_losses(a: &Path, b: &Path, rel: f64) {
+    let la = bkd_distill::log::read_log(&a.join("log.jsonl")).unwrap();
+    let lb = bkd_distill::log::read_log(&b.join("log.jsonl")).unwrap();
+    let (sa, sb): (Vec<_>, Vec<_>) = (la.steps().collect(), lb.steps().collect());
+    assert_eq!(sa.len(), 4);
+    assert_eq!(sb.len(), 4);
+    for (x, y) in sa.iter().zip(&sb) {
+        let (u, v) = (x.terms["total"], y.terms["total"]);
+        assert!(
+            (u - v).abs() <= rel * v.abs().max(1.0),
+            "step {}: {u} vs {v}",
+            x.step
+        );
+    }
+}
+
+/// Rank 1 of a two-rank run with `set` vanishes after its first step; rank
+/// 0 must fail with an error containing `expect` well within the timeout.
+fn dead_rank(set: &[&str], expect: &str) {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
+    let out = dir.path().join("run");
+    let (codes, lines) = run(Job {
+        data: &data,
+        teacher: None,
+        out: &out,
+        nproc: 2,
+        set,
+        mode: "train",
+        die_after: Some(1),
+        timeout_s: 20,
+    });
+    assert_eq!(codes[1], Some(7), "{codes:?}");
+    let l = &lines[0];
+    assert!(l.starts_with("err "), "rank 0: {l}");
+    assert!(l.contains(expect), "{l}");
+    let secs: f64 = l.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(secs < 20.0 + 10.0, "rank 0 failed only after {secs} s");
+}
+
 /// Two ranks × batch 2 = one process × batch 4, step for step (BatchNorm
 /// frozen, no dropout), while one process × batch 2 ends elsewhere.
 #[test]
@@ -256,18 +299,7 @@ fn two_ranks_equal_one_process_with_the_global_batch() {
         "the check cannot tell batches apart: {d_small} vs {d}"
     );
     // The logged objective is the global batch's.
-    let l2 = bkd_distill::log::read_log(&two.join("log.jsonl")).unwrap();
-    let l1 = bkd_distill::log::read_log(&one.join("log.jsonl")).unwrap();
-    let (s2, s1): (Vec<_>, Vec<_>) = (l2.steps().collect(), l1.steps().collect());
-    assert_eq!(s2.len(), 4);
-    for (a, b) in s2.iter().zip(&s1) {
-        let (x, y) = (a.terms["total"], b.terms["total"]);
-        assert!(
-            (x - y).abs() <= 1e-5 * y.abs().max(1.0),
-            "step {}: {x} vs {y}",
-            a.step
-        );
-    }
+    same_losses(&two, &one, 1e-5);
 }
 
 /// Synchronised BatchNorm in training mode: two ranks × batch 2 = one
@@ -305,18 +337,7 @@ fn synchronised_batch_norm_makes_two_ranks_one_batch() {
         d_per_rank > 100.0 * d.max(1e-7),
         "the check cannot tell per-rank from synchronised BatchNorm: {d_per_rank} vs {d}"
     );
-    let l2 = bkd_distill::log::read_log(&sync.join("log.jsonl")).unwrap();
-    let l1 = bkd_distill::log::read_log(&one.join("log.jsonl")).unwrap();
-    let (s2, s1): (Vec<_>, Vec<_>) = (l2.steps().collect(), l1.steps().collect());
-    assert_eq!(s2.len(), 4);
-    for (a, b) in s2.iter().zip(&s1) {
-        let (x, y) = (a.terms["total"], b.terms["total"]);
-        assert!(
-            (x - y).abs() <= 1e-4 * y.abs().max(1.0),
-            "step {}: {x} vs {y}",
-            a.step
-        );
-    }
+    same_losses(&sync, &one, 1e-4);
 }
 
 /// With synchronised BatchNorm the first collective of a step is inside
@@ -327,26 +348,7 @@ fn a_dead_rank_stops_a_synchronised_batch_norm_run() {
     if std::env::var(ROLE).is_ok() {
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
-    let out = dir.path().join("run");
-    let (codes, lines) = run(Job {
-        data: &data,
-        teacher: None,
-        out: &out,
-        nproc: 2,
-        set: &["dist.batch_norm=\"sync\""],
-        mode: "train",
-        die_after: Some(1),
-        timeout_s: 20,
-    });
-    assert_eq!(codes[1], Some(7), "{codes:?}");
-    let l = &lines[0];
-    assert!(l.starts_with("err "), "rank 0: {l}");
-    assert!(l.contains("c10d sync batch norm"), "{l}");
-    let secs: f64 = l.split_whitespace().nth(1).unwrap().parse().unwrap();
-    assert!(secs < 20.0 + 10.0, "rank 0 failed only after {secs} s");
+    dead_rank(&["dist.batch_norm=\"sync\""], "c10d sync batch norm");
 }
 
 /// Rank 1 vanishes after its first step; rank 0 fails with c10d's error
@@ -356,26 +358,7 @@ fn a_dead_rank_stops_the_other_with_an_error() {
     if std::env::var(ROLE).is_ok() {
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
-    let out = dir.path().join("run");
-    let (codes, lines) = run(Job {
-        data: &data,
-        teacher: None,
-        out: &out,
-        nproc: 2,
-        set: &[],
-        mode: "train",
-        die_after: Some(1),
-        timeout_s: 20,
-    });
-    assert_eq!(codes[1], Some(7), "{codes:?}");
-    let l = &lines[0];
-    assert!(l.starts_with("err "), "rank 0: {l}");
-    assert!(l.contains("c10d allreduce"), "{l}");
-    let secs: f64 = l.split_whitespace().nth(1).unwrap().parse().unwrap();
-    assert!(secs < 20.0 + 10.0, "rank 0 failed only after {secs} s");
+    dead_rank(&[], "c10d allreduce");
 }
 
 /// A two-rank run stopped after 2 steps (checkpoint at step 2) resumes on

@@ -105,6 +105,18 @@ pub struct GroupConfig {
 }
 
 impl GroupConfig {
+    /// The rank must be below the world size.
+    fn check_rank(&self) -> Result<()> {
+        if self.world_size == 0 || self.rank >= self.world_size {
+            return Err(Error::Env {
+                var: crate::vars::RANK,
+                value: self.rank.to_string(),
+                detail: format!("not below WORLD_SIZE = {}", self.world_size),
+            });
+        }
+        Ok(())
+    }
+
     /// The config for `env` with the given timeout; single-node runs
     /// (rank 0 on loopback) bind Gloo to 127.0.0.1.
     pub fn from_env(env: &DistEnv, timeout: Duration) -> Self {
@@ -177,13 +189,7 @@ impl ProcessGroup {
     /// rank connects to it and the Gloo group connects all pairs. Blocks
     /// until all `world_size` ranks arrived or `timeout` passed.
     pub fn new_gloo(cfg: &GroupConfig) -> Result<Self> {
-        if cfg.world_size == 0 || cfg.rank >= cfg.world_size {
-            return Err(Error::Env {
-                var: crate::vars::RANK,
-                value: cfg.rank.to_string(),
-                detail: format!("not below WORLD_SIZE = {}", cfg.world_size),
-            });
-        }
+        cfg.check_rank()?;
         let host = cstring(crate::vars::MASTER_ADDR, &cfg.master_addr)?;
         let iface = cstring(
             crate::vars::GLOO_SOCKET_IFNAME,
@@ -224,13 +230,7 @@ impl ProcessGroup {
     /// abort, on a machine without that device, and in a build without
     /// NCCL ([`has_nccl`]).
     pub fn new_nccl(cfg: &GroupConfig, cuda_device: usize) -> Result<Self> {
-        if cfg.world_size == 0 || cfg.rank >= cfg.world_size {
-            return Err(Error::Env {
-                var: crate::vars::RANK,
-                value: cfg.rank.to_string(),
-                detail: format!("not below WORLD_SIZE = {}", cfg.world_size),
-            });
-        }
+        cfg.check_rank()?;
         let host = cstring(crate::vars::MASTER_ADDR, &cfg.master_addr)?;
         let mut raw = std::ptr::null_mut();
         // SAFETY: as in new_gloo.

@@ -55,6 +55,19 @@ fn my_role() -> Option<(DistEnv, ProcessGroup, PathBuf)> {
     Some((env, pg, PathBuf::from(std::env::var(OUT).unwrap())))
 }
 
+/// Runs `worker` on two ranks; both must exit 0 having written `ok-R`.
+fn both_ranks_finish(worker: &str) {
+    let (report, dir, _) = run_ranks(worker, 60);
+    assert_eq!(report.codes, vec![Some(0), Some(0)], "{report:?}");
+    for r in 0..2 {
+        assert!(
+            dir.join(format!("ok-{r}")).exists(),
+            "rank {r} did not finish"
+        );
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 fn is_role(name: &str) -> bool {
     std::env::var(ROLE).is_ok_and(|r| r == name)
 }
@@ -107,15 +120,7 @@ fn two_ranks_all_reduce_broadcast_barrier() {
     if std::env::var(ROLE).is_ok() {
         return;
     }
-    let (report, dir, _) = run_ranks("worker_collectives", 60);
-    assert_eq!(report.codes, vec![Some(0), Some(0)], "{report:?}");
-    for r in 0..2 {
-        assert!(
-            dir.join(format!("ok-{r}")).exists(),
-            "rank {r} did not finish"
-        );
-    }
-    let _ = std::fs::remove_dir_all(dir);
+    both_ranks_finish("worker_collectives");
 }
 
 #[test]
@@ -306,15 +311,7 @@ fn sync_batch_norm_over_two_ranks_equals_one_batch() {
     if std::env::var(ROLE).is_ok() {
         return;
     }
-    let (report, dir, _) = run_ranks("worker_sync_batch_norm", 60);
-    assert_eq!(report.codes, vec![Some(0), Some(0)], "{report:?}");
-    for r in 0..2 {
-        assert!(
-            dir.join(format!("ok-{r}")).exists(),
-            "rank {r} did not finish"
-        );
-    }
-    let _ = std::fs::remove_dir_all(dir);
+    both_ranks_finish("worker_sync_batch_norm");
 }
 
 /// NCCL: without a CUDA device (or in a build without NCCL) joining an

@@ -88,6 +88,20 @@ fn fp32_paths_match_the_eval_model() {
 /// probabilities): waypoints within 1 cm + 1% of their largest magnitude,
 /// logits within 1% of their range, action probabilities within 0.005
 /// (absolute). The errors are printed (`--nocapture`).
+/// Whether this CPU has what oneDNN's bf16 convolution weights need
+/// (libtorch's `mkldnn_check_low_precision`): AVX-512 BW, VL and DQ, or
+/// AVX-NE-CONVERT.
+fn cpu_has_onednn_bf16() -> bool {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let flags: Vec<&str> = info
+        .lines()
+        .find(|l| l.starts_with("flags"))
+        .map(|l| l.split_whitespace().collect())
+        .unwrap_or_default();
+    let has = |f: &str| flags.contains(&f);
+    (has("avx512bw") && has("avx512vl") && has("avx512dq")) || has("avx_ne_convert")
+}
+
 #[test]
 fn bf16_paths_are_close_to_the_eval_model() {
     let m = model();
@@ -102,6 +116,14 @@ fn bf16_paths_are_close_to_the_eval_model() {
             layout,
             device: Device::Cpu,
         };
+        if layout == Layout::Mkldnn && !cpu_has_onednn_bf16() {
+            // oneDNN's bf16 weights need AVX-512 BW/VL/DQ or AVX-NE-CONVERT:
+            // elsewhere building the path is an error that says so.
+            let e = InferenceModel::new(&m, o).unwrap_err().to_string();
+            assert!(e.contains("bf16"), "{e}");
+            println!("{}: unavailable on this CPU, as expected", o.name());
+            continue;
+        }
         let im = InferenceModel::new(&m, o).unwrap();
         let d = im.drive(&x.0, &x.1, &x.2).unwrap();
         assert_eq!(d.pred_wp.kind(), Kind::Float);

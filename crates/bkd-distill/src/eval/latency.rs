@@ -381,7 +381,10 @@ mod tests {
         assert_eq!(r.bf16.is_some(), r.bf16_unavailable.is_none(), "{r:?}");
         let r = measure(&FoldedPath, &m, &cfg, &spec, Device::Cpu).unwrap();
         assert!(r.path.starts_with("folded"), "{r:?}");
-        assert!(r.fp32.median_ms > 0.0 && r.bf16.is_some(), "{r:?}");
+        assert!(r.fp32.median_ms > 0.0, "{r:?}");
+        // bf16 oneDNN needs AVX-512 BW/VL/DQ (or AVX-NE-CONVERT) on a CPU:
+        // on other CPUs the report says why instead.
+        assert_eq!(r.bf16.is_some(), r.bf16_unavailable.is_none(), "{r:?}");
         let r = measure(&NoBf16, &m, &cfg, &spec, Device::Cpu).unwrap();
         assert_eq!(r.path, "no-bf16");
         assert_eq!(r.bf16_unavailable.as_deref(), Some("no bf16 here"));
