@@ -199,18 +199,7 @@ fn ensure_cuda_headers(install: &Path) {
         "xtask: installing the CUDA headers NCCL needs ({}) ...",
         CUDA_HEADER_PACKAGES.join(", ")
     );
-    let status = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--no-input",
-            "--disable-pip-version-check",
-        ])
-        .args(["--no-deps", "--no-warn-script-location", "--target"])
-        .arg(&partial)
-        .args(CUDA_HEADER_PACKAGES)
-        .status();
+    let status = pip_install(&python, &partial, &["--no-deps"], &CUDA_HEADER_PACKAGES);
     match status {
         Ok(s) if s.success() => {}
         Ok(s) => {
@@ -230,6 +219,29 @@ fn ensure_cuda_headers(install: &Path) {
         // Another process finished first (or the folder is in the way).
         let _ = fs::remove_dir_all(&partial);
     }
+}
+
+/// `python -m pip install --target target [extra] packages`, quietly
+/// non-interactive; the exit status.
+fn pip_install(
+    python: &Path,
+    target: &Path,
+    extra: &[&str],
+    packages: &[&str],
+) -> std::io::Result<std::process::ExitStatus> {
+    Command::new(python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--no-input",
+            "--disable-pip-version-check",
+        ])
+        .args(extra)
+        .args(["--no-warn-script-location", "--target"])
+        .arg(target)
+        .args(packages)
+        .status()
 }
 
 fn cache_root() -> Res<PathBuf> {
@@ -283,19 +295,13 @@ fn cached_or_install() -> Res<PathBuf> {
     );
     let t = Instant::now();
     let python = find_python()?;
-    let status = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--no-input",
-            "--disable-pip-version-check",
-        ])
-        .args(["--no-warn-script-location", "--target"])
-        .arg(partial.join("site"))
-        .arg(format!("torch=={TORCH_VERSION}"))
-        .status()
-        .map_err(|e| format!("cannot run {} -m pip: {e}", python.display()))?;
+    let status = pip_install(
+        &python,
+        &partial.join("site"),
+        &[],
+        &[&format!("torch=={TORCH_VERSION}")],
+    )
+    .map_err(|e| format!("cannot run {} -m pip: {e}", python.display()))?;
     if !status.success() {
         let _ = fs::remove_dir_all(&partial);
         return Err(format!(

@@ -339,13 +339,7 @@ int32_t bkd_dist_has_nccl() {
 // In-place sum of `t` over all ranks (every rank passes a tensor of the
 // same shape and dtype).
 char* bkd_dist_allreduce_sum(bkd_dist_group* g, torch::Tensor* t) {
-  return guarded("c10d allreduce", [&] {
-    std::vector<at::Tensor> ts{*t};
-    c10d::AllreduceOptions o;
-    o.reduceOp = c10d::ReduceOp::SUM;
-    o.timeout = g->timeout;
-    wait(g, g->backend->allreduce(ts, o));
-  });
+  return guarded("c10d allreduce", [&] { allreduce_sum(g, *t); });
 }
 
 // Overwrites `t` on every rank with rank `root`'s `t`.

@@ -117,6 +117,11 @@ impl GroupConfig {
         Ok(())
     }
 
+    /// The collective timeout in milliseconds, as the shim takes it.
+    fn timeout_ms(&self) -> i64 {
+        self.timeout.as_millis().min(i64::MAX as u128) as i64
+    }
+
     /// The config for `env` with the given timeout; single-node runs
     /// (rank 0 on loopback) bind Gloo to 127.0.0.1.
     pub fn from_env(env: &DistEnv, timeout: Duration) -> Self {
@@ -208,20 +213,25 @@ impl ProcessGroup {
                 cfg.master_port,
                 cfg.rank as i32,
                 cfg.world_size as i32,
-                cfg.timeout.as_millis().min(i64::MAX as u128) as i64,
+                cfg.timeout_ms(),
                 iface.as_ptr(),
                 dhost.as_ptr(),
                 cfg.threads.min(i32::MAX as usize) as i32,
                 &mut raw,
             )
         })?;
-        Ok(Self {
+        Ok(Self::joined(raw, cfg, Backend::Gloo))
+    }
+
+    /// The group the shim returned in `raw` for `cfg`.
+    fn joined(raw: *mut RawGroup, cfg: &GroupConfig, backend: Backend) -> Self {
+        Self {
             raw,
             rank: cfg.rank,
             world_size: cfg.world_size,
             timeout: cfg.timeout,
-            backend: Backend::Gloo,
-        })
+            backend,
+        }
     }
 
     /// Joins an NCCL group (rendezvous as [`ProcessGroup::new_gloo`]; the
@@ -240,18 +250,12 @@ impl ProcessGroup {
                 cfg.master_port,
                 cfg.rank as i32,
                 cfg.world_size as i32,
-                cfg.timeout.as_millis().min(i64::MAX as u128) as i64,
+                cfg.timeout_ms(),
                 cuda_device.min(i32::MAX as usize) as i32,
                 &mut raw,
             )
         })?;
-        Ok(Self {
-            raw,
-            rank: cfg.rank,
-            world_size: cfg.world_size,
-            timeout: cfg.timeout,
-            backend: Backend::Nccl(cuda_device),
-        })
+        Ok(Self::joined(raw, cfg, Backend::Nccl(cuda_device)))
     }
 
     /// The group's backend.
