@@ -123,6 +123,10 @@ pub type Result<T> = std::result::Result<T, ExperimentError>;
 pub const EXPERIMENT_TOML: &str = "experiment.toml";
 /// A cell's done marker.
 pub const DONE: &str = "done.json";
+/// The key of what a training run folder (`runs/<id>/`) or an evaluation
+/// folder (`cells/<id>/eval/`) was made from: a folder whose key differs is
+/// discarded, one whose key matches is reused or resumed.
+pub const INPUTS: &str = "inputs.json";
 
 /// Where and how to run.
 #[derive(Debug, Clone)]
@@ -288,9 +292,10 @@ fn differing_tables(a: &ExperimentConfig, b: &ExperimentConfig) -> Vec<String> {
 
 /// Checks the out folder against `cfg` (refusing an existing one without
 /// `resume`, a changed config without `allow_config_change`) and records
-/// `cfg` in it.
-fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<()> {
+/// `cfg` in it. Returns the config the folder recorded before, if any.
+fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<Option<ExperimentConfig>> {
     let path = opts.out.join(EXPERIMENT_TOML);
+    let mut recorded = None;
     if path.exists() {
         if !opts.resume {
             return Err(ExperimentError::Refused(format!(
@@ -309,11 +314,12 @@ fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<()> {
                 )));
             }
         }
+        recorded = Some(old);
     }
     std::fs::create_dir_all(opts.out.join("cells"))
         .map_err(|e| ExperimentError::io(&opts.out, e))?;
     crate::state::write_atomic(&path, cfg.to_toml()?.as_bytes())?;
-    Ok(())
+    Ok(recorded)
 }
 
 /// The training clip set and the validation clip set of `cfg`.
@@ -337,19 +343,33 @@ pub fn cells(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
     plan::plan(cfg)
 }
 
+/// An out folder written by a runner that kept one key per cell (before
+/// training and evaluation inputs had keys of their own): the config it
+/// recorded and its done markers, read before this invocation rewrites them.
+struct Legacy {
+    cfg: ExperimentConfig,
+    records: std::collections::HashMap<String, CellRecord>,
+}
+
 struct Ctx<'a> {
     cfg: &'a ExperimentConfig,
     opts: &'a Options,
     log: &'a mut dyn FnMut(&str),
     executed: Vec<String>,
     reused: Vec<String>,
+    /// Cells whose model was trained (not reused) in this invocation.
+    trained: Vec<String>,
+    legacy: Option<Legacy>,
 }
 
 impl Ctx<'_> {
     /// The cell's current record when its key matches; a stale cell is
-    /// refused, or cleared with `allow_config_change`.
+    /// refused, or with `allow_config_change` loses its done marker: what
+    /// its folders hold is then kept where its own key still matches (the
+    /// recorded clips, the training run, the evaluation's route files) and
+    /// redone where not.
     fn current(&mut self, id: &str, key: &str) -> Result<Option<CellRecord>> {
-        let dir = self.opts.out.join("cells").join(id);
+        let marker = self.opts.out.join("cells").join(id).join(DONE);
         match read_record(&self.opts.out, id) {
             Some(r) if r.key == key => {
                 (self.log)(&format!("[{id}] done (reused)"));
@@ -360,9 +380,8 @@ impl Ctx<'_> {
                 "cell {id}: its resolved inputs differ from those its done marker was written with (a changed default or evaluation); pass --allow-config-change to redo it"
             ))),
             Some(_) => {
-                (self.log)(&format!("[{id}] inputs changed: redoing the cell"));
-                clear(&dir)?;
-                clear(&self.opts.out.join("runs").join(id))?;
+                (self.log)(&format!("[{id}] inputs changed: redoing what they touch"));
+                std::fs::remove_file(&marker).map_err(|e| ExperimentError::io(&marker, e))?;
                 Ok(None)
             }
             None => Ok(None),
@@ -453,7 +472,7 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
 fn train_run(
     ctx: &mut Ctx,
     id: &str,
-    rc: &RunConfig,
+    (rc, train_key): (&RunConfig, &str),
     run_dir: &Path,
     data_root: &Path,
     teacher: Option<PathBuf>,
@@ -468,7 +487,8 @@ fn train_run(
         inject_nan_at: Vec::new(),
     };
     let want = rc.to_toml()?;
-    let same = std::fs::read_to_string(run_dir.join(files::CONFIG)).ok() == Some(want);
+    let same = std::fs::read_to_string(run_dir.join(files::CONFIG)).ok() == Some(want)
+        && read_key(run_dir).as_deref() == Some(train_key);
     let summary_path = run_dir.join(files::SUMMARY);
     if same
         && run_dir.join(files::MODEL).exists()
@@ -487,10 +507,147 @@ fn train_run(
         train::resume(&opts)?
     } else {
         clear(run_dir)?;
+        write_key(run_dir, train_key)?;
         (ctx.log)(&format!("[{id}] training -> {}", run_dir.display()));
         train::train(rc, &opts)?
     };
+    ctx.trained.push(id.to_string());
     serde_json::to_value(&s).map_err(|e| ExperimentError::json(&summary_path, e))
+}
+
+/// The run config of a model cell and whether it distils.
+fn cell_run_config(cfg: &ExperimentConfig, cell: &Cell, holdout: f64) -> Result<(RunConfig, bool)> {
+    match cell.kind {
+        CellKind::Teacher { .. } => Ok((cfg.run_config(None, cfg.teacher.seed, holdout)?, false)),
+        CellKind::Student {
+            size,
+            variant,
+            seed,
+        } => Ok((
+            cfg.run_config(Some((size, variant)), seed, holdout)?,
+            variant.spec().distill,
+        )),
+        CellKind::Data => Err(ExperimentError::Refused(format!(
+            "{}: the data cell is not a model cell",
+            cell.id
+        ))),
+    }
+}
+
+/// A model cell's three keys, each a hash of what one of its products is
+/// made from, so that a config change redoes only what it touches.
+struct CellKeys {
+    /// The training run: the recorded clips (`[data]`), the run config and,
+    /// for a distilled student, the teacher's weights by content.
+    train: String,
+    /// The evaluation folder: the training key, the route seed, the
+    /// closed-loop settings and the evaluation's version. Not the route
+    /// count: a larger set extends the same one, and the route files
+    /// already driven are reused.
+    eval: String,
+    /// The done marker: the evaluation key and the route set.
+    cell: String,
+}
+
+impl CellKeys {
+    fn new(cfg: &ExperimentConfig, rc: &RunConfig, teacher: Option<&Path>) -> Result<Self> {
+        let teacher = teacher.map(bkd_sim::eval::file_fnv1a64).transpose()?;
+        let train = key_of(&serde_json::json!({
+            "data": cfg.data, "run": rc.to_toml()?, "teacher_weights_fnv1a64": teacher,
+        }));
+        let eval = key_of(&serde_json::json!({
+            "train": train, "route_seed": cfg.routes.seed,
+            "closed_loop": cfg.closed_loop, "evaluation": evaluate::VERSION,
+        }));
+        let cell = key_of(&serde_json::json!({"eval": eval, "routes": cfg.routes}));
+        Ok(CellKeys { train, eval, cell })
+    }
+}
+
+fn read_key(dir: &Path) -> Option<String> {
+    let t = std::fs::read(dir.join(INPUTS)).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&t).ok()?;
+    v["key"].as_str().map(str::to_string)
+}
+
+fn write_key(dir: &Path, key: &str) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
+    let text = serde_json::json!({ "key": key }).to_string();
+    crate::state::write_atomic(&dir.join(INPUTS), text.as_bytes())?;
+    Ok(())
+}
+
+/// The done-marker key of a model cell as the runner computed it before
+/// training and evaluation had keys of their own: one hash of the data
+/// cell's key, the teacher cell's key (distilled students), the run config,
+/// the closed-loop settings and the evaluation's version.
+fn legacy_key(old: &Legacy, cell: &Cell) -> Option<String> {
+    let data = old.records.values().find(|r| r.kind == CellKind::Data)?;
+    let (rc, distil) = cell_run_config(&old.cfg, cell, data.data.as_ref()?.holdout).ok()?;
+    let upstream = if distil {
+        Some(
+            old.records
+                .values()
+                .find(|r| matches!(r.kind, CellKind::Teacher { .. }))?
+                .key
+                .clone(),
+        )
+    } else {
+        None
+    };
+    Some(key_of(&serde_json::json!({
+        "data": data.key, "teacher": upstream, "run": rc.to_toml().ok()?,
+        "closed_loop": old.cfg.closed_loop, "evaluation": evaluate::VERSION,
+    })))
+}
+
+/// Gives the training run and evaluation folders of a cell that an older
+/// runner finished (no key files) their keys, where its done marker proves
+/// they were made from the same inputs: the marker's key is the old formula
+/// over the recorded config, that config's `[data]` equals the current one,
+/// and a distilled student's teacher was not retrained since. The
+/// evaluation folder is adopted only when the route seed and the closed-loop
+/// settings are also unchanged. Anything else is left without keys and so
+/// redone.
+fn adopt_legacy(
+    ctx: &mut Ctx,
+    cell: &Cell,
+    keys: &CellKeys,
+    run_dir: &Path,
+    eval_dir: &Path,
+    distil: bool,
+) -> Result<()> {
+    let Some(old) = &ctx.legacy else {
+        return Ok(());
+    };
+    if run_dir.join(INPUTS).exists() || !run_dir.join(files::CONFIG).exists() {
+        return Ok(());
+    }
+    let Some(rec) = old.records.get(&cell.id) else {
+        return Ok(());
+    };
+    let teacher_retrained = ctx.trained.iter().any(|id| {
+        old.records
+            .get(id)
+            .is_some_and(|r| matches!(r.kind, CellKind::Teacher { .. }))
+    });
+    if legacy_key(old, cell).as_deref() != Some(rec.key.as_str())
+        || old.cfg.data != ctx.cfg.data
+        || (distil && teacher_retrained)
+    {
+        return Ok(());
+    }
+    write_key(run_dir, &keys.train)?;
+    let eval_same =
+        old.cfg.routes.seed == ctx.cfg.routes.seed && old.cfg.closed_loop == ctx.cfg.closed_loop;
+    if eval_same && eval_dir.is_dir() && !eval_dir.join(INPUTS).exists() {
+        write_key(eval_dir, &keys.eval)?;
+    }
+    (ctx.log)(&format!(
+        "[{}] folders of an earlier runner adopted (its done marker matches their inputs)",
+        cell.id
+    ));
+    Ok(())
 }
 
 fn parameters(m: &TcpConfig) -> Result<i64> {
@@ -511,38 +668,7 @@ fn model_cell(
         .data
         .as_ref()
         .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
-    let (rc, distil) = match cell.kind {
-        CellKind::Teacher { .. } => (cfg.run_config(None, cfg.teacher.seed, d.holdout)?, false),
-        CellKind::Student {
-            size,
-            variant,
-            seed,
-        } => (
-            cfg.run_config(Some((size, variant)), seed, d.holdout)?,
-            variant.spec().distill,
-        ),
-        CellKind::Data => {
-            return Err(ExperimentError::Refused(format!(
-                "{}: the data cell is not a model cell",
-                cell.id
-            )));
-        }
-    };
-    let upstream = if distil {
-        teacher.map(|t| t.key.clone())
-    } else {
-        None
-    };
-    let key = key_of(&serde_json::json!({
-        "data": data.key, "teacher": upstream, "run": rc.to_toml()?,
-        "closed_loop": cfg.closed_loop, "evaluation": evaluate::VERSION,
-    }));
-    if let Some(r) = ctx.current(&cell.id, &key)? {
-        return Ok(r);
-    }
-    let started = Instant::now();
-    let run_dir = out.join("runs").join(&cell.id);
-    let data_root = out.join("cells").join(&data.id);
+    let (rc, distil) = cell_run_config(cfg, cell, d.holdout)?;
     let teacher_weights = match (distil, teacher) {
         (false, _) => None,
         (true, Some(t)) => Some(out.join(t.weights.as_deref().ok_or_else(|| {
@@ -555,7 +681,23 @@ fn model_cell(
             )));
         }
     };
-    let summary = train_run(ctx, &cell.id, &rc, &run_dir, &data_root, teacher_weights)?;
+    let keys = CellKeys::new(cfg, &rc, teacher_weights.as_deref())?;
+    if let Some(r) = ctx.current(&cell.id, &keys.cell)? {
+        return Ok(r);
+    }
+    let started = Instant::now();
+    let run_dir = out.join("runs").join(&cell.id);
+    let data_root = out.join("cells").join(&data.id);
+    let eval_dir = out.join("cells").join(&cell.id).join("eval");
+    adopt_legacy(ctx, cell, &keys, &run_dir, &eval_dir, distil)?;
+    let summary = train_run(
+        ctx,
+        &cell.id,
+        (&rc, &keys.train),
+        &run_dir,
+        &data_root,
+        teacher_weights,
+    )?;
     // The loader must have held out exactly the validation clips.
     let run_json = run_dir.join(files::RUN);
     let run: serde_json::Value = std::fs::read(&run_json)
@@ -580,7 +722,14 @@ fn model_cell(
         )));
     }
     let weights = run_dir.join(files::MODEL);
-    let eval_dir = out.join("cells").join(&cell.id).join("eval");
+    // The evaluation folder is kept only when it was made from these
+    // weights and closed-loop settings: its route files are then reused,
+    // also when the route set grew (a larger `per_type` or `limit` extends
+    // the same set).
+    if read_key(&eval_dir) != Some(keys.eval.clone()) {
+        clear(&eval_dir)?;
+        write_key(&eval_dir, &keys.eval)?;
+    }
     (ctx.log)(&format!(
         "[{}] evaluating -> {}",
         cell.id,
@@ -613,7 +762,7 @@ fn model_cell(
     let rec = CellRecord {
         id: cell.id.clone(),
         kind: cell.kind,
-        key,
+        key: keys.cell,
         data: None,
         run: Some(rel(&out, &run_dir)),
         weights: Some(rel(&out, &weights)),
@@ -639,14 +788,23 @@ fn model_cell(
 /// markers. `log` gets one line per cell event.
 pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) -> Result<RunReport> {
     let started = Instant::now();
-    prepare_out(cfg, opts)?;
+    let recorded = prepare_out(cfg, opts)?;
     let cells = plan::plan(cfg)?;
+    let legacy = recorded.map(|old| Legacy {
+        records: cells
+            .iter()
+            .filter_map(|c| read_record(&opts.out, &c.id).map(|r| (c.id.clone(), r)))
+            .collect(),
+        cfg: old,
+    });
     let mut ctx = Ctx {
         cfg,
         opts,
         log,
         executed: Vec::new(),
         reused: Vec::new(),
+        trained: Vec::new(),
+        legacy,
     };
     let data = data_cell(&mut ctx, &cells[0].id)?;
     let teacher = model_cell(&mut ctx, &cells[1], &data, None)?;

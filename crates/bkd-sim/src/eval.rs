@@ -189,10 +189,12 @@ impl RunRecord {
         let mut out = vec![];
         if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
             for (k, va) in a {
-                // the weights are compared by hash; the route count only
-                // picks a prefix of the same set (each route file is checked
-                // by id, seed and scenario)
-                if k == "weights" || k == "routes" {
+                // the weights are compared by hash; the route count and the
+                // instances per type only pick a prefix of the same set
+                // (`route_set(k, seed)` begins with `route_set(j, seed)` for
+                // j < k, and each route file is checked by id, seed and
+                // scenario)
+                if k == "weights" || k == "routes" || k == "per_type" {
                     continue;
                 }
                 let vb = b.get(k).cloned().unwrap_or_default();

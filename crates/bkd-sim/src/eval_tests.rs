@@ -555,3 +555,58 @@ fn a_corrupt_run_record_is_refused_with_its_parse_error_as_source() {
     assert!(source.is::<serde_json::Error>(), "{source:?}");
     assert!(err.to_string().contains("--restart"), "{err}");
 }
+
+#[test]
+fn a_wider_route_set_extends_the_narrower_one_and_reuses_its_routes() {
+    // route_set(k, seed) begins with route_set(j, seed) for j < k ...
+    for (j, k) in [(1, 2), (1, 5), (2, 4)] {
+        let a = route_set(j, 7);
+        let b = route_set(k, 7);
+        assert_eq!(b.len(), 9 * k);
+        assert_eq!(
+            &b[..a.len()],
+            &a[..],
+            "route_set({k}) does not begin with route_set({j})"
+        );
+    }
+    // ... so a run folder of the narrower set resumes into the wider one:
+    // its route files are reused, only the new routes are driven.
+    let narrow: Vec<RouteSpec> = route_set(1, 0).into_iter().take(2).collect();
+    let wide: Vec<RouteSpec> = route_set(2, 0).into_iter().take(3).collect();
+    let dir = tempfile::tempdir().unwrap();
+    evaluate(
+        &narrow,
+        &mut ExpertPolicy::default(),
+        &cfg(dir.path()),
+        &mut |_, _, _, _| {},
+    )
+    .unwrap();
+    let wider = EvalConfig {
+        record: crate::eval::RunRecord::plain("test", 0, 2, 3, 32, 18),
+        ..cfg(dir.path())
+    };
+    let mut resumed = 0;
+    let r = evaluate(
+        &wide,
+        &mut ExpertPolicy::default(),
+        &wider,
+        &mut |_, _, _, r| resumed += r as usize,
+    )
+    .unwrap();
+    assert_eq!(resumed, 2);
+    assert_eq!(r.routes.len(), 3);
+    // another route seed is still refused
+    let other = EvalConfig {
+        record: crate::eval::RunRecord::plain("test", 1, 2, 3, 32, 18),
+        ..cfg(dir.path())
+    };
+    let err = evaluate(
+        &wide,
+        &mut ExpertPolicy::default(),
+        &other,
+        &mut |_, _, _, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("route_seed"), "{err}");
+}
