@@ -253,6 +253,26 @@ fn rel(out: &Path, p: &Path) -> String {
     p.strip_prefix(out).unwrap_or(p).display().to_string()
 }
 
+/// [`rel`] for a clip folder a run recorded, also when the out folder was
+/// copied or moved since: a path outside `out` that ends in the data cell's
+/// layout `cells/<id>/{train,val}/clips/<clip>` is taken from `cells` on
+/// (`/old/out/cells/00-data/val/clips/X` → `cells/00-data/val/clips/X`).
+fn rel_moved(out: &Path, p: &Path) -> String {
+    if let Ok(r) = p.strip_prefix(out) {
+        return r.display().to_string();
+    }
+    let parts: Vec<_> = p.components().collect();
+    let n = parts.len();
+    if n >= 5 && parts[n - 5].as_os_str() == "cells" && parts[n - 2].as_os_str() == "clips" {
+        return parts[n - 5..]
+            .iter()
+            .collect::<PathBuf>()
+            .display()
+            .to_string();
+    }
+    p.display().to_string()
+}
+
 /// Reads a cell's done marker (`None` when absent or unreadable).
 pub fn read_record(out: &Path, id: &str) -> Option<CellRecord> {
     let t = std::fs::read(out.join("cells").join(id).join(DONE)).ok()?;
@@ -709,7 +729,7 @@ fn model_cell(
         .map(|a| {
             a.iter()
                 .filter_map(|v| v.as_str())
-                .map(|s| rel(&out, Path::new(s)))
+                .map(|s| rel_moved(&out, Path::new(s)))
                 .collect()
         })
         .unwrap_or_default();
@@ -819,4 +839,22 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
         results,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recorded_clip_paths_survive_a_moved_out_folder() {
+        let out = Path::new("/new/out");
+        let clip = "cells/00-data/val/clips/LaneFollowing_Town01_Route0_Weather13";
+        assert_eq!(rel_moved(out, &out.join(clip)), clip);
+        assert_eq!(rel_moved(out, &Path::new("/old/out").join(clip)), clip);
+        // anything else stays as recorded, so the held-out check fails on it
+        assert_eq!(
+            rel_moved(out, Path::new("/old/out/x/clips/a")),
+            "/old/out/x/clips/a"
+        );
+    }
 }
