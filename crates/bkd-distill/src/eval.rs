@@ -33,7 +33,10 @@ use bkd_tcp::weights::TcpModel;
 use serde::{Deserialize, Serialize};
 use tch::Device;
 
-use crate::metrics::{OpenLoop, OpenLoopMetrics, SAFETY_RADIUS_M, safety_frames_for_batch};
+use crate::metrics::{
+    OpenLoop, OpenLoopMetrics, SAFETY_RADIUS_M, STOPPED_SPEED_MPS, safety_frames_for_batch,
+    stop_frames,
+};
 use crate::{Error, Result};
 
 pub use compare::{compare, compare_png};
@@ -162,6 +165,37 @@ pub struct OpenLoopReport {
     pub frames_near_agent: usize,
     /// Frames with a red light affecting the ego.
     pub frames_red_light: usize,
+    /// Stopped frames: does the model move off when the expert does?
+    /// (`None` in reports written before it existed.)
+    #[serde(default)]
+    pub start_from_stop: Option<StartFromStop>,
+}
+
+/// Start from stop (`docs/evaluation.md`): on the frames where the ego is
+/// stopped, whether the model's trajectory asks the controller to move
+/// when the expert's does (start frames) and to stay when the expert's
+/// does (hold frames). "Asks to move" is the controller's own rule: desired
+/// speed (mean waypoint step × 2) at or above its brake speed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StartFromStop {
+    /// Speed below which the ego counts as stopped, m/s.
+    pub stopped_speed_mps: f64,
+    /// The controller's brake speed, m/s.
+    pub brake_speed_mps: f64,
+    /// Stopped frames whose expert moves off.
+    pub start_frames: usize,
+    /// Of those, the share on which the model also moves off, 0–1 (NaN when
+    /// there is none).
+    #[serde(with = "crate::log::json_f64")]
+    pub start_recall: f64,
+    /// Stopped frames whose expert stays.
+    pub hold_frames: usize,
+    /// Of those, the share on which the model also stays, 0–1 (NaN when
+    /// there is none).
+    #[serde(with = "crate::log::json_f64")]
+    pub hold_rate: f64,
+    /// The usual metrics on the start frames.
+    pub start: OpenLoopMetrics,
 }
 
 /// One route's scores (kept so that a caller can compute a spread).
@@ -327,6 +361,15 @@ pub fn evaluate_with(
                 "open loop: {} samples, val_loss {:.4}, ADE {:.3} m; safety-relevant {} samples, val_loss {:.4}",
                 r.all.samples, r.all.val_loss, r.all.ade, r.safety.samples, r.safety.val_loss
             ));
+            if let Some(st) = &r.start_from_stop {
+                progress(&format!(
+                    "start from stop: moves off with the expert on {:.1} % of {} frames, stays with it on {:.1} % of {}",
+                    100.0 * st.start_recall,
+                    st.start_frames,
+                    100.0 * st.hold_rate,
+                    st.hold_frames
+                ));
+            }
             Some(r)
         }
         None => None,
@@ -414,15 +457,31 @@ pub fn open_loop(
             ..LoaderConfig::default()
         },
     )?;
-    let (mut all, mut safety) = (OpenLoop::new(), OpenLoop::new());
+    let (mut all, mut safety, mut start) = (OpenLoop::new(), OpenLoop::new(), OpenLoop::new());
     let (mut near, mut red) = (0usize, 0usize);
+    let brake_speed = bkd_tcp::controller::ControllerConfig::default().brake_speed;
+    // start frames, of which the model moved; hold frames, of which it stayed
+    let mut stops = [0usize; 4];
     let epoch_skips = crate::train::validate_with(model, &loader, device, &mut |out, b| {
         all.update(out, b, None)?;
         let s = safety_frames_for_batch(&out.pred_wp, &b.facts, SAFETY_RADIUS_M)?;
         near += count_true(&s.near_agent)?;
         red += count_true(&s.red_light)?;
-        safety.update(out, b, Some(&s.mask()?))
+        safety.update(out, b, Some(&s.mask()?))?;
+        let f = stop_frames(&out.pred_wp, &b.waypoints, &b.speed, brake_speed)?;
+        stops[0] += count_true(&f.start)?;
+        stops[1] += count_true(&f.start.f_logical_and(&f.pred_moves)?)?;
+        stops[2] += count_true(&f.hold)?;
+        stops[3] += count_true(&f.hold.f_logical_and(&f.pred_moves.f_logical_not()?)?)?;
+        start.update(out, b, Some(&f.start))
     })?;
+    let share = |k: usize, n: usize| {
+        if n == 0 {
+            f64::NAN
+        } else {
+            k as f64 / n as f64
+        }
+    };
     Ok(OpenLoopReport {
         clips: spec.clips.clone(),
         skipped: skip_counts(&ds.index_report, &epoch_skips),
@@ -431,6 +490,15 @@ pub fn open_loop(
         safety_radius_m: SAFETY_RADIUS_M,
         frames_near_agent: near,
         frames_red_light: red,
+        start_from_stop: Some(StartFromStop {
+            stopped_speed_mps: STOPPED_SPEED_MPS,
+            brake_speed_mps: brake_speed,
+            start_frames: stops[0],
+            start_recall: share(stops[1], stops[0]),
+            hold_frames: stops[2],
+            hold_rate: share(stops[3], stops[2]),
+            start: start.finish(),
+        }),
     })
 }
 

@@ -439,6 +439,84 @@ pub fn safety_frames_for_batch(
     )
 }
 
+/// Ego speed below which a frame counts as stopped, m/s.
+pub const STOPPED_SPEED_MPS: f64 = 0.1;
+
+/// The speed the controller is asked for by each trajectory (B×T×2 →
+/// B, m/s): the mean length of the steps between consecutive waypoints,
+/// 0.5 s apart, × 2, as `bkd_tcp::controller` computes its desired speed.
+pub fn desired_speed(wp: &Tensor) -> Result<Tensor> {
+    let s = wp.size();
+    if s.len() != 3 || s[2] != 2 || s[1] < 2 {
+        return Err(Error::Metrics(format!(
+            "waypoints: expected B×T×2 with T ≥ 2, got {s:?}"
+        )));
+    }
+    let t = s[1];
+    tch::no_grad(|| -> Result<Tensor> {
+        let w = wp.f_to_kind(Kind::Double)?;
+        let step = w.f_narrow(1, 1, t - 1)?.f_sub(&w.f_narrow(1, 0, t - 1)?)?;
+        Ok(step
+            .f_square()?
+            .f_sum_dim_intlist(&[2i64][..], false, Kind::Double)?
+            .f_sqrt()?
+            .f_mean_dim(&[1i64][..], false, Kind::Double)?
+            .f_mul_scalar(2.0)?)
+    })
+}
+
+/// The stopped frames of a batch, split by what the expert does next.
+#[derive(Debug)]
+pub struct StopFrames {
+    /// Stopped (`speed < STOPPED_SPEED_MPS`) and the expert's trajectory
+    /// asks the controller to move (desired speed ≥ the brake speed): the
+    /// expert moves off. B bool.
+    pub start: Tensor,
+    /// Stopped and the expert's trajectory asks to stay (desired speed
+    /// below the brake speed). B bool.
+    pub hold: Tensor,
+    /// The model's trajectory asks to move. B bool.
+    pub pred_moves: Tensor,
+}
+
+/// Start-from-stop frames (`docs/evaluation.md`, "Start from stop"): from
+/// the predicted and the expert waypoints (B×T×2, metres, ego frame) and
+/// the ego speed (B, m/s). `brake_speed` is the controller's: below it a
+/// desired speed brakes (`bkd_tcp::controller::ControllerConfig`, 0.4 m/s).
+/// A planner that has learned "stopped stays stopped" (the inertia of
+/// speed-conditioned imitation) moves on few start frames.
+pub fn stop_frames(
+    pred_wp: &Tensor,
+    waypoints: &Tensor,
+    speed: &Tensor,
+    brake_speed: f64,
+) -> Result<StopFrames> {
+    let b = pred_wp.size().first().copied().unwrap_or(0);
+    if waypoints.size() != pred_wp.size() {
+        return Err(Error::Metrics(format!(
+            "waypoints {:?}: expected the prediction's {:?}",
+            waypoints.size(),
+            pred_wp.size()
+        )));
+    }
+    if speed.size() != [b] {
+        return Err(Error::Metrics(format!(
+            "speed: expected [{b}], got {:?}",
+            speed.size()
+        )));
+    }
+    let device = pred_wp.device();
+    let expert = desired_speed(&waypoints.f_to_device(device)?)?;
+    let pred = desired_speed(pred_wp)?;
+    let stopped = speed.f_to_device(device)?.f_lt(STOPPED_SPEED_MPS)?;
+    let expert_moves = expert.f_ge(brake_speed)?;
+    Ok(StopFrames {
+        start: stopped.f_logical_and(&expert_moves)?,
+        hold: stopped.f_logical_and(&expert_moves.f_logical_not()?)?,
+        pred_moves: pred.f_ge(brake_speed)?,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -618,5 +696,45 @@ mod tests {
         assert_eq!(bools(&s.red_light), [false, false, true, false]);
         assert_eq!(bools(&s.mask().unwrap()), [true, false, true, true]);
         assert!(safety_frames_for_batch(&wp, &facts[..2], 10.0).is_err());
+    }
+
+    #[test]
+    fn start_from_stop_frames_follow_the_controller_rule() {
+        // T = 3 waypoints per sample; desired speed = mean step length × 2.
+        // 0: stopped, expert steps 1 m (2 m/s) → start; model steps 0.1 m
+        //    (0.2 m/s < 0.4) → does not move.
+        // 1: stopped, expert steps 0.1 m → hold; model steps 0.5 m → moves.
+        // 2: moving (5 m/s): neither start nor hold.
+        // 3: stopped, expert and model both step 0.3 m (0.6 m/s) → start, moves.
+        let traj = |d: f32| vec![d, 0., 2. * d, 0., 3. * d, 0.];
+        let cat = |ds: &[f32]| {
+            let v: Vec<f32> = ds.iter().flat_map(|&d| traj(d)).collect();
+            Tensor::from_slice(&v).reshape([ds.len() as i64, 3, 2])
+        };
+        let expert = cat(&[1.0, 0.1, 1.0, 0.3]);
+        let pred = cat(&[0.1, 0.5, 1.0, 0.3]);
+        let speed = Tensor::from_slice(&[0.0f32, 0.05, 5.0, 0.0]);
+        let ds = desired_speed(&expert).unwrap();
+        assert!((ds.double_value(&[0]) - 2.0).abs() < 1e-9);
+        assert!((ds.double_value(&[3]) - 0.6).abs() < 1e-6);
+        let f = stop_frames(&pred, &expert, &speed, 0.4).unwrap();
+        let v = |t: &Tensor| Vec::<bool>::try_from(t).unwrap();
+        assert_eq!(v(&f.start), [true, false, false, true]);
+        assert_eq!(v(&f.hold), [false, true, false, false]);
+        assert_eq!(v(&f.pred_moves), [false, true, true, true]);
+        // bad shapes name the tensor
+        let e = stop_frames(
+            &pred,
+            &expert,
+            &Tensor::zeros([3], (Kind::Float, Device::Cpu)),
+            0.4,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("speed"), "{e}");
+        let e = desired_speed(&Tensor::zeros([2, 1, 2], (Kind::Float, Device::Cpu)))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("T ≥ 2"), "{e}");
     }
 }

@@ -143,7 +143,139 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     let fourth = experiment::run(&lr, &allowed, &mut |_| {})?;
     assert_eq!(fourth.executed, ids[2..].to_vec());
     assert_eq!(fourth.reused, ids[..2].to_vec());
+
+    // A wider route set, allowed: every cell is redone, but no model is
+    // retrained and the route already driven is reused; only the new one
+    // is driven.
+    let mut wide = lr.clone();
+    wide.routes.limit = Some(2);
+    let weights = |id: &str| std::fs::read(out.join("runs").join(id).join("model.safetensors"));
+    let before: Vec<Vec<u8>> = ids[1..]
+        .iter()
+        .map(|id| weights(id))
+        .collect::<Result<_, _>>()?;
+    let mut lines = Vec::new();
+    let fifth = experiment::run(&wide, &allowed, &mut |s| lines.push(s.to_string()))?;
+    assert_eq!(fifth.executed, ids);
+    assert_no_training_and_routes_resumed(&lines, &ids[1..]);
+    for (id, b) in ids[1..].iter().zip(&before) {
+        assert_eq!(&weights(id)?, b, "{id}: weights changed");
+        let m = experiment::read_record(&out, id)
+            .and_then(|r| r.metrics)
+            .ok_or("no metrics")?;
+        assert_eq!(m.routes.len(), 2, "{id}");
+    }
+
+    // An out folder of the earlier runner, which kept one key per cell and
+    // no key files in the run and evaluation folders: its folders are
+    // adopted where the done marker's key is that runner's hash of the
+    // recorded config, so widening the route set again retrains nothing.
+    // A marker that does not match (the last student's) is not trusted:
+    // that cell is retrained.
+    let data_key = experiment::read_record(&out, &ids[0])
+        .ok_or("no data record")?
+        .key;
+    let holdout = experiment::read_record(&out, &ids[0])
+        .and_then(|r| r.data)
+        .ok_or("no data")?
+        .holdout;
+    let teacher_key = older_runner_key(&wide, &ids[1], &data_key, None, holdout)?;
+    for id in &ids[1..] {
+        let mut rec = experiment::read_record(&out, id).ok_or("no record")?;
+        let distils =
+            matches!(rec.kind, CellKind::Student { variant, .. } if variant.spec().distill);
+        rec.key = older_runner_key(
+            &wide,
+            id,
+            &data_key,
+            distils.then_some(&teacher_key),
+            holdout,
+        )?;
+        if id == &ids[3] {
+            rec.key = "0000000000000000".into();
+        }
+        std::fs::write(
+            out.join("cells").join(id).join(DONE),
+            serde_json::to_vec_pretty(&rec)?,
+        )?;
+        std::fs::remove_file(out.join("runs").join(id).join(experiment::INPUTS))?;
+        std::fs::remove_file(
+            out.join("cells")
+                .join(id)
+                .join("eval")
+                .join(experiment::INPUTS),
+        )?;
+    }
+    let mut wider = wide.clone();
+    wider.routes.limit = Some(3);
+    let mut lines = Vec::new();
+    let sixth = experiment::run(&wider, &allowed, &mut |s| lines.push(s.to_string()))?;
+    assert_eq!(sixth.executed, ids);
+    assert_no_training_and_routes_resumed(&lines, &ids[1..3]);
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with(&format!("[{}] training ->", ids[3]))),
+        "the cell with a foreign marker was not retrained: {lines:?}"
+    );
     Ok(())
+}
+
+/// The done-marker key the runner wrote before training runs and
+/// evaluations had keys of their own (xxh3 of one JSON object of the data
+/// cell's key, the teacher cell's key, the run config, the closed-loop
+/// settings and the evaluation's version): a fixed historical format,
+/// written out here independently of the runner's code.
+fn older_runner_key(
+    cfg: &ExperimentConfig,
+    id: &str,
+    data_key: &str,
+    teacher_key: Option<&String>,
+    holdout: f64,
+) -> Result<String, Box<dyn std::error::Error>> {
+    let cell = experiment::cells(cfg)?
+        .into_iter()
+        .find(|c| c.id == id)
+        .ok_or("no such cell")?;
+    let rc = match cell.kind {
+        CellKind::Student {
+            size,
+            variant,
+            seed,
+        } => cfg.run_config(Some((size, variant)), seed, holdout)?,
+        _ => cfg.run_config(None, cfg.teacher.seed, holdout)?,
+    };
+    let v = serde_json::json!({
+        "data": data_key, "teacher": teacher_key, "run": rc.to_toml()?,
+        "closed_loop": cfg.closed_loop, "evaluation": experiment::evaluate::VERSION,
+    });
+    Ok(format!(
+        "{:016x}",
+        xxhash_rust::xxh3::xxh3_64(v.to_string().as_bytes())
+    ))
+}
+
+/// Every model cell of `ids` reused its finished training run, resumed its
+/// first route and drove only the last one.
+fn assert_no_training_and_routes_resumed(lines: &[String], ids: &[String]) {
+    for id in ids {
+        let mine: Vec<&String> = lines
+            .iter()
+            .filter(|l| l.starts_with(&format!("[{id}]")))
+            .collect();
+        assert!(
+            mine.iter().any(|l| l.contains("finished run reused"))
+                && !mine.iter().any(|l| l.contains("training ->")),
+            "{id} was retrained: {mine:?}"
+        );
+        let routes: Vec<&&String> = mine.iter().filter(|l| l.contains(" route ")).collect();
+        assert!(
+            routes.len() >= 2
+                && routes[0].contains("[resumed]")
+                && !routes[routes.len() - 1].contains("[resumed]"),
+            "{id}: {routes:?}"
+        );
+    }
 }
 
 #[test]

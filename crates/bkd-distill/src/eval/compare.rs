@@ -69,6 +69,27 @@ pub fn report_markdown(r: &EvalReport) -> String {
         ));
         metrics_rows(&mut t, "all", &o.all);
         metrics_rows(&mut t, "safety-relevant", &o.safety);
+        if let Some(st) = &o.start_from_stop {
+            metrics_rows(&mut t, "start from stop", &st.start);
+            let pct = |v: f64| {
+                if v.is_finite() {
+                    format!("{:.1} %", 100.0 * v)
+                } else {
+                    "-".into()
+                }
+            };
+            t.push_str(&format!(
+                "
+Start from stop (ego below {} m/s; \"moves\" = the trajectory's desired speed ≥ the controller's brake speed {} m/s): the expert moves off on {} frames and the model with it on **{}** of them; the expert stays on {} frames and the model stays on {} of them.
+",
+                st.stopped_speed_mps,
+                st.brake_speed_mps,
+                st.start_frames,
+                pct(st.start_recall),
+                st.hold_frames,
+                pct(st.hold_rate)
+            ));
+        }
         if !o.skipped.is_empty() {
             let s: Vec<String> = o.skipped.iter().map(|(k, v)| format!("{k} {v}")).collect();
             t.push_str(&format!("\nSkipped by the reader: {}.\n", s.join(", ")));

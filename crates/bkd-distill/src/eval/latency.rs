@@ -314,7 +314,7 @@ pub fn measure(
                 Some(time_forward(&mut f, spec.warmup, spec.iters, device)?),
                 None,
             ),
-            Err(r) => (None, Some(r)),
+            Err(r) => (None, Some(reason(&r))),
         }
     } else {
         (None, Some("not asked".into()))
@@ -330,9 +330,25 @@ pub fn measure(
     })
 }
 
+/// The first line of an error text: libtorch's messages go on with the C++
+/// backtrace ("Exception raised from … frame #0: …"), which no report needs.
+fn reason(e: &str) -> String {
+    e.lines().next().unwrap_or("").trim().to_string()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_libtorch_reason_keeps_its_message_not_its_backtrace() {
+        let e = "libtorch: Internal torch error: bf16 path needs avx512bw\nException raised from x at y.cpp:1\nframe #0: c10::Error::Error";
+        assert_eq!(
+            reason(e),
+            "libtorch: Internal torch error: bf16 path needs avx512bw"
+        );
+        assert_eq!(reason("no bf16 here"), "no bf16 here");
+    }
 
     #[test]
     fn stats_are_nearest_rank() {

@@ -162,6 +162,13 @@ fn evaluates_a_run_folder_end_to_end() {
     // The two signalised-junction clips wait at a red light at the start:
     // a real, strict subset.
     assert!(o.frames_red_light > 0 && s < o.all.samples, "{o:?}");
+    // Start from stop: the expert waits at that light, so there are stopped
+    // frames, each either a start or a hold frame.
+    let st = o.start_from_stop.as_ref().unwrap();
+    assert!(st.start_frames + st.hold_frames > 0, "{st:?}");
+    assert!(st.start_frames + st.hold_frames <= o.all.samples);
+    assert_eq!(st.start.samples, st.start_frames);
+    assert_eq!(st.brake_speed_mps, 0.4);
 
     // Closed loop: bkd-sim's folder and metrics, one route kept per route.
     let c = r.closed_loop.as_ref().unwrap();
@@ -189,6 +196,7 @@ fn evaluates_a_run_folder_end_to_end() {
     for part in [
         "## Open loop",
         "safety-relevant",
+        "Start from stop",
         "## Closed loop",
         "## Cost",
     ] {
