@@ -377,8 +377,6 @@ struct Ctx<'a> {
     log: &'a mut dyn FnMut(&str),
     executed: Vec<String>,
     reused: Vec<String>,
-    /// Cells whose model was trained (not reused) in this invocation.
-    trained: Vec<String>,
     legacy: Option<Legacy>,
 }
 
@@ -531,7 +529,6 @@ fn train_run(
         (ctx.log)(&format!("[{id}] training -> {}", run_dir.display()));
         train::train(rc, &opts)?
     };
-    ctx.trained.push(id.to_string());
     serde_json::to_value(&s).map_err(|e| ExperimentError::json(&summary_path, e))
 }
 
@@ -621,52 +618,74 @@ fn legacy_key(old: &Legacy, cell: &Cell) -> Option<String> {
     })))
 }
 
-/// Gives the training run and evaluation folders of a cell that an older
-/// runner finished (no key files) their keys, where its done marker proves
-/// they were made from the same inputs: the marker's key is the old formula
-/// over the recorded config, that config's `[data]` equals the current one,
-/// and a distilled student's teacher was not retrained since. The
-/// evaluation folder is adopted only when the route seed and the closed-loop
-/// settings are also unchanged. Anything else is left without keys and so
-/// redone.
-fn adopt_legacy(
-    ctx: &mut Ctx,
-    cell: &Cell,
-    keys: &CellKeys,
-    run_dir: &Path,
-    eval_dir: &Path,
-    distil: bool,
-) -> Result<()> {
+/// Gives the training run and evaluation folders that an older runner
+/// finished (no key files) their keys, before any cell runs, where the done
+/// marker proves they were made from the same inputs: the marker's key is
+/// the old formula over the config the folder recorded (and over the done
+/// markers as they were, read before this invocation rewrites any), and
+/// that config's `[data]` equals the current one. A distilled student's
+/// training key takes the teacher's weights as they are now, so if the
+/// teacher is retrained after all, the student is too. The evaluation
+/// folder is adopted only when the route seed and the closed-loop settings
+/// are also unchanged. Anything else is left without keys and so redone.
+fn adopt_legacy(ctx: &mut Ctx, cells: &[Cell]) -> Result<()> {
     let Some(old) = &ctx.legacy else {
         return Ok(());
     };
-    if run_dir.join(INPUTS).exists() || !run_dir.join(files::CONFIG).exists() {
-        return Ok(());
-    }
-    let Some(rec) = old.records.get(&cell.id) else {
+    let out = &ctx.opts.out;
+    let Some(holdout) = old
+        .records
+        .values()
+        .find(|r| r.kind == CellKind::Data)
+        .and_then(|r| r.data.as_ref())
+        .map(|d| d.holdout)
+    else {
         return Ok(());
     };
-    let teacher_retrained = ctx.trained.iter().any(|id| {
-        old.records
-            .get(id)
-            .is_some_and(|r| matches!(r.kind, CellKind::Teacher { .. }))
-    });
-    if legacy_key(old, cell).as_deref() != Some(rec.key.as_str())
-        || old.cfg.data != ctx.cfg.data
-        || (distil && teacher_retrained)
-    {
+    if old.cfg.data != ctx.cfg.data {
         return Ok(());
     }
-    write_key(run_dir, &keys.train)?;
+    let teacher_weights = old
+        .records
+        .values()
+        .find(|r| matches!(r.kind, CellKind::Teacher { .. }))
+        .and_then(|t| t.weights.as_deref())
+        .map(|w| out.join(w))
+        .filter(|p| p.is_file());
     let eval_same =
         old.cfg.routes.seed == ctx.cfg.routes.seed && old.cfg.closed_loop == ctx.cfg.closed_loop;
-    if eval_same && eval_dir.is_dir() && !eval_dir.join(INPUTS).exists() {
-        write_key(eval_dir, &keys.eval)?;
+    let mut adopted = Vec::new();
+    for cell in cells.iter().filter(|c| c.kind != CellKind::Data) {
+        let run_dir = out.join("runs").join(&cell.id);
+        let eval_dir = out.join("cells").join(&cell.id).join("eval");
+        if run_dir.join(INPUTS).exists() || !run_dir.join(files::CONFIG).exists() {
+            continue;
+        }
+        let Some(rec) = old.records.get(&cell.id) else {
+            continue;
+        };
+        if legacy_key(old, cell).as_deref() != Some(rec.key.as_str()) {
+            continue;
+        }
+        let (rc, distil) = cell_run_config(ctx.cfg, cell, holdout)?;
+        let teacher = match (distil, &teacher_weights) {
+            (false, _) => None,
+            (true, Some(w)) => Some(w.as_path()),
+            (true, None) => continue,
+        };
+        let keys = CellKeys::new(ctx.cfg, &rc, teacher)?;
+        write_key(&run_dir, &keys.train)?;
+        if eval_same && eval_dir.is_dir() && !eval_dir.join(INPUTS).exists() {
+            write_key(&eval_dir, &keys.eval)?;
+        }
+        adopted.push(cell.id.clone());
     }
-    (ctx.log)(&format!(
-        "[{}] folders of an earlier runner adopted (its done marker matches their inputs)",
-        cell.id
-    ));
+    if !adopted.is_empty() {
+        (ctx.log)(&format!(
+            "folders of an earlier runner adopted (their done markers match their inputs): {}",
+            adopted.join(", ")
+        ));
+    }
     Ok(())
 }
 
@@ -709,7 +728,6 @@ fn model_cell(
     let run_dir = out.join("runs").join(&cell.id);
     let data_root = out.join("cells").join(&data.id);
     let eval_dir = out.join("cells").join(&cell.id).join("eval");
-    adopt_legacy(ctx, cell, &keys, &run_dir, &eval_dir, distil)?;
     let summary = train_run(
         ctx,
         &cell.id,
@@ -823,9 +841,9 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
         log,
         executed: Vec::new(),
         reused: Vec::new(),
-        trained: Vec::new(),
         legacy,
     };
+    adopt_legacy(&mut ctx, &cells)?;
     let data = data_cell(&mut ctx, &cells[0].id)?;
     let teacher = model_cell(&mut ctx, &cells[1], &data, None)?;
     let mut records = vec![data.clone(), teacher.clone()];
