@@ -25,6 +25,11 @@ pub struct Args {
     /// Print the cells and the estimated cost, run nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Write results.md from the cells of --out that are done with the
+    /// current config, run nothing (a look at a long experiment before it
+    /// ends; the cells not done are listed).
+    #[arg(long)]
+    report: bool,
     /// Device: cpu, cuda, cuda:N or auto.
     #[arg(long, default_value = "cpu")]
     device: String,
@@ -53,6 +58,21 @@ pub fn run(a: Args) -> Result<()> {
         .out
         .clone()
         .context("--out DIR is needed (except with --dry-run)")?;
+    if a.report {
+        let r = experiment::report(&cfg, &out)?;
+        println!(
+            "{} of {} cells done with this config; not done: {}",
+            r.current.len(),
+            cells.len(),
+            if r.missing.is_empty() {
+                "none".to_string()
+            } else {
+                r.missing.join(", ")
+            }
+        );
+        println!("{}", std::fs::read_to_string(&r.results)?);
+        return Ok(());
+    }
     if a.threads > 0 {
         tch::set_num_threads(a.threads);
     }

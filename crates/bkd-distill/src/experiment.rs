@@ -821,6 +821,79 @@ fn model_cell(
     Ok(rec)
 }
 
+/// What [`report`] found.
+#[derive(Debug, Clone)]
+pub struct PartialReport {
+    /// Cells whose done marker holds the current key, in plan order.
+    pub current: Vec<String>,
+    /// Cells without one (never run, unfinished, or done with other inputs).
+    pub missing: Vec<String>,
+    /// `OUT/results.md`.
+    pub results: PathBuf,
+}
+
+/// Writes `results.md`, `results.json` and the plot of `cfg` in `out` from
+/// the done markers that hold the current key — what a finished run of
+/// the same config would report for those cells — and runs nothing: for
+/// looking at a long experiment before it ends. Cells without a current
+/// marker are left out and listed at the end of `results.md`. Nothing else
+/// in `out` is written.
+pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
+    let cells = plan::plan(cfg)?;
+    let data_key = key_of(&serde_json::json!({"data": cfg.data, "routes": cfg.routes}));
+    let data = read_record(out, &cells[0].id).filter(|r| r.key == data_key);
+    let teacher = data.as_ref().and_then(|d| {
+        let t = read_record(out, &cells[1].id)?;
+        let holdout = d.data.as_ref()?.holdout;
+        let (rc, _) = cell_run_config(cfg, &cells[1], holdout).ok()?;
+        let keys = CellKeys::new(cfg, &rc, None).ok()?;
+        (t.key == keys.cell).then_some(t)
+    });
+    let mut records = Vec::new();
+    let mut missing = Vec::new();
+    for (k, cell) in cells.iter().enumerate() {
+        let rec = match (k, &data) {
+            (0, _) => data.clone(),
+            (_, None) => None,
+            (_, Some(d)) => {
+                let holdout = d.data.as_ref().map_or(0.0, |x| x.holdout);
+                let (rc, distil) = cell_run_config(cfg, cell, holdout)?;
+                let tw = match (distil, &teacher) {
+                    (false, _) => Some(None),
+                    (true, Some(t)) => t.weights.as_deref().map(|w| Some(out.join(w))),
+                    (true, None) => None,
+                };
+                match tw {
+                    Some(tw) => {
+                        let keys = CellKeys::new(cfg, &rc, tw.as_deref())?;
+                        read_record(out, &cell.id).filter(|r| r.key == keys.cell)
+                    }
+                    None => None,
+                }
+            }
+        };
+        match rec {
+            Some(r) => records.push(r),
+            None => missing.push(cell.id.clone()),
+        }
+    }
+    let results = results::write(cfg, out, &records)?;
+    if !missing.is_empty() {
+        let mut md =
+            std::fs::read_to_string(&results).map_err(|e| ExperimentError::io(&results, e))?;
+        md.push_str(&format!(
+            "\n## Not done\n\nWritten by `bkd experiment --report` from the cells done so far; these cells of the plan have no current done marker and are not in the tables above: {}.\n",
+            missing.join(", ")
+        ));
+        crate::state::write_atomic(&results, md.as_bytes())?;
+    }
+    Ok(PartialReport {
+        current: records.iter().map(|r| r.id.clone()).collect(),
+        missing,
+        results,
+    })
+}
+
 /// Runs (or resumes) the experiment `cfg` in `opts.out`, then writes
 /// `results.md`, `results.json` and `ds_vs_params.png` from the cells' done
 /// markers. `log` gets one line per cell event.

@@ -104,6 +104,15 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     // Resume after losing one cell's marker: only that cell runs again.
     let victim = ids[3].clone();
     std::fs::remove_file(out.join("cells").join(&victim).join(DONE))?;
+    // --report before resuming: the tables from the cells done so far, the
+    // missing cell listed, nothing run.
+    let partial = experiment::report(&cfg, &out)?;
+    assert_eq!(partial.current, ids[..3].to_vec());
+    assert_eq!(partial.missing, vec![victim.clone()]);
+    let md = std::fs::read_to_string(&partial.results)?;
+    assert!(md.contains("## Not done") && md.contains(&victim), "{md}");
+    assert!(!md.contains("tcp-5.4m bucketkd |"), "{md}");
+    assert!(experiment::read_record(&out, &victim).is_none());
     let second = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {})?;
     assert_eq!(second.executed, vec![victim.clone()]);
     assert_eq!(second.reused, ids[..3].to_vec());
