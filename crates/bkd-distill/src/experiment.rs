@@ -410,7 +410,7 @@ impl Ctx<'_> {
 fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     let cfg = ctx.cfg;
     let out = &ctx.opts.out;
-    let key = key_of(&serde_json::json!({"data": cfg.data, "routes": cfg.routes}));
+    let key = data_key(cfg);
     if let Some(r) = ctx.current(id, &key)? {
         return Ok(r);
     }
@@ -551,6 +551,31 @@ fn cell_run_config(cfg: &ExperimentConfig, cell: &Cell, holdout: f64) -> Result<
     }
 }
 
+/// The data cell's key: `[data]` and `[routes]`.
+fn data_key(cfg: &ExperimentConfig) -> String {
+    key_of(&serde_json::json!({"data": cfg.data, "routes": cfg.routes}))
+}
+
+/// The teacher the distilled students learn from: its weights file and
+/// that file's content hash (FNV-1a 64, part of every distilled student's
+/// training key), hashed once per invocation rather than once per student.
+struct Teacher {
+    weights: PathBuf,
+    fnv1a64: String,
+}
+
+impl Teacher {
+    /// The teacher of the done marker `rec` (its weights relative to `out`).
+    fn of(out: &Path, rec: &CellRecord) -> Result<Self> {
+        let w = rec.weights.as_deref().ok_or_else(|| {
+            ExperimentError::Refused(format!("the teacher cell {} recorded no weights", rec.id))
+        })?;
+        let weights = out.join(w);
+        let fnv1a64 = bkd_sim::eval::file_fnv1a64(&weights)?;
+        Ok(Teacher { weights, fnv1a64 })
+    }
+}
+
 /// A model cell's three keys, each a hash of what one of its products is
 /// made from, so that a config change redoes only what it touches.
 struct CellKeys {
@@ -567,8 +592,8 @@ struct CellKeys {
 }
 
 impl CellKeys {
-    fn new(cfg: &ExperimentConfig, rc: &RunConfig, teacher: Option<&Path>) -> Result<Self> {
-        let teacher = teacher.map(bkd_sim::eval::file_fnv1a64).transpose()?;
+    fn new(cfg: &ExperimentConfig, rc: &RunConfig, teacher: Option<&Teacher>) -> Result<Self> {
+        let teacher = teacher.map(|t| &t.fnv1a64);
         let train = key_of(&serde_json::json!({
             "data": cfg.data, "run": rc.to_toml()?, "teacher_weights_fnv1a64": teacher,
         }));
@@ -645,13 +670,16 @@ fn adopt_legacy(ctx: &mut Ctx, cells: &[Cell]) -> Result<()> {
     if old.cfg.data != ctx.cfg.data {
         return Ok(());
     }
-    let teacher_weights = old
+    let teacher = match old
         .records
         .values()
         .find(|r| matches!(r.kind, CellKind::Teacher { .. }))
-        .and_then(|t| t.weights.as_deref())
-        .map(|w| out.join(w))
-        .filter(|p| p.is_file());
+    {
+        Some(t) if t.weights.as_deref().is_some_and(|w| out.join(w).is_file()) => {
+            Some(Teacher::of(out, t)?)
+        }
+        _ => None,
+    };
     let eval_same =
         old.cfg.routes.seed == ctx.cfg.routes.seed && old.cfg.closed_loop == ctx.cfg.closed_loop;
     let mut adopted = Vec::new();
@@ -668,12 +696,11 @@ fn adopt_legacy(ctx: &mut Ctx, cells: &[Cell]) -> Result<()> {
             continue;
         }
         let (rc, distil) = cell_run_config(ctx.cfg, cell, holdout)?;
-        let teacher = match (distil, &teacher_weights) {
-            (false, _) => None,
-            (true, Some(w)) => Some(w.as_path()),
+        let keys = match (distil, &teacher) {
+            (false, _) => CellKeys::new(ctx.cfg, &rc, None)?,
+            (true, Some(t)) => CellKeys::new(ctx.cfg, &rc, Some(t))?,
             (true, None) => continue,
         };
-        let keys = CellKeys::new(ctx.cfg, &rc, teacher)?;
         write_key(&run_dir, &keys.train)?;
         if eval_same && eval_dir.is_dir() && !eval_dir.join(INPUTS).exists() {
             write_key(&eval_dir, &keys.eval)?;
@@ -699,7 +726,7 @@ fn model_cell(
     ctx: &mut Ctx,
     cell: &Cell,
     data: &CellRecord,
-    teacher: Option<&CellRecord>,
+    teacher: Option<&Teacher>,
 ) -> Result<CellRecord> {
     let cfg = ctx.cfg;
     let out = ctx.opts.out.clone();
@@ -708,11 +735,9 @@ fn model_cell(
         .as_ref()
         .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
     let (rc, distil) = cell_run_config(cfg, cell, d.holdout)?;
-    let teacher_weights = match (distil, teacher) {
+    let teacher = match (distil, teacher) {
         (false, _) => None,
-        (true, Some(t)) => Some(out.join(t.weights.as_deref().ok_or_else(|| {
-            ExperimentError::Refused(format!("the teacher cell {} recorded no weights", t.id))
-        })?)),
+        (true, Some(t)) => Some(t),
         (true, None) => {
             return Err(ExperimentError::Refused(format!(
                 "{} distils but the plan has no teacher",
@@ -720,7 +745,7 @@ fn model_cell(
             )));
         }
     };
-    let keys = CellKeys::new(cfg, &rc, teacher_weights.as_deref())?;
+    let keys = CellKeys::new(cfg, &rc, teacher)?;
     if let Some(r) = ctx.current(&cell.id, &keys.cell)? {
         return Ok(r);
     }
@@ -734,7 +759,7 @@ fn model_cell(
         (&rc, &keys.train),
         &run_dir,
         &data_root,
-        teacher_weights,
+        teacher.map(|t| t.weights.clone()),
     )?;
     // The loader must have held out exactly the validation clips.
     let run_json = run_dir.join(files::RUN);
@@ -840,36 +865,32 @@ pub struct PartialReport {
 /// in `out` is written.
 pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
     let cells = plan::plan(cfg)?;
-    let data_key = key_of(&serde_json::json!({"data": cfg.data, "routes": cfg.routes}));
-    let data = read_record(out, &cells[0].id).filter(|r| r.key == data_key);
-    let teacher = data.as_ref().and_then(|d| {
-        let t = read_record(out, &cells[1].id)?;
-        let holdout = d.data.as_ref()?.holdout;
-        let (rc, _) = cell_run_config(cfg, &cells[1], holdout).ok()?;
-        let keys = CellKeys::new(cfg, &rc, None).ok()?;
-        (t.key == keys.cell).then_some(t)
-    });
+    let data = read_record(out, &cells[0].id).filter(|r| r.key == data_key(cfg));
+    let holdout = data
+        .as_ref()
+        .and_then(|d| d.data.as_ref())
+        .map(|d| d.holdout);
     let mut records = Vec::new();
     let mut missing = Vec::new();
+    // The current teacher (plan cell 1, before every student), once found.
+    let mut teacher: Option<Teacher> = None;
     for (k, cell) in cells.iter().enumerate() {
-        let rec = match (k, &data) {
+        let rec = match (k, holdout) {
             (0, _) => data.clone(),
             (_, None) => None,
-            (_, Some(d)) => {
-                let holdout = d.data.as_ref().map_or(0.0, |x| x.holdout);
+            (_, Some(holdout)) => {
                 let (rc, distil) = cell_run_config(cfg, cell, holdout)?;
-                let tw = match (distil, &teacher) {
-                    (false, _) => Some(None),
-                    (true, Some(t)) => t.weights.as_deref().map(|w| Some(out.join(w))),
+                let keys = match (distil, &teacher) {
+                    (false, _) => Some(CellKeys::new(cfg, &rc, None)?),
+                    (true, Some(t)) => Some(CellKeys::new(cfg, &rc, Some(t))?),
                     (true, None) => None,
                 };
-                match tw {
-                    Some(tw) => {
-                        let keys = CellKeys::new(cfg, &rc, tw.as_deref())?;
-                        read_record(out, &cell.id).filter(|r| r.key == keys.cell)
-                    }
-                    None => None,
+                let rec =
+                    keys.and_then(|keys| read_record(out, &cell.id).filter(|r| r.key == keys.cell));
+                if let (Some(r), CellKind::Teacher { .. }) = (&rec, cell.kind) {
+                    teacher = Some(Teacher::of(out, r)?);
                 }
+                rec
             }
         };
         match rec {
@@ -919,9 +940,15 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
     adopt_legacy(&mut ctx, &cells)?;
     let data = data_cell(&mut ctx, &cells[0].id)?;
     let teacher = model_cell(&mut ctx, &cells[1], &data, None)?;
-    let mut records = vec![data.clone(), teacher.clone()];
+    let any_distils = cells[2..]
+        .iter()
+        .any(|c| matches!(c.kind, CellKind::Student { variant, .. } if variant.spec().distill));
+    let from = any_distils
+        .then(|| Teacher::of(&opts.out, &teacher))
+        .transpose()?;
+    let mut records = vec![data.clone(), teacher];
     for cell in &cells[2..] {
-        records.push(model_cell(&mut ctx, cell, &data, Some(&teacher))?);
+        records.push(model_cell(&mut ctx, cell, &data, from.as_ref())?);
     }
     let results = results::write(cfg, &opts.out, &records)?;
     Ok(RunReport {

@@ -717,6 +717,20 @@ mod tests {
         let ds = desired_speed(&expert).unwrap();
         assert!((ds.double_value(&[0]) - 2.0).abs() < 1e-9);
         assert!((ds.double_value(&[3]) - 0.6).abs() < 1e-6);
+        // the same number as the controller's own desired speed, on a bent,
+        // uneven trajectory
+        let bent = [[0.3f32, 0.1], [1.1, -0.2], [1.4, 0.6], [2.9, 1.0]];
+        let flat: Vec<f32> = bent.iter().flatten().copied().collect();
+        let ours = desired_speed(&Tensor::from_slice(&flat).reshape([1, 4, 2]))
+            .unwrap()
+            .double_value(&[0]);
+        let mut ctl = bkd_tcp::controller::TrajectoryController::new(Default::default());
+        let (_, trace) = ctl.step(&bent, 0.0, [10.0, 0.0]);
+        assert!(
+            (ours - trace.desired_speed).abs() < 1e-6,
+            "{ours} vs {}",
+            trace.desired_speed
+        );
         let f = stop_frames(&pred, &expert, &speed, 0.4).unwrap();
         let v = |t: &Tensor| Vec::<bool>::try_from(t).unwrap();
         assert_eq!(v(&f.start), [true, false, false, true]);
