@@ -177,6 +177,11 @@ pub struct CellMetrics {
     /// Open loop on the validation clips: mean waypoint L2 over the
     /// horizons (ADE), metres.
     pub open_loop_l2: Option<f64>,
+    /// The same per horizon (waypoint 1 … T, 0.5 s apart), metres; `None`
+    /// in done markers written before it was recorded (the report then
+    /// reads it from the cell's `eval.json`).
+    #[serde(default)]
+    pub open_loop_l2_horizons: Option<Vec<f64>>,
     /// Validation samples counted open loop.
     pub open_loop_samples: usize,
     /// The same on the safety-relevant frames only, metres.

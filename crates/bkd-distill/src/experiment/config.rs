@@ -119,6 +119,11 @@ pub struct StudentRuns {
     pub variant: Variant,
     /// Seeds (one cell per size and seed).
     pub seeds: Vec<u64>,
+    /// Run-config tables merged over `[students.train]` for this variant
+    /// only (default none): hyper-parameters chosen for one variant on the
+    /// validation clips, e.g. `train.kd.weights.alpha_e = 0.5`.
+    #[serde(default)]
+    pub train: toml::Table,
 }
 
 /// The students: every size × `runs`.
@@ -327,11 +332,21 @@ impl ExperimentConfig {
                 ));
             }
         }
-        for (table, name) in [
-            (&self.train, "train"),
-            (&self.teacher.train, "teacher.train"),
-            (&self.students.train, "students.train"),
-        ] {
+        let run_tables: Vec<(&toml::Table, String)> = [
+            (&self.train, "train".to_string()),
+            (&self.teacher.train, "teacher.train".to_string()),
+            (&self.students.train, "students.train".to_string()),
+        ]
+        .into_iter()
+        .chain(
+            self.students
+                .runs
+                .iter()
+                .enumerate()
+                .map(|(k, r)| (&r.train, format!("students.runs[{k}].train"))),
+        )
+        .collect();
+        for (table, name) in run_tables {
             for k in RUNNER_KEYS {
                 if table.contains_key(k) {
                     return Err(cfg_err(
@@ -438,6 +453,9 @@ impl ExperimentConfig {
             }
             Some((size, variant)) => {
                 merge_tables(&mut t, &self.students.train);
+                if let Some(r) = self.students.runs.iter().find(|r| r.variant == variant) {
+                    merge_tables(&mut t, &r.train);
+                }
                 ("students", variant, size, &self.students.model)
             }
         };
@@ -493,6 +511,33 @@ mod tests {
             .run_config(Some((Preset::Tcp5m, Variant::None)), 0, 0.25)
             .unwrap();
         assert!(plain.teacher.is_none());
+    }
+
+    #[test]
+    fn a_runs_entry_overlays_its_variant_only() {
+        let text = SMOKE.replace(
+            "{ variant = \"bucketkd\", seeds = [0] }",
+            "{ variant = \"bucketkd\", seeds = [0], train.kd.weights.alpha_e = 0.5 }",
+        );
+        assert_ne!(text, SMOKE, "smoke.toml's bucketkd entry moved");
+        let cfg = ExperimentConfig::from_toml_str(&text, "smoke.toml").unwrap();
+        let b = cfg
+            .run_config(Some((Preset::Tcp5m, Variant::Bucketkd)), 0, 0.25)
+            .unwrap();
+        assert_eq!(b.kd.weights.alpha_e, 0.5);
+        let plain = cfg
+            .run_config(Some((Preset::Tcp5m, Variant::None)), 0, 0.25)
+            .unwrap();
+        assert_eq!(plain.kd.weights.alpha_e, 0.005, "the default, untouched");
+        let bad = SMOKE.replace(
+            "{ variant = \"bucketkd\", seeds = [0] }",
+            "{ variant = \"bucketkd\", seeds = [0], train.seed = 3 }",
+        );
+        let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml").unwrap_err();
+        assert!(
+            e.to_string().contains("students.runs[1].train.seed"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -133,6 +133,9 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
             })
             .collect(),
         open_loop_l2: ol.map(|o| o.all.ade).filter(|v| v.is_finite()),
+        open_loop_l2_horizons: ol
+            .map(|o| o.all.l2.clone())
+            .filter(|v| !v.is_empty() && v.iter().all(|x| x.is_finite())),
         open_loop_samples: ol.map_or(0, |o| o.all.samples),
         safety_l2: ol.map(|o| o.safety.ade).filter(|v| v.is_finite()),
         safety_frames: ol.map_or(0, |o| o.safety.samples),

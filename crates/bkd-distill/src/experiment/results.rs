@@ -55,6 +55,11 @@ pub struct Row {
     pub route_ds: BTreeMap<usize, f64>,
     /// Standard error of the row's DS from the per-route spread.
     pub route_se: Option<f64>,
+    /// Open-loop L2 per horizon (waypoint 1 … T), mean over the seeds
+    /// that recorded it, metres.
+    pub horizons: Option<Vec<f64>>,
+    /// DS per scenario type: mean over its routes and the seeds.
+    pub scenario_ds: BTreeMap<String, f64>,
 }
 
 const COLS: [&str; 7] = [
@@ -105,6 +110,24 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
         .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len() as f64))
         .collect();
     let rv: Vec<f64> = route_ds.values().copied().collect();
+    let mut by_type: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for (_, m) in &ms {
+        for r in &m.routes {
+            by_type.entry(r.scenario.clone()).or_default().push(r.score);
+        }
+    }
+    let hs: Vec<&Vec<f64>> = ms
+        .iter()
+        .filter_map(|(_, m)| m.open_loop_l2_horizons.as_ref())
+        .collect();
+    let horizons = match hs.first() {
+        Some(first) if hs.iter().all(|h| h.len() == first.len()) => Some(
+            (0..first.len())
+                .map(|k| hs.iter().map(|h| h[k]).sum::<f64>() / hs.len() as f64)
+                .collect(),
+        ),
+        _ => None,
+    };
     Some(Row {
         size,
         variant,
@@ -120,6 +143,11 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
         stats,
         route_ds,
         route_se: standard_error(&rv),
+        horizons,
+        scenario_ds: by_type
+            .into_iter()
+            .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len() as f64))
+            .collect(),
     })
 }
 
@@ -319,6 +347,46 @@ pub fn markdown(
         s.push_str("\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 SE. Seed-to-seed spread is the ± of the main table.\n\n| student | A − B | Δ DS | SE | routes | reading |\n|---|---|---|---|---|---|\n");
         s.push_str(&noise);
     }
+    // Open loop per horizon: a student that learns only its first
+    // waypoints shows here, not in the mean.
+    if rows.iter().any(|r| r.horizons.is_some()) {
+        let n = rows
+            .iter()
+            .filter_map(|r| r.horizons.as_ref().map(Vec::len))
+            .max()
+            .unwrap_or(0);
+        s.push_str("\n## Open loop per horizon\n\nWaypoint L2 on the validation clips at each predicted waypoint (0.5 s apart), m, mean over the seeds.\n\n| model |");
+        for k in 1..=n {
+            s.push_str(&format!(" wp {k} ({:.1} s) |", 0.5 * k as f64));
+        }
+        s.push_str(&format!("\n|---|{}\n", "---|".repeat(n)));
+        for r in rows {
+            s.push_str(&format!("| {} |", label(r)));
+            for k in 0..n {
+                let v = r.horizons.as_ref().and_then(|h| h.get(k));
+                s.push_str(&v.map_or(" - |".into(), |x| format!(" {x:.3} |")));
+            }
+            s.push('\n');
+        }
+    }
+    // Where the points go: DS per scenario type.
+    let types: std::collections::BTreeSet<&String> =
+        rows.iter().flat_map(|r| r.scenario_ds.keys()).collect();
+    if !types.is_empty() {
+        s.push_str("\n## DS per scenario type\n\nMean DS over the routes of each scenario type and the seeds.\n\n| model |");
+        for t in &types {
+            s.push_str(&format!(" {t} |"));
+        }
+        s.push_str(&format!("\n|---|{}\n", "---|".repeat(types.len())));
+        for r in rows {
+            s.push_str(&format!("| {} |", label(r)));
+            for t in &types {
+                let v = r.scenario_ds.get(*t);
+                s.push_str(&v.map_or(" - |".into(), |x| format!(" {x:.1} |")));
+            }
+            s.push('\n');
+        }
+    }
     s.push_str(&format!(
         "\n## Plot\n\n![DS against student parameters]({PLOT})\n\nDS (mean over seeds, bars: ± std) against parameters per variant; the teacher as a single point.\n"
     ));
@@ -443,6 +511,8 @@ pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
 /// Writes `results.md`, `results.json` and the plot into `out`; returns
 /// the path of `results.md`.
 pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Result<PathBuf> {
+    let records = with_horizons(out, records);
+    let records = &records[..];
     let rows = rows(cfg, records);
     let md = markdown(cfg, out, records, &rows);
     let path = out.join("results.md");
@@ -459,6 +529,32 @@ pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Resu
     Ok(path)
 }
 
+/// `records` with the per-horizon open-loop L2 filled in from each cell's
+/// `eval.json` where its done marker predates that field (a marker stays
+/// as written; an unreadable `eval.json` leaves the field empty).
+fn with_horizons(out: &Path, records: &[CellRecord]) -> Vec<CellRecord> {
+    records
+        .iter()
+        .cloned()
+        .map(|mut r| {
+            if let (Some(m), Some(eval)) = (r.metrics.as_mut(), r.eval.as_deref())
+                && m.open_loop_l2_horizons.is_none()
+            {
+                m.open_loop_l2_horizons = horizons_of(&out.join(eval).join("eval.json"));
+            }
+            r
+        })
+        .collect()
+}
+
+fn horizons_of(eval_json: &Path) -> Option<Vec<f64>> {
+    let text = std::fs::read_to_string(eval_json).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let l2 = v.get("open_loop")?.get("all")?.get("l2")?.as_array()?;
+    let h: Option<Vec<f64>> = l2.iter().map(serde_json::Value::as_f64).collect();
+    h.filter(|h| !h.is_empty())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -470,6 +566,73 @@ mod tests {
         assert!((s.unwrap() - 1.0).abs() < 1e-12);
         assert_eq!(mean_std(&[4.0]).1, None);
         assert!((standard_error(&[1.0, 2.0, 3.0]).unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+    }
+
+    fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)]) -> CellRecord {
+        CellRecord {
+            id: id.into(),
+            kind: CellKind::Student {
+                size: Preset::Tcp5m,
+                variant: Variant::Bucketkd,
+                seed,
+            },
+            key: "k".into(),
+            data: None,
+            run: None,
+            weights: None,
+            eval: Some(format!("cells/{id}/eval")),
+            steps: 1,
+            train: None,
+            metrics: Some(CellMetrics {
+                parameters: 10,
+                driving_score: 50.0,
+                route_completion: 90.0,
+                infraction_score: 0.5,
+                success_rate: 0.0,
+                collisions_per_km: 0.0,
+                infractions_per_km: 0.0,
+                routes: routes
+                    .iter()
+                    .enumerate()
+                    .map(|(k, (t, d))| super::super::RouteScore {
+                        id: k,
+                        scenario: (*t).into(),
+                        score: *d,
+                    })
+                    .collect(),
+                open_loop_l2: Some(1.0),
+                open_loop_l2_horizons: horizons,
+                open_loop_samples: 1,
+                safety_l2: None,
+                safety_frames: 0,
+            }),
+            seconds: 0.0,
+        }
+    }
+
+    #[test]
+    fn horizons_are_read_back_for_old_markers_and_tabulated() {
+        let dir = tempfile::tempdir().unwrap();
+        let eval = dir.path().join("cells/a/eval");
+        std::fs::create_dir_all(&eval).unwrap();
+        std::fs::write(
+            eval.join("eval.json"),
+            r#"{"open_loop": {"all": {"l2": [0.5, 1.0, 2.0, 4.0]}}}"#,
+        )
+        .unwrap();
+        let old = record("a", 0, None, &[("X", 40.0), ("Y", 100.0), ("X", 60.0)]);
+        let new = record("b", 1, Some(vec![0.5, 1.0, 1.0, 2.0]), &[("X", 20.0), ("Y", 80.0)]);
+        let no_file = record("c", 2, None, &[]);
+        let filled = with_horizons(dir.path(), &[old, new, no_file]);
+        let h = |k: usize| filled[k].metrics.as_ref().unwrap().open_loop_l2_horizons.clone();
+        assert_eq!(h(0), Some(vec![0.5, 1.0, 2.0, 4.0]), "read from eval.json");
+        assert_eq!(h(1), Some(vec![0.5, 1.0, 1.0, 2.0]), "the marker's own kept");
+        assert_eq!(h(2), None, "no eval.json: left empty");
+        let r = row(Preset::Tcp5m, Variant::Bucketkd, false, &[&filled[0], &filled[1]]).unwrap();
+        assert_eq!(r.horizons, Some(vec![0.5, 1.0, 1.5, 3.0]));
+        // X: 40, 60 (seed 0) and 20 (seed 1); Y: 100 and 80.
+        assert_eq!(r.scenario_ds["X"], 40.0);
+        assert_eq!(r.scenario_ds["Y"], 90.0);
     }
 
     #[test]
