@@ -135,18 +135,13 @@ pub struct Summary {
     pub seconds: f64,
 }
 
-/// The commit of the working directory (`git rev-parse HEAD`), or
-/// `unknown`.
+/// The commit this binary was built from (`git rev-parse HEAD` of the
+/// checkout at build time, `-dirty` when tracked files differed from it),
+/// or `unknown` when it was built outside a git checkout. Not the current
+/// directory's commit: a binary run from elsewhere, or after later commits,
+/// still reports its own.
 pub fn git_commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| "unknown".into())
+    env!("BKD_BUILD_COMMIT").to_string()
 }
 
 /// libtorch's version from the `build-version` file of the `LIBTORCH`
@@ -911,4 +906,30 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         )?;
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::git_commit;
+
+    /// The recorded commit is the checkout's HEAD the test binary was
+    /// built from (build.rs re-runs when HEAD moves), not a guess.
+    #[test]
+    fn build_commit_is_the_checkouts_head() {
+        let c = git_commit();
+        let head = std::process::Command::new("git")
+            .args(["rev-parse", "HEAD"])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+        match head {
+            Some(h) => {
+                assert_eq!(c.strip_suffix("-dirty").unwrap_or(&c), h);
+                assert_eq!(h.len(), 40);
+            }
+            None => assert_eq!(c, "unknown"),
+        }
+    }
 }

@@ -64,10 +64,16 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
                 assert_eq!(m.routes.len(), 1);
                 assert!((0.0..=100.0).contains(&m.driving_score));
                 assert!(m.open_loop_samples > 0 && m.open_loop_l2.is_some_and(f64::is_finite));
-                let h = m.open_loop_l2_horizons.as_ref().ok_or("no per-horizon L2")?;
+                let h = m
+                    .open_loop_l2_horizons
+                    .as_ref()
+                    .ok_or("no per-horizon L2")?;
                 assert_eq!(h.len(), 4);
                 let mean = h.iter().sum::<f64>() / 4.0;
-                assert!((mean - m.open_loop_l2.unwrap_or(f64::NAN)).abs() < 1e-9, "{h:?}");
+                assert!(
+                    (mean - m.open_loop_l2.unwrap_or(f64::NAN)).abs() < 1e-9,
+                    "{h:?}"
+                );
                 assert!(m.parameters > 1000);
                 let run = out.join(rec.run.as_deref().ok_or("no run")?);
                 assert!(run.join("model.safetensors").is_file());

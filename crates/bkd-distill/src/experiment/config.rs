@@ -534,10 +534,7 @@ mod tests {
             "{ variant = \"bucketkd\", seeds = [0], train.seed = 3 }",
         );
         let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml").unwrap_err();
-        assert!(
-            e.to_string().contains("students.runs[1].train.seed"),
-            "{e}"
-        );
+        assert!(e.to_string().contains("students.runs[1].train.seed"), "{e}");
     }
 
     #[test]

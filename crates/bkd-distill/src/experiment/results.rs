@@ -568,7 +568,12 @@ mod tests {
         assert!((standard_error(&[1.0, 2.0, 3.0]).unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-12);
     }
 
-    fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)]) -> CellRecord {
+    fn record(
+        id: &str,
+        seed: u64,
+        horizons: Option<Vec<f64>>,
+        routes: &[(&str, f64)],
+    ) -> CellRecord {
         CellRecord {
             id: id.into(),
             kind: CellKind::Student {
@@ -621,14 +626,36 @@ mod tests {
         )
         .unwrap();
         let old = record("a", 0, None, &[("X", 40.0), ("Y", 100.0), ("X", 60.0)]);
-        let new = record("b", 1, Some(vec![0.5, 1.0, 1.0, 2.0]), &[("X", 20.0), ("Y", 80.0)]);
+        let new = record(
+            "b",
+            1,
+            Some(vec![0.5, 1.0, 1.0, 2.0]),
+            &[("X", 20.0), ("Y", 80.0)],
+        );
         let no_file = record("c", 2, None, &[]);
         let filled = with_horizons(dir.path(), &[old, new, no_file]);
-        let h = |k: usize| filled[k].metrics.as_ref().unwrap().open_loop_l2_horizons.clone();
+        let h = |k: usize| {
+            filled[k]
+                .metrics
+                .as_ref()
+                .unwrap()
+                .open_loop_l2_horizons
+                .clone()
+        };
         assert_eq!(h(0), Some(vec![0.5, 1.0, 2.0, 4.0]), "read from eval.json");
-        assert_eq!(h(1), Some(vec![0.5, 1.0, 1.0, 2.0]), "the marker's own kept");
+        assert_eq!(
+            h(1),
+            Some(vec![0.5, 1.0, 1.0, 2.0]),
+            "the marker's own kept"
+        );
         assert_eq!(h(2), None, "no eval.json: left empty");
-        let r = row(Preset::Tcp5m, Variant::Bucketkd, false, &[&filled[0], &filled[1]]).unwrap();
+        let r = row(
+            Preset::Tcp5m,
+            Variant::Bucketkd,
+            false,
+            &[&filled[0], &filled[1]],
+        )
+        .unwrap();
         assert_eq!(r.horizons, Some(vec![0.5, 1.0, 1.5, 3.0]));
         // X: 40, 60 (seed 0) and 20 (seed 1); Y: 100 and 80.
         assert_eq!(r.scenario_ds["X"], 40.0);
