@@ -105,10 +105,8 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
             per.entry(r.id).or_default().push(r.score);
         }
     }
-    let route_ds: BTreeMap<usize, f64> = per
-        .into_iter()
-        .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len() as f64))
-        .collect();
+    let route_ds: BTreeMap<usize, f64> =
+        per.into_iter().map(|(k, v)| (k, mean_std(&v).0)).collect();
     let rv: Vec<f64> = route_ds.values().copied().collect();
     let mut by_type: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for (_, m) in &ms {
@@ -146,7 +144,7 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
         horizons,
         scenario_ds: by_type
             .into_iter()
-            .map(|(k, v)| (k, v.iter().sum::<f64>() / v.len() as f64))
+            .map(|(k, v)| (k, mean_std(&v).0))
             .collect(),
     })
 }
