@@ -114,6 +114,11 @@ struct EvalArgs {
     /// default is Bench2Drive's route timeout).
     #[arg(long)]
     route_timeout: Option<f64>,
+    /// Routes driven at once, each by its own copy of the model on its own
+    /// thread; the model's --threads are shared among them (at least one
+    /// each). On a CPU, 2 routes on 2 cores run about twice as fast as 1.
+    #[arg(long, default_value_t = 1)]
+    route_workers: usize,
     /// Skip the latency measurement.
     #[arg(long)]
     no_latency: bool,
@@ -322,6 +327,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 },
                 Some(t) => bail!("--route-timeout {t}: must be a positive number of seconds"),
             },
+            workers: a.route_workers,
         })
     } else {
         None

@@ -87,6 +87,13 @@ pub struct ClosedLoopSpec {
     /// Scoring thresholds (default: Bench2Drive's, as `bkd sim eval`;
     /// tests shorten the timeouts).
     pub criteria: Criteria,
+    /// Routes driven at once (≥ 1), each by its own copy of the model on
+    /// its own thread (`bkd_sim::eval::evaluate_pool`). With more than one,
+    /// each copy runs on `intra-op threads / workers` threads (at least
+    /// one) for the closed loop: on a CPU most of a frame (rendering, JPEG,
+    /// input build) is single-threaded, so two routes on two cores run
+    /// about twice as fast as one route whose model call alone uses both.
+    pub workers: usize,
 }
 
 impl ClosedLoopSpec {
@@ -537,13 +544,26 @@ fn closed_loop(
             "camera width and height must be positive",
         ));
     }
-    let mut policy = TcpPolicy::from_config(
-        &req.model,
-        &req.weights,
-        spec.control,
-        req.device,
-        &req.name,
-    )?;
+    if spec.workers == 0 {
+        return Err(Error::config("closed_loop.workers", "must be >= 1"));
+    }
+    let mut policies = Vec::with_capacity(spec.workers);
+    for _ in 0..spec.workers {
+        let p = TcpPolicy::from_config(
+            &req.model,
+            &req.weights,
+            spec.control,
+            req.device,
+            &req.name,
+        )?;
+        policies.push(Box::new(p) as Box<dyn bkd_sim::eval::Policy + Send>);
+    }
+    let threads = tch::get_num_threads().max(1) as usize;
+    let model_threads = if spec.workers > 1 {
+        (threads / spec.workers).max(1)
+    } else {
+        threads
+    };
     let dir = req.out.join(files::CLOSED_LOOP);
     let mut record = RunRecord::plain(
         "tcp",
@@ -563,6 +583,7 @@ fn closed_loop(
     record.fusion = Some(spec.control.mode.name().into());
     record.agent_limits = Some(spec.control.post.name().into());
     record.model_path = Some(bkd_sim::tcp_policy::ModelPath::fastest(req.device).name());
+    record.model_threads = (req.device == Device::Cpu).then_some(model_threads);
     let cfg = EvalConfig {
         out: dir.clone(),
         width: spec.width,
@@ -572,9 +593,12 @@ fn closed_loop(
         record,
         restart: req.restart,
     };
-    let res = bkd_sim::eval::evaluate(
+    if model_threads != threads {
+        tch::set_num_threads(model_threads as i32);
+    }
+    let res = bkd_sim::eval::evaluate_pool(
         &routes,
-        &mut policy,
+        &mut policies,
         &cfg,
         &mut |done, total, r, resumed| {
             progress(&format!(
@@ -591,7 +615,11 @@ fn closed_loop(
                     .unwrap_or_default()
             ))
         },
-    )?;
+    );
+    if model_threads != threads {
+        tch::set_num_threads(threads as i32);
+    }
+    let res = res?;
     progress(&format!("closed loop: {}", res.summary.one_line()));
     Ok(ClosedLoopReport {
         dir,

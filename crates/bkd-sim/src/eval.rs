@@ -142,6 +142,12 @@ pub struct RunRecord {
     /// records which one it was scored with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_path: Option<String>,
+    /// Intra-op threads of each model call: results can differ in the last
+    /// bits between thread counts, and a closed loop can drive those apart,
+    /// so a folder's routes are all driven with one count (`None`: not
+    /// recorded, as in folders written before this field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_threads: Option<usize>,
     /// Route-set seed.
     pub route_seed: u64,
     /// Instances per scenario type.
@@ -172,6 +178,7 @@ impl RunRecord {
             fusion: None,
             agent_limits: None,
             model_path: None,
+            model_threads: None,
             route_seed,
             per_type,
             routes,
@@ -487,6 +494,94 @@ pub fn evaluate(
     cfg: &EvalConfig,
     progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
 ) -> Result<EvalResults, SimError> {
+    let (mut results, pending) = resume_routes(routes, cfg, progress)?;
+    let mut done = routes.len() - pending.len();
+    for k in pending {
+        let res = drive_and_save(&routes[k], policy, cfg)?;
+        done += 1;
+        progress(done, routes.len(), &res, false);
+        results[k] = Some(res);
+    }
+    finish(routes, results, policy.name(), cfg)
+}
+
+/// [`evaluate`] with several policies driving routes at once, one thread
+/// per policy: each thread takes the next unfinished route (in set order)
+/// until none is left. Every route is driven by one policy from its reset
+/// to its end, so a route's result does not depend on which thread drove
+/// it or on what the others do, as long as the policies are the same
+/// model computed the same way (a TCP policy's result can depend on its
+/// intra-op thread count; the caller fixes it). Route files, resume and
+/// `results.json` are as in [`evaluate`]; `progress` is called on this
+/// thread as routes finish, so `done` counts finished routes, in the order
+/// they finished. The first error stops the hand-out of routes, lets the
+/// routes in flight finish (their files are kept) and is returned.
+pub fn evaluate_pool(
+    routes: &[RouteSpec],
+    policies: &mut [Box<dyn Policy + Send>],
+    cfg: &EvalConfig,
+    progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
+) -> Result<EvalResults, SimError> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let Some(first) = policies.first() else {
+        return Err(SimError::Config(
+            "evaluate_pool needs at least one policy".into(),
+        ));
+    };
+    let name = first.name();
+    let (mut results, pending) = resume_routes(routes, cfg, progress)?;
+    let mut done = routes.len() - pending.len();
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let mut first_err = None;
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RouteResult, SimError>)>();
+        for policy in policies.iter_mut() {
+            let tx = tx.clone();
+            let (next, stop, pending) = (&next, &stop, &pending);
+            scope.spawn(move || {
+                while !stop.load(Ordering::SeqCst) {
+                    let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                        break;
+                    };
+                    let r = drive_and_save(&routes[k], policy.as_mut(), cfg);
+                    let failed = r.is_err();
+                    if tx.send((k, r)).is_err() || failed {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for (k, r) in rx {
+            match r {
+                Ok(res) => {
+                    done += 1;
+                    progress(done, routes.len(), &res, false);
+                    results[k] = Some(res);
+                }
+                Err(e) => {
+                    stop.store(true, Ordering::SeqCst);
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+    });
+    if let Some(e) = first_err {
+        return Err(e);
+    }
+    finish(routes, results, name, cfg)
+}
+
+/// Prepares the run folder and reads back the routes that already have a
+/// matching result file (calling `progress` for each): the results so far
+/// by position in `routes`, and the positions still to drive.
+#[allow(clippy::type_complexity)]
+fn resume_routes(
+    routes: &[RouteSpec],
+    cfg: &EvalConfig,
+    progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
+) -> Result<(Vec<Option<RouteResult>>, Vec<usize>), SimError> {
     prepare_run_folder(cfg)?;
     let rdir = cfg.out.join("routes");
     std::fs::create_dir_all(&rdir).map_err(|e| SimError::io(&rdir, e))?;
@@ -494,7 +589,9 @@ pub fn evaluate(
         let t = cfg.out.join("topdown");
         std::fs::create_dir_all(&t).map_err(|e| SimError::io(&t, e))?;
     }
-    let mut results = vec![];
+    let mut results = vec![None; routes.len()];
+    let mut pending = vec![];
+    let mut done = 0;
     for (k, spec) in routes.iter().enumerate() {
         let f = route_file(&cfg.out, spec.id);
         if let Ok(text) = std::fs::read(&f)
@@ -503,27 +600,56 @@ pub fn evaluate(
             && r.seed == spec.seed
             && r.scenario == spec.kind.name()
         {
-            progress(k + 1, routes.len(), &r, true);
-            results.push(r);
-            continue;
+            done += 1;
+            progress(done, routes.len(), &r, true);
+            results[k] = Some(r);
+        } else {
+            pending.push(k);
         }
-        let (res, drive) = run_route(spec, policy, cfg);
-        if cfg.topdown
-            && let Some((w, route, tracks)) = &drive
-        {
-            let p = cfg
-                .out
-                .join("topdown")
-                .join(format!("route_{:03}.png", spec.id));
-            save_topdown(&p, w, route, tracks, &res)?;
-        }
-        let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::json(&f, e))?;
-        let tmp = f.with_extension("json.tmp");
-        std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
-        std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
-        progress(k + 1, routes.len(), &res, false);
-        results.push(res);
     }
+    Ok((results, pending))
+}
+
+/// Drives one route, saves its top-down PNG (when asked) and writes its
+/// result file atomically.
+fn drive_and_save(
+    spec: &RouteSpec,
+    policy: &mut dyn Policy,
+    cfg: &EvalConfig,
+) -> Result<RouteResult, SimError> {
+    let (res, drive) = run_route(spec, policy, cfg);
+    if cfg.topdown
+        && let Some((w, route, tracks)) = &drive
+    {
+        let p = cfg
+            .out
+            .join("topdown")
+            .join(format!("route_{:03}.png", spec.id));
+        save_topdown(&p, w, route, tracks, &res)?;
+    }
+    let f = route_file(&cfg.out, spec.id);
+    let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::json(&f, e))?;
+    let tmp = f.with_extension("json.tmp");
+    std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
+    std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
+    Ok(res)
+}
+
+/// Aggregates the routes' results (in set order) and writes `results.json`
+/// and `results.md`.
+fn finish(
+    routes: &[RouteSpec],
+    results: Vec<Option<RouteResult>>,
+    policy: String,
+    cfg: &EvalConfig,
+) -> Result<EvalResults, SimError> {
+    let results: Vec<RouteResult> = results
+        .into_iter()
+        .zip(routes)
+        .map(|(r, spec)| {
+            r.ok_or_else(|| SimError::Config(format!("route {} was not driven", spec.id)))
+        })
+        .collect::<Result<_, _>>()?;
     let summary = summarise(&results, routes.len());
     let mut per: BTreeMap<String, Vec<RouteResult>> = BTreeMap::new();
     for (spec, r) in routes.iter().zip(&results) {
@@ -536,7 +662,7 @@ pub fn evaluate(
         .map(|(k, v)| (k.clone(), summarise(v, v.len())))
         .collect();
     let out = EvalResults {
-        policy: policy.name(),
+        policy,
         summary,
         per_scenario,
         routes: results,

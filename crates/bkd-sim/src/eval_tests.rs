@@ -610,3 +610,116 @@ fn a_wider_route_set_extends_the_narrower_one_and_reuses_its_routes() {
     .to_string();
     assert!(err.contains("route_seed"), "{err}");
 }
+
+/// 3 s of driving per route: enough to tell routes apart, quick to run.
+fn short(dir: &std::path::Path) -> EvalConfig {
+    EvalConfig {
+        criteria: Criteria {
+            timeout_base: 3.0,
+            timeout_per_m: 0.0,
+            ..Criteria::default()
+        },
+        ..cfg(dir)
+    }
+}
+
+fn route_files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir.join("routes"))
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_pool_of_policies_scores_every_route_as_one_policy_does() {
+    use crate::eval::evaluate_pool;
+    let (one, pool) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(5).collect();
+    let seq = evaluate(
+        &routes,
+        &mut ExpertPolicy::default(),
+        &short(one.path()),
+        &mut |_, _, _, _| {},
+    )
+    .unwrap();
+    let mut policies: Vec<Box<dyn Policy + Send>> = (0..2)
+        .map(|_| Box::new(ExpertPolicy::default()) as Box<dyn Policy + Send>)
+        .collect();
+    let mut seen = vec![];
+    let par = evaluate_pool(
+        &routes,
+        &mut policies,
+        &short(pool.path()),
+        &mut |d, t, r, res| {
+            assert!(!res);
+            assert_eq!(t, 5);
+            seen.push((d, r.id));
+        },
+    )
+    .unwrap();
+    // every route once, `done` counting up; the results in set order
+    assert_eq!(
+        seen.iter().map(|s| s.0).collect::<Vec<_>>(),
+        vec![1, 2, 3, 4, 5]
+    );
+    let mut ids: Vec<usize> = seen.iter().map(|s| s.1).collect();
+    ids.sort();
+    assert_eq!(ids, routes.iter().map(|r| r.id).collect::<Vec<_>>());
+    assert_eq!(par.routes, seq.routes);
+    assert!(seq.routes.iter().any(|r| r.frames > 0));
+    assert_eq!(route_files(pool.path()), route_files(one.path()));
+    for f in ["results.json", "results.md"] {
+        assert_eq!(
+            std::fs::read(pool.path().join(f)).unwrap(),
+            std::fs::read(one.path().join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // a finished folder resumes without driving
+    let mut idle: Vec<Box<dyn Policy + Send>> = vec![Box::new(MustNotRun), Box::new(MustNotRun)];
+    let mut resumed = 0;
+    let again = evaluate_pool(
+        &routes,
+        &mut idle,
+        &short(pool.path()),
+        &mut |_, _, _, r| resumed += r as usize,
+    )
+    .unwrap();
+    assert_eq!((resumed, again.routes), (5, seq.routes));
+    // no policy: an error, not a hang
+    assert!(evaluate_pool(&routes, &mut [], &short(pool.path()), &mut |_, _, _, _| {}).is_err());
+}
+
+#[test]
+fn a_pool_returns_the_first_error_and_keeps_the_routes_it_finished() {
+    use crate::eval::evaluate_pool;
+    let dir = tempfile::tempdir().unwrap();
+    let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(3).collect();
+    // route 1's result cannot be written: its temporary file is a folder
+    let blocker = dir.path().join("routes").join("route_001.json.tmp");
+    std::fs::create_dir_all(&blocker).unwrap();
+    let c = short(dir.path());
+    std::fs::write(
+        dir.path().join("run.json"),
+        serde_json::to_vec(&c.record).unwrap(),
+    )
+    .unwrap();
+    let mut policies: Vec<Box<dyn Policy + Send>> = (0..2)
+        .map(|_| Box::new(ExpertPolicy::default()) as Box<dyn Policy + Send>)
+        .collect();
+    let err = evaluate_pool(&routes, &mut policies, &c, &mut |_, _, _, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("route_001.json.tmp"), "{err}");
+    assert!(!dir.path().join("results.json").exists());
+    // route 0 was handed out first and finished: its file is kept
+    assert!(dir.path().join("routes").join("route_000.json").is_file());
+}

@@ -94,6 +94,7 @@ fn short_routes(cam: (u32, u32)) -> ClosedLoopSpec {
             blocked_s: 1.5,
             ..Criteria::default()
         },
+        workers: 1,
     }
 }
 

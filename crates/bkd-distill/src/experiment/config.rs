@@ -81,6 +81,16 @@ pub struct ClosedLoopSettings {
     pub agent_limits: String,
     /// Write a top-down PNG per route (default false).
     pub topdown: bool,
+    /// Routes driven at once, each by its own copy of the model on its own
+    /// thread, the run's intra-op threads shared among them (default 1;
+    /// `docs/evaluation.md`, "Routes at once"). Part of the evaluation's
+    /// key when above 1, since the model's thread count can change a drive.
+    #[serde(skip_serializing_if = "is_one")]
+    pub workers: usize,
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 impl Default for ClosedLoopSettings {
@@ -89,6 +99,7 @@ impl Default for ClosedLoopSettings {
             fusion: "only_traj".into(),
             agent_limits: "none".into(),
             topdown: false,
+            workers: 1,
         }
     }
 }
@@ -295,6 +306,9 @@ impl ExperimentConfig {
                 "routes.limit",
                 format!("{n}: the set has {n_routes} routes (9 × per_type)"),
             ));
+        }
+        if self.closed_loop.workers == 0 {
+            return Err(cfg_err(origin, "closed_loop.workers", "must be >= 1"));
         }
         super::evaluate::control_options(&self.closed_loop).map_err(|e| match e {
             ExperimentError::Config { field, detail, .. } => cfg_err(origin, &field, detail),
@@ -535,6 +549,24 @@ mod tests {
         );
         let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml").unwrap_err();
         assert!(e.to_string().contains("students.runs[1].train.seed"), "{e}");
+    }
+
+    #[test]
+    fn closed_loop_workers_default_to_one_and_keep_older_keys() {
+        let cfg = ExperimentConfig::from_toml_str(SMOKE, "smoke.toml").unwrap();
+        assert_eq!(cfg.closed_loop.workers, 1);
+        // one worker serialises as before the field existed, so the
+        // evaluation keys of older out folders still match
+        let v = serde_json::to_value(&cfg.closed_loop).unwrap();
+        assert!(v.get("workers").is_none(), "{v}");
+        let two = ClosedLoopSettings {
+            workers: 2,
+            ..cfg.closed_loop.clone()
+        };
+        assert_eq!(serde_json::to_value(&two).unwrap()["workers"], 2);
+        let text = format!("{SMOKE}\n[closed_loop]\nworkers = 0\n");
+        let e = ExperimentConfig::from_toml_str(&text, "smoke.toml").unwrap_err();
+        assert!(e.to_string().contains("closed_loop.workers"), "{e}");
     }
 
     #[test]

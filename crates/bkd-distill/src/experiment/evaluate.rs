@@ -83,6 +83,7 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
         control: control_options(m.closed_loop)?,
         topdown: m.closed_loop.topdown,
         criteria: bkd_sim::metrics::Criteria::default(),
+        workers: m.closed_loop.workers,
     };
     let want: Vec<(usize, u64)> = spec.route_specs()?.iter().map(|r| (r.id, r.seed)).collect();
     let have: Vec<(usize, u64)> = m.routes.iter().map(|r| (r.id, r.seed)).collect();

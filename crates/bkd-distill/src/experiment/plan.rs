@@ -78,7 +78,9 @@ pub fn steps_of(rc: &RunConfig, train_samples: usize) -> u64 {
 /// The estimated seconds of a training run plus its evaluation: steps ×
 /// per-step cost (scaled by pixels and batch size; + the KD extra when
 /// distilling), validation passes and the final open loop × the per-frame
-/// cost per held-out sample, routes × frames per route × the per-frame cost.
+/// cost per held-out sample, routes × frames per route × the per-frame cost
+/// / `[closed_loop] workers` (as if the routes driven at once shared the
+/// cores perfectly, which a CPU does not quite do).
 pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps: u64) -> f64 {
     let c = &cfg.cost;
     let (train_n, val_n) = nominal_samples(cfg);
@@ -100,7 +102,7 @@ pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps:
     let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
     steps as f64 * step * px * batch
         + val_passes as f64 * val_n as f64 * frame * px
-        + routes as f64 * c.frames_per_route * frame
+        + routes as f64 * c.frames_per_route * frame / cfg.closed_loop.workers.max(1) as f64
 }
 
 /// The cells of `cfg` in the order they run: the dataset, the teacher, then
