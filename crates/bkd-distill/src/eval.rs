@@ -559,11 +559,7 @@ fn closed_loop(
         policies.push(Box::new(p) as Box<dyn bkd_sim::eval::Policy + Send>);
     }
     let threads = tch::get_num_threads().max(1) as usize;
-    let model_threads = if spec.workers > 1 {
-        (threads / spec.workers).max(1)
-    } else {
-        threads
-    };
+    let model_threads = (threads / spec.workers).max(1);
     let dir = req.out.join(files::CLOSED_LOOP);
     let mut record = RunRecord::plain(
         "tcp",
