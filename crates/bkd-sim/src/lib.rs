@@ -31,6 +31,8 @@ pub mod world;
 
 #[cfg(test)]
 mod eval_tests;
+#[cfg(test)]
+mod light_view_tests;
 
 use std::path::PathBuf;
 

@@ -23,6 +23,15 @@ pub const SIDEWALK: f64 = 3.0;
 pub const JUNCTION_HALF: f64 = 12.0;
 /// Distance of the stop line before the end of an approach lane, metres.
 pub const STOP_BACK: f64 = 5.0;
+/// Distance of a traffic light's pole before the junction box, metres: the
+/// pole stands at the near corner of the junction, [`STOP_BACK`] − 0.5 m
+/// beyond the stop line, so that a car waiting at the line still has the
+/// lamps in its cameras' view (`docs/sim.md`, "Lights").
+pub const LIGHT_POLE_BACK: f64 = 0.5;
+/// Height of a traffic light's head (the middle lamp), metres; the lamps
+/// are 0.46 m apart, so their centres span 2.74–3.66 m, and the housing
+/// reaches 3.92 m.
+pub const LIGHT_HEAD_HEIGHT: f64 = 3.2;
 
 /// A manoeuvre through a junction (CARLA RoadOption values).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -421,8 +430,9 @@ fn junction_turn(hin: V2, hout: V2, ii: usize, io: usize) -> Option<Turn> {
 
 /// One traffic light per incoming road of each signalised junction: it
 /// governs that road's incoming lanes (of `road_lanes`, the road lanes
-/// only), with a stop line [`STOP_BACK`] m before the junction; group 0
-/// (east–west) and group 1 (north–south) alternate.
+/// only), with a stop line [`STOP_BACK`] m before the junction and its pole
+/// [`LIGHT_POLE_BACK`] m before it, 1 m outside the road's right edge;
+/// group 0 (east–west) and group 1 (north–south) alternate.
 fn traffic_lights(nodes: &[Node], road_lanes: &[Lane]) -> Vec<TrafficLight> {
     let mut lights = vec![];
     for (ni, node) in nodes.iter().enumerate() {
@@ -443,6 +453,7 @@ fn traffic_lights(nodes: &[Node], road_lanes: &[Lane]) -> Vec<TrafficLight> {
             let heading = line.heading_at(line.length());
             let stop_s = line.length() - STOP_BACK;
             let along = node.pos - heading * (JUNCTION_HALF + STOP_BACK);
+            let corner = node.pos - heading * (JUNCTION_HALF + LIGHT_POLE_BACK);
             let rn = heading.right();
             lights.push(TrafficLight {
                 id: lights.len(),
@@ -452,7 +463,7 @@ fn traffic_lights(nodes: &[Node], road_lanes: &[Lane]) -> Vec<TrafficLight> {
                 heading,
                 stop_center: along + rn * (ROAD_HALF / 2.0),
                 stop_s,
-                pole: along + rn * (ROAD_HALF + 1.0),
+                pole: corner + rn * (ROAD_HALF + 1.0),
             });
         }
     }
@@ -529,7 +540,7 @@ impl Map {
                     yaw: 0.0,
                     half: [0.15, 0.15],
                 },
-                height: 4.5,
+                height: LIGHT_HEAD_HEIGHT + 0.72,
                 color: [60, 60, 60],
             });
         }

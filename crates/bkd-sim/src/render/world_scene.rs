@@ -61,7 +61,7 @@ impl World {
                 TrafficLightGfx {
                     position: l.pole.f32(),
                     yaw: (l.heading.yaw() + std::f64::consts::PI) as f32,
-                    height: 4.0,
+                    height: crate::map::LIGHT_HEAD_HEIGHT as f32,
                     color: match self.light_state(i) {
                         LightState::Red => LightColor::Red,
                         LightState::Yellow => LightColor::Yellow,
