@@ -64,7 +64,33 @@ enum Cmd {
     Experiment(experiment::Args),
 }
 
+/// Exit status of a process whose standard output was closed under it, as
+/// a shell reports a process killed by SIGPIPE (128 + 13).
+const BROKEN_PIPE_EXIT: i32 = 141;
+
+/// Rust ignores SIGPIPE, so `println!` into a closed pipe (`bkd … | head`)
+/// panics with "failed printing to stdout: Broken pipe". This hook turns
+/// that one panic into a quiet exit with [`BROKEN_PIPE_EXIT`]; any other
+/// panic goes to the default hook. (Work already written stays: checkpoints
+/// and result files are written atomically, and a run resumes.)
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.starts_with("failed printing to std") && msg.contains("Broken pipe") {
+            std::process::exit(BROKEN_PIPE_EXIT);
+        }
+        default(info)
+    }));
+}
+
 fn main() -> anyhow::Result<()> {
+    quiet_broken_pipe();
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Env(a) => env::run(a),

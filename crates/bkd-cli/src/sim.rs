@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use bkd_sim::clip::{ClipInfo, GenConfig, generate};
-use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate, file_fnv1a64};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate_pool, file_fnv1a64};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::route_set;
 use bkd_tcp::{FusionMode, PostProcess};
@@ -110,6 +110,13 @@ struct EvalArgs {
     /// Discard the results already in --out (of another run) and start over.
     #[arg(long)]
     restart: bool,
+    /// Routes driven at once, each by its own copy of the policy on its own
+    /// thread (as `bkd eval --route-workers`); a TCP policy's libtorch
+    /// threads are shared among the copies (at least one each), and a
+    /// folder driven at one count of model threads is not resumed at
+    /// another (`run.json`, `model_threads`).
+    #[arg(long, default_value_t = 1)]
+    route_workers: usize,
 }
 
 /// Runs `bkd sim`.
@@ -195,7 +202,7 @@ fn run_gen(g: GenArgs) -> Result<()> {
     Ok(())
 }
 
-fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
+fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy + Send>> {
     let options = bkd_sim::tcp_policy::ControlOptions {
         mode: e.fusion,
         post: e.agent_limits,
@@ -220,8 +227,9 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy>> {
     }
 }
 
-/// What produced this run, for `run.json`.
-fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
+/// What produced this run, for `run.json`; `model_threads` is the libtorch
+/// thread count of each TCP copy on a CPU.
+fn run_record(e: &EvalArgs, routes: usize, model_threads: usize) -> Result<RunRecord> {
     let name = match e.policy {
         PolicyKind::Expert => "expert",
         PolicyKind::Tcp => "tcp",
@@ -233,10 +241,10 @@ fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
         r.agent_limits = Some(e.agent_limits.name().into());
     }
     if e.policy == PolicyKind::Tcp {
+        let device = crate::device::parse_device(&e.device)?;
         r.model = e.model.clone();
-        r.model_path = Some(
-            bkd_sim::tcp_policy::ModelPath::fastest(crate::device::parse_device(&e.device)?).name(),
-        );
+        r.model_path = Some(bkd_sim::tcp_policy::ModelPath::fastest(device).name());
+        r.model_threads = (device == tch::Device::Cpu).then_some(model_threads);
         if let Some(w) = &e.weights {
             r.weights = Some(w.display().to_string());
             r.weights_fnv1a64 = Some(file_fnv1a64(w)?);
@@ -257,6 +265,9 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     if e.width == 0 || e.height == 0 {
         bail!("--width and --height must be positive");
     }
+    if e.route_workers == 0 {
+        bail!("--route-workers 0: give at least 1");
+    }
     // the device is checked for every policy, also those that do not use it
     crate::device::parse_device(&e.device).with_context(|| format!("--device '{}'", e.device))?;
     let mut routes = route_set(e.per_type, e.seed);
@@ -271,14 +282,18 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         }
         routes.truncate(n);
     }
-    let mut policy = make_policy(&e)?;
+    let mut policies = (0..e.route_workers)
+        .map(|_| make_policy(&e))
+        .collect::<Result<Vec<_>>>()?;
+    let threads = tch::get_num_threads().max(1) as usize;
+    let model_threads = (threads / e.route_workers).max(1);
     let cfg = EvalConfig {
         out: e.out.clone(),
         width: e.width,
         height: e.height,
         criteria: Criteria::default(),
         topdown: !e.no_topdown,
-        record: run_record(&e, routes.len())?,
+        record: run_record(&e, routes.len(), model_threads)?,
         restart: e.restart,
     };
     let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
@@ -297,7 +312,14 @@ fn run_eval(e: EvalArgs) -> Result<()> {
                 .unwrap_or_default()
         );
     };
-    let res = evaluate(&routes, policy.as_mut(), &cfg, &mut progress)?;
+    if model_threads != threads {
+        tch::set_num_threads(model_threads as i32);
+    }
+    let res = evaluate_pool(&routes, &mut policies, &cfg, &mut progress);
+    if model_threads != threads {
+        tch::set_num_threads(threads as i32);
+    }
+    let res = res?;
     let s = &res.summary;
     println!(
         "{}: {}  ({} routes) → {}",
@@ -306,12 +328,18 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         s.routes_total,
         e.out.join("results.json").display()
     );
-    if let Some(l) = policy.model_latency()
-        && l.frames > 0
-    {
+    let latencies: Vec<_> = policies.iter().filter_map(|p| p.model_latency()).collect();
+    let frames: u64 = latencies.iter().map(|l| l.frames).sum();
+    if frames > 0 {
+        let mean = latencies
+            .iter()
+            .map(|l| l.mean_ms * l.frames as f64)
+            .sum::<f64>()
+            / frames as f64;
+        let max = latencies.iter().map(|l| l.max_ms).fold(0.0, f64::max);
         println!(
-            "model latency: {:.2} ms per frame (mean of {} frames, max {:.2} ms)",
-            l.mean_ms, l.frames, l.max_ms
+            "model latency: {mean:.2} ms per frame (mean of {frames} frames over {} copies, max {max:.2} ms)",
+            policies.len()
         );
     }
     Ok(())

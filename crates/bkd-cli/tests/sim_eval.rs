@@ -1,0 +1,84 @@
+//! `bkd sim eval --route-workers N`: several routes at once give the same
+//! route files and `results.json` as one at a time (the expert policy, which
+//! has no model threads), and bad counts are refused.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn bkd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bkd"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn p(x: &Path) -> &str {
+    x.to_str().unwrap()
+}
+
+fn sim_eval(out: &Path, workers: &str) -> Output {
+    bkd(&[
+        "sim",
+        "eval",
+        "--policy",
+        "expert",
+        "--per-type",
+        "1",
+        "--routes",
+        "3",
+        "--no-topdown",
+        "--route-workers",
+        workers,
+        "--out",
+        p(out),
+    ])
+}
+
+#[test]
+fn routes_at_once_match_one_at_a_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let (one, two) = (dir.path().join("one"), dir.path().join("two"));
+    let o = sim_eval(&one, "1");
+    assert!(o.status.success(), "{}", text(&o));
+    let o = sim_eval(&two, "2");
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("(3 routes)"), "{}", text(&o));
+    let read = |d: &Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    assert_eq!(read(&one, "results.json"), read(&two, "results.json"));
+    let mut files: Vec<_> = std::fs::read_dir(one.join("routes"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 3, "{files:?}");
+    for f in &files {
+        let f = Path::new("routes").join(f);
+        assert_eq!(
+            read(&one, f.to_str().unwrap()),
+            read(&two, f.to_str().unwrap()),
+            "{}",
+            f.display()
+        );
+    }
+    // resumed with another count: the expert has no model threads, so the
+    // finished routes are reused
+    let o = sim_eval(&two, "1");
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(read(&one, "results.json"), read(&two, "results.json"));
+}
+
+#[test]
+fn zero_route_workers_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = sim_eval(&dir.path().join("x"), "0");
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--route-workers 0"), "{}", text(&o));
+}
