@@ -6,28 +6,10 @@
 use bkd_core::checkpoint::StorageDtype;
 use bkd_tcp::Preset;
 use bkd_tcp::weights::TcpModel;
-use std::path::Path;
-use std::process::{Command, Output};
 use tch::Device;
 
-fn bkd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_bkd"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn p(x: &Path) -> &str {
-    x.to_str().unwrap()
-}
+mod common;
+use common::{bkd, p, text};
 
 #[test]
 fn eval_writes_reports_and_compare_tabulates_them() {

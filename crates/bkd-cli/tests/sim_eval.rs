@@ -3,26 +3,10 @@
 //! has no model threads), and bad counts are refused.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn bkd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_bkd"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn p(x: &Path) -> &str {
-    x.to_str().unwrap()
-}
+mod common;
+use common::{bkd, p, text};
 
 fn sim_eval(out: &Path, workers: &str) -> Output {
     bkd(&[
