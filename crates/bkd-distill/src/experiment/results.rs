@@ -3,7 +3,9 @@
 //! size and variant, mean ± sample standard deviation over seeds), the
 //! ablation table (Full / M1-only / M2-only), the teacher's row, the share
 //! of the teacher's DS each student keeps, the per-route spread and paired
-//! per-route comparisons, links to every run's training curves.
+//! per-route comparisons, how each cell drives (start from stop on the
+//! validation clips, how its routes ended), links to every run's training
+//! curves.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -11,7 +13,7 @@ use std::path::{Path, PathBuf};
 use bkd_core::objective::Variant;
 use bkd_tcp::Preset;
 use plotters::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::config::ExperimentConfig;
 use super::plan::CellKind;
@@ -19,6 +21,166 @@ use super::{CellMetrics, CellRecord, ExperimentError, Result};
 
 /// The plot's file name.
 pub const PLOT: &str = "ds_vs_params.png";
+
+/// The parts of a cell's `eval.json` ([`crate::eval::EvalReport`]) that the
+/// report reads back; other fields are ignored.
+#[derive(Debug, Deserialize)]
+struct EvalView {
+    open_loop: Option<OpenLoopView>,
+}
+
+#[derive(Debug, Deserialize)]
+struct OpenLoopView {
+    all: L2View,
+    #[serde(default)]
+    start_from_stop: Option<StopView>,
+}
+
+#[derive(Debug, Deserialize)]
+struct L2View {
+    l2: Vec<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+struct StopView {
+    start_frames: usize,
+    #[serde(with = "crate::log::json_f64")]
+    start_recall: f64,
+    hold_frames: usize,
+    #[serde(with = "crate::log::json_f64")]
+    hold_rate: f64,
+}
+
+fn eval_view(eval_json: &Path) -> Option<EvalView> {
+    let text = std::fs::read_to_string(eval_json).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// How one cell drives (`docs/evaluation.md`, "Start from stop"; bkd-sim's
+/// route results): read back from its `eval.json` and its closed loop's
+/// `results.json`; a part whose file is missing or unreadable is `None`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Behaviour {
+    /// The cell id.
+    pub cell: String,
+    /// Stopped validation frames whose expert moves off, and the share on
+    /// which the model also moves off (0–1).
+    pub start: Option<(usize, f64)>,
+    /// Stopped validation frames whose expert stays, and the share on which
+    /// the model also stays (0–1).
+    pub hold: Option<(usize, f64)>,
+    /// The closed loop's routes by how they ended.
+    pub routes: Option<RouteEnds>,
+}
+
+/// A closed loop's routes by how they ended, and its infraction counts.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RouteEnds {
+    /// Routes driven.
+    pub routes: usize,
+    /// Reached the goal.
+    pub completed: usize,
+    /// Ended "agent blocked" (below 0.1 m/s for 60 s).
+    pub blocked: usize,
+    /// Ended in a route time-out.
+    pub timed_out: usize,
+    /// Ended otherwise (route deviation, policy error).
+    pub other: usize,
+    /// Red lights run.
+    pub red_lights: usize,
+    /// Scenario time-outs (over 60 s in a scenario's zone).
+    pub scenario_timeouts: usize,
+    /// Counted collisions of any kind.
+    pub collisions: usize,
+    /// Simulation steps driven over all routes (20 Hz).
+    pub frames: u64,
+}
+
+impl RouteEnds {
+    /// Counts `res`'s routes.
+    pub fn of(res: &bkd_sim::eval::EvalResults) -> Self {
+        use bkd_sim::metrics::{EndReason, EventKind};
+        let mut e = RouteEnds::default();
+        for r in &res.routes {
+            e.routes += 1;
+            e.frames += r.frames;
+            match r.end_reason {
+                EndReason::Completed => e.completed += 1,
+                EndReason::AgentBlocked => e.blocked += 1,
+                EndReason::RouteTimeout => e.timed_out += 1,
+                _ => e.other += 1,
+            }
+            for ev in &r.events {
+                match ev.kind {
+                    EventKind::RedLight => e.red_lights += 1,
+                    EventKind::ScenarioTimeout => e.scenario_timeouts += 1,
+                    k if k.is_collision() => e.collisions += 1,
+                    _ => {}
+                }
+            }
+        }
+        e
+    }
+}
+
+/// Each evaluated cell's [`Behaviour`], in plan order.
+pub fn behaviours(out: &Path, records: &[CellRecord]) -> Vec<Behaviour> {
+    records
+        .iter()
+        .filter_map(|r| {
+            let eval = out.join(r.eval.as_deref()?);
+            let stop = eval_view(&eval.join("eval.json"))
+                .and_then(|v| v.open_loop)
+                .and_then(|o| o.start_from_stop);
+            let routes = std::fs::read_to_string(eval.join("closed_loop").join("results.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<bkd_sim::eval::EvalResults>(&t).ok())
+                .map(|res| RouteEnds::of(&res));
+            Some(Behaviour {
+                cell: r.id.clone(),
+                start: stop.as_ref().map(|s| (s.start_frames, s.start_recall)),
+                hold: stop.as_ref().map(|s| (s.hold_frames, s.hold_rate)),
+                routes,
+            })
+        })
+        .collect()
+}
+
+/// `share` (0–1) as a percentage with its frame count, `-` where there is
+/// none.
+fn share(x: Option<(usize, f64)>) -> String {
+    match x {
+        Some((n, v)) if n > 0 && v.is_finite() => format!("{:.1} % of {n}", 100.0 * v),
+        Some((0, _)) => "no frames".into(),
+        _ => "-".into(),
+    }
+}
+
+/// The "How each cell drives" section.
+fn behaviour_markdown(b: &[Behaviour]) -> String {
+    let mut s = String::from(
+        "\n## How each cell drives\n\nOpen loop on the validation clips, on the frames where the ego is stopped: the share on which the model's trajectory moves off when the expert's does, and stays when the expert's stays (the controller's rule: desired speed at or above its brake speed; `docs/evaluation.md`, \"Start from stop\"). Closed loop: how the routes ended, red lights run, scenario time-outs (over 60 s in a scenario's zone), counted collisions, and the simulation steps driven (20 Hz; a blocked route runs to its time-out).\n\n| cell | stopped, expert moves off: moves | stopped, expert stays: stays | completed | blocked | route time-out | other end | red lights | scenario time-outs | collisions | steps |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for x in b {
+        let r = x.routes.as_ref();
+        let n = |f: fn(&RouteEnds) -> usize| r.map_or("-".into(), |r| f(r).to_string());
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            x.cell,
+            share(x.start),
+            share(x.hold),
+            n(|r| r.completed),
+            n(|r| r.blocked),
+            n(|r| r.timed_out),
+            n(|r| r.other),
+            n(|r| r.red_lights),
+            n(|r| r.scenario_timeouts),
+            n(|r| r.collisions),
+            r.map_or("-".into(), |r| r.frames.to_string()),
+        ));
+    }
+    s
+}
 
 /// Mean and sample standard deviation (n − 1; `None` for one value).
 pub fn mean_std(v: &[f64]) -> (f64, Option<f64>) {
@@ -345,6 +507,10 @@ pub fn markdown(
         s.push_str("\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 SE. Seed-to-seed spread is the ± of the main table.\n\n| student | A − B | Δ DS | SE | routes | reading |\n|---|---|---|---|---|---|\n");
         s.push_str(&noise);
     }
+    let b = behaviours(out, records);
+    if !b.is_empty() {
+        s.push_str(&behaviour_markdown(&b));
+    }
     // Open loop per horizon: a student that learns only its first
     // waypoints shows here, not in the mean.
     if rows.iter().any(|r| r.horizons.is_some()) {
@@ -403,7 +569,6 @@ pub fn markdown(
             r.seconds,
         ));
     }
-    let _ = out;
     s
 }
 
@@ -518,6 +683,7 @@ pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Resu
     let json = out.join("results.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "experiment": cfg.name, "rows": rows, "cells": records,
+        "behaviour": behaviours(out, records),
     }))
     .map_err(|e| ExperimentError::json(&json, e))?;
     crate::state::write_atomic(&json, text.as_bytes())?;
@@ -546,11 +712,8 @@ fn with_horizons(out: &Path, records: &[CellRecord]) -> Vec<CellRecord> {
 }
 
 fn horizons_of(eval_json: &Path) -> Option<Vec<f64>> {
-    let text = std::fs::read_to_string(eval_json).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    let l2 = v.get("open_loop")?.get("all")?.get("l2")?.as_array()?;
-    let h: Option<Vec<f64>> = l2.iter().map(serde_json::Value::as_f64).collect();
-    h.filter(|h| !h.is_empty())
+    let h = eval_view(eval_json)?.open_loop?.all.l2;
+    (!h.is_empty()).then_some(h)
 }
 
 #[cfg(test)]
@@ -658,6 +821,104 @@ mod tests {
         // X: 40, 60 (seed 0) and 20 (seed 1); Y: 100 and 80.
         assert_eq!(r.scenario_ds["X"], 40.0);
         assert_eq!(r.scenario_ds["Y"], 90.0);
+    }
+
+    fn route(
+        id: usize,
+        end: bkd_sim::metrics::EndReason,
+        events: &[bkd_sim::metrics::EventKind],
+    ) -> bkd_sim::metrics::RouteResult {
+        bkd_sim::metrics::RouteResult {
+            id,
+            scenario: "X".into(),
+            seed: 0,
+            length_m: 100.0,
+            route_completion: 100.0,
+            infraction_penalty: 1.0,
+            score: 100.0,
+            success: true,
+            end_reason: end,
+            events: events
+                .iter()
+                .map(|&kind| bkd_sim::metrics::Event {
+                    kind,
+                    frame: 1,
+                    x: 0.0,
+                    y: 0.0,
+                    actor: None,
+                    value: None,
+                    detail: String::new(),
+                })
+                .collect(),
+            frames: 100 * (id as u64 + 1),
+            outside_m: 0.0,
+            error: None,
+        }
+    }
+
+    #[test]
+    fn behaviour_is_read_back_from_the_cells_files() {
+        use bkd_sim::metrics::{EndReason as E, EventKind as K};
+        let dir = tempfile::tempdir().unwrap();
+        let eval = dir.path().join("cells/a/eval");
+        std::fs::create_dir_all(eval.join("closed_loop")).unwrap();
+        std::fs::write(
+            eval.join("eval.json"),
+            r#"{"open_loop": {"all": {"l2": [1.0]}, "start_from_stop": {"stopped_speed_mps": 0.1, "brake_speed_mps": 0.4, "start_frames": 40, "start_recall": 0.75, "hold_frames": 0, "hold_rate": "NaN", "start": {}}}}"#,
+        )
+        .unwrap();
+        let routes = vec![
+            route(0, E::Completed, &[K::RedLight, K::CollisionVehicle]),
+            route(1, E::AgentBlocked, &[K::ScenarioTimeout, K::AgentBlocked]),
+            route(2, E::RouteTimeout, &[K::CollisionStatic, K::RedLight]),
+            route(3, E::RouteDeviation, &[]),
+        ];
+        let res = bkd_sim::eval::EvalResults {
+            policy: "tcp".into(),
+            summary: bkd_sim::metrics::summarise(&routes, 4),
+            per_scenario: BTreeMap::new(),
+            routes,
+        };
+        std::fs::write(
+            eval.join("closed_loop/results.json"),
+            serde_json::to_string(&res).unwrap(),
+        )
+        .unwrap();
+        // an evaluated cell with nothing on disk, and one without evaluation
+        let missing = record("b", 1, None, &[]);
+        let mut unevaluated = record("c", 2, None, &[]);
+        unevaluated.eval = None;
+        let b = behaviours(
+            dir.path(),
+            &[record("a", 0, None, &[]), missing, unevaluated],
+        );
+        assert_eq!(b.len(), 2);
+        assert_eq!(b[0].start, Some((40, 0.75)));
+        assert_eq!(b[0].hold.map(|h| h.0), Some(0));
+        assert_eq!(
+            b[0].routes,
+            Some(RouteEnds {
+                routes: 4,
+                completed: 1,
+                blocked: 1,
+                timed_out: 1,
+                other: 1,
+                red_lights: 2,
+                scenario_timeouts: 1,
+                collisions: 2,
+                frames: 1000,
+            })
+        );
+        assert_eq!((b[1].start, b[1].routes.as_ref()), (None, None));
+        let md = behaviour_markdown(&b);
+        assert!(
+            md.contains("| a | 75.0 % of 40 | no frames | 1 | 1 | 1 | 1 | 2 | 1 | 2 | 1000 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| b | - | - | - | - | - | - | - | - | - | - |"),
+            "{md}"
+        );
     }
 
     #[test]
