@@ -285,8 +285,7 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     let mut policies = (0..e.route_workers)
         .map(|_| make_policy(&e))
         .collect::<Result<Vec<_>>>()?;
-    let threads = tch::get_num_threads().max(1) as usize;
-    let model_threads = (threads / e.route_workers).max(1);
+    let (threads, model_threads) = bkd_sim::tcp_policy::threads_per_copy(e.route_workers);
     let cfg = EvalConfig {
         out: e.out.clone(),
         width: e.width,
@@ -312,14 +311,9 @@ fn run_eval(e: EvalArgs) -> Result<()> {
                 .unwrap_or_default()
         );
     };
-    if model_threads != threads {
-        tch::set_num_threads(model_threads as i32);
-    }
-    let res = evaluate_pool(&routes, &mut policies, &cfg, &mut progress);
-    if model_threads != threads {
-        tch::set_num_threads(threads as i32);
-    }
-    let res = res?;
+    let res = bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
+        evaluate_pool(&routes, &mut policies, &cfg, &mut progress)
+    })?;
     let s = &res.summary;
     println!(
         "{}: {}  ({} routes) → {}",

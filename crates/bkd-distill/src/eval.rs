@@ -558,8 +558,7 @@ fn closed_loop(
         )?;
         policies.push(Box::new(p) as Box<dyn bkd_sim::eval::Policy + Send>);
     }
-    let threads = tch::get_num_threads().max(1) as usize;
-    let model_threads = (threads / spec.workers).max(1);
+    let (threads, model_threads) = bkd_sim::tcp_policy::threads_per_copy(spec.workers);
     let dir = req.out.join(files::CLOSED_LOOP);
     let mut record = RunRecord::plain(
         "tcp",
@@ -589,33 +588,28 @@ fn closed_loop(
         record,
         restart: req.restart,
     };
-    if model_threads != threads {
-        tch::set_num_threads(model_threads as i32);
-    }
-    let res = bkd_sim::eval::evaluate_pool(
-        &routes,
-        &mut policies,
-        &cfg,
-        &mut |done, total, r, resumed| {
-            progress(&format!(
-                "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1}{}{}",
-                r.id,
-                r.scenario,
-                r.route_completion,
-                r.infraction_penalty,
-                r.score,
-                if resumed { " [resumed]" } else { "" },
-                r.error
-                    .as_ref()
-                    .map(|e| format!(" error: {e}"))
-                    .unwrap_or_default()
-            ))
-        },
-    );
-    if model_threads != threads {
-        tch::set_num_threads(threads as i32);
-    }
-    let res = res?;
+    let res = bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
+        bkd_sim::eval::evaluate_pool(
+            &routes,
+            &mut policies,
+            &cfg,
+            &mut |done, total, r, resumed| {
+                progress(&format!(
+                    "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1}{}{}",
+                    r.id,
+                    r.scenario,
+                    r.route_completion,
+                    r.infraction_penalty,
+                    r.score,
+                    if resumed { " [resumed]" } else { "" },
+                    r.error
+                        .as_ref()
+                        .map(|e| format!(" error: {e}"))
+                        .unwrap_or_default()
+                ))
+            },
+        )
+    })?;
     progress(&format!("closed loop: {}", res.summary.one_line()));
     Ok(ClosedLoopReport {
         dir,

@@ -540,7 +540,7 @@ impl Map {
                     yaw: 0.0,
                     half: [0.15, 0.15],
                 },
-                height: LIGHT_HEAD_HEIGHT + 0.72,
+                height: LIGHT_HEAD_HEIGHT + crate::render::shapes::HEAD_HALF_M[2] as f64,
                 color: [60, 60, 60],
             });
         }

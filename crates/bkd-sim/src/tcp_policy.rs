@@ -70,6 +70,28 @@ impl ModelLatency {
     }
 }
 
+/// libtorch's intra-op thread count now, and each copy's share when
+/// `copies` models drive routes at once ([`crate::eval::evaluate_pool`]):
+/// the count divided among them, at least one each.
+pub fn threads_per_copy(copies: usize) -> (usize, usize) {
+    let threads = tch::get_num_threads().max(1) as usize;
+    (threads, (threads / copies.max(1)).max(1))
+}
+
+/// Runs `f` with libtorch's intra-op thread count set to `per_copy`, then
+/// sets it back to `threads` (the pair [`threads_per_copy`] returns; the
+/// count is process-wide, so it is set around the whole pool).
+pub fn with_threads<T>(threads: usize, per_copy: usize, f: impl FnOnce() -> T) -> T {
+    if per_copy != threads {
+        tch::set_num_threads(per_copy as i32);
+    }
+    let out = f();
+    if per_copy != threads {
+        tch::set_num_threads(threads as i32);
+    }
+    out
+}
+
 /// How a closed-loop TCP-style policy turns waypoints and action logits
 /// into a control: the fusion mode (reference controller constants,
 /// α = 0.5) and what follows it, either nothing or the Bench2Drive agent's

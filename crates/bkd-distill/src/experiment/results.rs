@@ -389,12 +389,13 @@ fn label(r: &Row) -> String {
     }
 }
 
-/// The markdown of `results.md`.
+/// The markdown of `results.md`; `behaviour` is [`behaviours`] of the same
+/// records.
 pub fn markdown(
     cfg: &ExperimentConfig,
-    out: &Path,
     records: &[CellRecord],
     rows: &[Row],
+    behaviour: &[Behaviour],
 ) -> String {
     let mut s = format!("# Experiment `{}`\n\n", cfg.name);
     let data = records.iter().find_map(|r| r.data.as_ref());
@@ -507,9 +508,8 @@ pub fn markdown(
         s.push_str("\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 SE. Seed-to-seed spread is the ± of the main table.\n\n| student | A − B | Δ DS | SE | routes | reading |\n|---|---|---|---|---|---|\n");
         s.push_str(&noise);
     }
-    let b = behaviours(out, records);
-    if !b.is_empty() {
-        s.push_str(&behaviour_markdown(&b));
+    if !behaviour.is_empty() {
+        s.push_str(&behaviour_markdown(behaviour));
     }
     // Open loop per horizon: a student that learns only its first
     // waypoints shows here, not in the mean.
@@ -677,13 +677,14 @@ pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Resu
     let records = with_horizons(out, records);
     let records = &records[..];
     let rows = rows(cfg, records);
-    let md = markdown(cfg, out, records, &rows);
+    let behaviour = behaviours(out, records);
+    let md = markdown(cfg, records, &rows, &behaviour);
     let path = out.join("results.md");
     crate::state::write_atomic(&path, md.as_bytes())?;
     let json = out.join("results.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "experiment": cfg.name, "rows": rows, "cells": records,
-        "behaviour": behaviours(out, records),
+        "behaviour": behaviour,
     }))
     .map_err(|e| ExperimentError::json(&json, e))?;
     crate::state::write_atomic(&json, text.as_bytes())?;
