@@ -28,6 +28,9 @@ pub struct ExpertParams {
     pub s0: f64,
     /// IDM time headway, seconds.
     pub headway: f64,
+    /// Junction gap acceptance considers vehicles within this distance of
+    /// the ego, metres.
+    pub conflict_range: f64,
 }
 
 impl Default for ExpertParams {
@@ -39,6 +42,7 @@ impl Default for ExpertParams {
             b: 3.0,
             s0: 3.0,
             headway: 1.4,
+            conflict_range: 90.0,
         }
     }
 }
@@ -115,7 +119,7 @@ impl Expert {
                 if V2::from_yaw(yaw).dot(ego_fwd) > 0.9 && rel.dot(ego_fwd) < 0.0 {
                     return None;
                 }
-                if rel.norm() > 90.0 {
+                if rel.norm() > self.params.conflict_range {
                     return None;
                 }
                 Some((w.vehicle_path(nv, 70.0), nv.speed, p))
