@@ -174,10 +174,16 @@ pub struct CostModel {
     /// Seconds per closed-loop frame of each preset (three camera renders +
     /// one forward), by name; also used per open-loop sample.
     pub frame_s: BTreeMap<String, f64>,
-    /// Frames per closed-loop route (the synthetic routes: about 530 at 20 Hz).
+    /// Frames per closed-loop route (20 Hz; on cpu-small's routes the oracle
+    /// drives about 530, run 6's models 452–947: a blocked route runs on).
     pub frames_per_route: f64,
     /// Seconds per recorded clip frame (the expert's drive and three renders).
     pub record_frame_s: f64,
+    /// Frames a recorded clip holds on average: a clip ends when its route
+    /// does, often before `[data] frames` (run 6 of cpu-small: 273 of 400).
+    /// Absent: `[data] frames` (and `val_frames`), an upper bound.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clip_frames: Option<f64>,
 }
 
 /// A whole experiment.
@@ -418,6 +424,11 @@ impl ExperimentConfig {
                     }
                 }
             }
+        }
+        if let Some(f) = c.clip_frames
+            && !(f.is_finite() && f >= 1.0)
+        {
+            return Err(cfg_err(origin, "cost.clip_frames", "must be a number >= 1"));
         }
         if c.ref_batch == 0 || c.ref_image.height == 0 || c.ref_image.width == 0 {
             return Err(cfg_err(

@@ -48,10 +48,20 @@ pub struct Cell {
     pub estimate_s: f64,
 }
 
+/// Frames a recorded clip is expected to hold: `[data] frames` (or
+/// `val_frames`), or `[cost] clip_frames` where that is fewer.
+fn expected_clip_frames(cfg: &ExperimentConfig, frames: usize) -> usize {
+    match cfg.cost.clip_frames {
+        Some(f) => frames.min(f.round() as usize),
+        None => frames,
+    }
+}
+
 /// The nominal training and validation sample counts of the dataset
-/// (`frames − 26` per clip; the reader may skip frames it cannot use).
+/// (`frames − 26` per clip, `frames` as [`expected_clip_frames`]; the
+/// reader may skip frames it cannot use).
 pub fn nominal_samples(cfg: &ExperimentConfig) -> (usize, usize) {
-    let per = |f: usize| f.saturating_sub(FRAMES_PER_SAMPLE - 1);
+    let per = |f: usize| expected_clip_frames(cfg, f).saturating_sub(FRAMES_PER_SAMPLE - 1);
     (
         cfg.data.train_clips * per(cfg.data.frames),
         cfg.data.val_clips * per(cfg.data.val_frames()),
@@ -77,7 +87,8 @@ pub fn steps_of(rc: &RunConfig, train_samples: usize) -> u64 {
 
 /// The estimated seconds of a training run plus its evaluation: steps ×
 /// per-step cost (scaled by pixels and batch size; + the KD extra when
-/// distilling), validation passes and the final open loop × the per-frame
+/// distilling), validation passes (one per `every_epochs` complete epochs)
+/// and the final open loop × the per-frame
 /// cost per held-out sample, routes × frames per route × the per-frame cost
 /// / `[closed_loop] workers` (as if the routes driven at once shared the
 /// cores perfectly, which a CPU does not quite do).
@@ -94,10 +105,13 @@ pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps:
         };
     let frame = c.frame_s.get(size.name()).copied().unwrap_or(0.0);
     let per_epoch = (train_n / rc.loader.batch_size.max(1)).max(1) as u64;
-    let epochs = steps.div_ceil(per_epoch);
+    // validation runs at the end of every `every_epochs`-th complete epoch
+    // (a run that stops mid-epoch does not validate there), plus the
+    // evaluation's open loop
+    let full_epochs = steps / per_epoch;
     let val_passes = match rc.validation.every_epochs {
         0 => 0,
-        k => epochs / k as u64,
+        k => full_epochs / k as u64,
     } + 1;
     let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
     steps as f64 * step * px * batch
@@ -115,8 +129,9 @@ pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
         id: "00-data".into(),
         kind: CellKind::Data,
         steps: 0,
-        estimate_s: (cfg.data.train_clips * cfg.data.frames
-            + cfg.data.val_clips * cfg.data.val_frames()) as f64
+        estimate_s: (cfg.data.train_clips * expected_clip_frames(cfg, cfg.data.frames)
+            + cfg.data.val_clips * expected_clip_frames(cfg, cfg.data.val_frames()))
+            as f64
             * cfg.cost.record_frame_s,
     }];
     let t = cfg.run_config(None, cfg.teacher.seed, holdout)?;
@@ -216,6 +231,70 @@ mod tests {
                 assert_eq!(got, n_val, "{n_train} + {n_val}");
             }
         }
+    }
+
+    /// A run that stops one step short of an epoch's end has not validated
+    /// there: one more step costs that step plus one validation pass.
+    #[test]
+    fn validation_passes_count_complete_epochs() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../configs/experiments/cpu-small.toml");
+        let cfg = ExperimentConfig::load(&path).unwrap();
+        let rc = cfg
+            .run_config(
+                None,
+                cfg.teacher.seed,
+                holdout_for(cfg.data.train_clips, cfg.data.val_clips),
+            )
+            .unwrap();
+        let (train_n, val_n) = nominal_samples(&cfg);
+        let per_epoch = (train_n / rc.loader.batch_size) as u64;
+        let c = &cfg.cost;
+        let px = scale(cfg.image, c.ref_image);
+        let batch = rc.loader.batch_size as f64 / c.ref_batch as f64;
+        let t = cfg.teacher.preset;
+        let step = c.step_s[t.name()] * px * batch;
+        let pass = val_n as f64 * c.frame_s[t.name()] * px;
+        let short = run_estimate(&cfg, &rc, t, per_epoch - 1);
+        let full = run_estimate(&cfg, &rc, t, per_epoch);
+        let next = run_estimate(&cfg, &rc, t, per_epoch + 1);
+        assert!(
+            (full - short - (step + pass)).abs() < 1e-6,
+            "{short} {full}"
+        );
+        assert!((next - full - step).abs() < 1e-6, "{full} {next}");
+        // one step: no validation during training, the evaluation's pass only
+        let routes =
+            super::super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit)
+                .len();
+        let closed = routes as f64 * c.frames_per_route * c.frame_s[t.name()]
+            / cfg.closed_loop.workers as f64;
+        let one = run_estimate(&cfg, &rc, t, 1);
+        assert!((one - (step + pass + closed)).abs() < 1e-6, "{one}");
+    }
+
+    /// `[cost] clip_frames` caps the frames a clip is expected to hold;
+    /// above `[data] frames` it changes nothing.
+    #[test]
+    fn clip_frames_cap_the_nominal_samples() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../configs/experiments/cpu-small.toml");
+        let mut cfg = ExperimentConfig::load(&path).unwrap();
+        cfg.cost.clip_frames = None;
+        let per = cfg.data.frames - (FRAMES_PER_SAMPLE - 1);
+        assert_eq!(nominal_samples(&cfg).0, cfg.data.train_clips * per);
+        cfg.cost.clip_frames = Some(273.0);
+        let (train, val) = nominal_samples(&cfg);
+        assert_eq!(
+            train,
+            cfg.data.train_clips * (273 - (FRAMES_PER_SAMPLE - 1))
+        );
+        assert_eq!(val, cfg.data.val_clips * (273 - (FRAMES_PER_SAMPLE - 1)));
+        let data = plan(&cfg).unwrap()[0].estimate_s;
+        let clips = (cfg.data.train_clips + cfg.data.val_clips) as f64;
+        assert!((data - clips * 273.0 * cfg.cost.record_frame_s).abs() < 1e-9);
+        cfg.cost.clip_frames = Some(1e6);
+        assert_eq!(nominal_samples(&cfg).0, cfg.data.train_clips * per);
     }
 
     #[test]
