@@ -19,6 +19,10 @@
 //! ever returned. Entries are written to a temporary file and renamed into
 //! place (readers never see a partial file); they are not fsynced — a
 //! crash can at worst leave a damaged entry, which the checksum catches.
+//!
+//! A batch is looked up row by row ([`TeacherCache::get_rows`]): the loop
+//! runs the teacher only on the rows the cache does not hold
+//! (`crate::train`). The `hits` / `misses` counters count samples.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -76,12 +80,14 @@ impl CacheKey {
     }
 }
 
-/// Counters since the cache was opened.
+/// Counters since the cache was opened. `hits` and `misses` count
+/// samples (one per row of a batch looked up), not batches.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CacheStats {
-    /// Entries read and valid.
+    /// Samples read, valid and returned.
     pub hits: u64,
-    /// Entries absent.
+    /// Samples not returned: absent, stale, damaged or inconsistent with
+    /// the rest of their batch (the caller computes them).
     pub misses: u64,
     /// Entries written under another key, found and deleted (at `open` or
     /// on read).
@@ -175,6 +181,29 @@ enum Parsed {
     Ok(Vec<(String, Tensor)>),
     Stale,
     Corrupt,
+}
+
+/// A batch's lookup ([`TeacherCache::get_rows`]): which rows the cache
+/// holds, their tensors stacked, and which rows the caller must compute.
+#[derive(Debug)]
+pub struct Rows {
+    /// Indices (into the batch) of the rows read from the cache, ascending.
+    pub hit: Vec<usize>,
+    /// Indices of the rows not returned (absent, stale, damaged or
+    /// inconsistent), ascending.
+    pub missing: Vec<usize>,
+    /// The hit rows' tensors stacked along a new first dimension, in `hit`
+    /// order (row `k` is batch row `hit[k]`), on the requested device;
+    /// empty when nothing hit. Every hit row has the same names, in the
+    /// same order, with the same shapes and dtypes.
+    pub tensors: Vec<(String, Tensor)>,
+}
+
+/// Names, shapes and dtypes of a row's tensors.
+fn signature(row: &[(String, Tensor)]) -> Vec<(&str, Vec<i64>, Kind)> {
+    row.iter()
+        .map(|(n, t)| (n.as_str(), t.size(), t.kind()))
+        .collect()
 }
 
 impl TeacherCache {
@@ -295,34 +324,42 @@ impl TeacherCache {
         parsed.unwrap_or(Parsed::Corrupt)
     }
 
-    /// The stored tensors of a sample (CPU), or `None` when absent, stale
-    /// or damaged (the last two are counted and the entry deleted).
-    pub fn get(&self, id: &SampleId) -> Result<Option<Vec<(String, Tensor)>>> {
+    /// Reads a sample's entry: its tensors (CPU), or `None` when absent,
+    /// stale or damaged (the last two counted and the entry deleted).
+    /// Counts no hit or miss.
+    fn load(&self, id: &SampleId) -> Result<Option<Vec<(String, Tensor)>>> {
         let p = self.entry_path(id);
         let bytes = match std::fs::read(&p) {
             Ok(b) => b,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-                self.misses.fetch_add(1, Ordering::Relaxed);
-                return Ok(None);
-            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(e) => return Err(Error::io(&p, e)),
         };
         match self.parse(id, &bytes) {
-            Parsed::Ok(t) => {
-                self.hits.fetch_add(1, Ordering::Relaxed);
-                Ok(Some(t))
-            }
+            Parsed::Ok(t) => Ok(Some(t)),
             bad => {
                 let counter = match bad {
                     Parsed::Stale => &self.stale,
                     _ => &self.corrupt,
                 };
                 counter.fetch_add(1, Ordering::Relaxed);
-                self.misses.fetch_add(1, Ordering::Relaxed);
                 let _ = std::fs::remove_file(&p);
                 Ok(None)
             }
         }
+    }
+
+    /// The stored tensors of a sample (CPU), or `None` when absent, stale
+    /// or damaged (the last two are counted and the entry deleted). One
+    /// hit or one miss.
+    pub fn get(&self, id: &SampleId) -> Result<Option<Vec<(String, Tensor)>>> {
+        let got = self.load(id)?;
+        let counter = if got.is_some() {
+            &self.hits
+        } else {
+            &self.misses
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        Ok(got)
     }
 
     /// Stores a sample's tensors (any device; written as CPU, each its own
@@ -386,48 +423,97 @@ impl TeacherCache {
         Ok(())
     }
 
+    /// Looks up every row of a batch: the rows held are returned stacked
+    /// (on `device`), the others listed in [`Rows::missing`] for the caller
+    /// to compute and [`TeacherCache::put_batch`]. Every sample counts one
+    /// hit or one miss. The rows returned must agree in names, shapes and
+    /// dtypes: the signature most rows share (the earliest on a tie) is
+    /// kept, and a row that differs is counted corrupt, deleted and
+    /// reported missing.
+    pub fn get_rows(&self, ids: &[SampleId], device: Device) -> Result<Rows> {
+        let mut loaded = Vec::with_capacity(ids.len());
+        for id in ids {
+            loaded.push(self.load(id)?);
+        }
+        // The signature most rows share (the earliest on a tie).
+        let sigs: Vec<Option<_>> = loaded.iter().map(|r| r.as_deref().map(signature)).collect();
+        let mut best: Option<(usize, usize)> = None; // (row, votes)
+        for (i, s) in sigs.iter().enumerate() {
+            let Some(s) = s else { continue };
+            if best.is_some_and(|(b, _)| sigs[b].as_ref() == Some(s)) {
+                continue;
+            }
+            let votes = sigs.iter().filter(|o| o.as_ref() == Some(s)).count();
+            if best.is_none_or(|(_, v)| votes > v) {
+                best = Some((i, votes));
+            }
+        }
+        let reference = best.and_then(|(b, _)| sigs[b].clone());
+        let (mut hit, mut missing) = (Vec::new(), Vec::new());
+        for (i, s) in sigs.iter().enumerate() {
+            match s {
+                Some(s) if Some(s) == reference.as_ref() => hit.push(i),
+                Some(_) => {
+                    // Inconsistent with the batch: drop it, recompute.
+                    self.corrupt.fetch_add(1, Ordering::Relaxed);
+                    let _ = std::fs::remove_file(self.entry_path(&ids[i]));
+                    missing.push(i);
+                }
+                None => missing.push(i),
+            }
+        }
+        let mut tensors = Vec::new();
+        if let Some(&first) = hit.first() {
+            let names: Vec<String> = loaded[first]
+                .as_ref()
+                .expect("a hit row is loaded")
+                .iter()
+                .map(|(n, _)| n.clone())
+                .collect();
+            for (j, name) in names.into_iter().enumerate() {
+                let parts: Vec<&Tensor> = hit
+                    .iter()
+                    .map(|&i| &loaded[i].as_ref().expect("a hit row is loaded")[j].1)
+                    .collect();
+                tensors.push((name, Tensor::f_stack(&parts, 0)?.f_to_device(device)?));
+            }
+        }
+        self.hits.fetch_add(hit.len() as u64, Ordering::Relaxed);
+        self.misses
+            .fetch_add(missing.len() as u64, Ordering::Relaxed);
+        Ok(Rows {
+            hit,
+            missing,
+            tensors,
+        })
+    }
+
+    /// Withdraws rows that [`TeacherCache::get_rows`] returned as hits but
+    /// the caller found unusable (e.g. not matching the live teacher's
+    /// outputs): each is counted corrupt, turned from a hit into a miss and
+    /// its entry deleted.
+    pub fn reject(&self, ids: &[SampleId]) {
+        let n = ids.len() as u64;
+        self.hits.fetch_sub(n, Ordering::Relaxed);
+        self.misses.fetch_add(n, Ordering::Relaxed);
+        self.corrupt.fetch_add(n, Ordering::Relaxed);
+        for id in ids {
+            let _ = std::fs::remove_file(self.entry_path(id));
+        }
+    }
+
     /// The tensors of a whole batch, stacked along a new first dimension
-    /// (on `device`), or `None` when any sample is missing (then the loop
-    /// runs the teacher on the batch and calls [`TeacherCache::put_batch`]).
-    /// Every sample must hold the same names and shapes, else the entries
-    /// are treated as damaged.
+    /// (on `device`), or `None` when any sample is missing
+    /// ([`TeacherCache::get_rows`], which the loop uses, returns the held
+    /// rows of a partly cached batch too). Every sample is looked up and
+    /// counted.
     pub fn get_batch(
         &self,
         ids: &[SampleId],
         device: Device,
     ) -> Result<Option<Vec<(String, Tensor)>>> {
-        let mut rows = Vec::with_capacity(ids.len());
-        for id in ids {
-            match self.get(id)? {
-                Some(r) => rows.push(r),
-                None => return Ok(None),
-            }
-        }
-        let Some(first) = rows.first() else {
-            return Ok(Some(Vec::new()));
-        };
-        let mut out = Vec::with_capacity(first.len());
-        for (j, (name, t0)) in first.iter().enumerate() {
-            let mut parts = Vec::with_capacity(rows.len());
-            for (i, r) in rows.iter().enumerate() {
-                match r.get(j) {
-                    Some((n, t)) if n == name && t.size() == t0.size() && t.kind() == t0.kind() => {
-                        parts.push(t.shallow_clone())
-                    }
-                    _ => {
-                        // Inconsistent with the batch: drop it, recompute.
-                        self.corrupt.fetch_add(1, Ordering::Relaxed);
-                        let _ = std::fs::remove_file(self.entry_path(&ids[i]));
-                        return Ok(None);
-                    }
-                }
-            }
-            out.push((
-                name.clone(),
-                Tensor::f_stack(&parts, 0)?.f_to_device(device)?,
-            ));
-        }
-        Ok(Some(out))
+        let rows = self.get_rows(ids, device)?;
+        Ok(rows.missing.is_empty().then_some(rows.tensors))
     }
 
     /// Stores a batch: row `i` of every tensor (first dimension = batch)
@@ -604,5 +690,34 @@ mod tests {
         assert_eq!(got[1].1.kind(), Kind::BFloat16);
         let e = c.put_batch(&ids[..2], &[("pred_wp", &wp)]).unwrap_err();
         assert!(e.to_string().contains("'pred_wp'"));
+    }
+
+    /// `get_rows` on a batch with rows 0, 1 and 3 of 5 held, row 3 of
+    /// another shape: rows 0 and 1 stacked in order, 2, 3 and 4 missing, a
+    /// sample-counted 2 hits and 3 misses, row 3 corrupt and deleted.
+    #[test]
+    fn get_rows_returns_the_held_rows_and_counts_samples() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = TeacherCache::open(dir.path(), &key(1, 64)).unwrap();
+        let ids: Vec<SampleId> = (0..5).map(|f| id("c", f)).collect();
+        tch::manual_seed(9);
+        let wp = Tensor::randn([5, 4, 2], (Kind::Float, Device::Cpu));
+        c.put_batch(&ids[..2], &[("pred_wp", &wp.narrow(0, 0, 2))])
+            .unwrap();
+        let odd = Tensor::zeros([3, 2], (Kind::Float, Device::Cpu));
+        c.put(&ids[3], &[("pred_wp", &odd)]).unwrap();
+        let rows = c.get_rows(&ids, Device::Cpu).unwrap();
+        assert_eq!(
+            (rows.hit.as_slice(), rows.missing.as_slice()),
+            (&[0, 1][..], &[2, 3, 4][..])
+        );
+        assert_eq!(rows.tensors.len(), 1);
+        assert!(rows.tensors[0].1.equal(&wp.narrow(0, 0, 2)));
+        let s = c.stats();
+        assert_eq!((s.hits, s.misses, s.corrupt), (2, 3, 1));
+        assert!(!c.entry_path(&ids[3]).exists());
+        // `get_batch` needs every row; it still counts each sample.
+        assert!(c.get_batch(&ids, Device::Cpu).unwrap().is_none());
+        assert_eq!((c.stats().hits, c.stats().misses), (4, 6));
     }
 }
