@@ -183,6 +183,16 @@ fn run_gen(g: GenArgs) -> Result<()> {
                 info.name, info.frames, info.route_completion
             ),
         }
+        if info.ends_waiting {
+            let msg = format!(
+                "warning: {} ends at the frame limit while the expert waits (no start after the wait; raise --frames)",
+                info.name
+            );
+            match &bar {
+                Some(b) => b.println(msg),
+                None => eprintln!("{msg}"),
+            }
+        }
     };
     let t0 = std::time::Instant::now();
     let infos = pool.install(|| generate(&cfg, &report))?;

@@ -431,11 +431,25 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     for (set, sub) in [(&train_set, "train"), (&val_set, "val")] {
         match data::ensure_clips(set, &dir.join(sub), &|_, _, _| {})? {
             data::Recorded::Cached => (ctx.log)(&format!("[{id}] {sub} clips: already recorded")),
-            data::Recorded::Fresh(infos) => (ctx.log)(&format!(
-                "[{id}] {sub} clips: {} recorded ({} frames)",
-                infos.len(),
-                infos.iter().map(|i| i.frames).sum::<usize>()
-            )),
+            data::Recorded::Fresh(infos) => {
+                (ctx.log)(&format!(
+                    "[{id}] {sub} clips: {} recorded ({} frames)",
+                    infos.len(),
+                    infos.iter().map(|i| i.frames).sum::<usize>()
+                ));
+                let waiting: Vec<&str> = infos
+                    .iter()
+                    .filter(|i| i.ends_waiting)
+                    .map(|i| i.name.as_str())
+                    .collect();
+                if !waiting.is_empty() {
+                    (ctx.log)(&format!(
+                        "[{id}] warning: {} {sub} clip(s) end at the frame limit while the expert waits, with no start after the wait (raise [data] frames): {}",
+                        waiting.len(),
+                        waiting.join(", ")
+                    ));
+                }
+            }
         }
     }
     // The reader's view: every validation clip must give samples, so that

@@ -54,7 +54,16 @@ pub struct ClipInfo {
     /// True when an older clip of the same name was replaced (removed
     /// whole: old and new frames are never mixed).
     pub replaced: bool,
+    /// True when the frame limit ended the clip while the expert stood
+    /// still (below [`WAITING_SPEED`]): the clip holds a wait but not the
+    /// start after it, so no sample teaches when to move off there.
+    /// Recorded in `meta.json` as `ends_waiting`.
+    pub ends_waiting: bool,
 }
+
+/// Below this speed (m/s) the expert counts as standing still for
+/// [`ClipInfo::ends_waiting`].
+pub const WAITING_SPEED: f64 = 0.1;
 
 /// The route spec of clip `k` of a run with master seed `seed`: type
 /// `k mod 9`, instance seed mixed from both.
@@ -401,6 +410,7 @@ pub fn write_clip(
         }
     };
     let (rc, _) = mon.finish(&world);
+    let ends_waiting = end == EndReason::FrameLimit && world.ego.speed < WAITING_SPEED;
     let meta = json!({
         "scenario": sc.kind.name(),
         "town": sc.town,
@@ -414,6 +424,7 @@ pub fn write_clip(
         "route_length_m": r3(route.length()),
         "expert_route_completion": r3(rc),
         "end_reason": end,
+        "ends_waiting": ends_waiting,
         "generator": "bkd-sim (synthetic stand-in for CARLA 0.9.15 + Think2Drive)",
     });
     let text =
@@ -430,6 +441,7 @@ pub fn write_clip(
         route_completion: rc,
         end_reason: end,
         replaced,
+        ends_waiting,
     })
 }
 
@@ -466,6 +478,32 @@ mod tests {
     fn read_anno(dir: &Path, i: usize) -> Value {
         let f = std::fs::File::open(dir.join(format!("anno/{i:05}.json.gz"))).unwrap();
         serde_json::from_reader(flate2::read::GzDecoder::new(f)).unwrap()
+    }
+
+    /// A clip cut off while the expert waits at a T-junction merge says so;
+    /// one cut off while it drives, and one that reaches its goal, do not.
+    #[test]
+    fn a_clip_cut_off_during_a_wait_is_flagged() {
+        let root = tempfile::tempdir().unwrap();
+        // cpu-small's training clip 25 (seed 0): the expert stops for the
+        // main road's traffic at about frame 165 and waits past frame 397
+        let spec = clip_spec(25, 0);
+        assert_eq!(spec.kind, ScenarioKind::TJunctionMerge);
+        let waiting = write_clip(&spec, root.path(), 48, 27, Some(250)).unwrap();
+        assert_eq!(waiting.end_reason, EndReason::FrameLimit);
+        assert!(waiting.ends_waiting, "{waiting:?}");
+        let meta: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(root.path().join(&waiting.name).join("meta.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(meta["ends_waiting"], json!(true));
+        let driving = write_clip(&spec, root.path(), 48, 27, Some(60)).unwrap();
+        assert_eq!(driving.end_reason, EndReason::FrameLimit);
+        assert!(!driving.ends_waiting, "{driving:?}");
+        let other = clip_spec(8, 0);
+        let done = write_clip(&other, root.path(), 48, 27, None).unwrap();
+        assert_eq!(done.end_reason, EndReason::Completed);
+        assert!(!done.ends_waiting, "{done:?}");
     }
 
     #[test]
