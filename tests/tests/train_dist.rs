@@ -454,7 +454,13 @@ fn two_ranks_distil_with_a_shared_teacher_cache() {
     });
     ok(&c, &l);
     assert!(l[0].starts_with("ok 3 "), "{l:?}");
-    let entries = walk_files(&dir.path().join("teacher-cache").join("entries"));
+    // one key, so one cache folder under teacher-cache/
+    let caches: Vec<_> = std::fs::read_dir(dir.path().join("teacher-cache"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(caches.len(), 1, "{caches:?}");
+    let entries = walk_files(&caches[0].join("entries"));
     // 3 steps × 2 ranks × 2 samples, all distinct (disjoint shards).
     assert_eq!(entries, 12);
 }

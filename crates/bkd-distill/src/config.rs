@@ -104,8 +104,11 @@ impl Default for ValidationConfig {
 pub struct CacheConfig {
     /// Use the cache when distilling (default true).
     pub enabled: bool,
-    /// Its folder (default: `teacher-cache` beside the run folder, so runs
-    /// on the same teacher and data share it).
+    /// Its folder (default: `teacher-cache/<key digest, 16 hex>` beside the
+    /// run folder, one per key, so runs on the same teacher and data share
+    /// it and runs with other outputs, e.g. with and without M1, do not
+    /// empty each other's). A folder given here is used as is: a run with
+    /// another key empties it.
     pub dir: Option<std::path::PathBuf>,
 }
 

@@ -18,7 +18,7 @@
 //! | `cells/00-data/{train,val}/clips/` | the recorded clips |
 //! | `cells/<id>/eval/` | the evaluation (`eval.json`, `eval.md`, closed-loop route files) |
 //! | `runs/<id>/` | the training run (`bkd_distill::train`'s run folder, curves included) |
-//! | `runs/teacher-cache/` | the teacher-output cache the distillation runs share |
+//! | `runs/teacher-cache/<key>/` | the teacher-output caches the distillation runs share, one per key |
 //! | `results.md`, `results.json`, `ds_vs_params.png` | the tables and plot ([`results`]) |
 //!
 //! A cell counts as done when its `done.json` exists and its key (a hash of

@@ -369,6 +369,20 @@ fn teacher_for_batch(
     teacher_from_cache(d, cache, &b.ids, &b.tcp_input())
 }
 
+/// The teacher cache's folder when `[cache] dir` is not set: one folder per
+/// key under `teacher-cache/` beside the run folder
+/// (`teacher-cache/<first 16 hex digits of the key's digest>`), so runs on
+/// the same teacher and data share entries, and runs whose outputs differ
+/// (with and without M1's IB tap input, another teacher) keep theirs
+/// instead of emptying each other's folder.
+pub fn default_cache_dir(out: &Path, key: &CacheKey) -> PathBuf {
+    let digest = format!("{:032x}", key.digest());
+    out.parent()
+        .unwrap_or(Path::new("."))
+        .join("teacher-cache")
+        .join(&digest[..16])
+}
+
 /// The names a cached row of `d`'s teacher outputs holds, in order
 /// ([`TeacherOutputs::named`]).
 fn teacher_names(d: &Distiller) -> Vec<&'static str> {
@@ -690,11 +704,6 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
 
     // Teacher cache (distillation with deterministic inputs).
     let cache = if spec.distill && cfg.cache.enabled && !augmented {
-        let dir = cfg
-            .cache
-            .dir
-            .clone()
-            .unwrap_or_else(|| out.parent().unwrap_or(Path::new(".")).join("teacher-cache"));
         let teacher_path = opts
             .teacher
             .as_ref()
@@ -706,6 +715,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 "m1": spec.m1, "data_root": opts.data,
             }),
         )?;
+        let dir = cfg
+            .cache
+            .dir
+            .clone()
+            .unwrap_or_else(|| default_cache_dir(out, &key));
         // Shared by the ranks: rank 0 opens it first (writing or checking
         // its key), the others after it, so none sees a half-made folder.
         if world > 1 && !main {
@@ -1003,6 +1017,43 @@ mod tests {
     use crate::step::KdConfig;
     use bkd_tcp::TcpConfig;
     use tch::Kind;
+
+    /// Runs with and without M1 on one teacher get their own default cache
+    /// folders, so opening one does not empty the other's entries; the same
+    /// key always maps to the same folder.
+    #[test]
+    fn cache_keys_get_their_own_default_folders() {
+        let root = tempfile::tempdir().unwrap();
+        let out = root.path().join("runs").join("05-plankd-s0");
+        let key = |m1: bool| CacheKey::new(7, &serde_json::json!({ "m1": m1 })).unwrap();
+        let (with_ib, wp_only) = (
+            default_cache_dir(&out, &key(true)),
+            default_cache_dir(&out, &key(false)),
+        );
+        assert_ne!(with_ib, wp_only);
+        assert_eq!(
+            with_ib,
+            default_cache_dir(&root.path().join("runs").join("other"), &key(true))
+        );
+        assert!(with_ib.starts_with(root.path().join("runs").join("teacher-cache")));
+        let id = SampleId {
+            clip: "clip_a".into(),
+            frame: 3,
+        };
+        let a = TeacherCache::open(&with_ib, &key(true)).unwrap();
+        a.put(
+            &id,
+            &[("pred_wp", &Tensor::ones([4, 2], (Kind::Float, Device::Cpu)))],
+        )
+        .unwrap();
+        let b = TeacherCache::open(&wp_only, &key(false)).unwrap();
+        assert_eq!(b.stats().stale, 0);
+        let a = TeacherCache::open(&with_ib, &key(true)).unwrap();
+        assert!(
+            a.get(&id).unwrap().is_some(),
+            "the M1 folder kept its entry"
+        );
+    }
 
     /// A PlanKD distiller (M1: the cache holds `pred_wp` and `ib_input`)
     /// with a tcp-5.4m student and a randomly initialised tcp-5.4m teacher
