@@ -13,41 +13,10 @@
 //! cargo run --release -p bkd-sim --example junction_range -- 90 60 50 40 30
 //! ```
 
-use bkd_sim::SimError;
-use bkd_sim::agents::Control;
-use bkd_sim::eval::{EvalConfig, Policy, RouteInfo, RunRecord, SensorFrame, run_route};
-use bkd_sim::expert::{Expert, ExpertParams};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, RunRecord, run_route};
+use bkd_sim::expert::ExpertParams;
 use bkd_sim::metrics::{Criteria, EndReason, EventKind};
-use bkd_sim::route::Route;
 use bkd_sim::scenario::route_set;
-use bkd_sim::world::World;
-
-/// The expert with chosen parameters, as a closed-loop policy.
-struct RangedExpert {
-    expert: Expert,
-    route: Option<Route>,
-}
-
-impl Policy for RangedExpert {
-    fn name(&self) -> String {
-        "expert".into()
-    }
-    fn reset(&mut self, info: &RouteInfo) -> Result<(), SimError> {
-        self.expert.reset();
-        self.route = Some(info.route.clone());
-        Ok(())
-    }
-    fn wants_images(&self) -> bool {
-        false
-    }
-    fn act(&mut self, _frame: &SensorFrame, world: &World) -> Result<Control, SimError> {
-        let route = self
-            .route
-            .as_ref()
-            .ok_or_else(|| SimError::Policy("expert used before reset".into()))?;
-        Ok(self.expert.act(world, route).control)
-    }
-}
 
 /// Training clips, validation clips, routes (configs/experiments/cpu-small.toml),
 /// and three seeds no config uses.
@@ -84,10 +53,7 @@ fn main() -> Result<(), String> {
         let mut failed = vec![];
         for &seed in &SEEDS {
             for spec in route_set(3, seed) {
-                let mut policy = RangedExpert {
-                    expert: Expert::new(params),
-                    route: None,
-                };
+                let mut policy = ExpertPolicy::with_params(params);
                 let (r, _) = run_route(&spec, &mut policy, &cfg);
                 ds += r.score;
                 n += 1;

@@ -77,6 +77,16 @@ pub struct ExpertPolicy {
     route: Option<Route>,
 }
 
+impl ExpertPolicy {
+    /// The expert with `params` instead of the defaults.
+    pub fn with_params(params: crate::expert::ExpertParams) -> Self {
+        Self {
+            expert: Expert::new(params),
+            route: None,
+        }
+    }
+}
+
 impl Policy for ExpertPolicy {
     fn name(&self) -> String {
         "expert".into()
