@@ -101,13 +101,35 @@ pub struct TeacherOutputs {
 }
 
 impl TeacherOutputs {
+    /// The names [`TeacherOutputs::named`] gives, in order, for a variant
+    /// with (`m1`) or without M1's IB input.
+    pub fn names(m1: bool) -> &'static [&'static str] {
+        if m1 {
+            &["pred_wp", "ib_input"]
+        } else {
+            &["pred_wp"]
+        }
+    }
+
     /// The named tensors, for the cache (`pred_wp`, `ib_input`).
     pub fn named(&self) -> Vec<(&'static str, &Tensor)> {
-        let mut v = vec![("pred_wp", &self.pred_wp)];
+        let names = Self::names(self.ib_input.is_some());
+        let mut v = vec![(names[0], &self.pred_wp)];
         if let Some(t) = &self.ib_input {
-            v.push(("ib_input", t));
+            v.push((names[1], t));
         }
         v
+    }
+
+    /// The inverse of [`TeacherOutputs::named`]: `named` must hold one of
+    /// [`TeacherOutputs::names`]' lists, in its order (the caller checks
+    /// the names).
+    pub(crate) fn from_named(mut named: Vec<(String, Tensor)>) -> Self {
+        let ib_input = (named.len() > 1).then(|| named.remove(1).1);
+        TeacherOutputs {
+            pred_wp: named.remove(0).1,
+            ib_input,
+        }
     }
 }
 

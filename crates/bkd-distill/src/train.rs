@@ -383,25 +383,6 @@ pub fn default_cache_dir(out: &Path, key: &CacheKey) -> PathBuf {
         .join(&digest[..16])
 }
 
-/// The names a cached row of `d`'s teacher outputs holds, in order
-/// ([`TeacherOutputs::named`]).
-fn teacher_names(d: &Distiller) -> Vec<&'static str> {
-    if d.variant().spec().m1 {
-        vec!["pred_wp", "ib_input"]
-    } else {
-        vec!["pred_wp"]
-    }
-}
-
-/// Named tensors (in [`TeacherOutputs::named`]'s order) as outputs.
-fn outputs_from_named(mut named: Vec<(String, Tensor)>) -> TeacherOutputs {
-    let ib_input = (named.len() > 1).then(|| named.remove(1).1);
-    TeacherOutputs {
-        pred_wp: named.remove(0).1,
-        ib_input,
-    }
-}
-
 /// Selects rows `idx` (dimension 0) of every tensor of a TCP input.
 fn select_rows(x: &TcpInput, idx: &Tensor) -> Result<TcpInput> {
     Ok(TcpInput {
@@ -435,8 +416,7 @@ fn teacher_from_cache(
     x: &TcpInput,
 ) -> Result<Option<TeacherOutputs>> {
     let rows = cache.get_rows(ids, x.image.device())?;
-    let hit_ids: Vec<SampleId> = rows.hit.iter().map(|&i| ids[i].clone()).collect();
-    let names = teacher_names(d);
+    let names = TeacherOutputs::names(d.variant().spec().m1);
     let names_ok = rows.hit.is_empty()
         || rows
             .tensors
@@ -445,7 +425,7 @@ fn teacher_from_cache(
             .eq(names.iter().copied());
     if names_ok && !rows.hit.is_empty() {
         if rows.missing.is_empty() {
-            return Ok(Some(outputs_from_named(rows.tensors)));
+            return Ok(Some(TeacherOutputs::from_named(rows.tensors)));
         }
         let as_index = |v: &[usize]| {
             Tensor::from_slice(&v.iter().map(|&i| i as i64).collect::<Vec<_>>())
@@ -473,11 +453,12 @@ fn teacher_from_cache(
                     .f_index_copy(0, &hit_idx, &c.f_to_device(f.device())?)?;
                 out.push((name.to_string(), t));
             }
-            return Ok(Some(outputs_from_named(out)));
+            return Ok(Some(TeacherOutputs::from_named(out)));
         }
     }
     if !rows.hit.is_empty() {
         // Held rows that do not fit this teacher's outputs: withdraw them.
+        let hit_ids: Vec<SampleId> = rows.hit.iter().map(|&i| ids[i].clone()).collect();
         cache.reject(&hit_ids);
     }
     let live = d.teacher_outputs(x)?;

@@ -233,13 +233,17 @@ mod tests {
         }
     }
 
+    fn cpu_small() -> ExperimentConfig {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../configs/experiments/cpu-small.toml");
+        ExperimentConfig::load(&path).unwrap()
+    }
+
     /// A run that stops one step short of an epoch's end has not validated
     /// there: one more step costs that step plus one validation pass.
     #[test]
     fn validation_passes_count_complete_epochs() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../configs/experiments/cpu-small.toml");
-        let cfg = ExperimentConfig::load(&path).unwrap();
+        let cfg = cpu_small();
         let rc = cfg
             .run_config(
                 None,
@@ -277,9 +281,7 @@ mod tests {
     /// above `[data] frames` it changes nothing.
     #[test]
     fn clip_frames_cap_the_nominal_samples() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../configs/experiments/cpu-small.toml");
-        let mut cfg = ExperimentConfig::load(&path).unwrap();
+        let mut cfg = cpu_small();
         cfg.cost.clip_frames = None;
         let per = cfg.data.frames - (FRAMES_PER_SAMPLE - 1);
         assert_eq!(nominal_samples(&cfg).0, cfg.data.train_clips * per);
