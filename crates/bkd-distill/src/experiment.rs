@@ -5,7 +5,11 @@
 //!    disjoint clip seeds, and the closed-loop route set, whose route seeds
 //!    differ from every clip's (both checked);
 //! 2. the teacher, trained once with variant `none` and evaluated;
-//! 3. every student size × variant × seed: `none` trains alone, the others
+//! 3. per student size, the `[students.select]` candidates if any: one
+//!    variant trained per value and evaluated open loop on the validation
+//!    clips only; the best value goes to the variants it applies to
+//!    ([`chosen`]);
+//! 4. every student size × variant × seed: `none` trains alone, the others
 //!    distil from the teacher; each evaluated open loop on the validation
 //!    clips and closed loop on the route set through [`crate::eval`].
 //!
@@ -43,7 +47,7 @@ use tch::Device;
 
 use crate::config::RunConfig;
 use crate::train::{self, RunOptions, files};
-pub use config::ExperimentConfig;
+pub use config::{ExperimentConfig, SelectMetric, SelectSpec};
 use data::ClipSet;
 use plan::{Cell, CellKind};
 
@@ -207,6 +211,30 @@ pub struct DataRecord {
     pub routes: Vec<(usize, String, u64)>,
 }
 
+/// What a `[students.select]` candidate's cell produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SelectionRecord {
+    /// The run-config key.
+    pub key: String,
+    /// The candidate's index in `values`.
+    pub index: usize,
+    /// The candidate value as TOML text.
+    pub value: String,
+    /// The metric minimised.
+    pub metric: SelectMetric,
+    /// Its value on the validation clips (`None` when not finite: a
+    /// diverged candidate, never chosen).
+    pub score: Option<f64>,
+    /// Open-loop ADE on the validation clips, metres (`None` when not finite).
+    pub ade: Option<f64>,
+    /// Open-loop FDE, metres (`None` when not finite).
+    pub fde: Option<f64>,
+    /// Waypoint L2 per horizon, metres.
+    pub l2: Vec<f64>,
+    /// Validation samples counted.
+    pub samples: usize,
+}
+
 /// A cell's done marker (`cells/<id>/done.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CellRecord {
@@ -230,6 +258,9 @@ pub struct CellRecord {
     pub train: Option<serde_json::Value>,
     /// The evaluation's numbers.
     pub metrics: Option<CellMetrics>,
+    /// A `[students.select]` candidate's numbers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<SelectionRecord>,
     /// Wall-clock seconds of the invocation that finished the cell.
     pub seconds: f64,
 }
@@ -498,6 +529,7 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
         steps: 0,
         train: None,
         metrics: None,
+        selection: None,
         seconds: started.elapsed().as_secs_f64(),
     };
     write_record(out, &rec)?;
@@ -505,7 +537,59 @@ fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     Ok(rec)
 }
 
-/// Trains (or resumes, or reuses) the run of `rc` in `run_dir`; returns its summary.
+/// Another folder beside `run_dir` (in `OUT/runs/`) holding a finished run
+/// of the same training key and config: a `[[students.select]]` candidate
+/// and the student cell that takes its value train the same run.
+fn finished_twin(run_dir: &Path, key: &str, config: &str) -> Option<PathBuf> {
+    let parent = run_dir.parent()?;
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(parent)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir() && p != run_dir)
+        .collect();
+    dirs.sort();
+    dirs.into_iter().find(|d| {
+        read_key(d).as_deref() == Some(key)
+            && std::fs::read_to_string(d.join(files::CONFIG))
+                .ok()
+                .as_deref()
+                == Some(config)
+            && d.join(files::MODEL).is_file()
+            && std::fs::read(d.join(files::SUMMARY))
+                .ok()
+                .and_then(|t| serde_json::from_slice::<serde_json::Value>(&t).ok())
+                .is_some_and(|v| v["finished"].as_bool() == Some(true))
+    })
+}
+
+/// Copies a finished run folder (without its checkpoints, which only a
+/// resume needs) to `to`, the key file last.
+fn copy_finished_run(from: &Path, to: &Path) -> Result<()> {
+    fn copy_dir(from: &Path, to: &Path, skip: &[&str]) -> Result<()> {
+        std::fs::create_dir_all(to).map_err(|e| ExperimentError::io(to, e))?;
+        for e in std::fs::read_dir(from).map_err(|e| ExperimentError::io(from, e))? {
+            let e = e.map_err(|e| ExperimentError::io(from, e))?;
+            let name = e.file_name();
+            if skip.iter().any(|s| name == *s) {
+                continue;
+            }
+            let (src, dst) = (e.path(), to.join(&name));
+            if src.is_dir() {
+                copy_dir(&src, &dst, &[])?;
+            } else {
+                std::fs::copy(&src, &dst).map_err(|e| ExperimentError::io(&dst, e))?;
+            }
+        }
+        Ok(())
+    }
+    copy_dir(from, to, &[crate::state::CHECKPOINTS_DIR, INPUTS])?;
+    std::fs::copy(from.join(INPUTS), to.join(INPUTS)).map_err(|e| ExperimentError::io(to, e))?;
+    Ok(())
+}
+
+/// Trains (or resumes, or reuses) the run of `rc` in `run_dir`; returns its
+/// summary. A finished run of the same inputs in another folder of
+/// `OUT/runs/` is copied instead of trained again.
 fn train_run(
     ctx: &mut Ctx,
     id: &str,
@@ -524,7 +608,10 @@ fn train_run(
         inject_nan_at: Vec::new(),
     };
     let want = rc.to_toml()?;
-    let same = std::fs::read_to_string(run_dir.join(files::CONFIG)).ok() == Some(want)
+    let same = std::fs::read_to_string(run_dir.join(files::CONFIG))
+        .ok()
+        .as_deref()
+        == Some(want.as_str())
         && read_key(run_dir).as_deref() == Some(train_key);
     let summary_path = run_dir.join(files::SUMMARY);
     if same
@@ -534,6 +621,22 @@ fn train_run(
         && v["finished"].as_bool() == Some(true)
     {
         (ctx.log)(&format!("[{id}] training: finished run reused"));
+        return Ok(v);
+    }
+    if !same && let Some(other) = finished_twin(run_dir, train_key, &want) {
+        clear(run_dir)?;
+        copy_finished_run(&other, run_dir)?;
+        (ctx.log)(&format!(
+            "[{id}] training: {} finished with the same inputs; copied, not retrained",
+            other.display()
+        ));
+        let t = std::fs::read(&summary_path).map_err(|e| ExperimentError::io(&summary_path, e))?;
+        let mut v: serde_json::Value =
+            serde_json::from_slice(&t).map_err(|e| ExperimentError::json(&summary_path, e))?;
+        v["model"] = serde_json::Value::String(run_dir.join(files::MODEL).display().to_string());
+        let text = serde_json::to_string_pretty(&v)
+            .map_err(|e| ExperimentError::json(&summary_path, e))?;
+        crate::state::write_atomic(&summary_path, text.as_bytes())?;
         return Ok(v);
     }
     let s = if same && crate::state::latest(run_dir)?.is_some() {
@@ -551,18 +654,121 @@ fn train_run(
     serde_json::to_value(&s).map_err(|e| ExperimentError::json(&summary_path, e))
 }
 
-/// The run config of a model cell and whether it distils.
-fn cell_run_config(cfg: &ExperimentConfig, cell: &Cell, holdout: f64) -> Result<(RunConfig, bool)> {
+/// The value each `[[students.select]]` (by index) chose per student size
+/// (its index in `values`), for those whose candidates are all done.
+pub type Chosen = std::collections::BTreeMap<(usize, bkd_tcp::Preset), usize>;
+
+/// The candidate the `spec`-th selection `sel` chooses among the done
+/// `records` of `size`'s candidate cells: the lowest finite score, the
+/// first on a tie. `None` while a candidate is not done; refused when none
+/// has a finite score.
+pub fn choose(
+    spec: usize,
+    sel: &SelectSpec,
+    size: bkd_tcp::Preset,
+    records: &[CellRecord],
+) -> Result<Option<usize>> {
+    let mut scores = vec![None; sel.values.len()];
+    for r in records {
+        if let (
+            CellKind::Select {
+                spec: i,
+                size: s,
+                value,
+                ..
+            },
+            Some(x),
+        ) = (r.kind, &r.selection)
+            && (i, s) == (spec, size)
+            && value < scores.len()
+        {
+            scores[value] = Some(x.score);
+        }
+    }
+    if scores.iter().any(Option::is_none) {
+        return Ok(None);
+    }
+    let mut best: Option<(usize, f64)> = None;
+    for (k, v) in scores.into_iter().enumerate() {
+        if let Some(Some(v)) = v
+            && v.is_finite()
+            && best.is_none_or(|(_, b)| v < b)
+        {
+            best = Some((k, v));
+        }
+    }
+    match best {
+        Some((k, _)) => Ok(Some(k)),
+        None => Err(ExperimentError::Refused(format!(
+            "students.select[{spec}] for {size}: no candidate of {} has a finite validation {}",
+            sel.key,
+            sel.metric.name()
+        ))),
+    }
+}
+
+/// The run config of a model cell and whether it distils; a student of a
+/// variant that takes a `[[students.select]]` value gets the `chosen` one
+/// (refused when its size has none yet).
+fn cell_run_config(
+    cfg: &ExperimentConfig,
+    cell: &Cell,
+    holdout: f64,
+    chosen: &Chosen,
+) -> Result<(RunConfig, bool)> {
     match cell.kind {
         CellKind::Teacher { .. } => Ok((cfg.run_config(None, cfg.teacher.seed, holdout)?, false)),
+        CellKind::Select {
+            spec,
+            size,
+            variant,
+            seed,
+            value,
+        } => {
+            let sel = cfg.students.select.get(spec).ok_or_else(|| {
+                ExperimentError::Refused(format!(
+                    "{}: the config has no students.select[{spec}]",
+                    cell.id
+                ))
+            })?;
+            Ok((
+                cfg.run_config_with(
+                    Some((size, variant)),
+                    seed,
+                    holdout,
+                    Some(&sel.override_of(value)),
+                )?,
+                variant.spec().distill,
+            ))
+        }
         CellKind::Student {
             size,
             variant,
             seed,
-        } => Ok((
-            cfg.run_config(Some((size, variant)), seed, holdout)?,
-            variant.spec().distill,
-        )),
+        } => {
+            let select = match cfg
+                .students
+                .select
+                .iter()
+                .position(|s| s.apply_to.contains(&variant))
+            {
+                Some(i) => {
+                    let sel = &cfg.students.select[i];
+                    let k = chosen.get(&(i, size)).ok_or_else(|| {
+                        ExperimentError::Refused(format!(
+                            "{}: {} for {size} is not chosen yet (the cells of students.select[{i}] are not all done)",
+                            cell.id, sel.key
+                        ))
+                    })?;
+                    Some(sel.override_of(*k))
+                }
+                None => None,
+            };
+            Ok((
+                cfg.run_config_with(Some((size, variant)), seed, holdout, select.as_deref())?,
+                variant.spec().distill,
+            ))
+        }
         CellKind::Data => Err(ExperimentError::Refused(format!(
             "{}: the data cell is not a model cell",
             cell.id
@@ -644,7 +850,8 @@ fn write_key(dir: &Path, key: &str) -> Result<()> {
 /// the closed-loop settings and the evaluation's version.
 fn legacy_key(old: &Legacy, cell: &Cell) -> Option<String> {
     let data = old.records.values().find(|r| r.kind == CellKind::Data)?;
-    let (rc, distil) = cell_run_config(&old.cfg, cell, data.data.as_ref()?.holdout).ok()?;
+    let (rc, distil) =
+        cell_run_config(&old.cfg, cell, data.data.as_ref()?.holdout, &Chosen::new()).ok()?;
     let upstream = if distil {
         Some(
             old.records
@@ -714,7 +921,11 @@ fn adopt_legacy(ctx: &mut Ctx, cells: &[Cell]) -> Result<()> {
         if legacy_key(old, cell).as_deref() != Some(rec.key.as_str()) {
             continue;
         }
-        let (rc, distil) = cell_run_config(ctx.cfg, cell, holdout)?;
+        // an older runner had no [students.select]: a cell whose config
+        // depends on a choice not made yet is not adopted
+        let Ok((rc, distil)) = cell_run_config(ctx.cfg, cell, holdout, &Chosen::new()) else {
+            continue;
+        };
         let keys = match (distil, &teacher) {
             (false, _) => CellKeys::new(ctx.cfg, &rc, None)?,
             (true, Some(t)) => CellKeys::new(ctx.cfg, &rc, Some(t))?,
@@ -740,8 +951,48 @@ fn parameters(m: &TcpConfig) -> Result<i64> {
     Ok(bkd_tcp::model::parameter_count(&model.vs))
 }
 
-/// A training cell: the teacher (`teacher = None`) or a student.
-fn model_cell(
+/// Refuses a training run whose loader did not hold out exactly the
+/// validation clips of the data cell.
+fn check_held_out(out: &Path, run_dir: &Path, d: &DataRecord) -> Result<()> {
+    let run_json = run_dir.join(files::RUN);
+    let run: serde_json::Value = std::fs::read(&run_json)
+        .ok()
+        .and_then(|t| serde_json::from_slice(&t).ok())
+        .ok_or_else(|| ExperimentError::json(&run_json, "missing or not JSON"))?;
+    let mut held: Vec<String> = run["val_clips"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|v| v.as_str())
+                .map(|s| rel_moved(out, Path::new(s)))
+                .collect()
+        })
+        .unwrap_or_default();
+    held.sort();
+    if held != d.val_clips {
+        return Err(ExperimentError::Refused(format!(
+            "{}: the run held out {held:?}, not the validation clips {:?}",
+            run_json.display(),
+            d.val_clips
+        )));
+    }
+    Ok(())
+}
+
+/// The done-marker key of a `[[students.select]]` candidate: its training
+/// key, the metric and the evaluation's version (no route set: it is never
+/// driven).
+fn select_key(metric: SelectMetric, train: &str) -> String {
+    key_of(&serde_json::json!({
+        "train": train,
+        "metric": metric,
+        "evaluation": evaluate::VERSION,
+    }))
+}
+
+/// A `[[students.select]]` candidate: trained like a student, evaluated
+/// open loop on the validation clips only.
+fn select_cell(
     ctx: &mut Ctx,
     cell: &Cell,
     data: &CellRecord,
@@ -749,11 +1000,139 @@ fn model_cell(
 ) -> Result<CellRecord> {
     let cfg = ctx.cfg;
     let out = ctx.opts.out.clone();
+    let CellKind::Select { spec, value, .. } = cell.kind else {
+        return Err(ExperimentError::Refused(format!(
+            "{}: not a [[students.select]] cell",
+            cell.id
+        )));
+    };
+    let sel = cfg.students.select.get(spec).ok_or_else(|| {
+        ExperimentError::Refused(format!("{}: no students.select[{spec}]", cell.id))
+    })?;
     let d = data
         .data
         .as_ref()
         .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
-    let (rc, distil) = cell_run_config(cfg, cell, d.holdout)?;
+    let (rc, distil) = cell_run_config(cfg, cell, d.holdout, &Chosen::new())?;
+    let teacher = match (distil, teacher) {
+        (false, _) => None,
+        (true, Some(t)) => Some(t),
+        (true, None) => {
+            return Err(ExperimentError::Refused(format!(
+                "{} distils but the plan has no teacher",
+                cell.id
+            )));
+        }
+    };
+    let keys = CellKeys::new(cfg, &rc, teacher)?;
+    let key = select_key(sel.metric, &keys.train);
+    if let Some(r) = ctx.current(&cell.id, &key)? {
+        return Ok(r);
+    }
+    let started = Instant::now();
+    let run_dir = out.join("runs").join(&cell.id);
+    let data_root = out.join("cells").join(&data.id);
+    let eval_dir = out.join("cells").join(&cell.id).join("eval");
+    let summary = train_run(
+        ctx,
+        &cell.id,
+        (&rc, &keys.train),
+        &run_dir,
+        &data_root,
+        teacher.map(|t| t.weights.clone()),
+    )?;
+    check_held_out(&out, &run_dir, d)?;
+    let weights = run_dir.join(files::MODEL);
+    let eval_key =
+        key_of(&serde_json::json!({"train": keys.train, "open_loop_only": evaluate::VERSION}));
+    if read_key(&eval_dir) != Some(eval_key.clone()) {
+        clear(&eval_dir)?;
+        write_key(&eval_dir, &eval_key)?;
+    }
+    (ctx.log)(&format!(
+        "[{}] evaluating on the validation clips -> {}",
+        cell.id,
+        eval_dir.display()
+    ));
+    let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
+    let o = evaluate::evaluate_open_loop(
+        &evaluate::ModelEval {
+            name: &cell.id,
+            model: &rc.model,
+            weights: &weights,
+            data: rc.validation_data(),
+            batch_size: rc.validation.batch_size,
+            val_clips: &val_clips,
+            routes: &[],
+            route_seed: cfg.routes.seed,
+            per_type: cfg.routes.per_type,
+            limit: cfg.routes.limit,
+            camera: (cfg.data.camera_width, cfg.data.camera_height),
+            closed_loop: &cfg.closed_loop,
+            device: ctx.opts.device,
+            out: &eval_dir,
+        },
+        ctx.log,
+    )?;
+    let finite = |x: f64| x.is_finite().then_some(x);
+    let score = match sel.metric {
+        SelectMetric::Ade => o.ade,
+        SelectMetric::Fde => o.fde,
+    };
+    let rec = CellRecord {
+        id: cell.id.clone(),
+        kind: cell.kind,
+        key,
+        data: None,
+        run: Some(rel(&out, &run_dir)),
+        weights: Some(rel(&out, &weights)),
+        eval: Some(rel(&out, &eval_dir)),
+        steps: summary["steps"].as_u64().unwrap_or(0),
+        train: Some(summary),
+        metrics: None,
+        selection: Some(SelectionRecord {
+            key: sel.key.clone(),
+            index: value,
+            value: sel.values[value].to_string(),
+            metric: sel.metric,
+            score: finite(score),
+            ade: finite(o.ade),
+            fde: finite(o.fde),
+            l2: o.l2,
+            samples: o.samples,
+        }),
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    write_record(&out, &rec)?;
+    ctx.executed.push(cell.id.clone());
+    (ctx.log)(&format!(
+        "[{}] done in {:.0} s: validation {} {}",
+        cell.id,
+        rec.seconds,
+        sel.metric.name(),
+        rec.selection
+            .as_ref()
+            .and_then(|x| x.score)
+            .map_or("not finite".into(), |v| format!("{v:.4} m"))
+    ));
+    Ok(rec)
+}
+
+/// A training cell: the teacher (`teacher = None`) or a student.
+fn model_cell(
+    ctx: &mut Ctx,
+    cell: &Cell,
+    data: &CellRecord,
+    teacher: Option<&Teacher>,
+    chosen: &Chosen,
+) -> Result<CellRecord> {
+    let cfg = ctx.cfg;
+    let out = ctx.opts.out.clone();
+    let d = data
+        .data
+        .as_ref()
+        .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
+    let (rc, distil) = cell_run_config(cfg, cell, d.holdout, chosen)?;
     let teacher = match (distil, teacher) {
         (false, _) => None,
         (true, Some(t)) => Some(t),
@@ -780,29 +1159,7 @@ fn model_cell(
         &data_root,
         teacher.map(|t| t.weights.clone()),
     )?;
-    // The loader must have held out exactly the validation clips.
-    let run_json = run_dir.join(files::RUN);
-    let run: serde_json::Value = std::fs::read(&run_json)
-        .ok()
-        .and_then(|t| serde_json::from_slice(&t).ok())
-        .ok_or_else(|| ExperimentError::json(&run_json, "missing or not JSON"))?;
-    let mut held: Vec<String> = run["val_clips"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|v| v.as_str())
-                .map(|s| rel_moved(&out, Path::new(s)))
-                .collect()
-        })
-        .unwrap_or_default();
-    held.sort();
-    if held != d.val_clips {
-        return Err(ExperimentError::Refused(format!(
-            "{}: the run held out {held:?}, not the validation clips {:?}",
-            run_json.display(),
-            d.val_clips
-        )));
-    }
+    check_held_out(&out, &run_dir, d)?;
     let weights = run_dir.join(files::MODEL);
     // The evaluation folder is kept only when it was made from these
     // weights and closed-loop settings: its route files are then reused,
@@ -852,6 +1209,7 @@ fn model_cell(
         steps: summary["steps"].as_u64().unwrap_or(0),
         train: Some(summary),
         metrics: Some(metrics),
+        selection: None,
         seconds: started.elapsed().as_secs_f64(),
     };
     write_record(&out, &rec)?;
@@ -893,19 +1251,41 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
     let mut missing = Vec::new();
     // The current teacher (plan cell 1, before every student), once found.
     let mut teacher: Option<Teacher> = None;
+    let mut chosen = Chosen::new();
     for (k, cell) in cells.iter().enumerate() {
+        if let CellKind::Student { size, .. } = cell.kind {
+            for (i, sel) in cfg.students.select.iter().enumerate() {
+                if !chosen.contains_key(&(i, size))
+                    && let Ok(Some(v)) = choose(i, sel, size, &records)
+                {
+                    chosen.insert((i, size), v);
+                }
+            }
+        }
         let rec = match (k, holdout) {
             (0, _) => data.clone(),
             (_, None) => None,
             (_, Some(holdout)) => {
-                let (rc, distil) = cell_run_config(cfg, cell, holdout)?;
-                let keys = match (distil, &teacher) {
-                    (false, _) => Some(CellKeys::new(cfg, &rc, None)?),
-                    (true, Some(t)) => Some(CellKeys::new(cfg, &rc, Some(t))?),
-                    (true, None) => None,
+                // a student whose chosen value is not known yet is not done
+                let resolved = cell_run_config(cfg, cell, holdout, &chosen).ok();
+                let keys = match (resolved, &teacher) {
+                    (None, _) => None,
+                    (Some((rc, false)), _) => Some(CellKeys::new(cfg, &rc, None)?),
+                    (Some((rc, true)), Some(t)) => Some(CellKeys::new(cfg, &rc, Some(t))?),
+                    (Some((_, true)), None) => None,
                 };
+                let want = keys.map(|keys| match cell.kind {
+                    CellKind::Select { spec, .. } => select_key(
+                        cfg.students
+                            .select
+                            .get(spec)
+                            .map_or_else(Default::default, |s| s.metric),
+                        &keys.train,
+                    ),
+                    _ => keys.cell,
+                });
                 let rec =
-                    keys.and_then(|keys| read_record(out, &cell.id).filter(|r| r.key == keys.cell));
+                    want.and_then(|want| read_record(out, &cell.id).filter(|r| r.key == want));
                 if let (Some(r), CellKind::Teacher { .. }) = (&rec, cell.kind) {
                     teacher = Some(Teacher::of(out, r)?);
                 }
@@ -958,16 +1338,48 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
     };
     adopt_legacy(&mut ctx, &cells)?;
     let data = data_cell(&mut ctx, &cells[0].id)?;
-    let teacher = model_cell(&mut ctx, &cells[1], &data, None)?;
-    let any_distils = cells[2..]
-        .iter()
-        .any(|c| matches!(c.kind, CellKind::Student { variant, .. } if variant.spec().distill));
+    let teacher = model_cell(&mut ctx, &cells[1], &data, None, &Chosen::new())?;
+    let any_distils = cells[2..].iter().any(|c| match c.kind {
+        CellKind::Student { variant, .. } | CellKind::Select { variant, .. } => {
+            variant.spec().distill
+        }
+        _ => false,
+    });
     let from = any_distils
         .then(|| Teacher::of(&opts.out, &teacher))
         .transpose()?;
     let mut records = vec![data.clone(), teacher];
+    let mut chosen = Chosen::new();
     for cell in &cells[2..] {
-        records.push(model_cell(&mut ctx, cell, &data, from.as_ref())?);
+        let rec = match cell.kind {
+            CellKind::Select { .. } => select_cell(&mut ctx, cell, &data, from.as_ref())?,
+            CellKind::Student { size, .. } => {
+                for (i, sel) in cfg.students.select.iter().enumerate() {
+                    if !chosen.contains_key(&(i, size))
+                        && let Some(k) = choose(i, sel, size, &records)?
+                    {
+                        (ctx.log)(&format!(
+                            "[students.select[{i}]] {size}: {} chosen on the validation clips (for {})",
+                            sel.override_of(k),
+                            sel.apply_to
+                                .iter()
+                                .map(|v| v.name())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ));
+                        chosen.insert((i, size), k);
+                    }
+                }
+                model_cell(&mut ctx, cell, &data, from.as_ref(), &chosen)?
+            }
+            _ => {
+                return Err(ExperimentError::Refused(format!(
+                    "{}: a data or teacher cell after the teacher",
+                    cell.id
+                )));
+            }
+        };
+        records.push(rec);
     }
     let results = results::write(cfg, &opts.out, &records)?;
     Ok(RunReport {
@@ -981,6 +1393,59 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn candidate(size: bkd_tcp::Preset, value: usize, score: Option<f64>) -> CellRecord {
+        CellRecord {
+            id: format!("c{value}"),
+            kind: CellKind::Select {
+                spec: 0,
+                size,
+                variant: bkd_core::objective::Variant::Bucketkd,
+                seed: 0,
+                value,
+            },
+            key: "k".into(),
+            data: None,
+            run: None,
+            weights: None,
+            eval: None,
+            steps: 1,
+            train: None,
+            metrics: None,
+            selection: Some(SelectionRecord {
+                key: "kd.weights.alpha_e".into(),
+                index: value,
+                value: value.to_string(),
+                metric: SelectMetric::Ade,
+                score,
+                ade: score,
+                fde: score,
+                l2: vec![],
+                samples: 1,
+            }),
+            seconds: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_lowest_finite_score_is_chosen_once_every_candidate_is_done() {
+        use bkd_tcp::Preset::{Tcp5m, Tcp10m};
+        let sel: SelectSpec = toml::from_str(
+            "key = \"kd.weights.alpha_e\"\nvalues = [0.1, 0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]",
+        )
+        .unwrap();
+        let mut recs = vec![candidate(Tcp5m, 0, Some(1.2)), candidate(Tcp5m, 1, None)];
+        assert_eq!(choose(0, &sel, Tcp5m, &recs).unwrap(), None, "one not done");
+        recs.push(candidate(Tcp5m, 2, Some(1.2)));
+        // the diverged one is never chosen; a tie goes to the first value
+        assert_eq!(choose(0, &sel, Tcp5m, &recs).unwrap(), Some(0));
+        recs.push(candidate(Tcp10m, 0, Some(0.1)));
+        assert_eq!(choose(0, &sel, Tcp5m, &recs).unwrap(), Some(0), "per size");
+        recs[2] = candidate(Tcp5m, 2, Some(0.9));
+        assert_eq!(choose(0, &sel, Tcp5m, &recs).unwrap(), Some(2));
+        let diverged: Vec<CellRecord> = (0..3).map(|k| candidate(Tcp5m, k, None)).collect();
+        assert!(choose(0, &sel, Tcp5m, &diverged).is_err());
+    }
 
     #[test]
     fn recorded_clip_paths_survive_a_moved_out_folder() {

@@ -243,6 +243,114 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     Ok(())
 }
 
+/// `[[students.select]]` on the smoke experiment: alpha_e 0.5 or 2.0 (neither
+/// the default), chosen by bucketkd's validation ADE and set in bucketkd's
+/// cell only; the candidates are never driven; a resume reuses every cell;
+/// the student cell that takes the chosen value copies that candidate's
+/// finished run instead of training it again; and when the candidates'
+/// scores change (a marker rewritten, allowed), the choice follows and only
+/// the cell that takes it is redone.
+#[test]
+fn a_selection_is_made_on_the_validation_clips_and_applied() -> R {
+    tch::set_num_threads(1);
+    let text = std::fs::read_to_string(config("smoke"))?;
+    let text = format!(
+        "{text}\n[[students.select]]\nkey = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]\n"
+    );
+    let cfg = ExperimentConfig::from_toml_str(&text, "smoke+select")?;
+    let ids: Vec<String> = experiment::cells(&cfg)?.into_iter().map(|c| c.id).collect();
+    assert_eq!(
+        ids[2..4],
+        [
+            "sel-tcp-5.4m-bucketkd-s0-alpha_e-0.5".to_string(),
+            "sel-tcp-5.4m-bucketkd-s0-alpha_e-2.0".to_string()
+        ]
+    );
+    assert_eq!(ids.len(), 6, "{ids:?}");
+    // the candidates do not renumber the student cells
+    assert_eq!(ids[4..], ["02-tcp-5.4m-none-s0", "03-tcp-5.4m-bucketkd-s0"]);
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let mut lines = Vec::new();
+    let first = experiment::run(&cfg, &opts(out.clone(), false), &mut |s| {
+        lines.push(s.to_string())
+    })?;
+    assert_eq!(first.executed, ids);
+    let weights = |id: &str| std::fs::read(out.join("runs").join(id).join("model.safetensors"));
+    // the student cell that takes the chosen value trains what its
+    // candidate trained: the candidate's finished run is copied
+    let copied = |lines: &[String], id: &str| {
+        lines.iter().any(|l| {
+            l.starts_with(&format!("[{id}] training:")) && l.contains("copied, not retrained")
+        })
+    };
+    let alpha_e = |id: &str| -> Result<f64, Box<dyn std::error::Error>> {
+        let t: toml::Table = toml::from_str(&std::fs::read_to_string(
+            out.join("runs").join(id).join("config.toml"),
+        )?)?;
+        t["kd"]["weights"]["alpha_e"]
+            .as_float()
+            .ok_or_else(|| format!("{id}: no alpha_e").into())
+    };
+    let mut scores = Vec::new();
+    for (k, id) in ids[2..4].iter().enumerate() {
+        let rec = experiment::read_record(&out, id).ok_or("no marker")?;
+        let x = rec.selection.as_ref().ok_or("no selection record")?;
+        assert_eq!((x.index, x.samples > 0), (k, true));
+        assert!(rec.metrics.is_none(), "a candidate has closed-loop metrics");
+        assert!(
+            !out.join("cells").join(id).join("eval/closed_loop").exists(),
+            "{id} was driven on the routes"
+        );
+        assert_eq!(alpha_e(id)?, [0.5, 2.0][k]);
+        scores.push(x.score.ok_or("no finite score")?);
+    }
+    let best = if scores[1] < scores[0] { 1 } else { 0 };
+    assert_eq!(
+        alpha_e(&ids[5])?,
+        [0.5, 2.0][best],
+        "bucketkd got another value"
+    );
+    assert!(copied(&lines, &ids[5]), "{lines:?}");
+    assert_eq!(weights(&ids[5])?, weights(&ids[2 + best])?);
+    assert!(!copied(&lines, &ids[4]), "none has no twin");
+    assert_eq!(alpha_e(&ids[4])?, 0.005, "none is not in apply_to");
+    let md = std::fs::read_to_string(&first.results)?;
+    assert!(md.contains("## Chosen on the validation clips"), "{md}");
+    assert_eq!(md.matches("**yes**").count(), 1, "{md}");
+
+    let second = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {})?;
+    assert!(second.executed.is_empty(), "{:?}", second.executed);
+
+    // The other candidate now scores lower: the choice follows it, only
+    // bucketkd's cell is redone (with --allow-config-change), the rest reused.
+    let loser = &ids[2 + (1 - best)];
+    let mut rec = experiment::read_record(&out, loser).ok_or("no marker")?;
+    if let Some(x) = rec.selection.as_mut() {
+        x.score = Some(scores[best] - 1.0);
+    }
+    std::fs::write(
+        out.join("cells").join(loser).join(DONE),
+        serde_json::to_vec_pretty(&rec)?,
+    )?;
+    let refused = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {});
+    assert!(
+        matches!(refused, Err(ExperimentError::Refused(_))),
+        "{refused:?}"
+    );
+    let allowed = Options {
+        allow_config_change: true,
+        ..opts(out.clone(), true)
+    };
+    let mut lines = Vec::new();
+    let third = experiment::run(&cfg, &allowed, &mut |s| lines.push(s.to_string()))?;
+    assert_eq!(third.executed, vec![ids[5].clone()]);
+    assert_eq!(alpha_e(&ids[5])?, [0.5, 2.0][1 - best]);
+    assert!(copied(&lines, &ids[5]), "{lines:?}");
+    assert_eq!(weights(&ids[5])?, weights(&ids[2 + 1 - best])?);
+    Ok(())
+}
+
 /// The done-marker key the runner wrote before training runs and
 /// evaluations had keys of their own (xxh3 of one JSON object of the data
 /// cell's key, the teacher cell's key, the run config, the closed-loop

@@ -137,6 +137,79 @@ pub struct StudentRuns {
     pub train: toml::Table,
 }
 
+/// The validation metric a [`SelectSpec`] minimises, from the open loop of
+/// each candidate's final weights on the validation clips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SelectMetric {
+    /// Mean waypoint L2 over the horizons (ADE), metres (default).
+    #[default]
+    Ade,
+    /// Waypoint L2 at the last horizon (FDE, 2 s), metres.
+    Fde,
+}
+
+impl SelectMetric {
+    /// Its name in configs and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            SelectMetric::Ade => "ade",
+            SelectMetric::Fde => "fde",
+        }
+    }
+}
+
+/// One hyper-parameter chosen by the runner on the validation clips
+/// (`[[students.select]]`, `docs/experiments.md`, "Choosing a
+/// hyper-parameter"): for every student size, `variant` is trained with
+/// `seed` once per candidate value and evaluated open loop on the
+/// validation clips (never on the route set); the value with the lowest
+/// `metric` (the first on a tie) is then set in every cell of the variants
+/// `apply_to` at that size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectSpec {
+    /// The dotted run-config key, e.g. `kd.weights.alpha_e`.
+    pub key: String,
+    /// The candidate values (at least two).
+    pub values: Vec<toml::Value>,
+    /// The variant trained per candidate.
+    pub variant: Variant,
+    /// Its seed (default 0).
+    #[serde(default)]
+    pub seed: u64,
+    /// The variants whose cells take the chosen value (each listed in
+    /// `[students] runs`, none of which may set `key` itself).
+    pub apply_to: Vec<Variant>,
+    /// What is minimised (default `ade`).
+    #[serde(default)]
+    pub metric: SelectMetric,
+}
+
+impl SelectSpec {
+    /// The override `key=value` of candidate `k`.
+    pub fn override_of(&self, k: usize) -> String {
+        format!("{}={}", self.key, self.values[k])
+    }
+
+    /// Candidate `k` as a folder-name part: the key's last segment and the
+    /// value, other characters than `[A-Za-z0-9._-]` replaced by `_`
+    /// (`kd.weights.alpha_e`, 0.5 → `alpha_e-0.5`).
+    pub fn label(&self, k: usize) -> String {
+        let leaf = self.key.rsplit('.').next().unwrap_or(&self.key);
+        format!("{leaf}-{}", self.values[k])
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect()
+    }
+}
+
 /// The students: every size × `runs`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -152,6 +225,11 @@ pub struct StudentSpec {
     pub model: toml::Table,
     /// Variants and their seeds.
     pub runs: Vec<StudentRuns>,
+    /// Hyper-parameters the runner chooses on the validation clips before
+    /// the students of each size run (`[[students.select]]`, default none;
+    /// a variant takes values from at most one of them).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub select: Vec<SelectSpec>,
 }
 
 /// The cost model of `--dry-run`: estimates, not measurements. Seconds are
@@ -352,6 +430,9 @@ impl ExperimentConfig {
                 ));
             }
         }
+        for (i, sel) in self.students.select.iter().enumerate() {
+            self.check_select(origin, i, sel)?;
+        }
         let run_tables: Vec<(&toml::Table, String)> = [
             (&self.train, "train".to_string()),
             (&self.teacher.train, "teacher.train".to_string()),
@@ -448,14 +529,127 @@ impl ExperimentConfig {
         Ok(())
     }
 
+    fn check_select(&self, origin: &str, i: usize, sel: &SelectSpec) -> Result<()> {
+        let field = |f: &str| format!("students.select[{i}].{f}");
+        let parts: Vec<&str> = sel.key.split('.').collect();
+        if sel.key.is_empty() || parts.iter().any(|p| p.is_empty()) {
+            return Err(cfg_err(origin, &field("key"), "an empty key or key part"));
+        }
+        if RUNNER_KEYS.contains(&parts[0])
+            || sel.key == "validation.holdout"
+            || sel.key.starts_with("data.image")
+        {
+            return Err(cfg_err(
+                origin,
+                &field("key"),
+                format!("{} is set by the experiment runner", sel.key),
+            ));
+        }
+        if sel.values.len() < 2 {
+            return Err(cfg_err(
+                origin,
+                &field("values"),
+                "at least two candidates are needed",
+            ));
+        }
+        let mut shown: Vec<String> = sel.values.iter().map(|v| v.to_string()).collect();
+        shown.sort();
+        shown.dedup();
+        if shown.len() != sel.values.len() {
+            return Err(cfg_err(origin, &field("values"), "a value is repeated"));
+        }
+        let mut labels: Vec<String> = (0..sel.values.len()).map(|k| sel.label(k)).collect();
+        labels.sort();
+        labels.dedup();
+        if labels.len() != sel.values.len() {
+            return Err(cfg_err(
+                origin,
+                &field("values"),
+                "two values give the same folder name",
+            ));
+        }
+        if sel.apply_to.is_empty() {
+            return Err(cfg_err(origin, &field("apply_to"), "empty"));
+        }
+        for v in &sel.apply_to {
+            if self.students.select[..i]
+                .iter()
+                .any(|o| o.apply_to.contains(v))
+            {
+                return Err(cfg_err(
+                    origin,
+                    &field("apply_to"),
+                    format!("{v} takes a value from an earlier [[students.select]] already"),
+                ));
+            }
+            let Some(k) = self.students.runs.iter().position(|r| r.variant == *v) else {
+                return Err(cfg_err(
+                    origin,
+                    &field("apply_to"),
+                    format!("{v} is not in [students] runs"),
+                ));
+            };
+            let mut t: &toml::Table = &self.students.runs[k].train;
+            let mut set = false;
+            for (i, p) in parts.iter().enumerate() {
+                match t.get(*p) {
+                    Some(toml::Value::Table(sub)) if i + 1 < parts.len() => t = sub,
+                    Some(_) if i + 1 == parts.len() => set = true,
+                    _ => break,
+                }
+            }
+            if set {
+                return Err(cfg_err(
+                    origin,
+                    &format!("students.runs[{k}].train.{}", sel.key),
+                    format!("is chosen by students.select[{i}]"),
+                ));
+            }
+        }
+        // every candidate must resolve for every variant it reaches
+        for p in &self.students.sizes {
+            for k in 0..sel.values.len() {
+                for v in std::iter::once(sel.variant).chain(sel.apply_to.iter().copied()) {
+                    self.run_config_with(Some((*p, v)), sel.seed, 0.2, Some(&sel.override_of(k)))
+                        .map_err(|e| {
+                            let detail = match e {
+                                ExperimentError::Config { detail, .. } => detail,
+                                other => other.to_string(),
+                            };
+                            cfg_err(
+                                origin,
+                                &format!("students.select[{i}].values[{k}]"),
+                                format!("{} for {v}: {detail}", sel.override_of(k)),
+                            )
+                        })?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The resolved run config of the teacher (`student = None`) or of a
     /// student (`Some((size, variant))`), with `seed` and the validation
-    /// `holdout` share.
+    /// `holdout` share. A `[[students.select]]` key keeps its value from the
+    /// tables; the runner sets the chosen one through
+    /// [`ExperimentConfig::run_config_with`].
     pub fn run_config(
         &self,
         student: Option<(Preset, Variant)>,
         seed: u64,
         holdout: f64,
+    ) -> Result<RunConfig> {
+        self.run_config_with(student, seed, holdout, None)
+    }
+
+    /// [`ExperimentConfig::run_config`] with one more `key=value` override
+    /// applied last (a `[[students.select]]` candidate or the chosen value).
+    pub fn run_config_with(
+        &self,
+        student: Option<(Preset, Variant)>,
+        seed: u64,
+        holdout: f64,
+        select: Option<&str>,
     ) -> Result<RunConfig> {
         let mut t = self.train.clone();
         let arch = |p: Preset, over: &toml::Table| -> Result<toml::Value> {
@@ -501,6 +695,9 @@ impl ExperimentConfig {
                 format!("validation.holdout={holdout}"),
             ],
         )?;
+        if let Some(o) = select {
+            apply_overrides(&mut t, &[o.to_string()])?;
+        }
         let origin = format!("{} [{role}]", self.name);
         let cfg: RunConfig = t
             .try_into()
@@ -578,6 +775,72 @@ mod tests {
         let text = format!("{SMOKE}\n[closed_loop]\nworkers = 0\n");
         let e = ExperimentConfig::from_toml_str(&text, "smoke.toml").unwrap_err();
         assert!(e.to_string().contains("closed_loop.workers"), "{e}");
+    }
+
+    fn with_select(body: &str) -> std::result::Result<ExperimentConfig, String> {
+        ExperimentConfig::from_toml_str(
+            &format!("{SMOKE}\n[[students.select]]\n{body}"),
+            "smoke.toml",
+        )
+        .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_selection_is_checked_and_resolves_its_candidates() {
+        let ok = with_select(
+            "key = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]",
+        )
+        .unwrap();
+        let sel = &ok.students.select[0];
+        assert_eq!((sel.seed, sel.metric), (0, SelectMetric::Ade));
+        assert_eq!(sel.label(1), "alpha_e-2.0");
+        assert_eq!(sel.override_of(0), "kd.weights.alpha_e=0.5");
+        let b = ok
+            .run_config_with(
+                Some((Preset::Tcp5m, Variant::Bucketkd)),
+                0,
+                0.25,
+                Some(&sel.override_of(1)),
+            )
+            .unwrap();
+        assert_eq!(b.kd.weights.alpha_e, 2.0);
+        // a config without a selection serialises as before (recorded
+        // experiment.toml files still compare equal)
+        let plain = ExperimentConfig::from_toml_str(SMOKE, "smoke.toml").unwrap();
+        assert!(!plain.to_toml().unwrap().contains("select"));
+        let base = "variant = \"bucketkd\"\napply_to = [\"bucketkd\"]";
+        for (body, field) in [
+            (format!("key = \"kd.weights.alpha_e\"\nvalues = [0.5]\n{base}"), "students.select[0].values"),
+            (format!("key = \"kd.weights.alpha_e\"\nvalues = [0.5, 0.5]\n{base}"), "students.select[0].values"),
+            (format!("key = \"seed\"\nvalues = [1, 2]\n{base}"), "students.select[0].key"),
+            (format!("key = \"kd.weights.nope\"\nvalues = [1.0, 2.0]\n{base}"), "students.select[0].values[0]"),
+            (
+                "key = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"plankd\"]".to_string(),
+                "students.select[0].apply_to",
+            ),
+            (
+                format!("key = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\n{base}\n[[students.select]]\nkey = \"kd.weights.alpha_e\"\nvalues = [1.0, 2.0]\n{base}"),
+                "students.select[1].apply_to",
+            ),
+        ] {
+            let e = with_select(&body).unwrap_err();
+            assert!(e.contains(field), "{body}: {e}");
+        }
+        // a runs entry that sets the chosen key itself is refused
+        let text = SMOKE.replace(
+            "{ variant = \"bucketkd\", seeds = [0] }",
+            "{ variant = \"bucketkd\", seeds = [0], train.kd.weights.alpha_e = 0.5 }",
+        );
+        let e = ExperimentConfig::from_toml_str(
+            &format!("{text}\n[[students.select]]\nkey = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\n{base}"),
+            "smoke.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("students.runs[1].train.kd.weights.alpha_e"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -142,3 +142,50 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
         safety_frames: ol.map_or(0, |o| o.safety.samples),
     })
 }
+
+/// What a `[students.select]` candidate's evaluation gave: the open loop of
+/// its final weights on the validation clips (all frames).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OpenLoopNumbers {
+    /// Mean waypoint L2 over the horizons (ADE), metres.
+    pub ade: f64,
+    /// Waypoint L2 at the last horizon (FDE), metres.
+    pub fde: f64,
+    /// Waypoint L2 per horizon, metres.
+    pub l2: Vec<f64>,
+    /// Validation samples counted.
+    pub samples: usize,
+}
+
+/// Evaluates one model open loop only (no closed loop: a candidate is never
+/// driven on the route set); `eval.json` and `eval.md` land in `m.out`.
+/// `m`'s route and closed-loop fields are not used.
+pub fn evaluate_open_loop(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<OpenLoopNumbers> {
+    let req = EvalRequest {
+        name: m.name.to_string(),
+        model: m.model.clone(),
+        weights: m.weights.to_path_buf(),
+        open_loop: Some(OpenLoopSpec {
+            clips: m.val_clips.to_vec(),
+            data: m.data.clone(),
+            batch_size: m.batch_size,
+            workers: 2,
+        }),
+        closed_loop: None,
+        latency: None,
+        device: m.device,
+        out: m.out.to_path_buf(),
+        restart: false,
+    };
+    let mut prefixed = |s: &str| log(&format!("[{}]   {s}", m.name));
+    let report = eval::evaluate(&req, &mut prefixed)?;
+    let o = report.open_loop.as_ref().ok_or_else(|| {
+        ExperimentError::Refused(format!("{}: the evaluation ran no open loop", m.name))
+    })?;
+    Ok(OpenLoopNumbers {
+        ade: o.all.ade,
+        fde: o.all.fde,
+        l2: o.all.l2.clone(),
+        samples: o.all.samples,
+    })
+}

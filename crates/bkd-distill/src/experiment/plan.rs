@@ -24,6 +24,20 @@ pub enum CellKind {
         /// Its preset.
         size: Preset,
     },
+    /// Train one `[[students.select]]` candidate and evaluate it open loop
+    /// on the validation clips only.
+    Select {
+        /// The selection's index in `[[students.select]]`.
+        spec: usize,
+        /// The student preset.
+        size: Preset,
+        /// The variant trained.
+        variant: Variant,
+        /// Its seed.
+        seed: u64,
+        /// The candidate's index in `[students.select] values`.
+        value: usize,
+    },
     /// Train (variant `none`) or distil one student and evaluate it.
     Student {
         /// Its preset.
@@ -93,6 +107,19 @@ pub fn steps_of(rc: &RunConfig, train_samples: usize) -> u64 {
 /// / `[closed_loop] workers` (as if the routes driven at once shared the
 /// cores perfectly, which a CPU does not quite do).
 pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps: u64) -> f64 {
+    train_estimate(cfg, rc, size, steps) + closed_loop_estimate(cfg, size)
+}
+
+/// The closed-loop part of [`run_estimate`].
+fn closed_loop_estimate(cfg: &ExperimentConfig, size: Preset) -> f64 {
+    let frame = cfg.cost.frame_s.get(size.name()).copied().unwrap_or(0.0);
+    let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
+    routes as f64 * cfg.cost.frames_per_route * frame / cfg.closed_loop.workers.max(1) as f64
+}
+
+/// [`run_estimate`] without the closed loop: training, its validation
+/// passes and the final open loop (a `[students.select]` candidate's cost).
+pub fn train_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps: u64) -> f64 {
     let c = &cfg.cost;
     let (train_n, val_n) = nominal_samples(cfg);
     let px = scale(cfg.image, c.ref_image);
@@ -113,15 +140,23 @@ pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps:
         0 => 0,
         k => full_epochs / k as u64,
     } + 1;
-    let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
-    steps as f64 * step * px * batch
-        + val_passes as f64 * val_n as f64 * frame * px
-        + routes as f64 * c.frames_per_route * frame / cfg.closed_loop.workers.max(1) as f64
+    steps as f64 * step * px * batch + val_passes as f64 * val_n as f64 * frame * px
 }
 
 /// The cells of `cfg` in the order they run: the dataset, the teacher, then
-/// every size × variant × seed (sizes largest first, variants in config
-/// order, seeds ascending). Steps and costs use the nominal sample counts.
+/// per student size its `[[students.select]]` candidates (in config and
+/// `values` order) and every variant × seed (sizes in preset order,
+/// variants in config order, seeds ascending). Steps and costs use the
+/// nominal sample counts (a variant that takes a chosen value is planned
+/// with the first candidate: no candidate changes a step count); the
+/// student cell of a selection's own variant and seed is estimated without
+/// its training, which it copies from the chosen candidate.
+///
+/// Ids: `NN-<what>` with NN counting the data, teacher and student cells,
+/// and `sel-<size>-<variant>-s<seed>-<key>-<value>` for a candidate, so
+/// that adding a selection to an experiment renames none of its cells
+/// (with `--allow-config-change`, those whose inputs did not change are
+/// kept).
 pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
     let (train_n, _) = nominal_samples(cfg);
     let holdout = holdout_for(cfg.data.train_clips, cfg.data.val_clips);
@@ -147,23 +182,61 @@ pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
     let mut sizes = cfg.students.sizes.clone();
     sizes.sort();
     sizes.dedup();
+    let mut numbered = cells.len();
     for size in sizes {
+        for (spec, sel) in cfg.students.select.iter().enumerate() {
+            for k in 0..sel.values.len() {
+                let rc = cfg.run_config_with(
+                    Some((size, sel.variant)),
+                    sel.seed,
+                    holdout,
+                    Some(&sel.override_of(k)),
+                )?;
+                let steps = steps_of(&rc, train_n);
+                cells.push(Cell {
+                    id: format!("sel-{size}-{}-s{}-{}", sel.variant, sel.seed, sel.label(k)),
+                    kind: CellKind::Select {
+                        spec,
+                        size,
+                        variant: sel.variant,
+                        seed: sel.seed,
+                        value: k,
+                    },
+                    steps,
+                    estimate_s: train_estimate(cfg, &rc, size, steps),
+                });
+            }
+        }
         for r in &cfg.students.runs {
             let mut seeds = r.seeds.clone();
             seeds.sort_unstable();
             for seed in seeds {
                 let rc = cfg.run_config(Some((size, r.variant)), seed, holdout)?;
                 let steps = steps_of(&rc, train_n);
+                // The cell that trains what the chosen candidate trained (the
+                // selection's own variant and seed, taking its value) copies
+                // that run: only its evaluation costs time.
+                let twin = cfg.students.select.iter().any(|sel| {
+                    sel.variant == r.variant
+                        && sel.seed == seed
+                        && sel.apply_to.contains(&r.variant)
+                });
+                let training = if twin {
+                    train_estimate(cfg, &rc, size, steps) - train_estimate(cfg, &rc, size, 0)
+                } else {
+                    0.0
+                };
                 cells.push(Cell {
-                    id: format!("{:02}-{size}-{}-s{seed}", cells.len(), r.variant),
+                    id: format!("{numbered:02}-{size}-{}-s{seed}", r.variant),
                     kind: CellKind::Student {
                         size,
                         variant: r.variant,
                         seed,
                     },
                     steps,
-                    estimate_s: run_estimate(cfg, &rc, size, steps),
+                    estimate_s: run_estimate(cfg, &rc, size, steps) - training,
                 });
+                numbered += 1;
             }
         }
     }
@@ -198,9 +271,22 @@ pub fn describe(cfg: &ExperimentConfig, cells: &[Cell]) -> String {
                 variant,
                 seed,
             } => format!("{size} {variant} seed {seed}, evaluate"),
+            CellKind::Select {
+                spec,
+                size,
+                variant,
+                value,
+                ..
+            } => format!(
+                "{size} {variant} {}, validation only",
+                cfg.students
+                    .select
+                    .get(spec)
+                    .map_or(String::new(), |s| s.override_of(value))
+            ),
         };
         s.push_str(&format!(
-            "  {:<32} {:<40} {:>7} steps  ~{}\n",
+            "  {:<40} {:<56} {:>5} steps  ~{}\n",
             c.id,
             what,
             c.steps,

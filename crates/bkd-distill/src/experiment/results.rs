@@ -127,6 +127,7 @@ impl RouteEnds {
 pub fn behaviours(out: &Path, records: &[CellRecord]) -> Vec<Behaviour> {
     records
         .iter()
+        .filter(|r| r.metrics.is_some())
         .filter_map(|r| {
             let eval = out.join(r.eval.as_deref()?);
             let stop = eval_view(&eval.join("eval.json"))
@@ -482,6 +483,7 @@ pub fn markdown(
         s.push_str("\n## Ablation\n\n| student | modules | seeds | DS | RC | success | collisions/km | open-loop L2 | safety-frame L2 |\n|---|---|---|---|---|---|---|---|---|\n");
         s.push_str(&abl);
     }
+    s.push_str(&selection_markdown(cfg, records));
     // Noise: paired per-route comparisons.
     let pairs = [
         (Variant::Bucketkd, Variant::Plankd),
@@ -558,16 +560,101 @@ pub fn markdown(
     for r in records.iter().filter(|r| r.run.is_some()) {
         let run = r.run.clone().unwrap_or_default();
         let m = r.metrics.as_ref();
+        let l2 = m
+            .and_then(|m| m.open_loop_l2)
+            .or_else(|| r.selection.as_ref().and_then(|x| x.ade));
         s.push_str(&format!(
             "| {} | {} | {} | {} | [loss]({run}/curves/loss.png), [val]({run}/curves/val.png) | [{}]({}/eval.md) | {:.0} |\n",
             r.id,
             r.steps,
             m.map_or("-".into(), |m| format!("{:.1}", m.driving_score)),
-            m.and_then(|m| m.open_loop_l2).map_or("-".into(), |x| format!("{x:.3}")),
+            l2.map_or("-".into(), |x| format!("{x:.3}")),
             r.eval.clone().unwrap_or_default(),
             r.eval.clone().unwrap_or_default(),
             r.seconds,
         ));
+    }
+    s
+}
+
+/// The `[students.select]` section: every candidate's validation numbers
+/// and the value chosen per student size (empty without a selection).
+fn selection_markdown(cfg: &ExperimentConfig, records: &[CellRecord]) -> String {
+    let mut s = String::new();
+    if !cfg.students.select.is_empty() {
+        s.push_str("\n## Chosen on the validation clips\n");
+    }
+    for (spec, sel) in cfg.students.select.iter().enumerate() {
+        s.push_str(&selection_table(cfg, spec, sel, records));
+    }
+    s
+}
+
+/// One `[[students.select]]`'s table.
+fn selection_table(
+    cfg: &ExperimentConfig,
+    spec: usize,
+    sel: &super::SelectSpec,
+    records: &[CellRecord],
+) -> String {
+    let mut s = format!(
+        "\n`{}` for {}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips only (never driven on the routes); the lowest validation {} (the first on a tie) is set in every cell of {}. L2 per horizon in m.\n\n| student | {} | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|\n",
+        sel.key,
+        sel.apply_to
+            .iter()
+            .map(|v| v.name())
+            .collect::<Vec<_>>()
+            .join(", "),
+        sel.variant,
+        sel.seed,
+        sel.metric.name().to_uppercase(),
+        sel.apply_to
+            .iter()
+            .map(|v| v.name())
+            .collect::<Vec<_>>()
+            .join(", "),
+        sel.key,
+    );
+    let mut sizes = cfg.students.sizes.clone();
+    sizes.sort();
+    sizes.dedup();
+    for size in sizes {
+        let chosen = super::choose(spec, sel, size, records).ok().flatten();
+        for r in records {
+            let (
+                CellKind::Select {
+                    spec: i,
+                    size: sz,
+                    value,
+                    ..
+                },
+                Some(x),
+            ) = (r.kind, &r.selection)
+            else {
+                continue;
+            };
+            if (i, sz) != (spec, size) {
+                continue;
+            }
+            let f = |v: Option<f64>| v.map_or("not finite".into(), |v| format!("{v:.3}"));
+            s.push_str(&format!(
+                "| {size} | {} | {} | {} | {} | {} | {} |\n",
+                x.value,
+                f(x.ade),
+                f(x.fde),
+                x.l2.iter()
+                    .map(|v| format!("{v:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(" / "),
+                x.samples,
+                if chosen == Some(value) { "**yes**" } else { "" },
+            ));
+        }
+        if chosen.is_none() {
+            s.push_str(&format!(
+                "\n{size}: not chosen yet (a candidate is not done).\n"
+            ));
+        }
     }
     s
 }
@@ -773,6 +860,7 @@ mod tests {
                 safety_l2: None,
                 safety_frames: 0,
             }),
+            selection: None,
             seconds: 0.0,
         }
     }
