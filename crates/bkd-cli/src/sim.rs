@@ -306,20 +306,7 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         restart: e.restart,
     };
     let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
-        eprintln!(
-            "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1} ({:?}){}{}",
-            r.id,
-            r.scenario,
-            r.route_completion,
-            r.infraction_penalty,
-            r.score,
-            r.end_reason,
-            if resumed { " [resumed]" } else { "" },
-            r.error
-                .as_ref()
-                .map(|x| format!(" error: {x}"))
-                .unwrap_or_default()
-        );
+        eprintln!("{}", r.progress_line(done, total, resumed));
     };
     let res = bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
         evaluate_pool(&routes, &mut policies, &cfg, &mut progress)

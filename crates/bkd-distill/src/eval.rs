@@ -593,21 +593,7 @@ fn closed_loop(
             &routes,
             &mut policies,
             &cfg,
-            &mut |done, total, r, resumed| {
-                progress(&format!(
-                    "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1}{}{}",
-                    r.id,
-                    r.scenario,
-                    r.route_completion,
-                    r.infraction_penalty,
-                    r.score,
-                    if resumed { " [resumed]" } else { "" },
-                    r.error
-                        .as_ref()
-                        .map(|e| format!(" error: {e}"))
-                        .unwrap_or_default()
-                ))
-            },
+            &mut |done, total, r, resumed| progress(&r.progress_line(done, total, resumed)),
         )
     })?;
     progress(&format!("closed loop: {}", res.summary.one_line()));

@@ -500,6 +500,27 @@ impl RouteResult {
         }
     }
 
+    /// The one-line progress report of route `done` of `total`, as `bkd
+    /// eval` and `bkd sim eval` print it: id, scenario, RC, penalty, score,
+    /// end reason, ` [resumed]` when the route file was reused, and the
+    /// error of a failed route.
+    pub fn progress_line(&self, done: usize, total: usize, resumed: bool) -> String {
+        format!(
+            "route {done}/{total} #{} {}: RC {:.1} penalty {:.3} score {:.1} ({:?}){}{}",
+            self.id,
+            self.scenario,
+            self.route_completion,
+            self.infraction_penalty,
+            self.score,
+            self.end_reason,
+            if resumed { " [resumed]" } else { "" },
+            self.error
+                .as_ref()
+                .map(|e| format!(" error: {e}"))
+                .unwrap_or_default()
+        )
+    }
+
     /// A route that failed to run: score 0.
     pub fn failed(id: usize, scenario: &str, seed: u64, length_m: f64, reason: String) -> Self {
         RouteResult {
@@ -586,5 +607,31 @@ pub fn summarise(results: &[RouteResult], total: usize) -> Summary {
         km_driven: km,
         routes_total: total,
         routes_run: ran,
+    }
+}
+
+#[cfg(test)]
+mod progress_tests {
+    use super::*;
+
+    #[test]
+    fn the_progress_line_names_the_end_the_reuse_and_the_error() {
+        let r = RouteResult::failed(4, "TJunctionMerge", 9, 120.0, "no weights".into());
+        assert_eq!(
+            r.progress_line(2, 27, false),
+            "route 2/27 #4 TJunctionMerge: RC 0.0 penalty 1.000 score 0.0 (PolicyError) error: no weights"
+        );
+        let ok = RouteResult {
+            error: None,
+            route_completion: 100.0,
+            infraction_penalty: 0.6,
+            score: 60.0,
+            end_reason: EndReason::Completed,
+            ..r
+        };
+        assert_eq!(
+            ok.progress_line(27, 27, true),
+            "route 27/27 #4 TJunctionMerge: RC 100.0 penalty 0.600 score 60.0 (Completed) [resumed]"
+        );
     }
 }
