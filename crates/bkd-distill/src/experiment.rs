@@ -211,7 +211,7 @@ pub struct DataRecord {
     pub routes: Vec<(usize, String, u64)>,
 }
 
-/// What a `[students.select]` candidate's cell produced.
+/// What a `[[students.select]]` candidate's cell produced.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SelectionRecord {
     /// The run-config key.
@@ -951,6 +951,23 @@ fn parameters(m: &TcpConfig) -> Result<i64> {
     Ok(bkd_tcp::model::parameter_count(&model.vs))
 }
 
+/// The teacher a cell learns from: `None` when it does not distil; refused
+/// when it distils and the plan has none.
+fn teacher_of<'a>(
+    cell: &Cell,
+    distil: bool,
+    teacher: Option<&'a Teacher>,
+) -> Result<Option<&'a Teacher>> {
+    match (distil, teacher) {
+        (false, _) => Ok(None),
+        (true, Some(t)) => Ok(Some(t)),
+        (true, None) => Err(ExperimentError::Refused(format!(
+            "{} distils but the plan has no teacher",
+            cell.id
+        ))),
+    }
+}
+
 /// Refuses a training run whose loader did not hold out exactly the
 /// validation clips of the data cell.
 fn check_held_out(out: &Path, run_dir: &Path, d: &DataRecord) -> Result<()> {
@@ -1014,16 +1031,7 @@ fn select_cell(
         .as_ref()
         .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
     let (rc, distil) = cell_run_config(cfg, cell, d.holdout, &Chosen::new())?;
-    let teacher = match (distil, teacher) {
-        (false, _) => None,
-        (true, Some(t)) => Some(t),
-        (true, None) => {
-            return Err(ExperimentError::Refused(format!(
-                "{} distils but the plan has no teacher",
-                cell.id
-            )));
-        }
-    };
+    let teacher = teacher_of(cell, distil, teacher)?;
     let keys = CellKeys::new(cfg, &rc, teacher)?;
     let key = select_key(sel.metric, &keys.train);
     if let Some(r) = ctx.current(&cell.id, &key)? {
@@ -1133,16 +1141,7 @@ fn model_cell(
         .as_ref()
         .ok_or_else(|| ExperimentError::Refused("the data cell's record has no data".into()))?;
     let (rc, distil) = cell_run_config(cfg, cell, d.holdout, chosen)?;
-    let teacher = match (distil, teacher) {
-        (false, _) => None,
-        (true, Some(t)) => Some(t),
-        (true, None) => {
-            return Err(ExperimentError::Refused(format!(
-                "{} distils but the plan has no teacher",
-                cell.id
-            )));
-        }
-    };
+    let teacher = teacher_of(cell, distil, teacher)?;
     let keys = CellKeys::new(cfg, &rc, teacher)?;
     if let Some(r) = ctx.current(&cell.id, &keys.cell)? {
         return Ok(r);

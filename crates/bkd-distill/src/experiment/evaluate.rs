@@ -71,6 +71,34 @@ pub struct ModelEval<'a> {
     pub out: &'a Path,
 }
 
+/// Runs [`eval::evaluate`] on `m`: open loop on the validation clips, and
+/// the closed loop `closed_loop` when given; progress lines prefixed with
+/// the cell id.
+fn run_eval(
+    m: &ModelEval,
+    closed_loop: Option<ClosedLoopSpec>,
+    log: &mut dyn FnMut(&str),
+) -> Result<eval::EvalReport> {
+    let req = EvalRequest {
+        name: m.name.to_string(),
+        model: m.model.clone(),
+        weights: m.weights.to_path_buf(),
+        open_loop: Some(OpenLoopSpec {
+            clips: m.val_clips.to_vec(),
+            data: m.data.clone(),
+            batch_size: m.batch_size,
+            workers: 2,
+        }),
+        closed_loop,
+        latency: None,
+        device: m.device,
+        out: m.out.to_path_buf(),
+        restart: false,
+    };
+    let mut prefixed = |s: &str| log(&format!("[{}]   {s}", m.name));
+    Ok(eval::evaluate(&req, &mut prefixed)?)
+}
+
 /// Evaluates one model and returns its numbers; `eval.json` and `eval.md`
 /// land in `m.out` (the closed loop resumes route by route there).
 pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMetrics> {
@@ -93,24 +121,7 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
             m.name
         )));
     }
-    let req = EvalRequest {
-        name: m.name.to_string(),
-        model: m.model.clone(),
-        weights: m.weights.to_path_buf(),
-        open_loop: Some(OpenLoopSpec {
-            clips: m.val_clips.to_vec(),
-            data: m.data.clone(),
-            batch_size: m.batch_size,
-            workers: 2,
-        }),
-        closed_loop: Some(spec),
-        latency: None,
-        device: m.device,
-        out: m.out.to_path_buf(),
-        restart: false,
-    };
-    let mut prefixed = |s: &str| log(&format!("[{}]   {s}", m.name));
-    let report = eval::evaluate(&req, &mut prefixed)?;
+    let report = run_eval(m, Some(spec), log)?;
     let cl = report.closed_loop.as_ref().ok_or_else(|| {
         ExperimentError::Refused(format!("{}: the evaluation ran no closed loop", m.name))
     })?;
@@ -161,24 +172,7 @@ pub struct OpenLoopNumbers {
 /// driven on the route set); `eval.json` and `eval.md` land in `m.out`.
 /// `m`'s route and closed-loop fields are not used.
 pub fn evaluate_open_loop(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<OpenLoopNumbers> {
-    let req = EvalRequest {
-        name: m.name.to_string(),
-        model: m.model.clone(),
-        weights: m.weights.to_path_buf(),
-        open_loop: Some(OpenLoopSpec {
-            clips: m.val_clips.to_vec(),
-            data: m.data.clone(),
-            batch_size: m.batch_size,
-            workers: 2,
-        }),
-        closed_loop: None,
-        latency: None,
-        device: m.device,
-        out: m.out.to_path_buf(),
-        restart: false,
-    };
-    let mut prefixed = |s: &str| log(&format!("[{}]   {s}", m.name));
-    let report = eval::evaluate(&req, &mut prefixed)?;
+    let report = run_eval(m, None, log)?;
     let o = report.open_loop.as_ref().ok_or_else(|| {
         ExperimentError::Refused(format!("{}: the evaluation ran no open loop", m.name))
     })?;
