@@ -421,7 +421,7 @@ fn paper_config_plans_every_cell() -> R {
     assert!(cells.iter().all(|c| c.estimate_s > 0.0));
     let text = experiment::plan::describe(&cfg, &cells);
     assert!(text.contains("ESTIMATE"));
-    for name in ["cpu-small", "gpu-short"] {
+    for name in ["cpu-small", "cpu-small-data", "gpu-short"] {
         let c = ExperimentConfig::load(&config(name))?;
         let n = experiment::cells(&c)?.len();
         assert!(n >= 7, "{name}: {n} cells");
