@@ -1064,22 +1064,15 @@ fn select_cell(
     ));
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
     let o = evaluate::evaluate_open_loop(
-        &evaluate::ModelEval {
-            name: &cell.id,
-            model: &rc.model,
-            weights: &weights,
-            data: rc.validation_data(),
-            batch_size: rc.validation.batch_size,
-            val_clips: &val_clips,
-            routes: &[],
-            route_seed: cfg.routes.seed,
-            per_type: cfg.routes.per_type,
-            limit: cfg.routes.limit,
-            camera: (cfg.data.camera_width, cfg.data.camera_height),
-            closed_loop: &cfg.closed_loop,
-            device: ctx.opts.device,
-            out: &eval_dir,
-        },
+        &evaluate::ModelEval::of_run(
+            cfg,
+            &rc,
+            &cell.id,
+            &weights,
+            &val_clips,
+            ctx.opts.device,
+            &eval_dir,
+        ),
         ctx.log,
     )?;
     let finite = |x: f64| x.is_finite().then_some(x);
@@ -1177,20 +1170,16 @@ fn model_cell(
     let routes = data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit);
     let mut metrics = evaluate::evaluate_model(
         &evaluate::ModelEval {
-            name: &cell.id,
-            model: &rc.model,
-            weights: &weights,
-            data: rc.validation_data(),
-            batch_size: rc.validation.batch_size,
-            val_clips: &val_clips,
             routes: &routes,
-            route_seed: cfg.routes.seed,
-            per_type: cfg.routes.per_type,
-            limit: cfg.routes.limit,
-            camera: (cfg.data.camera_width, cfg.data.camera_height),
-            closed_loop: &cfg.closed_loop,
-            device: ctx.opts.device,
-            out: &eval_dir,
+            ..evaluate::ModelEval::of_run(
+                cfg,
+                &rc,
+                &cell.id,
+                &weights,
+                &val_clips,
+                ctx.opts.device,
+                &eval_dir,
+            )
         },
         ctx.log,
     )?;

@@ -12,7 +12,8 @@ use bkd_tcp::TcpConfig;
 use tch::Device;
 
 use super::config::ClosedLoopSettings;
-use super::{CellMetrics, ExperimentError, Result, RouteScore};
+use super::{CellMetrics, ExperimentConfig, ExperimentError, Result, RouteScore};
+use crate::config::RunConfig;
 use crate::eval::{self, ClosedLoopSpec, EvalRequest, OpenLoopSpec};
 
 /// Bumped when what a cell's evaluation measures changes (part of every
@@ -69,6 +70,40 @@ pub struct ModelEval<'a> {
     pub device: Device,
     /// The evaluation folder.
     pub out: &'a Path,
+}
+
+impl<'a> ModelEval<'a> {
+    /// The evaluation of run `rc`'s `weights` as the experiment `cfg` sets
+    /// it: the run's reader settings and validation batch size, the
+    /// config's route set, camera and closed-loop settings. `routes` (the
+    /// data cell's route list, checked by [`evaluate_model`]) starts empty,
+    /// which is all [`evaluate_open_loop`] needs.
+    pub fn of_run(
+        cfg: &'a ExperimentConfig,
+        rc: &'a RunConfig,
+        name: &'a str,
+        weights: &'a Path,
+        val_clips: &'a [PathBuf],
+        device: Device,
+        out: &'a Path,
+    ) -> Self {
+        ModelEval {
+            name,
+            model: &rc.model,
+            weights,
+            data: rc.validation_data(),
+            batch_size: rc.validation.batch_size,
+            val_clips,
+            routes: &[],
+            route_seed: cfg.routes.seed,
+            per_type: cfg.routes.per_type,
+            limit: cfg.routes.limit,
+            camera: (cfg.data.camera_width, cfg.data.camera_height),
+            closed_loop: &cfg.closed_loop,
+            device,
+            out,
+        }
+    }
 }
 
 /// Runs [`eval::evaluate`] on `m`: open loop on the validation clips, and

@@ -597,22 +597,18 @@ fn selection_table(
     sel: &super::SelectSpec,
     records: &[CellRecord],
 ) -> String {
+    let apply_to = sel
+        .apply_to
+        .iter()
+        .map(|v| v.name())
+        .collect::<Vec<_>>()
+        .join(", ");
     let mut s = format!(
-        "\n`{}` for {}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips only (never driven on the routes); the lowest validation {} (the first on a tie) is set in every cell of {}. L2 per horizon in m.\n\n| student | {} | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|\n",
+        "\n`{}` for {apply_to}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips only (never driven on the routes); the lowest validation {} (the first on a tie) is set in every cell of {apply_to}. L2 per horizon in m.\n\n| student | {} | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|\n",
         sel.key,
-        sel.apply_to
-            .iter()
-            .map(|v| v.name())
-            .collect::<Vec<_>>()
-            .join(", "),
         sel.variant,
         sel.seed,
         sel.metric.name().to_uppercase(),
-        sel.apply_to
-            .iter()
-            .map(|v| v.name())
-            .collect::<Vec<_>>()
-            .join(", "),
         sel.key,
     );
     let mut sizes = cfg.students.sizes.clone();
