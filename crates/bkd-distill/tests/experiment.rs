@@ -421,11 +421,25 @@ fn paper_config_plans_every_cell() -> R {
     assert!(cells.iter().all(|c| c.estimate_s > 0.0));
     let text = experiment::plan::describe(&cfg, &cells);
     assert!(text.contains("ESTIMATE"));
-    for name in ["cpu-small", "cpu-small-data", "gpu-short"] {
+    // cpu-small: data, teacher, 6 alpha_e candidates, 3 × 3 seeds and the
+    // two ablations; cpu-small-data: data, teacher, 3 plain, 2 distilled;
+    // cpu-small-routes: data, teacher, 3 plain (on 81 routes)
+    for (name, want) in [
+        ("cpu-small", 19),
+        ("cpu-small-data", 7),
+        ("cpu-small-routes", 5),
+    ] {
         let c = ExperimentConfig::load(&config(name))?;
-        let n = experiment::cells(&c)?.len();
-        assert!(n >= 7, "{name}: {n} cells");
+        assert_eq!(experiment::cells(&c)?.len(), want, "{name}");
     }
+    let routes = ExperimentConfig::load(&config("cpu-small-routes"))?;
+    assert_eq!(
+        routes.routes.per_type, 9,
+        "cpu-small-routes drives 81 routes"
+    );
+    let c = ExperimentConfig::load(&config("gpu-short"))?;
+    let n = experiment::cells(&c)?.len();
+    assert!(n >= 7, "gpu-short: {n} cells");
     Ok(())
 }
 
