@@ -423,7 +423,7 @@ fn paper_config_plans_every_cell() -> R {
     assert!(text.contains("ESTIMATE"));
     // cpu-small: data, teacher, 6 alpha_e candidates, 3 × 3 seeds and the
     // two ablations; cpu-small-data: data, teacher, 3 plain, 2 distilled;
-    // cpu-small-routes: data, teacher, 3 plain (on 81 routes)
+    // cpu-small-routes: data, teacher, 3 plain (on 54 routes)
     for (name, want) in [
         ("cpu-small", 19),
         ("cpu-small-data", 7),
@@ -434,8 +434,8 @@ fn paper_config_plans_every_cell() -> R {
     }
     let routes = ExperimentConfig::load(&config("cpu-small-routes"))?;
     assert_eq!(
-        routes.routes.per_type, 9,
-        "cpu-small-routes drives 81 routes"
+        routes.routes.per_type, 6,
+        "cpu-small-routes drives 54 routes"
     );
     let c = ExperimentConfig::load(&config("gpu-short"))?;
     let n = experiment::cells(&c)?.len();
