@@ -233,6 +233,19 @@ pub struct SelectionRecord {
     pub l2: Vec<f64>,
     /// Validation samples counted.
     pub samples: usize,
+    /// Driving score on the `[validation_routes]`, 0–100 (`val_ds` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ds: Option<f64>,
+    /// Route completion on them, percent (`val_ds` only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rc: Option<f64>,
+    /// Validation routes driven (`val_ds` only; 0 otherwise).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub routes: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// A cell's done marker (`cells/<id>/done.json`).
@@ -659,8 +672,8 @@ fn train_run(
 pub type Chosen = std::collections::BTreeMap<(usize, bkd_tcp::Preset), usize>;
 
 /// The candidate the `spec`-th selection `sel` chooses among the done
-/// `records` of `size`'s candidate cells: the lowest finite score, the
-/// first on a tie. `None` while a candidate is not done; refused when none
+/// `records` of `size`'s candidate cells: the best finite score (the
+/// lowest, or the highest for a maximised metric), the first on a tie. `None` while a candidate is not done; refused when none
 /// has a finite score.
 pub fn choose(
     spec: usize,
@@ -692,7 +705,7 @@ pub fn choose(
     for (k, v) in scores.into_iter().enumerate() {
         if let Some(Some(v)) = v
             && v.is_finite()
-            && best.is_none_or(|(_, b)| v < b)
+            && best.is_none_or(|(_, b)| if sel.metric.maximised() { v > b } else { v < b })
         {
             best = Some((k, v));
         }
@@ -997,9 +1010,20 @@ fn check_held_out(out: &Path, run_dir: &Path, d: &DataRecord) -> Result<()> {
 }
 
 /// The done-marker key of a `[[students.select]]` candidate: its training
-/// key, the metric and the evaluation's version (no route set: it is never
-/// driven).
-fn select_key(metric: SelectMetric, train: &str) -> String {
+/// key, the metric and the evaluation's version, and for a metric that
+/// drives, the validation routes, the closed-loop settings and the camera
+/// (an open-loop metric's key names no route set: it is never driven).
+fn select_key(cfg: &ExperimentConfig, metric: SelectMetric, train: &str) -> String {
+    if metric.drives() {
+        return key_of(&serde_json::json!({
+            "train": train,
+            "metric": metric,
+            "evaluation": evaluate::VERSION,
+            "validation_routes": cfg.validation_routes,
+            "closed_loop": cfg.closed_loop,
+            "camera": [cfg.data.camera_width, cfg.data.camera_height],
+        }));
+    }
     key_of(&serde_json::json!({
         "train": train,
         "metric": metric,
@@ -1008,7 +1032,8 @@ fn select_key(metric: SelectMetric, train: &str) -> String {
 }
 
 /// A `[[students.select]]` candidate: trained like a student, evaluated
-/// open loop on the validation clips only.
+/// open loop on the validation clips, and for `val_ds` driven on the
+/// `[validation_routes]` (never on the test routes).
 fn select_cell(
     ctx: &mut Ctx,
     cell: &Cell,
@@ -1033,7 +1058,7 @@ fn select_cell(
     let (rc, distil) = cell_run_config(cfg, cell, d.holdout, &Chosen::new())?;
     let teacher = teacher_of(cell, distil, teacher)?;
     let keys = CellKeys::new(cfg, &rc, teacher)?;
-    let key = select_key(sel.metric, &keys.train);
+    let key = select_key(cfg, sel.metric, &keys.train);
     if let Some(r) = ctx.current(&cell.id, &key)? {
         return Ok(r);
     }
@@ -1051,34 +1076,74 @@ fn select_cell(
     )?;
     check_held_out(&out, &run_dir, d)?;
     let weights = run_dir.join(files::MODEL);
-    let eval_key =
-        key_of(&serde_json::json!({"train": keys.train, "open_loop_only": evaluate::VERSION}));
+    let eval_key = if sel.metric.drives() {
+        // the closed loop resumes route by route under this key
+        key_of(&serde_json::json!({"train": keys.train, "validation_routes": key}))
+    } else {
+        key_of(&serde_json::json!({"train": keys.train, "open_loop_only": evaluate::VERSION}))
+    };
     if read_key(&eval_dir) != Some(eval_key.clone()) {
         clear(&eval_dir)?;
         write_key(&eval_dir, &eval_key)?;
     }
-    (ctx.log)(&format!(
-        "[{}] evaluating on the validation clips -> {}",
-        cell.id,
-        eval_dir.display()
-    ));
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
-    let o = evaluate::evaluate_open_loop(
-        &evaluate::ModelEval::of_run(
-            cfg,
-            &rc,
-            &cell.id,
-            &weights,
-            &val_clips,
-            ctx.opts.device,
-            &eval_dir,
-        ),
-        ctx.log,
-    )?;
+    let val_routes = match &cfg.validation_routes {
+        Some(v) if sel.metric.drives() => data::routes(v.per_type, v.seed, v.limit),
+        _ => Vec::new(),
+    };
+    let mut m = evaluate::ModelEval::of_run(
+        cfg,
+        &rc,
+        &cell.id,
+        &weights,
+        &val_clips,
+        ctx.opts.device,
+        &eval_dir,
+    );
+    let (o, driven) = match (sel.metric.drives(), &cfg.validation_routes) {
+        (false, _) => {
+            (ctx.log)(&format!(
+                "[{}] evaluating on the validation clips -> {}",
+                cell.id,
+                eval_dir.display()
+            ));
+            (evaluate::evaluate_open_loop(&m, ctx.log)?, None)
+        }
+        (true, None) => {
+            return Err(ExperimentError::Refused(format!(
+                "{}: {} drives on [validation_routes], which the config lacks",
+                cell.id,
+                sel.metric.name()
+            )));
+        }
+        (true, Some(v)) => {
+            (ctx.log)(&format!(
+                "[{}] evaluating on the validation clips and {} validation routes (seed {}) -> {}",
+                cell.id,
+                val_routes.len(),
+                v.seed,
+                eval_dir.display()
+            ));
+            m.routes = &val_routes;
+            m.route_seed = v.seed;
+            m.per_type = v.per_type;
+            m.limit = v.limit;
+            let c = evaluate::evaluate_model(&m, ctx.log)?;
+            let l2 = c.open_loop_l2_horizons.clone().unwrap_or_default();
+            let o = evaluate::OpenLoopNumbers {
+                ade: c.open_loop_l2.unwrap_or(f64::NAN),
+                fde: l2.last().copied().unwrap_or(f64::NAN),
+                l2,
+                samples: c.open_loop_samples,
+            };
+            (o, Some(c))
+        }
+    };
     let finite = |x: f64| x.is_finite().then_some(x);
     let score = match sel.metric {
         SelectMetric::Ade => o.ade,
         SelectMetric::Fde => o.fde,
+        SelectMetric::ValDs => driven.as_ref().map_or(f64::NAN, |c| c.driving_score),
     };
     let rec = CellRecord {
         id: cell.id.clone(),
@@ -1101,6 +1166,9 @@ fn select_cell(
             fde: finite(o.fde),
             l2: o.l2,
             samples: o.samples,
+            ds: driven.as_ref().and_then(|c| finite(c.driving_score)),
+            rc: driven.as_ref().and_then(|c| finite(c.route_completion)),
+            routes: driven.as_ref().map_or(0, |c| c.routes.len()),
         }),
         seconds: started.elapsed().as_secs_f64(),
     };
@@ -1114,7 +1182,11 @@ fn select_cell(
         rec.selection
             .as_ref()
             .and_then(|x| x.score)
-            .map_or("not finite".into(), |v| format!("{v:.4} m"))
+            .map_or("not finite".into(), |v| if sel.metric.maximised() {
+                format!("{v:.2}")
+            } else {
+                format!("{v:.4} m")
+            })
     ));
     Ok(rec)
 }
@@ -1264,6 +1336,7 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
                 };
                 let want = keys.map(|keys| match cell.kind {
                     CellKind::Select { spec, .. } => select_key(
+                        cfg,
                         cfg.students
                             .select
                             .get(spec)
@@ -1410,6 +1483,9 @@ mod tests {
                 fde: score,
                 l2: vec![],
                 samples: 1,
+                ds: None,
+                rc: None,
+                routes: 0,
             }),
             seconds: 0.0,
         }
@@ -1433,6 +1509,30 @@ mod tests {
         assert_eq!(choose(0, &sel, Tcp5m, &recs).unwrap(), Some(2));
         let diverged: Vec<CellRecord> = (0..3).map(|k| candidate(Tcp5m, k, None)).collect();
         assert!(choose(0, &sel, Tcp5m, &diverged).is_err());
+    }
+
+    #[test]
+    fn a_driving_score_is_maximised() {
+        use bkd_tcp::Preset::Tcp5m;
+        let sel: SelectSpec = toml::from_str(
+            "key = \"kd.weights.alpha_e\"\nvalues = [0.1, 0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]\nmetric = \"val_ds\"",
+        )
+        .unwrap();
+        let recs = vec![
+            candidate(Tcp5m, 0, Some(80.0)),
+            candidate(Tcp5m, 1, Some(91.5)),
+            candidate(Tcp5m, 2, Some(91.5)),
+        ];
+        assert_eq!(
+            choose(0, &sel, Tcp5m, &recs).unwrap(),
+            Some(1),
+            "highest, first on a tie"
+        );
+        let ade = SelectSpec {
+            metric: SelectMetric::Ade,
+            ..sel
+        };
+        assert_eq!(choose(0, &ade, Tcp5m, &recs).unwrap(), Some(0), "lowest");
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! `--resume` after deleting one cell's marker reruns only that cell, and a
 //! training run killed half-way resumes from its checkpoint to the same
 //! weights, and an allowed config change redoes only the cells it touches.
-//! Also:
+//! Also: a selection by the driving score on validation routes, and
 //! the paper config parses and plans its 47 cells.
 
 use std::path::PathBuf;
@@ -351,6 +351,111 @@ fn a_selection_is_made_on_the_validation_clips_and_applied() -> R {
     Ok(())
 }
 
+/// `metric = "val_ds"` on the smoke experiment: each candidate is driven on
+/// the `[validation_routes]` (their seeds, never the test routes'), the
+/// highest validation-route DS is chosen and set in bucketkd's cell, the
+/// table reports the driving numbers, a resume reuses every cell, and a
+/// config that changes only the validation routes redoes the candidates'
+/// evaluations (not their training) and nothing whose choice stays.
+#[test]
+fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
+    tch::set_num_threads(1);
+    let text = std::fs::read_to_string(config("smoke"))?;
+    let with = |seed: u64| {
+        format!(
+            "{text}\n[validation_routes]\nseed = {seed}\nper_type = 1\nlimit = 1\n[[students.select]]\nkey = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]\nmetric = \"val_ds\"\n"
+        )
+    };
+    let cfg = ExperimentConfig::from_toml_str(&with(2_000_003), "smoke+val_ds")?;
+    let ids: Vec<String> = experiment::cells(&cfg)?.into_iter().map(|c| c.id).collect();
+    assert_eq!(ids.len(), 6, "{ids:?}");
+    let dir = tempfile::tempdir()?;
+    let out = dir.path().join("out");
+    let mut lines = Vec::new();
+    let first = experiment::run(&cfg, &opts(out.clone(), false), &mut |s| {
+        lines.push(s.to_string())
+    })?;
+    assert_eq!(first.executed, ids);
+    let seeds_of = |id: &str| -> Result<Vec<u64>, Box<dyn std::error::Error>> {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(
+            out.join("cells")
+                .join(id)
+                .join("eval/closed_loop/results.json"),
+        )?)?;
+        Ok(v["routes"]
+            .as_array()
+            .ok_or("no routes")?
+            .iter()
+            .filter_map(|r| r["seed"].as_u64())
+            .collect())
+    };
+    let val_seeds: Vec<u64> = experiment::data::routes(1, 2_000_003, Some(1))
+        .iter()
+        .map(|r| r.seed)
+        .collect();
+    let test_seeds = seeds_of(&ids[4])?;
+    assert_eq!(test_seeds.len(), 1);
+    assert_ne!(val_seeds, test_seeds);
+    let mut scores = Vec::new();
+    for (k, id) in ids[2..4].iter().enumerate() {
+        let rec = experiment::read_record(&out, id).ok_or("no marker")?;
+        assert!(rec.metrics.is_none(), "a candidate has test-route metrics");
+        let x = rec.selection.as_ref().ok_or("no selection record")?;
+        assert_eq!((x.index, x.routes, x.samples > 0), (k, 1, true));
+        assert_eq!(x.score, x.ds, "the score is the validation-route DS");
+        assert!(x.ade.is_some() && x.rc.is_some(), "{x:?}");
+        assert_eq!(seeds_of(id)?, val_seeds, "{id} drove other routes");
+        scores.push(x.score.ok_or("no finite DS")?);
+    }
+    let best = if scores[1] > scores[0] { 1 } else { 0 };
+    let t: toml::Table = toml::from_str(&std::fs::read_to_string(
+        out.join("runs").join(&ids[5]).join("config.toml"),
+    )?)?;
+    assert_eq!(
+        t["kd"]["weights"]["alpha_e"].as_float(),
+        Some([0.5, 2.0][best])
+    );
+    let md = std::fs::read_to_string(&first.results)?;
+    assert!(
+        md.contains("## Chosen on the validation clips and routes"),
+        "{md}"
+    );
+    assert!(md.contains("validation-route DS"), "{md}");
+    assert_eq!(md.matches("**yes**").count(), 1, "{md}");
+
+    let second = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {})?;
+    assert!(second.executed.is_empty(), "{:?}", second.executed);
+
+    // Other validation routes: the candidates are driven again from their
+    // finished training; a cell is redone only if the choice moved.
+    let moved = ExperimentConfig::from_toml_str(&with(3_000_017), "smoke+val_ds")?;
+    let allowed = Options {
+        allow_config_change: true,
+        ..opts(out.clone(), true)
+    };
+    let mut lines = Vec::new();
+    let third = experiment::run(&moved, &allowed, &mut |s| lines.push(s.to_string()))?;
+    assert_eq!(third.executed[..2], ids[2..4], "{:?}", third.executed);
+    for id in &ids[2..4] {
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with(&format!("[{id}] training: finished run reused"))),
+            "{id} retrained: {lines:?}"
+        );
+    }
+    let new_seeds: Vec<u64> = experiment::data::routes(1, 3_000_017, Some(1))
+        .iter()
+        .map(|r| r.seed)
+        .collect();
+    assert_eq!(seeds_of(&ids[2])?, new_seeds);
+    assert!(
+        !third.executed.contains(&ids[4]),
+        "none does not depend on it"
+    );
+    Ok(())
+}
+
 /// The done-marker key the runner wrote before training runs and
 /// evaluations had keys of their own (xxh3 of one JSON object of the data
 /// cell's key, the teacher cell's key, the run config, the closed-loop
@@ -428,6 +533,7 @@ fn paper_config_plans_every_cell() -> R {
         ("cpu-small", 19),
         ("cpu-small-data", 7),
         ("cpu-small-routes", 5),
+        ("cpu-small-valroutes", 19),
     ] {
         let c = ExperimentConfig::load(&config(name))?;
         assert_eq!(experiment::cells(&c)?.len(), want, "{name}");
@@ -437,6 +543,23 @@ fn paper_config_plans_every_cell() -> R {
         routes.routes.per_type, 6,
         "cpu-small-routes drives 54 routes"
     );
+    // cpu-small-valroutes is cpu-small (its base) with alpha_e chosen by
+    // the driving score on 18 validation routes
+    let base = ExperimentConfig::load(&config("cpu-small"))?;
+    let v = ExperimentConfig::load(&config("cpu-small-valroutes"))?;
+    assert_eq!(
+        (&v.data, &v.routes, &v.teacher),
+        (&base.data, &base.routes, &base.teacher)
+    );
+    assert_eq!(v.students.runs, base.students.runs);
+    assert_eq!(v.validation_routes.as_ref().map(|r| r.per_type), Some(2));
+    assert!(
+        v.students
+            .select
+            .iter()
+            .all(|s| s.metric == experiment::SelectMetric::ValDs)
+    );
+    assert_eq!(v.students.select.len(), base.students.select.len());
     let c = ExperimentConfig::load(&config("gpu-short"))?;
     let n = experiment::cells(&c)?.len();
     assert!(n >= 7, "gpu-short: {n} cells");

@@ -137,16 +137,24 @@ pub struct StudentRuns {
     pub train: toml::Table,
 }
 
-/// The validation metric a [`SelectSpec`] minimises, from the open loop of
-/// each candidate's final weights on the validation clips.
+/// The validation metric a [`SelectSpec`] optimises: the open loop of each
+/// candidate's final weights on the validation clips (`ade`, `fde`:
+/// minimised), or its closed loop on the validation routes (`val_ds`:
+/// maximised).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
 pub enum SelectMetric {
     /// Mean waypoint L2 over the horizons (ADE), metres (default).
     #[default]
+    #[serde(rename = "ade")]
     Ade,
     /// Waypoint L2 at the last horizon (FDE, 2 s), metres.
+    #[serde(rename = "fde")]
     Fde,
+    /// Driving score (0–100) on the `[validation_routes]`: routes of the
+    /// validation world, disjoint from the test route set and from every
+    /// clip (`docs/experiments.md`, "Choosing a hyper-parameter").
+    #[serde(rename = "val_ds")]
+    ValDs,
 }
 
 impl SelectMetric {
@@ -155,17 +163,30 @@ impl SelectMetric {
         match self {
             SelectMetric::Ade => "ade",
             SelectMetric::Fde => "fde",
+            SelectMetric::ValDs => "val_ds",
         }
+    }
+
+    /// Whether a higher value is better (the driving score) rather than a
+    /// lower one (the waypoint errors).
+    pub fn maximised(self) -> bool {
+        matches!(self, SelectMetric::ValDs)
+    }
+
+    /// Whether the candidates are driven on the validation routes.
+    pub fn drives(self) -> bool {
+        matches!(self, SelectMetric::ValDs)
     }
 }
 
-/// One hyper-parameter chosen by the runner on the validation clips
+/// One hyper-parameter chosen by the runner on held-out validation data
 /// (`[[students.select]]`, `docs/experiments.md`, "Choosing a
 /// hyper-parameter"): for every student size, `variant` is trained with
 /// `seed` once per candidate value and evaluated open loop on the
-/// validation clips (never on the route set); the value with the lowest
-/// `metric` (the first on a tie) is then set in every cell of the variants
-/// `apply_to` at that size.
+/// validation clips, and with `metric = "val_ds"` also driven on the
+/// `[validation_routes]` (never on the test route set); the value with the
+/// best `metric` (lowest error or highest driving score, the first on a
+/// tie) is then set in every cell of the variants `apply_to` at that size.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SelectSpec {
@@ -181,7 +202,7 @@ pub struct SelectSpec {
     /// The variants whose cells take the chosen value (each listed in
     /// `[students] runs`, none of which may set `key` itself).
     pub apply_to: Vec<Variant>,
-    /// What is minimised (default `ade`).
+    /// What is optimised (default `ade`).
     #[serde(default)]
     pub metric: SelectMetric,
 }
@@ -274,8 +295,14 @@ pub struct ExperimentConfig {
     pub image: InputSize,
     /// The dataset.
     pub data: DataSpec,
-    /// The closed-loop routes.
+    /// The closed-loop routes (the test set: nothing is chosen on them).
     pub routes: RouteSetSpec,
+    /// Closed-loop validation routes (default none): a route set of its own
+    /// seed that `[[students.select]]` with `metric = "val_ds"` drives its
+    /// candidates on. Its route seeds must differ from the test routes' and
+    /// from every clip's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_routes: Option<RouteSetSpec>,
     /// Closed-loop settings.
     #[serde(default)]
     pub closed_loop: ClosedLoopSettings,
@@ -304,6 +331,53 @@ fn cfg_err(origin: &str, field: &str, detail: impl Into<String>) -> ExperimentEr
     }
 }
 
+/// The top-level key naming a config file's base (see [`ExperimentConfig::load`]).
+pub const BASE_KEY: &str = "base";
+
+/// How many bases deep a config may go.
+pub const MAX_BASE_DEPTH: usize = 8;
+
+/// Reads `path` as a TOML table with its `base` chain resolved; `chain`
+/// collects the files read, `path` first.
+fn load_table(path: &Path, chain: &mut Vec<std::path::PathBuf>) -> Result<toml::Table> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
+    let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    if chain
+        .iter()
+        .any(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone()) == canonical)
+    {
+        return Err(cfg_err(
+            &origin,
+            BASE_KEY,
+            "the base chain comes back to this file (a cycle)",
+        ));
+    }
+    chain.push(path.to_path_buf());
+    let Some(base) = table.remove(BASE_KEY) else {
+        return Ok(table);
+    };
+    let toml::Value::String(rel) = base else {
+        return Err(cfg_err(&origin, BASE_KEY, "must be a path string"));
+    };
+    if chain.len() > MAX_BASE_DEPTH {
+        return Err(cfg_err(
+            &origin,
+            BASE_KEY,
+            format!("more than {MAX_BASE_DEPTH} bases deep"),
+        ));
+    }
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(&rel);
+    let mut merged = load_table(&base_path, chain)?;
+    merge_tables(&mut merged, &table);
+    Ok(merged)
+}
+
 /// Merges `over` into `base` recursively (tables merge, other values replace).
 pub fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
     for (k, v) in over {
@@ -325,21 +399,48 @@ pub fn model_at(preset: Preset, image: InputSize) -> TcpConfig {
 }
 
 impl ExperimentConfig {
-    /// Parses TOML text (`origin` names it in errors) and checks it.
+    /// Parses TOML text (`origin` names it in errors) and checks it. A
+    /// `base` key is refused here: only [`ExperimentConfig::load`] knows the
+    /// folder a base path is relative to.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))?;
+        if table.contains_key(BASE_KEY) {
+            return Err(cfg_err(
+                origin,
+                BASE_KEY,
+                "a base config is resolved only when the config is loaded from a file",
+            ));
+        }
         let cfg: ExperimentConfig =
             toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))?;
         cfg.check(origin)?;
         Ok(cfg)
     }
 
-    /// Reads a TOML file (see [`ExperimentConfig::from_toml_str`]).
+    /// Reads a TOML file and checks it. A top-level `base = "other.toml"`
+    /// (relative to the file's folder) names a config this one starts from:
+    /// the base is loaded first (it may have a base of its own, up to
+    /// [`MAX_BASE_DEPTH`] deep, no cycle), then this file's tables are
+    /// merged over it key by key ([`merge_tables`]: tables merge, every other
+    /// value, arrays included, replaces the base's). The merged config is
+    /// what is checked, planned and recorded as the out folder's
+    /// `experiment.toml`.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let origin = path.display().to_string();
+        let mut chain = Vec::new();
+        let table = load_table(path, &mut chain)?;
+        let origin = if chain.len() > 1 {
+            let bases: Vec<String> = chain[1..].iter().map(|p| p.display().to_string()).collect();
+            format!("{origin} (on base {})", bases.join(" on "))
+        } else {
+            origin
+        };
+        let cfg: ExperimentConfig = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| cfg_err(&origin, "-", e.to_string()))?;
+        cfg.check(&origin)?;
+        Ok(cfg)
     }
 
     /// The config as TOML (what the out folder records as `experiment.toml`).
@@ -391,6 +492,7 @@ impl ExperimentConfig {
                 format!("{n}: the set has {n_routes} routes (9 × per_type)"),
             ));
         }
+        self.check_validation_routes(origin)?;
         if self.closed_loop.workers == 0 {
             return Err(cfg_err(origin, "closed_loop.workers", "must be >= 1"));
         }
@@ -524,6 +626,70 @@ impl ExperimentConfig {
         for p in &self.students.sizes {
             for r in &self.students.runs {
                 self.run_config(Some((*p, r.variant)), r.seeds[0], 0.2)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// `[validation_routes]`: a non-empty set whose route seeds differ from
+    /// the test routes' and from every training and validation clip's, and
+    /// present whenever a selection drives (`metric = "val_ds"`).
+    fn check_validation_routes(&self, origin: &str) -> Result<()> {
+        let Some(v) = &self.validation_routes else {
+            if let Some(i) = self.students.select.iter().position(|s| s.metric.drives()) {
+                return Err(cfg_err(
+                    origin,
+                    &format!("students.select[{i}].metric"),
+                    "val_ds drives the candidates on [validation_routes], which the config lacks",
+                ));
+            }
+            return Ok(());
+        };
+        if v.per_type == 0 || v.limit == Some(0) {
+            return Err(cfg_err(origin, "validation_routes", "no validation route"));
+        }
+        if let Some(n) = v.limit
+            && n > 9 * v.per_type
+        {
+            return Err(cfg_err(
+                origin,
+                "validation_routes.limit",
+                format!("{n}: the set has {} routes (9 × per_type)", 9 * v.per_type),
+            ));
+        }
+        let val = super::data::routes(v.per_type, v.seed, v.limit);
+        let test = super::data::routes(self.routes.per_type, self.routes.seed, self.routes.limit);
+        if let Some(r) = val.iter().find(|r| test.iter().any(|t| t.seed == r.seed)) {
+            return Err(cfg_err(
+                origin,
+                "validation_routes.seed",
+                format!(
+                    "validation route {} has the seed {} of a test route; pick another seed",
+                    r.id, r.seed
+                ),
+            ));
+        }
+        let d = &self.data;
+        for (clips, seed, field) in [
+            (d.train_clips, d.train_seed, "data.train_seed"),
+            (d.val_clips, d.val_seed, "data.val_seed"),
+        ] {
+            let set = super::data::ClipSet {
+                clips,
+                frames: d.frames,
+                width: d.camera_width,
+                height: d.camera_height,
+                seed,
+            };
+            if let Some(r) = val.iter().find(|r| set.clip_seeds().contains(&r.seed)) {
+                return Err(cfg_err(
+                    origin,
+                    "validation_routes.seed",
+                    format!(
+                        "validation route {} has the seed {} of a clip recorded from {field}; pick another seed",
+                        r.id, r.seed
+                    ),
+                ));
             }
         }
         Ok(())
@@ -841,6 +1007,128 @@ mod tests {
             e.contains("students.runs[1].train.kd.weights.alpha_e"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn val_ds_needs_validation_routes_disjoint_from_the_test_routes_and_clips() {
+        let sel = "key = \"kd.weights.alpha_e\"\nvalues = [0.5, 2.0]\nvariant = \"bucketkd\"\napply_to = [\"bucketkd\"]\nmetric = \"val_ds\"\n";
+        let e = with_select(sel).unwrap_err();
+        assert!(e.contains("students.select[0].metric"), "{e}");
+        assert!(e.contains("[validation_routes]"), "{e}");
+        let with_routes = |seed: u64| {
+            ExperimentConfig::from_toml_str(
+                &format!(
+                    "{SMOKE}\n[validation_routes]\nseed = {seed}\nper_type = 1\nlimit = 2\n[[students.select]]\n{sel}"
+                ),
+                "smoke.toml",
+            )
+            .map_err(|e| e.to_string())
+        };
+        let cfg = with_routes(2_000_003).unwrap();
+        assert_eq!(cfg.students.select[0].metric, SelectMetric::ValDs);
+        assert!(cfg.students.select[0].metric.maximised());
+        assert_eq!(
+            cfg.validation_routes.as_ref().map(|v| v.limit),
+            Some(Some(2))
+        );
+        // the test routes' seed gives the same route seeds
+        let e = with_routes(1_000_003).unwrap_err();
+        assert!(e.contains("validation_routes.seed"), "{e}");
+        assert!(e.contains("test route"), "{e}");
+        // an empty set
+        let e = ExperimentConfig::from_toml_str(
+            &format!("{SMOKE}\n[validation_routes]\nseed = 5\nper_type = 0\n"),
+            "smoke.toml",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("validation_routes"), "{e}");
+        // a route seed that is a clip's: a training master seed whose first
+        // clip seed is the first validation route's (solved from the two
+        // seed formulas of bkd_sim, checked before it is used)
+        let c: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut inv = c;
+        for _ in 0..6 {
+            inv = inv.wrapping_mul(2u64.wrapping_sub(c.wrapping_mul(inv)));
+        }
+        let (v, t) = (0u64..64)
+            .map(|v| (v, (v.wrapping_mul(7_654_321) + 1000 - 17).wrapping_mul(inv)))
+            .find(|(_, t)| *t <= i64::MAX as u64)
+            .unwrap();
+        let clip0 = super::super::data::ClipSet {
+            clips: 2,
+            frames: 36,
+            width: 64,
+            height: 36,
+            seed: t,
+        }
+        .clip_seeds()[0];
+        assert_eq!(
+            super::super::data::routes(1, v, Some(1))[0].seed,
+            clip0,
+            "bkd_sim's seed formulas changed: solve again"
+        );
+        let text = SMOKE.replace("train_seed = 11", &format!("train_seed = {t}"));
+        assert_ne!(text, SMOKE);
+        let e = ExperimentConfig::from_toml_str(
+            &format!("{text}\n[validation_routes]\nseed = {v}\nper_type = 1\nlimit = 1\n"),
+            "smoke.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("data.train_seed"), "{e}");
+        // the record of a config without validation routes has no such key
+        let plain = ExperimentConfig::from_toml_str(SMOKE, "smoke.toml").unwrap();
+        assert!(!plain.to_toml().unwrap().contains("validation_routes"));
+        assert!(cfg.to_toml().unwrap().contains("[validation_routes]"));
+    }
+
+    #[test]
+    fn a_base_config_is_merged_under_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("base.toml");
+        std::fs::write(&base, SMOKE).unwrap();
+        std::fs::create_dir(dir.path().join("sub")).unwrap();
+        let child = dir.path().join("sub/child.toml");
+        std::fs::write(
+            &child,
+            "base = \"../base.toml\"\nname = \"child\"\n[routes]\nlimit = 1\nper_type = 2\n[students]\nruns = [{ variant = \"none\", seeds = [0, 1] }]\n",
+        )
+        .unwrap();
+        let c = ExperimentConfig::load(&child).unwrap();
+        let b = ExperimentConfig::load(&base).unwrap();
+        assert_eq!(c.name, "child");
+        assert_eq!(
+            (c.routes.per_type, c.routes.seed),
+            (2, b.routes.seed),
+            "tables merge"
+        );
+        assert_eq!(c.students.runs.len(), 1, "an array replaces the base's");
+        assert_eq!(c.students.sizes, b.students.sizes, "untouched keys stay");
+        assert_eq!(c.teacher, b.teacher);
+        assert!(
+            !c.to_toml().unwrap().contains("base ="),
+            "the record is resolved"
+        );
+        // a base of a base, then a cycle
+        let grand = dir.path().join("grand.toml");
+        std::fs::write(&grand, "base = \"sub/child.toml\"\nname = \"grand\"\n").unwrap();
+        let g = ExperimentConfig::load(&grand).unwrap();
+        assert_eq!((g.name.as_str(), g.routes.per_type), ("grand", 2));
+        std::fs::write(&base, format!("base = \"grand.toml\"\n{SMOKE}")).unwrap();
+        let e = ExperimentConfig::load(&grand).unwrap_err().to_string();
+        assert!(e.contains("cycle") && e.contains("grand.toml"), "{e}");
+        // a missing base names the file
+        std::fs::write(&base, "base = \"nowhere.toml\"\n").unwrap();
+        let e = ExperimentConfig::load(&child).unwrap_err().to_string();
+        assert!(e.contains("nowhere.toml"), "{e}");
+        // a field error of the merged config names the file and its base
+        std::fs::write(&base, SMOKE).unwrap();
+        std::fs::write(&child, "base = \"../base.toml\"\n[routes]\nper_type = 0\n").unwrap();
+        let e = ExperimentConfig::load(&child).unwrap_err().to_string();
+        assert!(e.contains("child.toml") && e.contains("base.toml"), "{e}");
+        // text has no folder for a base to be relative to
+        let e = ExperimentConfig::from_toml_str("base = \"x.toml\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("base"), "{e}");
     }
 
     #[test]

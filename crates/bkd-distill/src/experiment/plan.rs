@@ -110,11 +110,37 @@ pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps:
     train_estimate(cfg, rc, size, steps) + closed_loop_estimate(cfg, size)
 }
 
-/// The closed-loop part of [`run_estimate`].
+/// The closed-loop part of [`run_estimate`] (the test routes).
 fn closed_loop_estimate(cfg: &ExperimentConfig, size: Preset) -> f64 {
-    let frame = cfg.cost.frame_s.get(size.name()).copied().unwrap_or(0.0);
     let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
+    routes_estimate(cfg, size, routes)
+}
+
+/// `routes` closed-loop routes of `size` at the cost model's frames per
+/// route and seconds per frame, shared by `[closed_loop] workers`.
+fn routes_estimate(cfg: &ExperimentConfig, size: Preset, routes: usize) -> f64 {
+    let frame = cfg.cost.frame_s.get(size.name()).copied().unwrap_or(0.0);
     routes as f64 * cfg.cost.frames_per_route * frame / cfg.closed_loop.workers.max(1) as f64
+}
+
+/// A `[[students.select]]` candidate's cost: its training and open loop,
+/// and for a metric that drives, its `[validation_routes]`.
+pub fn select_estimate(
+    cfg: &ExperimentConfig,
+    sel: &super::SelectSpec,
+    rc: &RunConfig,
+    size: Preset,
+    steps: u64,
+) -> f64 {
+    let driven = match &cfg.validation_routes {
+        Some(v) if sel.metric.drives() => routes_estimate(
+            cfg,
+            size,
+            super::data::routes(v.per_type, v.seed, v.limit).len(),
+        ),
+        _ => 0.0,
+    };
+    train_estimate(cfg, rc, size, steps) + driven
 }
 
 /// [`run_estimate`] without the closed loop: training, its validation
@@ -203,7 +229,7 @@ pub fn plan(cfg: &ExperimentConfig) -> Result<Vec<Cell>> {
                         value: k,
                     },
                     steps,
-                    estimate_s: train_estimate(cfg, &rc, size, steps),
+                    estimate_s: select_estimate(cfg, sel, &rc, size, steps),
                 });
             }
         }
@@ -277,13 +303,18 @@ pub fn describe(cfg: &ExperimentConfig, cells: &[Cell]) -> String {
                 variant,
                 value,
                 ..
-            } => format!(
-                "{size} {variant} {}, validation only",
-                cfg.students
-                    .select
-                    .get(spec)
-                    .map_or(String::new(), |s| s.override_of(value))
-            ),
+            } => {
+                let sel = cfg.students.select.get(spec);
+                format!(
+                    "{size} {variant} {}, validation {}",
+                    sel.map_or(String::new(), |s| s.override_of(value)),
+                    if sel.is_some_and(|s| s.metric.drives()) {
+                        "clips + routes"
+                    } else {
+                        "only"
+                    }
+                )
+            }
         };
         s.push_str(&format!(
             "  {:<40} {:<56} {:>5} steps  ~{}\n",

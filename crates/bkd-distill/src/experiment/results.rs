@@ -582,7 +582,11 @@ pub fn markdown(
 fn selection_markdown(cfg: &ExperimentConfig, records: &[CellRecord]) -> String {
     let mut s = String::new();
     if !cfg.students.select.is_empty() {
-        s.push_str("\n## Chosen on the validation clips\n");
+        s.push_str(if cfg.students.select.iter().any(|x| x.metric.drives()) {
+            "\n## Chosen on the validation clips and routes\n"
+        } else {
+            "\n## Chosen on the validation clips\n"
+        });
     }
     for (spec, sel) in cfg.students.select.iter().enumerate() {
         s.push_str(&selection_table(cfg, spec, sel, records));
@@ -603,14 +607,24 @@ fn selection_table(
         .map(|v| v.name())
         .collect::<Vec<_>>()
         .join(", ");
-    let mut s = format!(
-        "\n`{}` for {apply_to}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips only (never driven on the routes); the lowest validation {} (the first on a tie) is set in every cell of {apply_to}. L2 per horizon in m.\n\n| student | {} | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|\n",
-        sel.key,
-        sel.variant,
-        sel.seed,
-        sel.metric.name().to_uppercase(),
-        sel.key,
-    );
+    let driven = match (&cfg.validation_routes, sel.metric.drives()) {
+        (Some(v), true) => Some(v),
+        _ => None,
+    };
+    let mut s = match driven {
+        None => format!(
+            "\n`{}` for {apply_to}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips only (never driven on the routes); the lowest validation {} (the first on a tie) is set in every cell of {apply_to}. L2 per horizon in m.\n\n| student | {} | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|\n",
+            sel.key,
+            sel.variant,
+            sel.seed,
+            sel.metric.name().to_uppercase(),
+            sel.key,
+        ),
+        Some(v) => format!(
+            "\n`{}` for {apply_to}: {} seed {} trained once per value (the students' budget), evaluated open loop on the validation clips and driven on the validation routes (seed {}, {} per type; never on the test routes); the highest validation-route DS (the first on a tie) is set in every cell of {apply_to}. L2 per horizon in m.\n\n| student | {} | validation-route DS | RC | routes | ADE | FDE | L2 per horizon | samples | chosen |\n|---|---|---|---|---|---|---|---|---|---|\n",
+            sel.key, sel.variant, sel.seed, v.seed, v.per_type, sel.key,
+        ),
+    };
     let mut sizes = cfg.students.sizes.clone();
     sizes.sort();
     sizes.dedup();
@@ -633,8 +647,14 @@ fn selection_table(
                 continue;
             }
             let f = |v: Option<f64>| v.map_or("not finite".into(), |v| format!("{v:.3}"));
+            let drive = if driven.is_some() {
+                let g = |v: Option<f64>| v.map_or("not finite".into(), |v| format!("{v:.1}"));
+                format!("{} | {} | {} | ", g(x.ds), g(x.rc), x.routes)
+            } else {
+                String::new()
+            };
             s.push_str(&format!(
-                "| {size} | {} | {} | {} | {} | {} | {} |\n",
+                "| {size} | {} | {drive}{} | {} | {} | {} | {} |\n",
                 x.value,
                 f(x.ade),
                 f(x.fde),
