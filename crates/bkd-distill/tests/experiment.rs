@@ -560,6 +560,12 @@ fn paper_config_plans_every_cell() -> R {
             .all(|s| s.metric == experiment::SelectMetric::ValDs)
     );
     assert_eq!(v.students.select.len(), base.students.select.len());
+    let text = experiment::plan::describe(&v, &experiment::cells(&v)?);
+    assert!(
+        text.contains("27 closed-loop routes, 18 validation routes"),
+        "{text}"
+    );
+    assert!(text.contains("validation clips + routes"), "{text}");
     let c = ExperimentConfig::load(&config("gpu-short"))?;
     let n = experiment::cells(&c)?.len();
     assert!(n >= 7, "gpu-short: {n} cells");

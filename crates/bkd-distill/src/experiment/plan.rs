@@ -279,8 +279,14 @@ pub fn hms(s: f64) -> String {
 pub fn describe(cfg: &ExperimentConfig, cells: &[Cell]) -> String {
     let (train_n, val_n) = nominal_samples(cfg);
     let routes = super::data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit).len();
+    let val_routes = cfg.validation_routes.as_ref().map_or(String::new(), |v| {
+        format!(
+            ", {} validation routes",
+            super::data::routes(v.per_type, v.seed, v.limit).len()
+        )
+    });
     let mut s = format!(
-        "experiment {}: {} cells; input {}x{}; {} training clips (~{train_n} samples), {} validation clips (~{val_n} samples), {routes} closed-loop routes\n",
+        "experiment {}: {} cells; input {}x{}; {} training clips (~{train_n} samples), {} validation clips (~{val_n} samples), {routes} closed-loop routes{val_routes}\n",
         cfg.name,
         cells.len(),
         cfg.image.height,
