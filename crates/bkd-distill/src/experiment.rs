@@ -1420,8 +1420,13 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
                         && let Some(k) = choose(i, sel, size, &records)?
                     {
                         (ctx.log)(&format!(
-                            "[students.select[{i}]] {size}: {} chosen on the validation clips (for {})",
+                            "[students.select[{i}]] {size}: {} chosen on the validation {} (for {})",
                             sel.override_of(k),
+                            if sel.metric.drives() {
+                                "clips and routes, by DS"
+                            } else {
+                                "clips"
+                            },
                             sel.apply_to
                                 .iter()
                                 .map(|v| v.name())
