@@ -421,6 +421,10 @@ fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
         "{md}"
     );
     assert!(md.contains("validation-route DS"), "{md}");
+    assert!(
+        md.contains("chosen on the validation clips and on 1 validation routes (seed 2000003"),
+        "{md}"
+    );
     assert_eq!(md.matches("**yes**").count(), 1, "{md}");
 
     let second = experiment::run(&cfg, &opts(out.clone(), true), &mut |_| {})?;

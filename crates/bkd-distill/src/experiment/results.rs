@@ -402,7 +402,7 @@ pub fn markdown(
     let data = records.iter().find_map(|r| r.data.as_ref());
     if let Some(d) = data {
         s.push_str(&format!(
-            "Input {}×{}; {} training clips ({} samples, seed {}), {} validation clips ({} samples, seed {}); {} closed-loop routes (seed {}, no route seed equals a clip seed). Open-loop columns are on the validation clips; closed-loop columns on the routes. Hyper-parameters come from the config and were chosen on the validation clips only.\n\n",
+            "Input {}×{}; {} training clips ({} samples, seed {}), {} validation clips ({} samples, seed {}); {} closed-loop routes (seed {}, no route seed equals a clip seed). Open-loop columns are on the validation clips; closed-loop columns on the routes. Hyper-parameters come from the config and were chosen on the validation clips{} only.\n\n",
             cfg.image.height,
             cfg.image.width,
             d.train_clips.len(),
@@ -413,6 +413,14 @@ pub fn markdown(
             cfg.data.val_seed,
             d.routes.len(),
             cfg.routes.seed,
+            match &cfg.validation_routes {
+                Some(v) if cfg.students.select.iter().any(|x| x.metric.drives()) => format!(
+                    " and on {} validation routes (seed {}, none of them a test route)",
+                    super::data::routes(v.per_type, v.seed, v.limit).len(),
+                    v.seed
+                ),
+                _ => String::new(),
+            },
         ));
     }
     if !cfg.teacher.model.is_empty() || !cfg.students.model.is_empty() {
