@@ -23,6 +23,16 @@ fn config(name: &str) -> PathBuf {
         .join(format!("{name}.toml"))
 }
 
+/// Runs the experiment and returns its report with the log lines.
+fn run_logged(
+    cfg: &ExperimentConfig,
+    opts: &Options,
+) -> Result<(experiment::RunReport, Vec<String>), ExperimentError> {
+    let mut lines = Vec::new();
+    let report = experiment::run(cfg, opts, &mut |s| lines.push(s.to_string()))?;
+    Ok((report, lines))
+}
+
 fn opts(out: PathBuf, resume: bool) -> Options {
     Options {
         out,
@@ -141,10 +151,7 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     std::fs::remove_file(run.join("model.safetensors"))?;
     std::fs::remove_file(run.join("summary.json"))?;
     std::fs::remove_file(out.join("cells").join(&half).join(DONE))?;
-    let mut lines = Vec::new();
-    let third = experiment::run(&cfg, &opts(out.clone(), true), &mut |s| {
-        lines.push(s.to_string())
-    })?;
+    let (third, lines) = run_logged(&cfg, &opts(out.clone(), true))?;
     assert_eq!(third.executed, vec![half.clone()]);
     assert!(
         lines.iter().any(|l| l.contains("resuming")),
@@ -176,8 +183,7 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
         .iter()
         .map(|id| weights(id))
         .collect::<Result<_, _>>()?;
-    let mut lines = Vec::new();
-    let fifth = experiment::run(&wide, &allowed, &mut |s| lines.push(s.to_string()))?;
+    let (fifth, lines) = run_logged(&wide, &allowed)?;
     assert_eq!(fifth.executed, ids);
     assert_no_training_and_routes_resumed(&lines, &ids[1..]);
     for (id, b) in ids[1..].iter().zip(&before) {
@@ -230,8 +236,7 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     }
     let mut wider = wide.clone();
     wider.routes.limit = Some(3);
-    let mut lines = Vec::new();
-    let sixth = experiment::run(&wider, &allowed, &mut |s| lines.push(s.to_string()))?;
+    let (sixth, lines) = run_logged(&wider, &allowed)?;
     assert_eq!(sixth.executed, ids);
     assert_no_training_and_routes_resumed(&lines, &ids[1..3]);
     assert!(
@@ -271,10 +276,7 @@ fn a_selection_is_made_on_the_validation_clips_and_applied() -> R {
     assert_eq!(ids[4..], ["02-tcp-5.4m-none-s0", "03-tcp-5.4m-bucketkd-s0"]);
     let dir = tempfile::tempdir()?;
     let out = dir.path().join("out");
-    let mut lines = Vec::new();
-    let first = experiment::run(&cfg, &opts(out.clone(), false), &mut |s| {
-        lines.push(s.to_string())
-    })?;
+    let (first, lines) = run_logged(&cfg, &opts(out.clone(), false))?;
     assert_eq!(first.executed, ids);
     let weights = |id: &str| std::fs::read(out.join("runs").join(id).join("model.safetensors"));
     // the student cell that takes the chosen value trains what its
@@ -342,8 +344,7 @@ fn a_selection_is_made_on_the_validation_clips_and_applied() -> R {
         allow_config_change: true,
         ..opts(out.clone(), true)
     };
-    let mut lines = Vec::new();
-    let third = experiment::run(&cfg, &allowed, &mut |s| lines.push(s.to_string()))?;
+    let (third, lines) = run_logged(&cfg, &allowed)?;
     assert_eq!(third.executed, vec![ids[5].clone()]);
     assert_eq!(alpha_e(&ids[5])?, [0.5, 2.0][1 - best]);
     assert!(copied(&lines, &ids[5]), "{lines:?}");
@@ -371,11 +372,20 @@ fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
     assert_eq!(ids.len(), 6, "{ids:?}");
     let dir = tempfile::tempdir()?;
     let out = dir.path().join("out");
-    let mut lines = Vec::new();
-    let first = experiment::run(&cfg, &opts(out.clone(), false), &mut |s| {
-        lines.push(s.to_string())
-    })?;
+    let (first, lines) = run_logged(&cfg, &opts(out.clone(), false))?;
     assert_eq!(first.executed, ids);
+    for id in &ids[2..4] {
+        let driving = format!(
+            "[{id}] evaluating on the validation clips and 1 validation routes (seed 2000003)"
+        );
+        assert!(lines.iter().any(|l| l.starts_with(&driving)), "{lines:?}");
+    }
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("chosen on the validation clips and routes, by DS")),
+        "{lines:?}"
+    );
     let seeds_of = |id: &str| -> Result<Vec<u64>, Box<dyn std::error::Error>> {
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(
             out.join("cells")
@@ -437,8 +447,7 @@ fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
         allow_config_change: true,
         ..opts(out.clone(), true)
     };
-    let mut lines = Vec::new();
-    let third = experiment::run(&moved, &allowed, &mut |s| lines.push(s.to_string()))?;
+    let (third, lines) = run_logged(&moved, &allowed)?;
     assert_eq!(third.executed[..2], ids[2..4], "{:?}", third.executed);
     for id in &ids[2..4] {
         assert!(
