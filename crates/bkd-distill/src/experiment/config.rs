@@ -331,22 +331,57 @@ fn cfg_err(origin: &str, field: &str, detail: impl Into<String>) -> ExperimentEr
     }
 }
 
+/// A route set (`[routes]` or `[validation_routes]`, named `field`) holds
+/// at least one route and its `limit` at most the set's `9 · per_type`;
+/// `empty` is the error detail of an empty set.
+fn check_route_set(origin: &str, field: &str, r: &RouteSetSpec, empty: &str) -> Result<()> {
+    if r.per_type == 0 || r.limit == Some(0) {
+        return Err(cfg_err(origin, field, empty));
+    }
+    let n_routes = 9 * r.per_type;
+    if let Some(n) = r.limit
+        && n > n_routes
+    {
+        return Err(cfg_err(
+            origin,
+            &format!("{field}.limit"),
+            format!("{n}: the set has {n_routes} routes (9 × per_type)"),
+        ));
+    }
+    Ok(())
+}
+
 /// The top-level key naming a config file's base (see [`ExperimentConfig::load`]).
 pub const BASE_KEY: &str = "base";
 
 /// How many bases deep a config may go.
 pub const MAX_BASE_DEPTH: usize = 8;
 
-/// Reads `path` as a TOML table with its `base` chain resolved; `chain`
-/// collects the files read, `path` first.
-fn load_table(path: &Path, chain: &mut Vec<std::path::PathBuf>) -> Result<toml::Table> {
-    let origin = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ExperimentError::Io {
+/// A config file's text.
+fn read_config(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| ExperimentError::Io {
         path: path.to_path_buf(),
         source: e,
-    })?;
-    let mut table: toml::Table =
-        toml::from_str(&text).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
+    })
+}
+
+/// Reads `path` as a TOML table with its `base` chain resolved (see
+/// [`resolve_base`]).
+fn load_table(path: &Path, chain: &mut Vec<std::path::PathBuf>) -> Result<toml::Table> {
+    let origin = path.display().to_string();
+    let table: toml::Table =
+        toml::from_str(&read_config(path)?).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
+    resolve_base(path, table, chain)
+}
+
+/// `table` (read from `path`) merged over its `base` chain; `chain`
+/// collects the files read, `path` first.
+fn resolve_base(
+    path: &Path,
+    mut table: toml::Table,
+    chain: &mut Vec<std::path::PathBuf>,
+) -> Result<toml::Table> {
+    let origin = path.display().to_string();
     let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
     if chain
         .iter()
@@ -428,8 +463,15 @@ impl ExperimentConfig {
     /// `experiment.toml`.
     pub fn load(path: &Path) -> Result<Self> {
         let origin = path.display().to_string();
+        let text = read_config(path)?;
+        let table: toml::Table =
+            toml::from_str(&text).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
+        if !table.contains_key(BASE_KEY) {
+            // parsed from the text, so that an error keeps its line and column
+            return Self::from_toml_str(&text, &origin);
+        }
         let mut chain = Vec::new();
-        let table = load_table(path, &mut chain)?;
+        let table = resolve_base(path, table, &mut chain)?;
         let origin = if chain.len() > 1 {
             let bases: Vec<String> = chain[1..].iter().map(|p| p.display().to_string()).collect();
             format!("{origin} (on base {})", bases.join(" on "))
@@ -479,19 +521,7 @@ impl ExperimentConfig {
                 "must differ from data.train_seed (disjoint clip seeds)",
             ));
         }
-        if self.routes.per_type == 0 || self.routes.limit == Some(0) {
-            return Err(cfg_err(origin, "routes", "no closed-loop route"));
-        }
-        let n_routes = 9 * self.routes.per_type;
-        if let Some(n) = self.routes.limit
-            && n > n_routes
-        {
-            return Err(cfg_err(
-                origin,
-                "routes.limit",
-                format!("{n}: the set has {n_routes} routes (9 × per_type)"),
-            ));
-        }
+        check_route_set(origin, "routes", &self.routes, "no closed-loop route")?;
         self.check_validation_routes(origin)?;
         if self.closed_loop.workers == 0 {
             return Err(cfg_err(origin, "closed_loop.workers", "must be >= 1"));
@@ -645,21 +675,14 @@ impl ExperimentConfig {
             }
             return Ok(());
         };
-        if v.per_type == 0 || v.limit == Some(0) {
-            return Err(cfg_err(origin, "validation_routes", "no validation route"));
-        }
-        if let Some(n) = v.limit
-            && n > 9 * v.per_type
-        {
-            return Err(cfg_err(
-                origin,
-                "validation_routes.limit",
-                format!("{n}: the set has {} routes (9 × per_type)", 9 * v.per_type),
-            ));
-        }
+        check_route_set(origin, "validation_routes", v, "no validation route")?;
         let val = super::data::routes(v.per_type, v.seed, v.limit);
-        let test = super::data::routes(self.routes.per_type, self.routes.seed, self.routes.limit);
-        if let Some(r) = val.iter().find(|r| test.iter().any(|t| t.seed == r.seed)) {
+        let test: Vec<u64> =
+            super::data::routes(self.routes.per_type, self.routes.seed, self.routes.limit)
+                .iter()
+                .map(|t| t.seed)
+                .collect();
+        if let Some(r) = super::data::route_seen(&val, &test) {
             return Err(cfg_err(
                 origin,
                 "validation_routes.seed",
@@ -681,7 +704,7 @@ impl ExperimentConfig {
                 height: d.camera_height,
                 seed,
             };
-            if let Some(r) = val.iter().find(|r| set.clip_seeds().contains(&r.seed)) {
+            if let Some(r) = super::data::route_seen(&val, &set.clip_seeds()) {
                 return Err(cfg_err(
                     origin,
                     "validation_routes.seed",
@@ -1126,6 +1149,12 @@ mod tests {
         std::fs::write(&child, "base = \"../base.toml\"\n[routes]\nper_type = 0\n").unwrap();
         let e = ExperimentConfig::load(&child).unwrap_err().to_string();
         assert!(e.contains("child.toml") && e.contains("base.toml"), "{e}");
+        // a file without a base is parsed from its text: its errors keep
+        // the line
+        let plain = dir.path().join("plain.toml");
+        std::fs::write(&plain, format!("bogus = 1\n{SMOKE}")).unwrap();
+        let e = ExperimentConfig::load(&plain).unwrap_err().to_string();
+        assert!(e.contains("bogus") && e.contains("line 1"), "{e}");
         // text has no folder for a base to be relative to
         let e = ExperimentConfig::from_toml_str("base = \"x.toml\"\n", "t").unwrap_err();
         assert!(e.to_string().contains("base"), "{e}");

@@ -94,10 +94,15 @@ pub fn per_type_for(n: usize) -> usize {
     n.div_ceil(ScenarioKind::ALL.len()).max(1)
 }
 
+/// The first of `routes` whose seed is one of `seeds`.
+pub fn route_seen<'a>(routes: &'a [RouteSpec], seeds: &[u64]) -> Option<&'a RouteSpec> {
+    routes.iter().find(|r| seeds.contains(&r.seed))
+}
+
 /// Errors when a route's seed is one of `clip_seeds` (the closed loop would
 /// drive a scene some clip recorded).
 pub fn check_routes_unseen(routes: &[RouteSpec], clip_seeds: &[u64]) -> Result<()> {
-    if let Some(r) = routes.iter().find(|r| clip_seeds.contains(&r.seed)) {
+    if let Some(r) = route_seen(routes, clip_seeds) {
         return Err(ExperimentError::Refused(format!(
             "closed-loop route {} reuses a recorded clip's seed {}; pick another route seed",
             r.id, r.seed
