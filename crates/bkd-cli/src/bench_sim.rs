@@ -57,6 +57,24 @@ pub struct Args {
     /// Intra-op threads of the model.
     #[arg(long, default_value_t = 2)]
     threads: i32,
+    /// The model's input image, HxW (default: the preset's, 256x900 for
+    /// the zoo); e.g. `64x224` for the experiment configs' reduced input.
+    #[arg(long)]
+    input: Option<String>,
+}
+
+/// The closed-loop model's architecture: the preset at `--input`'s size.
+fn loop_config(a: &Args) -> Result<bkd_tcp::TcpConfig> {
+    let p: bkd_tcp::Preset = a.model.parse()?;
+    let cfg = p.config();
+    Ok(match &a.input {
+        None => cfg,
+        Some(s) => {
+            // HxW, as an image's shape is written (parse_size reads WxH)
+            let (h, w) = parse_size(s).with_context(|| format!("--input '{s}' (HxW)"))?;
+            cfg.with_input(h as i64, w as i64)
+        }
+    })
 }
 
 fn parse_path(s: &str) -> Result<ModelPath> {
@@ -96,11 +114,12 @@ struct LoopRow {
 
 fn closed_loop(a: &Args, path: ModelPath, weights: &std::path::Path) -> Result<LoopRow> {
     let (w, h) = parse_size(&a.loop_size)?;
-    let mut pol = TcpPolicy::load(
-        &a.model,
+    let mut pol = TcpPolicy::from_config(
+        &loop_config(a)?,
         weights,
         ControlOptions::default(),
         tch::Device::Cpu,
+        &a.model,
     )?;
     pol.set_model_path(path)?;
     let spec = route_set(1, 3)
@@ -230,17 +249,19 @@ pub fn run(a: Args) -> Result<()> {
         let weights = match &a.weights {
             Some(w) => w.clone(),
             None => {
-                let p: bkd_tcp::Preset = a.model.parse()?;
                 let w = dir.path().join("random.safetensors");
                 tch::manual_seed(0);
-                bkd_tcp::weights::TcpModel::new(&p.config(), tch::Device::Cpu)?
+                bkd_tcp::weights::TcpModel::new(&loop_config(&a)?, tch::Device::Cpu)?
                     .save(&w, bkd_core::checkpoint::StorageDtype::F32)?;
                 w
             }
         };
+        let c = loop_config(&a)?;
         println!(
-            "closed loop: {} driving (fusion only_traj), cameras {}, {} frames after 1 warm-up, model on {} threads{}",
+            "closed loop: {} at {}x{} driving (fusion only_traj), cameras {}, {} frames after 1 warm-up, model on {} threads{}",
             a.model,
+            c.image_height,
+            c.image_width,
             a.loop_size,
             a.loop_frames,
             a.threads,

@@ -342,7 +342,7 @@ fn clear(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The top-level tables in which two configs differ.
+/// The top-level tables other than `[cost]` in which two configs differ.
 fn differing_tables(a: &ExperimentConfig, b: &ExperimentConfig) -> Vec<String> {
     let (Ok(a), Ok(b)) = (serde_json::to_value(a), serde_json::to_value(b)) else {
         return vec!["-".into()];
@@ -354,14 +354,23 @@ fn differing_tables(a: &ExperimentConfig, b: &ExperimentConfig) -> Vec<String> {
     keys.sort();
     keys.dedup();
     keys.into_iter()
-        .filter(|k| a.get(*k) != b.get(*k))
+        .filter(|k| *k != "cost" && a.get(*k) != b.get(*k))
         .cloned()
         .collect()
 }
 
+/// Whether two configs run the same cells: equal in everything but
+/// `[cost]`, which only the dry run's estimate reads (so refitting its
+/// constants does not make `--resume` need `--allow-config-change`).
+fn same_but_cost(a: &ExperimentConfig, b: &ExperimentConfig) -> bool {
+    let mut b = b.clone();
+    b.cost = a.cost.clone();
+    *a == b
+}
+
 /// Checks the out folder against `cfg` (refusing an existing one without
-/// `resume`, a changed config without `allow_config_change`) and records
-/// `cfg` in it. Returns the config the folder recorded before, if any.
+/// `resume`, a changed config other than in `[cost]` without
+/// `allow_config_change`) and records `cfg` in it. Returns the config the folder recorded before, if any.
 fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<Option<ExperimentConfig>> {
     let path = opts.out.join(EXPERIMENT_TOML);
     let mut recorded = None;
@@ -373,7 +382,7 @@ fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<Option<Experime
             )));
         }
         let old = ExperimentConfig::load(&path)?;
-        if &old != cfg {
+        if !same_but_cost(&old, cfg) {
             let d = differing_tables(&old, cfg);
             if !opts.allow_config_change {
                 return Err(ExperimentError::Refused(format!(

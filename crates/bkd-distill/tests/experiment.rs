@@ -118,11 +118,28 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     );
     let mut changed = cfg.clone();
     changed.routes.seed += 1;
+    changed.cost.frames_per_route *= 2.0;
     let refused = experiment::run(&changed, &opts(out.clone(), true), &mut |_| {});
     match refused {
-        Err(ExperimentError::Refused(m)) => assert!(m.contains("routes"), "{m}"),
+        // [cost] changed too, but only the dry run reads it: not named
+        Err(ExperimentError::Refused(m)) => {
+            assert!(m.contains("routes") && !m.contains("cost"), "{m}")
+        }
         other => panic!("a changed config was not refused: {other:?}"),
     }
+
+    // A config that differs only in [cost] (refitted estimate constants)
+    // resumes without --allow-config-change: nothing runs again, and the
+    // folder records the new constants.
+    let mut refit = cfg.clone();
+    refit.cost.frames_per_route *= 2.0;
+    refit.cost.source = "refitted".into();
+    let same = experiment::run(&refit, &opts(out.clone(), true), &mut |_| {})?;
+    assert!(same.executed.is_empty(), "{:?}", same.executed);
+    assert_eq!(same.reused, ids);
+    let recorded = ExperimentConfig::load(&out.join(experiment::EXPERIMENT_TOML))?;
+    assert_eq!(recorded.cost, refit.cost);
+    assert_ne!(recorded.cost, cfg.cost);
 
     // Resume after losing one cell's marker: only that cell runs again.
     let victim = ids[3].clone();
