@@ -365,12 +365,39 @@ fn read_config(path: &Path) -> Result<String> {
     })
 }
 
+/// Config text (`origin` names it in errors) as a TOML table.
+fn parse_table(text: &str, origin: &str) -> Result<toml::Table> {
+    toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))
+}
+
+/// Config text parsed once: a whole config when it has no `base` key (read
+/// from the text, so that an error keeps its line and column), else the
+/// table whose base chain is still to be resolved.
+enum Parsed {
+    Config(Box<ExperimentConfig>),
+    Based(toml::Table),
+}
+
+fn parse_config_text(text: &str, origin: &str) -> Result<Parsed> {
+    match toml::from_str::<ExperimentConfig>(text) {
+        Ok(cfg) => Ok(Parsed::Config(Box::new(cfg))),
+        // only a text that fails as a config is read again, to see whether
+        // it has a base (which a config's fields do not include)
+        Err(typed) => {
+            let table = parse_table(text, origin)?;
+            if table.contains_key(BASE_KEY) {
+                Ok(Parsed::Based(table))
+            } else {
+                Err(cfg_err(origin, "-", typed.to_string()))
+            }
+        }
+    }
+}
+
 /// Reads `path` as a TOML table with its `base` chain resolved (see
 /// [`resolve_base`]).
 fn load_table(path: &Path, chain: &mut Vec<std::path::PathBuf>) -> Result<toml::Table> {
-    let origin = path.display().to_string();
-    let table: toml::Table =
-        toml::from_str(&read_config(path)?).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
+    let table = parse_table(&read_config(path)?, &path.display().to_string())?;
     resolve_base(path, table, chain)
 }
 
@@ -438,19 +465,17 @@ impl ExperimentConfig {
     /// `base` key is refused here: only [`ExperimentConfig::load`] knows the
     /// folder a base path is relative to.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
-        let table: toml::Table =
-            toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))?;
-        if table.contains_key(BASE_KEY) {
-            return Err(cfg_err(
+        match parse_config_text(text, origin)? {
+            Parsed::Config(cfg) => {
+                cfg.check(origin)?;
+                Ok(*cfg)
+            }
+            Parsed::Based(_) => Err(cfg_err(
                 origin,
                 BASE_KEY,
                 "a base config is resolved only when the config is loaded from a file",
-            ));
+            )),
         }
-        let cfg: ExperimentConfig =
-            toml::from_str(text).map_err(|e| cfg_err(origin, "-", e.to_string()))?;
-        cfg.check(origin)?;
-        Ok(cfg)
     }
 
     /// Reads a TOML file and checks it. A top-level `base = "other.toml"`
@@ -463,13 +488,13 @@ impl ExperimentConfig {
     /// `experiment.toml`.
     pub fn load(path: &Path) -> Result<Self> {
         let origin = path.display().to_string();
-        let text = read_config(path)?;
-        let table: toml::Table =
-            toml::from_str(&text).map_err(|e| cfg_err(&origin, "-", e.to_string()))?;
-        if !table.contains_key(BASE_KEY) {
-            // parsed from the text, so that an error keeps its line and column
-            return Self::from_toml_str(&text, &origin);
-        }
+        let table = match parse_config_text(&read_config(path)?, &origin)? {
+            Parsed::Config(cfg) => {
+                cfg.check(&origin)?;
+                return Ok(*cfg);
+            }
+            Parsed::Based(table) => table,
+        };
         let mut chain = Vec::new();
         let table = resolve_base(path, table, &mut chain)?;
         let origin = if chain.len() > 1 {
