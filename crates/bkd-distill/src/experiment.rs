@@ -370,7 +370,8 @@ fn same_but_cost(a: &ExperimentConfig, b: &ExperimentConfig) -> bool {
 
 /// Checks the out folder against `cfg` (refusing an existing one without
 /// `resume`, a changed config other than in `[cost]` without
-/// `allow_config_change`) and records `cfg` in it. Returns the config the folder recorded before, if any.
+/// `allow_config_change`) and records `cfg` in it. Returns the config the
+/// folder recorded before, if any.
 fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<Option<ExperimentConfig>> {
     let path = opts.out.join(EXPERIMENT_TOML);
     let mut recorded = None;
