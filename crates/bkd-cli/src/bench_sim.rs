@@ -70,9 +70,8 @@ fn loop_config(a: &Args) -> Result<bkd_tcp::TcpConfig> {
     Ok(match &a.input {
         None => cfg,
         Some(s) => {
-            // HxW, as an image's shape is written (parse_size reads WxH)
-            let (h, w) = parse_size(s).with_context(|| format!("--input '{s}' (HxW)"))?;
-            cfg.with_input(h as i64, w as i64)
+            let (h, w) = crate::eval::pair(s, "--input")?;
+            cfg.with_input(h, w)
         }
     })
 }
@@ -112,10 +111,15 @@ struct LoopRow {
     control_ms: f64,
 }
 
-fn closed_loop(a: &Args, path: ModelPath, weights: &std::path::Path) -> Result<LoopRow> {
+fn closed_loop(
+    a: &Args,
+    model: &bkd_tcp::TcpConfig,
+    path: ModelPath,
+    weights: &std::path::Path,
+) -> Result<LoopRow> {
     let (w, h) = parse_size(&a.loop_size)?;
     let mut pol = TcpPolicy::from_config(
-        &loop_config(a)?,
+        model,
         weights,
         ControlOptions::default(),
         tch::Device::Cpu,
@@ -246,17 +250,17 @@ pub fn run(a: Args) -> Result<()> {
             .map(|s| parse_path(s))
             .collect::<Result<Vec<_>>>()?;
         let dir = tempfile::tempdir()?;
+        let c = loop_config(&a)?;
         let weights = match &a.weights {
             Some(w) => w.clone(),
             None => {
                 let w = dir.path().join("random.safetensors");
                 tch::manual_seed(0);
-                bkd_tcp::weights::TcpModel::new(&loop_config(&a)?, tch::Device::Cpu)?
+                bkd_tcp::weights::TcpModel::new(&c, tch::Device::Cpu)?
                     .save(&w, bkd_core::checkpoint::StorageDtype::F32)?;
                 w
             }
         };
-        let c = loop_config(&a)?;
         println!(
             "closed loop: {} at {}x{} driving (fusion only_traj), cameras {}, {} frames after 1 warm-up, model on {} threads{}",
             a.model,
@@ -276,7 +280,7 @@ pub fn run(a: Args) -> Result<()> {
             "path", "sim", "render", "encode", "decode", "model", "control", "total ms", "frames/s"
         );
         for p in paths {
-            let r = closed_loop(&a, p, &weights)?;
+            let r = closed_loop(&a, &c, p, &weights)?;
             let total =
                 r.sim_ms + r.render_ms + r.encode_ms + r.decode_ms + r.model_ms + r.control_ms;
             println!(

@@ -153,8 +153,9 @@ pub fn run(a: Args) -> Result<()> {
     }
 }
 
-/// `WxH` or `HxW` text → (first, second).
-fn pair(s: &str, what: &str) -> Result<(i64, i64)> {
+/// `WxH` or `HxW` text → (first, second), both positive (`bkd eval
+/// --input`, `bkd bench sim --input`).
+pub(crate) fn pair(s: &str, what: &str) -> Result<(i64, i64)> {
     let (a, b) = s
         .split_once(['x', 'X', '×'])
         .with_context(|| format!("{what} '{s}': expected two numbers like 64x224"))?;
