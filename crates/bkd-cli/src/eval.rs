@@ -103,8 +103,10 @@ struct EvalArgs {
     /// After fusion: none, or bench2drive (the Bench2Drive agent's limits).
     #[arg(long, default_value = "none")]
     agent_limits: PostProcess,
-    /// Camera size WxH rendered for the closed loop (default: the smallest
-    /// 16:9 camera whose crop and join covers the model input).
+    /// Camera size WxH rendered for the closed loop (default: the camera of
+    /// the open-loop clips, or of --run's held-out clips, read from the
+    /// first front JPEG; with no such clip, the smallest 16:9 camera whose
+    /// crop and join covers the model input).
     #[arg(long)]
     camera: Option<String>,
     /// Skip the top-down PNGs.
@@ -305,7 +307,29 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                     u32::try_from(h).context("--camera height")?,
                 )
             }
-            None => camera_for_input(model.image_height, model.image_width, false),
+            // the open-loop clips, else the run's held-out clips
+            None => match open_loop
+                .as_ref()
+                .map(|o| o.clips.as_slice())
+                .or(run_val.as_deref())
+                .and_then(clips_camera)
+            {
+                Some((w, h, from)) => {
+                    eprintln!(
+                        "closed loop: camera {w}x{h}, the clips' ({}); --camera WxH to change",
+                        from.display()
+                    );
+                    (w, h)
+                }
+                None => {
+                    let (w, h) = camera_for_input(model.image_height, model.image_width, false);
+                    eprintln!(
+                        "closed loop: camera {w}x{h}, the smallest 16:9 one that covers the {}x{} input (no clip to take it from); --camera WxH to change",
+                        model.image_height, model.image_width
+                    );
+                    (w, h)
+                }
+            },
         };
         Some(ClosedLoopSpec {
             route_seed: a.routes_seed,
@@ -357,6 +381,20 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         out.join(bkd_distill::eval::files::MARKDOWN).display()
     );
     Ok(())
+}
+
+/// The camera `(width, height, file)` the clips were recorded with: the
+/// size of the front camera's first JPEG in the first clip that has one
+/// (docs/evaluation.md, "Camera resolution"). `None` when no clip has a
+/// readable one (the open loop, if it runs, reports those clips itself).
+fn clips_camera(clips: &[PathBuf]) -> Option<(u32, u32, PathBuf)> {
+    clips.iter().find_map(|dir| {
+        let clip = bkd_data::clip::Clip::open(dir).ok()?;
+        let path = clip.image_path(bkd_data::image::CAMERAS[1], *clip.present.first()?);
+        let bytes = std::fs::read(&path).ok()?;
+        let (w, h) = bkd_data::image::jpeg_size(&bytes, &path).ok()?;
+        Some((u32::try_from(w).ok()?, u32::try_from(h).ok()?, path))
+    })
 }
 
 fn run_compare(c: CompareArgs) -> Result<()> {

@@ -20,8 +20,8 @@ fn eval_writes_reports_and_compare_tabulates_them() {
             out: root.clone(),
             clips: 3,
             seed: 2,
-            width: 128,
-            height: 72,
+            width: 160,
+            height: 90,
             max_frames: Some(30),
         },
         &|_, _, _| {},
@@ -74,8 +74,14 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     // holdout 0.5 of 3 clips: the last 2 by name, as training splits
     assert_eq!(r["open_loop"]["clips"].as_array().unwrap().len(), 2);
     assert_eq!(r["model"]["name"], "tcp-5.4m");
-    // the camera whose crop and join covers 64×96
-    assert_eq!(r["closed_loop"]["camera"], serde_json::json!([128, 72]));
+    // the camera the open-loop clips were recorded with, not the 128×72
+    // that covers 64×96
+    assert_eq!(r["closed_loop"]["camera"], serde_json::json!([160, 90]));
+    assert!(
+        text(&o).contains("camera 160x90, the clips'"),
+        "{}",
+        text(&o)
+    );
     assert_eq!(r["closed_loop"]["routes"].as_array().unwrap().len(), 1);
     assert_eq!(r["latency"]["fp32"]["iters"], 1);
     assert!(e1.join("eval.md").is_file());
@@ -99,6 +105,35 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         serde_json::from_str(&std::fs::read_to_string(e2.join("eval.json")).unwrap()).unwrap();
     assert_eq!(r2["open_loop"]["clips"].as_array().unwrap().len(), 3);
     assert!(r2["closed_loop"].is_null() && r2["latency"].is_null());
+
+    // closed loop only: no clip to take the camera from, so the smallest
+    // 16:9 camera whose crop and join covers 64×96
+    let e3 = dir.path().join("e3");
+    let o = bkd(&[
+        "eval",
+        "--model",
+        "tcp-5.4m",
+        "--input",
+        "64x96",
+        "--weights",
+        p(&w),
+        "--no-open-loop",
+        "--no-latency",
+        "--no-topdown",
+        "--closed-loop",
+        "--per-type",
+        "1",
+        "--routes",
+        "1",
+        "--route-timeout",
+        "1",
+        "--out",
+        p(&e3),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r3: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(e3.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(r3["closed_loop"]["camera"], serde_json::json!([128, 72]));
 
     let png = dir.path().join("cmp/chart.png");
     let o = bkd(&["eval", "compare", p(&e1), p(&e2), "--out", p(&png)]);

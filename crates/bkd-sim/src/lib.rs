@@ -8,6 +8,7 @@
 //! - [`route`], [`scenario`]: routes, commands, the 8 scenario types, route set.
 //! - [`expert`]: the privileged rule-based driver.
 //! - [`sensors`]: the camera rig and rendering of the three front cameras.
+//! - [`light_view`]: whether a camera planner can see its own traffic light.
 //! - [`clip`]: the Bench2Drive clip writer (`sim gen`).
 //! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the evaluator.
 //! - [`tcp_policy`]: a bkd-tcp model as a closed-loop policy.
@@ -19,6 +20,7 @@ pub mod clip;
 pub mod eval;
 pub mod expert;
 pub mod geom;
+pub mod light_view;
 pub mod map;
 pub mod metrics;
 pub mod oracle;
