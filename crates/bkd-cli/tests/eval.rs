@@ -34,7 +34,7 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         .save(&w, StorageDtype::F32)
         .unwrap();
     let e1 = dir.path().join("e1");
-    let common = [
+    let model = [
         "eval",
         "--model",
         "tcp-5.4m",
@@ -42,17 +42,10 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         "64x96",
         "--weights",
         p(&w),
-        "--data",
-        p(&root),
-        "--workers",
-        "1",
     ];
-    let mut args = common.to_vec();
-    args.extend([
-        "--split",
-        "val",
-        "--holdout",
-        "0.5",
+    let common = [&model[..], &["--data", p(&root), "--workers", "1"]].concat();
+    // one route, cut at 1 s
+    let one_route = [
         "--closed-loop",
         "--per-type",
         "1",
@@ -60,6 +53,11 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         "1",
         "--route-timeout",
         "1",
+    ];
+    let mut args = common.to_vec();
+    args.extend(["--split", "val", "--holdout", "0.5"]);
+    args.extend(one_route);
+    args.extend([
         "--latency-iters",
         "1",
         "--latency-warmup",
@@ -109,27 +107,11 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     // closed loop only: no clip to take the camera from, so the smallest
     // 16:9 camera whose crop and join covers 64×96
     let e3 = dir.path().join("e3");
-    let o = bkd(&[
-        "eval",
-        "--model",
-        "tcp-5.4m",
-        "--input",
-        "64x96",
-        "--weights",
-        p(&w),
-        "--no-open-loop",
-        "--no-latency",
-        "--no-topdown",
-        "--closed-loop",
-        "--per-type",
-        "1",
-        "--routes",
-        "1",
-        "--route-timeout",
-        "1",
-        "--out",
-        p(&e3),
-    ]);
+    let mut args = model.to_vec();
+    args.extend(["--no-open-loop", "--no-latency", "--no-topdown"]);
+    args.extend(one_route);
+    args.extend(["--out", p(&e3)]);
+    let o = bkd(&args);
     assert!(o.status.success(), "{}", text(&o));
     let r3: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(e3.join("eval.json")).unwrap()).unwrap();
