@@ -564,10 +564,22 @@ fn paper_config_plans_every_cell() -> R {
         ("cpu-small-data", 7),
         ("cpu-small-routes", 5),
         ("cpu-small-valroutes", 19),
+        ("cpu-small-clips108", 5),
     ] {
         let c = ExperimentConfig::load(&config(name))?;
         assert_eq!(experiment::cells(&c)?.len(), want, "{name}");
     }
+    // cpu-small-clips108 is cpu-small with 108 training clips, driven on
+    // cpu-small's validation routes only (never its test routes)
+    let c108 = ExperimentConfig::load(&config("cpu-small-clips108"))?;
+    let small = ExperimentConfig::load(&config("cpu-small"))?;
+    assert_eq!(c108.data.train_clips, 108);
+    let mut d = c108.data.clone();
+    d.train_clips = small.data.train_clips;
+    assert_eq!(d, small.data, "only the training clips differ");
+    assert_eq!((c108.routes.seed, c108.routes.per_type), (2_000_003, 4));
+    assert_ne!(c108.routes.seed, small.routes.seed);
+    assert_eq!(c108.teacher, small.teacher);
     let routes = ExperimentConfig::load(&config("cpu-small-routes"))?;
     assert_eq!(
         routes.routes.per_type, 6,
