@@ -390,9 +390,9 @@ fn run_eval(a: EvalArgs) -> Result<()> {
 fn clips_camera(clips: &[PathBuf]) -> Option<(u32, u32, PathBuf)> {
     clips.iter().find_map(|dir| {
         let clip = bkd_data::clip::Clip::open(dir).ok()?;
-        let path = clip.image_path(bkd_data::image::CAMERAS[1], *clip.present.first()?);
-        let bytes = std::fs::read(&path).ok()?;
-        let (w, h) = bkd_data::image::jpeg_size(&bytes, &path).ok()?;
+        let frame = *clip.present.first()?;
+        let (w, h) = clip.camera_size(frame).ok()?;
+        let path = clip.image_path(bkd_data::image::CAMERAS[1], frame);
         Some((u32::try_from(w).ok()?, u32::try_from(h).ok()?, path))
     })
 }

@@ -107,6 +107,17 @@ impl Clip {
             .join(format!("{frame:05}.jpg"))
     }
 
+    /// `(width, height)` of a frame's front camera JPEG (header only): the
+    /// camera the clip was recorded with.
+    pub fn camera_size(&self, frame: usize) -> Result<(usize, usize)> {
+        let p = self.image_path(crate::image::CAMERAS[1], frame);
+        let b = std::fs::read(&p).map_err(|e| Error::Io {
+            path: p.clone(),
+            source: e,
+        })?;
+        crate::image::jpeg_size(&b, &p)
+    }
+
     /// `expert_assessment/NNNNN.npz` of a frame.
     pub fn expert_path(&self, frame: usize) -> PathBuf {
         self.dir

@@ -365,12 +365,7 @@ impl Dataset {
             index: k,
             len: self.len(),
         })?;
-        let p = self.clips[ci].image_path(crate::image::CAMERAS[1], i);
-        let b = std::fs::read(&p).map_err(|e| Error::Io {
-            path: p.clone(),
-            source: e,
-        })?;
-        jpeg_size(&b, &p)
+        self.clips[ci].camera_size(i)
     }
 
     /// Builds sample `k` (no augmentation). A bad input gives

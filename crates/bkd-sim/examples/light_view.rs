@@ -5,9 +5,9 @@
 //! each camera size given as WxH: the ego's centre from the front bumper on
 //! the stop line to 20 m before it in 0.5 m steps, on both lanes of every
 //! signalised approach of the cross junction (36 × 8 = 288 poses). Prints,
-//! per size, the poses that fail and how many of those fall in the left
-//! lane's 6.8–8.2 m seam band (docs/sim.md, "Lights"), where 400×225 is
-//! blind too. `docs/evaluation.md` ("Camera resolution") quotes its output.
+//! per size, the poses that fail and how many of those (on either lane)
+//! fall 6.8–8.2 m before the line, the left lane's seam band (docs/sim.md,
+//! "Lights") where 400×225 is blind too. `docs/evaluation.md` ("Camera resolution") quotes its output.
 //!
 //! ```sh
 //! cargo run --release -p bkd-sim --example light_view -- 400x225 352x198 256x144 128x72

@@ -100,15 +100,19 @@ pub fn check_stop_poses(
     let mut cams = Cameras::new(width, height);
     let mut out = vec![];
     for (i, light) in map.lights.iter().enumerate() {
+        // the light's phases do not depend on where the ego stands
+        let first = &map.lanes[light.lanes[0]].line;
+        let at_line = World::new(map.clone(), first.point_at(light.stop_s), 0.0);
+        let times = (
+            time_of(&at_line, i, LightState::Red),
+            time_of(&at_line, i, LightState::Green),
+        );
         for &lane in &light.lanes {
             let line = &map.lanes[lane].line;
             for &back in backs {
                 let s = light.stop_s - back;
                 let mut world = World::new(map.clone(), line.point_at(s), line.heading_at(s).yaw());
-                let failure = match (
-                    time_of(&world, i, LightState::Red),
-                    time_of(&world, i, LightState::Green),
-                ) {
+                let failure = match times {
                     (Some(tr), Some(tg)) => {
                         world.t = tr;
                         let red = model_input(&world, &mut cams)?;
