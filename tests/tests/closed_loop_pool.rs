@@ -51,6 +51,7 @@ fn request(model: &TcpConfig, weights: &Path, out: PathBuf, workers: usize) -> E
                 ..Criteria::default()
             },
             workers,
+            references: None,
         }),
         latency: None,
         device: Device::Cpu,

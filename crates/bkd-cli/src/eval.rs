@@ -121,6 +121,11 @@ struct EvalArgs {
     /// each). On a CPU, 2 routes on 2 cores run about twice as fast as 1.
     #[arg(long, default_value_t = 1)]
     route_workers: usize,
+    /// Do not drive the blind floor and the oracle ceiling on the same
+    /// routes (into OUT/references/), nor report the model's share of
+    /// floor→ceiling (docs/evaluation.md, "Floor and ceiling").
+    #[arg(long)]
+    no_references: bool,
     /// Skip the latency measurement.
     #[arg(long)]
     no_latency: bool,
@@ -353,6 +358,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
                 Some(t) => bail!("--route-timeout {t}: must be a positive number of seconds"),
             },
             workers: a.route_workers,
+            references: (!a.no_references).then(|| out.join("references")),
         })
     } else {
         None

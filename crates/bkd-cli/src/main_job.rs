@@ -214,15 +214,18 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             serde_json::to_value(s)?,
         ));
     }
-    // The privileged ceiling (perfect waypoints through the same controller):
-    // a reference for what the routes allow, never a baseline.
+    // The privileged references on the same routes through the same
+    // controller, never baselines: the ceiling (perfect waypoints) and the
+    // blind floor (the same roll-out in a world without other actors, props
+    // or signals: what following the route alone earns).
     let per_type = experiment::data::per_type_for(a.routes);
     let closed_loop = |policy: &mut dyn bkd_sim::eval::Policy,
                        name: &str,
+                       dir: &str,
                        record: RunRecord|
      -> Result<bkd_sim::eval::EvalResults> {
         let t = Instant::now();
-        let eval_dir = a.root.join("eval").join(name.replace(' ', "-"));
+        let eval_dir = a.root.join("eval").join(dir);
         fresh(&eval_dir)?;
         let res = evaluate(
             &routes,
@@ -260,12 +263,24 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         r.agent_limits = Some(options.post.name().into());
         r
     };
-    let ceiling = closed_loop(
+    let ceiling_res = closed_loop(
         &mut bkd_sim::oracle::OraclePolicy::new(options),
-        "oracle (privileged reference)",
+        "oracle ceiling (privileged reference)",
+        "oracle",
         plain("oracle"),
-    )?
-    .summary;
+    )?;
+    let floor_res = closed_loop(
+        &mut bkd_sim::blind::BlindPolicy::new(options),
+        "blind floor (privileged reference)",
+        "blind",
+        plain("blind"),
+    )?;
+    let refs = bkd_sim::references::References {
+        floor: floor_res,
+        ceiling: ceiling_res,
+    };
+    let (ceiling, floor) = (&refs.ceiling.summary, &refs.floor.summary);
+    let mut positions = Vec::new();
     for (name, variant, mcfg, weights, summary) in entries {
         let mut policy = TcpPolicy::from_config(&mcfg, &weights, options, device, &name)?;
         let mut record = plain("tcp");
@@ -273,7 +288,9 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         record.model_path = Some(policy.model_path().name());
         record.weights = Some(weights.display().to_string());
         record.weights_fnv1a64 = Some(file_fnv1a64(&weights)?);
-        let res = closed_loop(&mut policy, &name, record)?;
+        let dir = name.replace(' ', "-").replace('.', "_");
+        let res = closed_loop(&mut policy, &name, &dir, record)?;
+        positions.push(refs.position_of(&res.routes)?);
         rows.push(Row {
             name,
             variant,
@@ -296,22 +313,22 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
     // 5. The table.
     let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
     let mut md = String::from(
-        "| model | params | steps | loss first → last | val_loss | ADE m | FDE m | action acc | DS | DS / ceiling | RC | success |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| model | params | steps | loss first → last | val_loss | ADE m | FDE m | action acc | DS | DS − floor (SE) | share of floor→ceiling | RC | success |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     md.push_str(&format!(
-        "| oracle (privileged reference: perfect waypoints, same controller) | - | - | - | - | - | - | - | {:.1} | 100 % | {:.1} | {:.2} |\n",
-        ceiling.driving_score, ceiling.route_completion, ceiling.success_rate
+        "| oracle ceiling (privileged reference: perfect waypoints, same controller) | - | - | - | - | - | - | - | {:.1} | {:+.1} | 1 | {:.1} | {:.2} |\n",
+        ceiling.driving_score,
+        ceiling.driving_score - floor.driving_score,
+        ceiling.route_completion,
+        ceiling.success_rate
     ));
-    let share = |ds: f64| {
-        if ceiling.driving_score > 0.0 {
-            format!("{:.0} %", 100.0 * ds / ceiling.driving_score)
-        } else {
-            "-".into()
-        }
-    };
-    for r in &rows {
+    md.push_str(&format!(
+        "| blind floor (privileged reference: the same roll-out without other actors or signals) | - | - | - | - | - | - | - | {:.1} | - | 0 | {:.1} | {:.2} |\n",
+        floor.driving_score, floor.route_completion, floor.success_rate
+    ));
+    for (r, p) in rows.iter().zip(&positions) {
         md.push_str(&format!(
-            "| {} | {:.1}M | {} | {} → {} | {} | {} | {} | {} | {:.1} | {} | {:.1} | {:.2} |\n",
+            "| {} | {:.1}M | {} | {} → {} | {} | {} | {} | {} | {:.1} | {:+.1} ({}) | {} | {:.1} | {:.2} |\n",
             r.name,
             r.parameters as f64 / 1e6,
             r.steps,
@@ -322,7 +339,9 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
             f(r.fde),
             f(r.action_accuracy),
             r.driving_score,
-            share(r.driving_score),
+            p.above_floor,
+            p.above_floor_se.map_or("-".into(), |x| format!("{x:.1}")),
+            p.share.map_or("-".into(), |x| format!("{x:.2}")),
             r.route_completion,
             r.success_rate
         ));
@@ -337,6 +356,8 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         serde_json::to_string_pretty(&serde_json::json!({
             "rows": rows,
             "ceiling": ceiling,
+            "floor": floor,
+            "positions": positions,
             "routes": routes.len(),
             "route_seed": a.route_seed,
             "data_seed": a.data_seed,

@@ -61,6 +61,9 @@ enum PolicyKind {
     /// Privileged ceiling (a reference, never a baseline): perfect future
     /// waypoints from an expert roll-out through TCP's controller and fusion.
     Oracle,
+    /// Privileged floor (a reference, never a baseline): the oracle's
+    /// roll-out in a world without other actors, props or signals.
+    Blind,
 }
 
 #[derive(clap::Args, Debug)]
@@ -74,10 +77,10 @@ struct EvalArgs {
     /// TCP weights, safetensors (with --policy tcp).
     #[arg(long)]
     weights: Option<PathBuf>,
-    /// TCP output fusion (tcp, oracle): only_traj, only_ctrl or merge.
+    /// TCP output fusion (tcp, oracle, blind): only_traj, only_ctrl or merge.
     #[arg(long, default_value = "only_traj")]
     fusion: FusionMode,
-    /// After fusion (tcp, oracle): `none`, or `bench2drive` for the
+    /// After fusion (tcp, oracle, blind): `none`, or `bench2drive` for the
     /// Bench2Drive agent's limits (throttle cap, binary brake, zero first
     /// frame), as the agent runs in CARLA. The synthetic loop's default is
     /// none (docs/sim.md, "Agent limits").
@@ -117,6 +120,11 @@ struct EvalArgs {
     /// another (`run.json`, `model_threads`).
     #[arg(long, default_value_t = 1)]
     route_workers: usize,
+    /// With --policy tcp: do not also drive the blind floor and the oracle
+    /// ceiling on the same routes (into `OUT/references/`) nor report the
+    /// model's share of floor→ceiling.
+    #[arg(long)]
+    no_references: bool,
 }
 
 /// Runs `bkd sim`.
@@ -220,6 +228,7 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy + Send>> {
     match e.policy {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
         PolicyKind::Oracle => Ok(Box::new(bkd_sim::oracle::OraclePolicy::new(options))),
+        PolicyKind::Blind => Ok(Box::new(bkd_sim::blind::BlindPolicy::new(options))),
         PolicyKind::Tcp => {
             let model = e
                 .model
@@ -244,6 +253,7 @@ fn run_record(e: &EvalArgs, routes: usize, model_threads: usize) -> Result<RunRe
         PolicyKind::Expert => "expert",
         PolicyKind::Tcp => "tcp",
         PolicyKind::Oracle => "oracle",
+        PolicyKind::Blind => "blind",
     };
     let mut r = RunRecord::plain(name, e.seed, e.per_type, routes, e.width, e.height);
     if e.policy != PolicyKind::Expert {
@@ -331,6 +341,40 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         println!(
             "model latency: {mean:.2} ms per frame (mean of {frames} frames over {} copies, max {max:.2} ms)",
             policies.len()
+        );
+    }
+    if e.policy == PolicyKind::Tcp && !e.no_references {
+        let refs = bkd_sim::references::run_references(
+            &routes,
+            &bkd_sim::references::ReferenceConfig {
+                dir: e.out.join("references"),
+                control: bkd_sim::tcp_policy::ControlOptions {
+                    mode: e.fusion,
+                    post: e.agent_limits,
+                },
+                route_seed: e.seed,
+                per_type: e.per_type,
+                criteria: Criteria::default(),
+                topdown: !e.no_topdown,
+                workers: e.route_workers,
+                restart: e.restart,
+            },
+            &mut |name, done, total, r, resumed| {
+                eprintln!("{name}: {}", r.progress_line(done, total, resumed));
+            },
+        )?;
+        println!(
+            "blind floor (privileged reference): {}",
+            refs.floor.summary.one_line()
+        );
+        println!(
+            "oracle ceiling (privileged reference): {}",
+            refs.ceiling.summary.one_line()
+        );
+        println!(
+            "{}: {}",
+            res.policy,
+            refs.position_of(&res.routes)?.one_line()
         );
     }
     Ok(())

@@ -81,6 +81,20 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         text(&o)
     );
     assert_eq!(r["closed_loop"]["routes"].as_array().unwrap().len(), 1);
+    // the blind floor and the oracle ceiling on the same route, same cut
+    let refs = &r["closed_loop"]["references"];
+    assert_eq!(refs["floor_routes"].as_array().unwrap().len(), 1);
+    assert_eq!(refs["ceiling_routes"].as_array().unwrap().len(), 1);
+    assert_eq!(refs["position"]["routes"], 1);
+    assert_eq!(
+        refs["position"]["ds"],
+        r["closed_loop"]["routes"][0]["driving_score"]
+    );
+    assert!(e1.join("references/blind/results.json").is_file());
+    assert!(e1.join("references/oracle/results.json").is_file());
+    let md = std::fs::read_to_string(e1.join("eval.md")).unwrap();
+    assert!(md.contains("| blind floor |"), "{md}");
+    assert!(md.contains("share of floor→ceiling"), "{md}");
     assert_eq!(r["latency"]["fp32"]["iters"], 1);
     assert!(e1.join("eval.md").is_file());
     assert!(e1.join("closed_loop/topdown/route_000.png").is_file());
@@ -110,12 +124,14 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     let mut args = model.to_vec();
     args.extend(["--no-open-loop", "--no-latency", "--no-topdown"]);
     args.extend(one_route);
-    args.extend(["--out", p(&e3)]);
+    args.extend(["--no-references", "--out", p(&e3)]);
     let o = bkd(&args);
     assert!(o.status.success(), "{}", text(&o));
     let r3: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(e3.join("eval.json")).unwrap()).unwrap();
     assert_eq!(r3["closed_loop"]["camera"], serde_json::json!([128, 72]));
+    assert!(r3["closed_loop"]["references"].is_null());
+    assert!(!e3.join("references").exists());
 
     let png = dir.path().join("cmp/chart.png");
     let o = bkd(&["eval", "compare", p(&e1), p(&e2), "--out", p(&png)]);

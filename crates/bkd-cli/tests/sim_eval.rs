@@ -9,11 +9,15 @@ mod common;
 use common::{bkd, p, text};
 
 fn sim_eval(out: &Path, workers: &str) -> Output {
+    sim_eval_with(out, workers, "expert")
+}
+
+fn sim_eval_with(out: &Path, workers: &str, policy: &str) -> Output {
     bkd(&[
         "sim",
         "eval",
         "--policy",
-        "expert",
+        policy,
         "--per-type",
         "1",
         "--routes",
@@ -65,4 +69,35 @@ fn zero_route_workers_is_refused() {
     let o = sim_eval(&dir.path().join("x"), "0");
     assert!(!o.status.success());
     assert!(text(&o).contains("--route-workers 0"), "{}", text(&o));
+}
+
+#[test]
+fn the_blind_floor_is_a_policy_and_scores_below_the_oracle_ceiling() {
+    let dir = tempfile::tempdir().unwrap();
+    let (blind, oracle) = (dir.path().join("blind"), dir.path().join("oracle"));
+    let o = sim_eval_with(&blind, "2", "blind");
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("blind floor (privileged reference"),
+        "{}",
+        text(&o)
+    );
+    let o = sim_eval_with(&oracle, "2", "oracle");
+    assert!(o.status.success(), "{}", text(&o));
+    let ds = |d: &Path| -> f64 {
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("results.json")).unwrap())
+                .unwrap();
+        r["driving_score"].as_f64().unwrap()
+    };
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(blind.join("run.json")).unwrap()).unwrap();
+    assert_eq!(run["policy"], "blind");
+    // both drive the same three routes; the blind one cannot do better
+    assert!(
+        ds(&blind) <= ds(&oracle),
+        "{} > {}",
+        ds(&blind),
+        ds(&oracle)
+    );
 }

@@ -14,9 +14,11 @@
 //! | `eval.json` | the [`EvalReport`] |
 //! | `eval.md` | the same as tables |
 //! | `closed_loop/` | bkd-sim's evaluation folder (`run.json`, `routes/`, `topdown/`, `results.json`, `results.md`); resumes route by route |
+//! | `references/` | the blind floor's and the oracle ceiling's bkd-sim folders (`blind/`, `oracle/`) when [`ClosedLoopSpec::references`] points here (the default of `bkd eval`) |
 
 pub mod compare;
 pub mod latency;
+pub mod references;
 pub mod run;
 
 use std::collections::BTreeMap;
@@ -41,6 +43,7 @@ use crate::{Error, Result};
 
 pub use compare::{compare, compare_png};
 pub use latency::{FoldedPath, InferencePath, LatencyReport, LatencySpec, LatencyStats, PlainPath};
+pub use references::ReferenceReport;
 pub use run::{RunModel, from_run};
 
 /// File names inside an evaluation folder.
@@ -94,6 +97,12 @@ pub struct ClosedLoopSpec {
     /// input build) is single-threaded, so two routes on two cores run
     /// about twice as fast as one route whose model call alone uses both.
     pub workers: usize,
+    /// Where the blind floor and the oracle ceiling are driven on the same
+    /// routes with the same controller options
+    /// ([`references::references`]; resumed route by route, so models on
+    /// one route set can share a folder); `None`: not driven, and the
+    /// report has no floor, ceiling or share.
+    pub references: Option<PathBuf>,
 }
 
 impl ClosedLoopSpec {
@@ -260,6 +269,10 @@ pub struct ClosedLoopReport {
     pub per_scenario: BTreeMap<String, SimSummary>,
     /// Every route.
     pub routes: Vec<RouteScore>,
+    /// The blind floor and the oracle ceiling on the same routes, and the
+    /// model's share of floor→ceiling (`None` when not driven).
+    #[serde(default)]
+    pub references: Option<ReferenceReport>,
 }
 
 /// What [`evaluate`] reports; `eval.json`.
@@ -597,6 +610,25 @@ fn closed_loop(
         )
     })?;
     progress(&format!("closed loop: {}", res.summary.one_line()));
+    let scores: Vec<RouteScore> = res.routes.iter().map(RouteScore::from).collect();
+    let references = match &spec.references {
+        Some(rdir) => Some(references::references(
+            rdir,
+            &routes,
+            spec.route_seed,
+            spec.per_type,
+            spec.control,
+            spec.criteria,
+            spec.topdown,
+            spec.workers,
+            // a folder of the evaluation's own is restarted with it; a
+            // shared one (an experiment's) is only ever resumed
+            req.restart && rdir.starts_with(&req.out),
+            &scores,
+            progress,
+        )?),
+        None => None,
+    };
     Ok(ClosedLoopReport {
         dir,
         camera: [spec.width, spec.height],
@@ -605,7 +637,8 @@ fn closed_loop(
         per_type: spec.per_type,
         summary: res.summary,
         per_scenario: res.per_scenario,
-        routes: res.routes.iter().map(RouteScore::from).collect(),
+        routes: scores,
+        references,
     })
 }
 

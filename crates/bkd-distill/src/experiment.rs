@@ -36,6 +36,7 @@ pub mod config;
 pub mod data;
 pub mod evaluate;
 pub mod plan;
+pub mod references;
 pub mod results;
 
 use std::path::{Path, PathBuf};
@@ -1368,7 +1369,8 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
             None => missing.push(cell.id.clone()),
         }
     }
-    let results = results::write(cfg, out, &records)?;
+    let floors = references::load(out);
+    let results = results::write(cfg, out, &records, floors.as_ref())?;
     if !missing.is_empty() {
         let mut md =
             std::fs::read_to_string(&results).map_err(|e| ExperimentError::io(&results, e))?;
@@ -1457,7 +1459,8 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
         };
         records.push(rec);
     }
-    let results = results::write(cfg, &opts.out, &records)?;
+    let floors = references::run(cfg, &opts.out, ctx.log)?;
+    let results = results::write(cfg, &opts.out, &records, Some(&floors))?;
     Ok(RunReport {
         executed: ctx.executed,
         reused: ctx.reused,

@@ -723,3 +723,48 @@ fn a_pool_returns_the_first_error_and_keeps_the_routes_it_finished() {
     // route 0 was handed out first and finished: its file is kept
     assert!(dir.path().join("routes").join("route_000.json").is_file());
 }
+
+#[test]
+fn road_only_keeps_the_road_and_the_ego() {
+    let set = route_set(1, 0);
+    for spec in &set {
+        let sc = crate::scenario::Scenario::build(spec.kind, spec.seed).unwrap();
+        let v = crate::blind::road_only(&sc.world);
+        assert!(v.vehicles.is_empty() && v.parked.is_empty() && v.walkers.is_empty());
+        assert!(v.props.is_empty() && v.spawners.is_empty() && v.map.lights.is_empty());
+        assert_eq!(v.ego.pos, sc.world.ego.pos);
+        assert_eq!(v.map.lanes.len(), sc.world.map.lanes.len());
+        assert_eq!(v.map.statics.len(), sc.world.map.statics.len());
+    }
+}
+
+#[test]
+fn blind_waypoints_ignore_what_the_oracle_stops_for() {
+    use crate::blind::BlindPolicy;
+    use crate::oracle::OraclePolicy;
+    use crate::tcp_policy::ControlOptions;
+    let (mut w, route) = tiny(15.0, 100.0);
+    w.ego.speed = 8.0;
+    // a parked car in the ego's lane 14 m ahead
+    let lane = w.map.road_lane(0, 0, 1).unwrap();
+    let line = w.map.lanes[lane].line.clone();
+    w.add_parked(line.point_at(29.0), line.heading_at(29.0).yaw());
+    let info = RouteInfo {
+        spec: route_set(1, 0)[0],
+        route: route.clone(),
+    };
+    let mut oracle = OraclePolicy::new(ControlOptions::default());
+    let mut blind = BlindPolicy::new(ControlOptions::default());
+    oracle.reset(&info).unwrap();
+    blind.reset(&info).unwrap();
+    assert!(blind.name().contains("blind floor (privileged reference"));
+    let o = oracle.waypoints(&w, &route);
+    let b = blind.waypoints(&w, &route);
+    // the oracle stops behind the car; the blind follower drives on
+    // through it at about 8 m/s, as on an empty road
+    assert!(o[3][0] < 12.0, "oracle {o:?}");
+    assert!((b[3][0] - 16.0).abs() < 1.0, "blind {b:?}");
+    // the world was not changed by either roll-out
+    assert_eq!(w.parked.len(), 1);
+    assert_eq!(w.frame, 0);
+}

@@ -14,8 +14,13 @@
 //! - [`tcp_policy`]: a bkd-tcp model as a closed-loop policy.
 //! - [`oracle`]: the privileged ceiling policy (perfect waypoints through
 //!   TCP's controller), a reference, never a baseline.
+//! - [`blind`]: the privileged floor policy (the oracle in a world without
+//!   other actors or signals), a reference, never a baseline.
+//! - [`references`]: floor and ceiling on a route set, and a model's share
+//!   of floor→ceiling.
 
 pub mod agents;
+pub mod blind;
 pub mod clip;
 pub mod eval;
 pub mod expert;
@@ -24,6 +29,7 @@ pub mod light_view;
 pub mod map;
 pub mod metrics;
 pub mod oracle;
+pub mod references;
 pub mod render;
 pub mod route;
 pub mod scenario;

@@ -132,6 +132,9 @@ Start from stop (ego below {} m/s; \"moves\" = the trajectory's desired speed �
                 f(v.infractions_per_km, 3)
             ));
         }
+        if let Some(refs) = &c.references {
+            t.push_str(&references_markdown(refs, &c.per_scenario));
+        }
         let failed: Vec<String> = c
             .routes
             .iter()
@@ -166,15 +169,49 @@ Start from stop (ego below {} m/s; \"moves\" = the trajectory's desired speed �
     t
 }
 
+/// The floor/ceiling section of `eval.md`: the model's share of
+/// floor→ceiling with its paired SE, and DS per scenario type beside both
+/// references.
+fn references_markdown(
+    refs: &super::ReferenceReport,
+    model: &std::collections::BTreeMap<String, bkd_sim::metrics::Summary>,
+) -> String {
+    let p = &refs.position;
+    let share = p
+        .share
+        .map_or("n/a (ceiling not above floor)".into(), |x| f(x, 3));
+    let se = p.above_floor_se.map_or("-".into(), |x| f(x, 2));
+    let mut t = format!(
+        "\n### Between the blind floor and the oracle ceiling (privileged references, same routes and controller)\n\n| | DS |\n|---|---|\n| blind floor | {} |\n| oracle ceiling | {} |\n| this model | {} |\n| DS − floor (paired SE) | {} ({se}) |\n| share of floor→ceiling | {share} |\n\n| scenario | blind floor DS | model DS | oracle ceiling DS |\n|---|---|---|---|\n",
+        f(p.floor, 2),
+        f(p.ceiling, 2),
+        f(p.ds, 2),
+        f(p.above_floor, 2),
+    );
+    for (k, fl) in &refs.floor_per_scenario {
+        let m = model.get(k).map_or("-".into(), |v| f(v.driving_score, 2));
+        let c = refs
+            .ceiling_per_scenario
+            .get(k)
+            .map_or("-".into(), |v| f(v.driving_score, 2));
+        t.push_str(&format!(
+            "| {k} | {} | {m} | {c} |\n",
+            f(fl.driving_score, 2)
+        ));
+    }
+    t
+}
+
 /// One markdown table across evaluations, a row per `(label, report)`:
 /// parameters, open-loop val_loss / ADE / FDE / action accuracy on all and
-/// on safety-relevant frames, closed-loop DS (± spread across routes), RC,
+/// on safety-relevant frames, closed-loop DS (± spread across routes), its
+/// share of the blind floor → oracle ceiling (where driven), RC,
 /// IS, success, collisions/km, infractions/km, fp32 / bf16 median latency.
 /// Missing parts show as `-`.
 pub fn compare(reports: &[(String, EvalReport)]) -> String {
     let mut t = String::from(
-        "| model | params | val_loss | ADE m | FDE m | action acc | safety val_loss | safety ADE m | safety FDE m | DS | RC | IS | success % | coll/km | infr/km | fp32 ms | bf16 ms |\n\
-|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| model | params | val_loss | ADE m | FDE m | action acc | safety val_loss | safety ADE m | safety FDE m | DS | share floor→ceiling | RC | IS | success % | coll/km | infr/km | fp32 ms | bf16 ms |\n\
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let dash = || "-".to_string();
     for (name, r) in reports {
@@ -191,9 +228,13 @@ pub fn compare(reports: &[(String, EvalReport)]) -> String {
             }
             _ => f(c.summary.driving_score, 2),
         });
+        let share = cl
+            .and_then(|c| c.references.as_ref())
+            .and_then(|r| r.position.share)
+            .map_or_else(dash, |x| f(x, 3));
         let lat = r.latency.as_ref();
         t.push_str(&format!(
-            "| {name} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {ds} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {name} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {ds} | {share} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.model.parameters as f64 / 1e6,
             a(|m| m.val_loss, 4),
             a(|m| m.ade, 3),

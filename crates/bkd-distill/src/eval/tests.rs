@@ -95,6 +95,7 @@ fn short_routes(cam: (u32, u32)) -> ClosedLoopSpec {
             ..Criteria::default()
         },
         workers: 1,
+        references: None,
     }
 }
 

@@ -147,6 +147,8 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
         topdown: m.closed_loop.topdown,
         criteria: bkd_sim::metrics::Criteria::default(),
         workers: m.closed_loop.workers,
+        // driven once per route set by the runner (experiment::references)
+        references: None,
     };
     let want: Vec<(usize, u64)> = spec.route_specs()?.iter().map(|r| (r.id, r.seed)).collect();
     let have: Vec<(usize, u64)> = m.routes.iter().map(|r| (r.id, r.seed)).collect();

@@ -382,7 +382,8 @@ fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>) -> String {
     }
 }
 
-fn label(r: &Row) -> String {
+/// A row's label in the tables (`tcp-5.4m bucketkd`, `tcp-26.6m (teacher)`).
+pub fn label(r: &Row) -> String {
     if r.teacher {
         format!("{} (teacher)", r.size)
     } else {
@@ -397,6 +398,7 @@ pub fn markdown(
     records: &[CellRecord],
     rows: &[Row],
     behaviour: &[Behaviour],
+    floors: Option<&super::references::Floors>,
 ) -> String {
     let mut s = format!("# Experiment `{}`\n\n", cfg.name);
     let data = records.iter().find_map(|r| r.data.as_ref());
@@ -458,6 +460,9 @@ pub fn markdown(
             share,
             r.route_se.map_or("-".into(), |x| format!("{x:.1}")),
         ));
+    }
+    if let Some(f) = floors {
+        s.push_str(&super::references::markdown(rows, f));
     }
     // Ablation.
     let find = |size: Preset, v: Variant| {
@@ -552,6 +557,17 @@ pub fn markdown(
             s.push_str(&format!(" {t} |"));
         }
         s.push_str(&format!("\n|---|{}\n", "---|".repeat(types.len())));
+        let reference = |name: &str, m: &BTreeMap<String, f64>| {
+            let mut line = format!("| {name} (privileged reference) |");
+            for t in &types {
+                let v = m.get(*t);
+                line.push_str(&v.map_or(" - |".into(), |x| format!(" {x:.1} |")));
+            }
+            line + "\n"
+        };
+        if let Some(f) = floors {
+            s.push_str(&reference("blind floor", &f.floor_scenario));
+        }
         for r in rows {
             s.push_str(&format!("| {} |", label(r)));
             for t in &types {
@@ -559,6 +575,9 @@ pub fn markdown(
                 s.push_str(&v.map_or(" - |".into(), |x| format!(" {x:.1} |")));
             }
             s.push('\n');
+        }
+        if let Some(f) = floors {
+            s.push_str(&reference("oracle ceiling", &f.ceiling_scenario));
         }
     }
     s.push_str(&format!(
@@ -784,18 +803,23 @@ pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
 
 /// Writes `results.md`, `results.json` and the plot into `out`; returns
 /// the path of `results.md`.
-pub fn write(cfg: &ExperimentConfig, out: &Path, records: &[CellRecord]) -> Result<PathBuf> {
+pub fn write(
+    cfg: &ExperimentConfig,
+    out: &Path,
+    records: &[CellRecord],
+    floors: Option<&super::references::Floors>,
+) -> Result<PathBuf> {
     let records = with_horizons(out, records);
     let records = &records[..];
     let rows = rows(cfg, records);
     let behaviour = behaviours(out, records);
-    let md = markdown(cfg, records, &rows, &behaviour);
+    let md = markdown(cfg, records, &rows, &behaviour, floors);
     let path = out.join("results.md");
     crate::state::write_atomic(&path, md.as_bytes())?;
     let json = out.join("results.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "experiment": cfg.name, "rows": rows, "cells": records,
-        "behaviour": behaviour,
+        "behaviour": behaviour, "references": floors,
     }))
     .map_err(|e| ExperimentError::json(&json, e))?;
     crate::state::write_atomic(&json, text.as_bytes())?;
