@@ -87,14 +87,26 @@ pub fn run(a: Args) -> Result<()> {
     let report = experiment::run(
         &cfg,
         &Options {
-            out,
+            out: out.clone(),
             resume: a.resume,
             allow_config_change: a.allow_config_change,
             device,
             progress: true,
         },
         &mut |s| println!("{s}"),
-    )?;
+    );
+    let report = match report {
+        Err(e) if e.stop_signal().is_some() => {
+            let sig = e.stop_signal().unwrap_or(bkd_core::stop::Signal::Term);
+            eprintln!(
+                "{e}\nstopped by {sig}; continue with bkd experiment --config {} --out {} --resume",
+                a.config.display(),
+                out.display()
+            );
+            std::process::exit(sig.exit_code());
+        }
+        r => r?,
+    };
     println!(
         "done in {}: {} cells run, {} reused; {}",
         plan::hms(report.seconds),

@@ -92,7 +92,16 @@ fn quiet_broken_pipe() {
 fn main() -> anyhow::Result<()> {
     quiet_broken_pipe();
     let cli = Cli::parse();
-    match cli.cmd {
+    // Long jobs stop at their next safe point on SIGTERM / SIGINT / SIGUSR1
+    // (a second signal exits at once; docs/training.md, "Stopping and
+    // resuming on a cluster").
+    if matches!(
+        cli.cmd,
+        Cmd::Train(_) | Cmd::Distill(_) | Cmd::Experiment(_) | Cmd::Eval(_) | Cmd::Sim(_)
+    ) {
+        bkd_core::stop::install()?;
+    }
+    let r = match cli.cmd {
         Cmd::Env(a) => env::run(a),
         Cmd::Models(a) => models::run(a),
         Cmd::Predict(a) => predict::run(a),
@@ -105,5 +114,30 @@ fn main() -> anyhow::Result<()> {
         Cmd::Train(a) => train::run_train(a),
         Cmd::Distill(a) => train::run_distill(a),
         Cmd::Experiment(a) => experiment::run(a),
+    };
+    // A stop on a signal that reached here (the main job, say): its
+    // message, and 128 + the signal as the exit status.
+    if let Err(e) = &r
+        && let Some(sig) = stop_signal(e)
+    {
+        eprintln!("{e:#}");
+        std::process::exit(sig.exit_code());
     }
+    r
+}
+
+/// The stop signal behind an error, if it is a stop (`bkd_core::stop`).
+fn stop_signal(e: &anyhow::Error) -> Option<bkd_core::stop::Signal> {
+    e.chain().find_map(|c| {
+        c.downcast_ref::<bkd_distill::Error>()
+            .and_then(bkd_distill::Error::stop_signal)
+            .or_else(|| {
+                c.downcast_ref::<bkd_distill::experiment::ExperimentError>()
+                    .and_then(|x| x.stop_signal())
+            })
+            .or_else(|| match c.downcast_ref::<bkd_sim::SimError>() {
+                Some(bkd_sim::SimError::Stopped { signal, .. }) => Some(*signal),
+                _ => None,
+            })
+    })
 }

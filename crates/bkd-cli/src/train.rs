@@ -194,7 +194,7 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Su
         if a.config.is_some() || !a.set.is_empty() {
             bail!("--resume continues with RUN/config.toml; drop --config and --set");
         }
-        resume_dist(&opts, &dist).with_context(|| rank_of(rank, world))?
+        stopped(resume_dist(&opts, &dist), command)?
     } else {
         let path = a
             .config
@@ -208,12 +208,28 @@ fn run(a: &RunArgs, teacher: Option<PathBuf>, command: &str) -> Result<Option<Su
                 cfg.variant
             );
         }
-        train_dist(&cfg, &opts, &dist).with_context(|| rank_of(rank, world))?
-    };
+        stopped(train_dist(&cfg, &opts, &dist), command)?
+    }
+    .with_context(|| rank_of(rank, world))?;
     if rank == 0 {
         print_summary(&summary);
     }
     Ok(Some(summary))
+}
+
+/// A run stopped by a signal (`bkd_distill::Error::Stopped`, after its
+/// checkpoint): says where it stopped and how to continue, and exits with
+/// 128 + the signal, as a shell reports a process killed by it; other
+/// results pass through.
+fn stopped(r: bkd_distill::Result<Summary>, command: &str) -> Result<bkd_distill::Result<Summary>> {
+    if let Err(bkd_distill::Error::Stopped { signal, step, out }) = &r {
+        eprintln!(
+            "stopped at step {step} by {signal}; continue with bkd {command} --resume --out {}",
+            out.display()
+        );
+        std::process::exit(signal.exit_code());
+    }
+    Ok(r)
 }
 
 fn rank_of(rank: usize, world: usize) -> String {

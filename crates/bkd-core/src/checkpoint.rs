@@ -421,19 +421,29 @@ pub fn save_tensors(named: &[(String, Tensor)], path: &Path, dtype: StorageDtype
     }
     let tmp = temp_path(path);
     // Errors name the target; the temporary file is an implementation detail.
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
     let written = (|| -> Result<()> {
-        Tensor::write_safetensors(&out, &tmp).map_err(|source| Error::TorchFile {
-            path: path.to_path_buf(),
-            source,
+        Tensor::write_safetensors(&out, &tmp).map_err(|source| match source {
+            // an OS error while writing (the disk full): said as a sentence
+            // with the OS's message, not safetensors' debug form
+            tch::TchError::SafeTensorError {
+                err: safetensors::SafeTensorError::IoError(source),
+                ..
+            } => Error::Write {
+                path: path.to_path_buf(),
+                source,
+            },
+            source => Error::TorchFile {
+                path: path.to_path_buf(),
+                source,
+            },
         })?;
         std::fs::File::open(&tmp)
             .and_then(|f| f.sync_all())
-            .map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Io {
+            .map_err(|source| Error::Write {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        std::fs::rename(&tmp, path).map_err(|source| Error::Write {
             path: path.to_path_buf(),
             source,
         })
@@ -719,6 +729,29 @@ mod tests {
             ),
             "{e}"
         );
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_full_disk_is_said_as_a_sentence_and_leaves_no_file() {
+        // the temporary file save_tensors writes is a link to /dev/full,
+        // whose every write fails with ENOSPC
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.safetensors");
+        std::os::unix::fs::symlink("/dev/full", temp_path(&path)).unwrap();
+        let t = vec![(
+            "w".to_string(),
+            Tensor::ones([64], (Kind::Float, Device::Cpu)),
+        )];
+        let e = save_tensors(&t, &path, StorageDtype::F32).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.starts_with(&format!("cannot write {}", path.display()))
+                && msg.contains("No space left on device"),
+            "{msg}"
+        );
+        assert!(!msg.contains("IoError") && !msg.contains("Os {"), "{msg}");
+        assert!(!path.exists() && !temp_path(&path).exists());
     }
 
     #[test]

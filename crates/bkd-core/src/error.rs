@@ -91,6 +91,15 @@ pub enum Error {
         /// One entry per bad key.
         problems: Vec<crate::checkpoint::ValueProblem>,
     },
+    /// A file could not be written (the disk full, a read-only folder):
+    /// the OS's message, e.g. "No space left on device (os error 28)".
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
     /// libtorch failed on a named file.
     #[error("{path}: {source}")]
     TorchFile {

@@ -3,6 +3,8 @@
 //! - [`error`]: the crate's error type.
 //! - [`checkpoint`]: strict safetensors load / atomic save.
 //! - [`toml_file`]: the one TOML-file reader ([`read_toml`]).
+//! - [`stop`]: stopping at the next safe point on SIGTERM / SIGINT / SIGUSR1.
+//! - [`lock`]: one writer per folder (an advisory lock on `FOLDER/.lock`).
 //!
 //! Losses (every term of the BucketKD objective, docs/method.md) and
 //! strict checkpoint I/O live here as plain functions of tensors; this crate
@@ -12,8 +14,10 @@
 
 pub mod checkpoint;
 pub mod error;
+pub mod lock;
 pub mod losses;
 pub mod objective;
+pub mod stop;
 pub mod tcp_io;
 pub mod toml_file;
 

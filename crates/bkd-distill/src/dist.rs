@@ -244,6 +244,28 @@ impl Dist {
         Ok(())
     }
 
+    /// The stop signal every rank agrees on at this step boundary: in a
+    /// single process the one this process received
+    /// ([`bkd_core::stop::requested`]); across ranks the first of
+    /// [`bkd_core::stop::Signal::ALL`] that any rank received (one small
+    /// all-reduce per step), so that every rank stops at the same step.
+    pub fn stop_requested(&self) -> Result<Option<bkd_core::stop::Signal>> {
+        let local = bkd_core::stop::requested();
+        let Some(g) = self.group() else {
+            return Ok(local);
+        };
+        let mut hot = [0f32; 3];
+        if let Some(s) = local {
+            hot[s.index()] = 1.0;
+        }
+        let mut t = Tensor::from_slice(&hot);
+        g.all_reduce_sum_(&mut t)?;
+        let sum = Vec::<f32>::try_from(&t)?;
+        Ok(bkd_core::stop::Signal::ALL
+            .into_iter()
+            .find(|s| sum[s.index()] > 0.0))
+    }
+
     /// Waits for every rank.
     pub fn barrier(&self) -> Result<()> {
         if let Some(g) = self.group() {

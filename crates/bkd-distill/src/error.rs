@@ -119,6 +119,21 @@ pub enum Error {
     /// Metrics were given tensors whose shapes do not fit.
     #[error("metrics: {0}")]
     Metrics(String),
+    /// Another process writes the folder (`bkd_core::lock`).
+    #[error(transparent)]
+    Lock(#[from] bkd_core::lock::LockError),
+    /// The run stopped at a step boundary on a stop signal
+    /// (`bkd_core::stop`) after writing its checkpoint and flushing its
+    /// logs; the binary exits with `signal.exit_code()`.
+    #[error("stopped at step {step} by {signal}; continue with --resume --out {}", out.display())]
+    Stopped {
+        /// The signal.
+        signal: bkd_core::stop::Signal,
+        /// Global steps done (the checkpoint's step).
+        step: u64,
+        /// The run folder.
+        out: PathBuf,
+    },
     /// A curve could not be drawn.
     #[error("plot {path}: {detail}")]
     Plot {
@@ -130,6 +145,19 @@ pub enum Error {
 }
 
 impl Error {
+    /// The stop signal behind this error, if it is a stop (a training run
+    /// after its checkpoint, a closed loop after its routes in flight).
+    pub fn stop_signal(&self) -> Option<bkd_core::stop::Signal> {
+        match self {
+            Error::Stopped { signal, .. } => Some(*signal),
+            Error::Sim(e) => match e.as_ref() {
+                bkd_sim::SimError::Stopped { signal, .. } => Some(*signal),
+                _ => None,
+            },
+            _ => None,
+        }
+    }
+
     /// An [`Error::Config`].
     pub fn config(field: impl Into<String>, detail: impl Into<String>) -> Self {
         Error::Config {

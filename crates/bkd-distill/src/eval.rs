@@ -358,6 +358,8 @@ pub fn evaluate_with(
         });
     }
     std::fs::create_dir_all(&req.out).map_err(|e| Error::io(&req.out, e))?;
+    // One writer per evaluation folder.
+    let _lock = bkd_core::lock::FolderLock::acquire(&req.out)?;
     // The loader's error names the file and every mismatched key (or the
     // input size when only that differs).
     let model = TcpModel::load(&req.model, req.device, &req.weights)?;

@@ -104,9 +104,28 @@ pub enum ExperimentError {
     /// overlapping seeds, a validation clip the reader cannot use).
     #[error("{0}")]
     Refused(String),
+    /// Another process writes the experiment folder (`bkd_core::lock`).
+    #[error(transparent)]
+    Lock(#[from] bkd_core::lock::LockError),
+    /// Stopped between cells by a stop signal (`bkd_core::stop`); every
+    /// finished cell is recorded and `--resume` continues.
+    #[error("stopped by {0} between cells")]
+    Stopped(bkd_core::stop::Signal),
 }
 
 impl ExperimentError {
+    /// The stop signal behind this error, if it is a stop: between cells,
+    /// inside a training cell (after its checkpoint) or inside a closed
+    /// loop (after the routes in flight).
+    pub fn stop_signal(&self) -> Option<bkd_core::stop::Signal> {
+        match self {
+            ExperimentError::Stopped(s) => Some(*s),
+            ExperimentError::Sim(bkd_sim::SimError::Stopped { signal, .. }) => Some(*signal),
+            ExperimentError::Distill(e) => e.stop_signal(),
+            _ => None,
+        }
+    }
+
     fn io(path: &Path, source: std::io::Error) -> Self {
         ExperimentError::Io {
             path: path.to_path_buf(),
@@ -1392,6 +1411,9 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
 /// markers. `log` gets one line per cell event.
 pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) -> Result<RunReport> {
     let started = Instant::now();
+    // One writer per experiment folder (its cells' run folders are locked
+    // by the training loop in turn).
+    let _lock = bkd_core::lock::FolderLock::acquire(&opts.out)?;
     let recorded = prepare_out(cfg, opts)?;
     let cells = plan::plan(cfg)?;
     let legacy = recorded.map(|old| Legacy {
@@ -1424,6 +1446,9 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
     let mut records = vec![data.clone(), teacher];
     let mut chosen = Chosen::new();
     for cell in &cells[2..] {
+        if let Some(sig) = bkd_core::stop::requested() {
+            return Err(ExperimentError::Stopped(sig));
+        }
         let rec = match cell.kind {
             CellKind::Select { .. } => select_cell(&mut ctx, cell, &data, from.as_ref())?,
             CellKind::Student { size, .. } => {

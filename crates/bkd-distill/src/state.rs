@@ -1,8 +1,9 @@
 //! Checkpoints and the run state (`docs/training.md`, "Checkpoint files"
 //! and "Randomness and resume").
 //!
-//! A checkpoint is a folder `RUN/checkpoints/step-NNNNNNNNN` (a second save
-//! at the same step gets `step-NNNNNNNNN.1`, …; nothing is overwritten):
+//! A checkpoint is a folder `RUN/checkpoints/step-NNNNNNNNN`, written once
+//! per step (a second save at the same step replaces the folder
+//! atomically; folders `step-N.K` of older versions are still read):
 //!
 //! | file | what |
 //! |---|---|
@@ -19,7 +20,11 @@
 //! checkpoints intact: an unfinished temporary folder is never a candidate
 //! and is removed by the next save, and [`latest`] verifies the checksums,
 //! so it returns the newest *complete* checkpoint even if `last` was not
-//! updated. Numbered checkpoints beyond the newest `keep_last` are removed,
+//! updated. A numbered folder that fails its checks (a file cut short or
+//! changed after the save, a missing `state.json`) is renamed
+//! `step-N.damaged` by [`latest_reporting`] (resume, `bkd eval --run`),
+//! with a note naming the file and the reason and the checkpoint used
+//! instead. Numbered checkpoints beyond the newest `keep_last` are removed,
 //! except the targets of `last` and `best`.
 //!
 //! No checkpoint with a non-finite value is written: every floating tensor
@@ -350,27 +355,18 @@ pub fn save(
         }
     }
     std::fs::create_dir_all(&ckdir).map_err(|e| Error::io(&ckdir, e))?;
-    // Leftovers of saves that were killed (never valid checkpoints).
+    // Leftovers of saves that were killed (never valid checkpoints, or a
+    // replaced one whose successor is in place).
     if let Ok(rd) = std::fs::read_dir(&ckdir) {
         for e in rd.flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
-            if name.starts_with(".tmp-") {
+            if name.starts_with(".tmp-") || name.starts_with(".replaced-") {
                 let _ = std::fs::remove_dir_all(e.path());
             }
         }
     }
-    let existing = numbered(&ckdir)?;
-    let k = existing
-        .iter()
-        .filter(|((n, _), _)| *n == step)
-        .map(|((_, k), _)| k + 1)
-        .max()
-        .unwrap_or(0);
-    let name = if k == 0 {
-        format!("step-{step:09}")
-    } else {
-        format!("step-{step:09}.{k}")
-    };
+    // One folder per step: a second save at a step replaces the first.
+    let name = format!("step-{step:09}");
     let tmp = ckdir.join(format!(".tmp-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let written = (|| -> Result<()> {
@@ -404,8 +400,21 @@ pub fn save(
         write_atomic(&tmp.join(STATE_FILE), &json)?;
         fsync_dir(&tmp);
         let dst = ckdir.join(&name);
+        // The same step saved before (a periodic save, then the epoch's):
+        // the old folder is moved aside, the new one takes its name, the old
+        // one goes. Killed in between, the older steps are still there and
+        // the next save removes the leftover.
+        let old = dst
+            .exists()
+            .then(|| ckdir.join(format!(".replaced-{name}-{}", std::process::id())));
+        if let Some(old) = &old {
+            std::fs::rename(&dst, old).map_err(|e| Error::io(&dst, e))?;
+        }
         std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
         fsync_dir(&ckdir);
+        if let Some(old) = &old {
+            std::fs::remove_dir_all(old).map_err(|e| Error::io(old, e))?;
+        }
         Ok(())
     })();
     if let Err(e) = written {
@@ -482,10 +491,16 @@ pub fn verify(dir: &Path) -> Result<()> {
 /// Loads a checkpoint folder (or a run folder: its [`latest`] checkpoint),
 /// verifying it first.
 pub fn load(path: &Path) -> Result<Loaded> {
+    load_reporting(path, &mut |_| {})
+}
+
+/// [`load`], setting damaged checkpoints of a run folder aside with a
+/// `note` each ([`latest_reporting`]).
+pub fn load_reporting(path: &Path, note: &mut dyn FnMut(String)) -> Result<Loaded> {
     let dir = if path.join(STATE_FILE).exists() {
         path.to_path_buf()
     } else if path.join(CHECKPOINTS_DIR).is_dir() {
-        latest(path)?.ok_or_else(|| Error::Checkpoint {
+        latest_reporting(path, note)?.ok_or_else(|| Error::Checkpoint {
             path: path.to_path_buf(),
             detail: "no complete checkpoint in the run folder".into(),
         })?
@@ -508,16 +523,58 @@ pub fn load(path: &Path) -> Result<Loaded> {
 }
 
 /// The newest complete checkpoint of a run (highest step, then highest
-/// re-save index) whose files verify; `None` when there is none. Damaged
-/// or unfinished ones are passed over.
+/// re-save index of older versions) whose files verify; `None` when there
+/// is none. Damaged ones are set aside as [`latest_reporting`] does,
+/// without a note; unfinished temporary folders are never candidates.
 pub fn latest(run_dir: &Path) -> Result<Option<PathBuf>> {
+    latest_reporting(run_dir, &mut |_| {})
+}
+
+/// [`latest`], calling `note` once per damaged checkpoint with a sentence
+/// naming the file, the reason, where it was set aside and which
+/// checkpoint is used instead. A damaged folder `step-N` is renamed
+/// `step-N.damaged` (`.damaged.2`, … if taken), so that it is neither
+/// loaded nor written over, and stays for inspection.
+pub fn latest_reporting(run_dir: &Path, note: &mut dyn FnMut(String)) -> Result<Option<PathBuf>> {
     let ckdir = run_dir.join(CHECKPOINTS_DIR);
+    let mut set_aside = Vec::new();
+    let mut found = None;
     for (_, p) in numbered(&ckdir)?.into_iter().rev() {
-        if verify(&p).is_ok() {
-            return Ok(Some(p));
+        match verify(&p) {
+            Ok(()) => {
+                found = Some(p);
+                break;
+            }
+            Err(e) => {
+                let name = p
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let mut aside = ckdir.join(format!("{name}.damaged"));
+                let mut k = 2;
+                while aside.exists() {
+                    aside = ckdir.join(format!("{name}.damaged.{k}"));
+                    k += 1;
+                }
+                std::fs::rename(&p, &aside).map_err(|e| Error::io(&p, e))?;
+                set_aside.push(format!(
+                    "damaged checkpoint: {e}; set aside as {}",
+                    aside.display()
+                ));
+            }
         }
     }
-    Ok(None)
+    if !set_aside.is_empty() {
+        fsync_dir(&ckdir);
+    }
+    let using = match &found {
+        Some(p) => format!("continuing from {}", p.display()),
+        None => "no complete checkpoint is left".into(),
+    };
+    for s in set_aside {
+        note(format!("{s}; {using}"));
+    }
+    Ok(found)
 }
 
 /// The checkpoint `best` points at, if any.
@@ -575,17 +632,24 @@ mod tests {
         save_step(run, 20, false, 2);
         save_step(run, 30, false, 2);
         let again = save_step(run, 30, false, 2);
-        assert!(again.ends_with("step-000000030.1"));
+        // a second save at a step replaces the folder (no `.1` beside it)
+        assert!(again.ends_with("step-000000030"));
         let names: Vec<String> = numbered(&run.join(CHECKPOINTS_DIR))
             .unwrap()
             .into_iter()
             .map(|(_, p)| p.file_name().unwrap().to_string_lossy().into_owned())
             .collect();
-        // Newest two kept, plus best (step 10).
+        // Newest two kept (20, 30), plus best (step 10).
         assert_eq!(
             names,
-            ["step-000000010", "step-000000030", "step-000000030.1"]
+            ["step-000000010", "step-000000020", "step-000000030"]
         );
+        let leftovers: Vec<_> = std::fs::read_dir(run.join(CHECKPOINTS_DIR))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with('.'))
+            .collect();
+        assert!(leftovers.is_empty(), "{leftovers:?}");
         assert_eq!(best(run).unwrap(), run.join("checkpoints/step-000000010"));
         assert_eq!(latest(run).unwrap().unwrap(), again);
         let l = load(run).unwrap();
@@ -648,14 +712,73 @@ mod tests {
         std::fs::write(bad.join(MODEL_FILE), bytes).unwrap();
         let e = load(&bad).unwrap_err().to_string();
         assert!(e.contains("checksum"), "{e}");
-        assert_eq!(latest(run).unwrap().unwrap(), good);
+        // On resume it is named, set aside and the previous one used.
+        let mut notes = Vec::new();
+        let got = latest_reporting(run, &mut |n| notes.push(n)).unwrap();
+        assert_eq!(got.unwrap(), good);
+        assert_eq!(notes.len(), 1, "{notes:?}");
+        assert!(
+            notes[0].contains("model.safetensors")
+                && notes[0].contains("checksum")
+                && notes[0].contains("step-000000007.damaged")
+                && notes[0].contains("continuing from")
+                && notes[0].contains("step-000000005"),
+            "{notes:?}"
+        );
+        assert!(!bad.exists() && ck.join("step-000000007.damaged").is_dir());
         assert_eq!(load(run).unwrap().train.global_step, 5);
-        // A folder without state.json (never produced by save) is skipped too.
+        // A file cut to half: the same.
+        let cut = save_step(run, 8, false, 3);
+        let bytes = std::fs::read(cut.join(MODEL_FILE)).unwrap();
+        std::fs::write(cut.join(MODEL_FILE), &bytes[..bytes.len() / 2]).unwrap();
+        let mut notes = Vec::new();
+        assert_eq!(
+            latest_reporting(run, &mut |n| notes.push(n))
+                .unwrap()
+                .unwrap(),
+            good
+        );
+        assert!(notes[0].contains("bytes"), "{notes:?}");
+        // A folder without state.json (never produced by save) is set aside too.
         std::fs::create_dir_all(ck.join("step-000000008")).unwrap();
         assert_eq!(latest(run).unwrap().unwrap(), good);
+        assert!(ck.join("step-000000008.damaged.2").is_dir());
         // The next save removes the leftover temporary folder.
         save_step(run, 9, false, 3);
         assert!(!tmp.exists());
+    }
+
+    #[test]
+    fn a_save_failing_part_way_names_the_file_and_keeps_the_previous() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path();
+        let good = save_step(run, 5, false, 3);
+        // the model file is written, then the KD file fails
+        let model = named(6);
+        let t = Tensor::ones([2], (Kind::Float, Device::Cpu));
+        let kd = vec![("x".to_string(), t.shallow_clone()), ("x".to_string(), t)];
+        let train = TrainState {
+            global_step: 6,
+            ..Default::default()
+        };
+        let parts = CheckpointParts {
+            model: &model,
+            kd: &kd,
+            optim: &[],
+            train: &train,
+            schedule: &ScheduleConfig::default(),
+        };
+        let e = save(run, &parts, false, 3).unwrap_err().to_string();
+        assert!(e.contains(KD_FILE) && e.contains("'x'"), "{e}");
+        let ck = run.join(CHECKPOINTS_DIR);
+        let left: Vec<_> = std::fs::read_dir(&ck)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n != LAST_LINK)
+            .collect();
+        assert_eq!(left, ["step-000000005"], "{left:?}");
+        assert_eq!(latest(run).unwrap().unwrap(), good);
+        assert_eq!(load(run).unwrap().train.global_step, 5);
     }
 
     #[test]

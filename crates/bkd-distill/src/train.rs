@@ -241,6 +241,10 @@ pub fn train_dist(cfg: &RunConfig, opts: &RunOptions, dist: &Dist) -> Result<Sum
     if !dist.is_main() {
         return run_loop(cfg, opts, false, dist);
     }
+    // One writer per run folder, taken before anything is looked at or
+    // written: of two runs started together on one folder, the second fails
+    // here naming the first.
+    let _lock = bkd_core::lock::FolderLock::acquire(&opts.out)?;
     if opts.out.join(files::CONFIG).exists() {
         return Err(Error::config(
             "out",
@@ -265,6 +269,10 @@ pub fn resume(opts: &RunOptions) -> Result<Summary> {
 /// differ from the run's so far (docs/distributed.md, "Resuming"). Every
 /// rank reads the run folder (shared storage across machines).
 pub fn resume_dist(opts: &RunOptions, dist: &Dist) -> Result<Summary> {
+    let _lock = dist
+        .is_main()
+        .then(|| bkd_core::lock::FolderLock::acquire(&opts.out))
+        .transpose()?;
     let cfg = RunConfig::load(&opts.out.join(files::CONFIG), &[])?;
     run_loop(&cfg, opts, true, dist)
 }
@@ -597,7 +605,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     };
     let log_path = out.join(files::LOG);
     let mut log = if resuming {
-        let loaded = state::load(out)?;
+        let loaded = state::load_reporting(out, &mut |n| {
+            if main {
+                eprintln!("resume: {n}");
+            }
+        })?;
         if loaded.schedule != cfg.schedule {
             return Err(Error::Checkpoint {
                 path: loaded.path.clone(),
@@ -729,6 +741,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     let (mut wait_total, mut step_total) = (0f64, 0f64);
     let mut last_val: Option<OpenLoopMetrics> = None;
     let mut stopped = false;
+    let mut signalled: Option<bkd_core::stop::Signal> = None;
     let steps_at_start = st.global_step;
     let mut last_saved = resuming.then_some(st.global_step);
     let save = |st: &TrainState, opt: &Optimizer, best: bool| -> Result<()> {
@@ -790,6 +803,15 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 .is_some_and(|n| st.global_step - steps_at_start >= n)
             {
                 stopped = true;
+                break 'epochs;
+            }
+            // A stop signal: at a step boundary (no micro-batch pending),
+            // agreed by every rank, so that all stop at the same step.
+            if acc.pending() == 0
+                && let Some(sig) = dist.stop_requested()?
+            {
+                stopped = true;
+                signalled = Some(sig);
                 break 'epochs;
             }
             let t0 = Instant::now();
@@ -946,6 +968,22 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         }
     }
     progress.finish();
+    if let Some(signal) = signalled {
+        // Checkpoint the step reached (unless it just was), flush the log,
+        // and report the stop: the binary exits with 128 + the signal.
+        if main && last_saved != Some(st.global_step) {
+            save(&st, &opt, false)?;
+        }
+        drop(log);
+        if main {
+            crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
+        }
+        return Err(Error::Stopped {
+            signal,
+            step: st.global_step,
+            out: out.clone(),
+        });
+    }
     let finished = !stopped;
     if finished && main {
         if acc.pending() == 0 && last_saved != Some(st.global_step) {

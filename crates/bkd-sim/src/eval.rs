@@ -2,7 +2,7 @@
 //! does ([`crate::metrics`]): a [`Policy`] drives each route at 10 Hz; every
 //! route's result is written as soon as it finishes
 //! (`routes/route_NNN.json`), so an interrupted run resumes by skipping the
-//! finished routes; at the end `results.json` and `results.md` hold the
+//! finished routes (one writer per folder: `bkd_core::lock`); at the end `results.json` and `results.md` hold the
 //! aggregate metrics and a per-scenario table, and `topdown/route_NNN.png`
 //! shows each drive with its infractions.
 
@@ -504,9 +504,13 @@ pub fn evaluate(
     cfg: &EvalConfig,
     progress: &mut dyn FnMut(usize, usize, &RouteResult, bool),
 ) -> Result<EvalResults, SimError> {
+    let _lock = bkd_core::lock::FolderLock::acquire(&cfg.out)?;
     let (mut results, pending) = resume_routes(routes, cfg, progress)?;
     let mut done = routes.len() - pending.len();
     for k in pending {
+        if let Some(signal) = bkd_core::stop::requested() {
+            return Err(stopped(signal, &results, cfg));
+        }
         let res = drive_and_save(&routes[k], policy, cfg)?;
         done += 1;
         progress(done, routes.len(), &res, false);
@@ -539,6 +543,8 @@ pub fn evaluate_pool(
         ));
     };
     let name = first.name();
+    // one writer per run folder
+    let _lock = bkd_core::lock::FolderLock::acquire(&cfg.out)?;
     let (mut results, pending) = resume_routes(routes, cfg, progress)?;
     let mut done = routes.len() - pending.len();
     let next = AtomicUsize::new(0);
@@ -550,7 +556,8 @@ pub fn evaluate_pool(
             let tx = tx.clone();
             let (next, stop, pending) = (&next, &stop, &pending);
             scope.spawn(move || {
-                while !stop.load(Ordering::SeqCst) {
+                // a stop signal: no new route; those in flight finish
+                while !stop.load(Ordering::SeqCst) && bkd_core::stop::requested().is_none() {
                     let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
                         break;
                     };
@@ -580,7 +587,25 @@ pub fn evaluate_pool(
     if let Some(e) = first_err {
         return Err(e);
     }
+    if results.iter().any(Option::is_none)
+        && let Some(signal) = bkd_core::stop::requested()
+    {
+        return Err(stopped(signal, &results, cfg));
+    }
     finish(routes, results, name, cfg)
+}
+
+fn stopped(
+    signal: bkd_core::stop::Signal,
+    results: &[Option<RouteResult>],
+    cfg: &EvalConfig,
+) -> SimError {
+    SimError::Stopped {
+        signal,
+        done: results.iter().filter(|r| r.is_some()).count(),
+        total: results.len(),
+        out: cfg.out.clone(),
+    }
 }
 
 /// Prepares the run folder and reads back the routes that already have a

@@ -135,6 +135,23 @@ pub enum SimError {
     /// A bad argument or configuration.
     #[error("config: {0}")]
     Config(String),
+    /// Another process writes the run folder (`bkd_core::lock`).
+    #[error(transparent)]
+    Lock(#[from] bkd_core::lock::LockError),
+    /// The evaluation stopped between routes on a stop signal
+    /// (`bkd_core::stop`): the routes in flight finished and were written,
+    /// no new one was started; running it again resumes.
+    #[error("stopped by {signal} after {done} of {total} routes; the same command resumes ({})", out.display())]
+    Stopped {
+        /// The signal.
+        signal: bkd_core::stop::Signal,
+        /// Routes with a result file.
+        done: usize,
+        /// Routes in the set.
+        total: usize,
+        /// The run folder.
+        out: PathBuf,
+    },
 }
 
 impl SimError {

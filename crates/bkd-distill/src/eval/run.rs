@@ -85,7 +85,7 @@ pub fn from_run(run: &Path) -> Result<RunModel> {
                 b.join(state::MODEL_FILE),
                 format!("best checkpoint (step {})", step_of(&b)),
             )
-        } else if let Some(l) = state::latest(run)? {
+        } else if let Some(l) = state::latest_reporting(run, &mut |n| eprintln!("{n}"))? {
             (
                 l.join(state::MODEL_FILE),
                 format!("last checkpoint (step {})", step_of(&l)),
