@@ -165,6 +165,7 @@ fn ensure_libtorch(root: &Path) -> Res<PathBuf> {
     let dir = cached_or_install()?;
     if let Some(install) = dir.parent().and_then(Path::parent) {
         ensure_cuda_headers(install);
+        ensure_tensorboard(install);
     }
     point_link(&link, &dir)?;
     Ok(dir)
@@ -217,6 +218,49 @@ fn ensure_cuda_headers(install: &Path) {
     }
     if fs::rename(&partial, &final_dir).is_err() {
         // Another process finished first (or the folder is in the way).
+        let _ = fs::remove_dir_all(&partial);
+    }
+}
+
+/// PyPI's TensorBoard, whose own event reader the TensorBoard test reads
+/// our event files with (`crates/bkd-distill/tests/tensorboard.rs`), and
+/// which serves `tensorboard --logdir runs/` (docs/training.md,
+/// "TensorBoard").
+const TENSORBOARD_PACKAGE: &str = "tensorboard==2.22.0";
+
+/// Installs [`TENSORBOARD_PACKAGE`] with its dependencies into
+/// `<install>/tensorboard` once (about 40 MB). On failure it says so; the
+/// set-up goes on, and the TensorBoard test then fails naming this step.
+fn ensure_tensorboard(install: &Path) {
+    let final_dir = install.join("tensorboard");
+    if final_dir.join("COMPLETE").exists() {
+        return;
+    }
+    let partial = install.join(format!("tensorboard.partial-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&partial);
+    let warn = |why: String| {
+        eprintln!(
+            "xtask: warning: {TENSORBOARD_PACKAGE} was not installed ({why});              the TensorBoard reader test will fail until `cargo xtask setup` installs it"
+        );
+    };
+    let Ok(python) = find_python() else {
+        warn("no python3 with pip".into());
+        return;
+    };
+    eprintln!("xtask: installing {TENSORBOARD_PACKAGE} (its event reader, for the tests) ...");
+    match pip_install(&python, &partial.join("site"), &[], &[TENSORBOARD_PACKAGE]) {
+        Ok(s) if s.success() => {}
+        Ok(s) => {
+            let _ = fs::remove_dir_all(&partial);
+            return warn(format!("pip: {s}"));
+        }
+        Err(e) => return warn(format!("cannot run pip: {e}")),
+    }
+    if let Err(e) = fs::write(partial.join("COMPLETE"), format!("{TENSORBOARD_PACKAGE}\n")) {
+        let _ = fs::remove_dir_all(&partial);
+        return warn(format!("cannot write the COMPLETE marker: {e}"));
+    }
+    if fs::rename(&partial, &final_dir).is_err() {
         let _ = fs::remove_dir_all(&partial);
     }
 }

@@ -101,3 +101,64 @@ fn the_blind_floor_is_a_policy_and_scores_below_the_oracle_ceiling() {
         ds(&oracle)
     );
 }
+
+#[test]
+fn sigterm_stops_between_routes_and_the_same_command_resumes() {
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    let (out, whole) = (dir.path().join("stopped"), dir.path().join("whole"));
+    let args = |o: &Path| -> Vec<String> {
+        [
+            "sim",
+            "eval",
+            "--policy",
+            "expert",
+            "--per-type",
+            "2",
+            "--no-topdown",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([p(o).to_string()])
+        .collect()
+    };
+    let bin = env!("CARGO_BIN_EXE_bkd");
+    let mut child = std::process::Command::new(bin)
+        .args(args(&out))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let routes = out.join("routes");
+    let count = || std::fs::read_dir(&routes).map_or(0, |d| d.count());
+    let t = Instant::now();
+    while count() < 2 {
+        assert!(child.try_wait().unwrap().is_none(), "ended before the stop");
+        assert!(t.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let st = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(143), "{err}");
+    assert!(err.contains("stopped by SIGTERM after"), "{err}");
+    let done = count();
+    assert!((2..18).contains(&done), "{done} routes of 18");
+    assert!(!out.join("results.json").exists());
+    // the same command resumes; the result equals an uninterrupted run's
+    let a = args(&out);
+    let o = bkd(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o));
+    let b = args(&whole);
+    let o = bkd(&b.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        std::fs::read(out.join("results.json")).unwrap(),
+        std::fs::read(whole.join("results.json")).unwrap()
+    );
+}

@@ -11,7 +11,7 @@
 //! - [`optim`], [`schedule`]: Adam/AdamW on tensors with saved state; StepLR,
 //!   cosine with warm-up.
 //! - [`state`]: checkpoints and the run state (atomic writes, resume).
-//! - [`log`], [`curves`]: JSONL logs and PNG curves.
+//! - [`log`], [`curves`], [`tb`]: JSONL logs, PNG curves and TensorBoard event files.
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
 //! - [`metrics`]: open-loop validation metrics (and the safety-relevant
@@ -36,6 +36,7 @@ pub mod optim;
 pub mod schedule;
 pub mod state;
 pub mod step;
+pub mod tb;
 pub mod train;
 
 pub use error::{Error, Result};

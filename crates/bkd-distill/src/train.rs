@@ -604,6 +604,9 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         ..TrainState::default()
     };
     let log_path = out.join(files::LOG);
+    // TensorBoard events beside the JSONL log (rank 0; docs/training.md,
+    // "TensorBoard").
+    let mut tb: Option<crate::tb::TbWriter> = None;
     let mut log = if resuming {
         let loaded = state::load_reporting(out, &mut |n| {
             if main {
@@ -650,6 +653,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         }
         let val_done = st.last_val_step == Some(st.global_step);
         if main {
+            tb = Some(crate::tb::TbWriter::create(out, Some(st.global_step))?);
             Some(LogWriter::resume(&log_path, st.global_step, val_done)?.0)
         } else {
             None
@@ -681,6 +685,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             &out.join(files::RUN),
             &serde_json::to_string_pretty(&run).unwrap_or_default(),
         )?;
+        let mut w = crate::tb::TbWriter::create(out, None)?;
+        w.text("config", 0, &format!("```toml\n{}\n```", cfg.to_toml()?))?;
+        w.hparams(&crate::tb::run_hparams(cfg), crate::tb::HPARAM_METRICS)?;
+        w.flush()?;
+        tb = Some(w);
         Some(LogWriter::create(&log_path)?)
     };
     // Every rank starts from rank 0's weights (they agree already when
@@ -900,7 +909,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 }
             }
             if let Some(log) = log.as_mut() {
-                log.step(StepRecord::new(
+                let rec = StepRecord::new(
                     st.global_step,
                     st.epoch,
                     st.batch_in_epoch,
@@ -910,7 +919,16 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                     sps,
                     wait_s * 1e3,
                     skip_term,
-                ))?;
+                );
+                if let Some(tb) = tb.as_mut() {
+                    tb.step_record(&rec)?;
+                    if cfg.log.print_every_steps > 0
+                        && (st.global_step + 1).is_multiple_of(cfg.log.print_every_steps)
+                    {
+                        tb.flush()?;
+                    }
+                }
+                log.step(rec)?;
             }
             st.global_step += 1;
             st.batch_in_epoch += 1;
@@ -947,11 +965,15 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 st.epoch, m.val_loss, m.ade, m.fde, m.action_accuracy
             ));
             if let Some(log) = log.as_mut() {
-                log.val(ValRecord {
+                let rec = ValRecord {
                     step: st.global_step,
                     epoch: st.epoch - 1,
                     metrics: m.clone(),
-                })?;
+                };
+                if let Some(tb) = tb.as_mut() {
+                    tb.val_record(&rec)?;
+                }
+                log.val(rec)?;
             }
             st.last_val_step = Some(st.global_step);
             if m.val_loss.is_finite() && st.best_val_loss.is_none_or(|b| m.val_loss < b) {
@@ -968,6 +990,9 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         }
     }
     progress.finish();
+    if let Some(tb) = tb.as_mut() {
+        tb.flush()?;
+    }
     if let Some(signal) = signalled {
         // Checkpoint the step reached (unless it just was), flush the log,
         // and report the stop: the binary exits with 128 + the signal.
@@ -975,6 +1000,9 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             save(&st, &opt, false)?;
         }
         drop(log);
+        if let Some(tb) = tb.as_mut() {
+            tb.flush()?;
+        }
         if main {
             crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
         }

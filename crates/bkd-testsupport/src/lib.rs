@@ -24,6 +24,14 @@ pub fn linked_torch_site() -> Option<PathBuf> {
         .flatten()
 }
 
+/// The folder `cargo xtask setup` installs PyPI's TensorBoard into
+/// (`<cache>/torch-2.11.0/tensorboard/site`, beside the torch wheel's
+/// `site`), if libtorch came from the set-up's wheel.
+pub fn tensorboard_site() -> Option<PathBuf> {
+    let site = linked_torch_site()?;
+    Some(site.parent()?.join("tensorboard").join("site"))
+}
+
 /// A `Command` for a Python that imports the same torch this binary links.
 /// The caller adds arguments; nothing is run here.
 pub fn python_command() -> Command {

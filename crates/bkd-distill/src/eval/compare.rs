@@ -3,6 +3,7 @@
 //! collisions per km per model ([`compare_png`], plotters with the embedded
 //! DejaVu font as `crate::curves` draws).
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use plotters::prelude::*;
@@ -174,7 +175,7 @@ Start from stop (ego below {} m/s; \"moves\" = the trajectory's desired speed â‰
 /// references.
 fn references_markdown(
     refs: &super::ReferenceReport,
-    model: &std::collections::BTreeMap<String, bkd_sim::metrics::Summary>,
+    model: &BTreeMap<String, bkd_sim::metrics::Summary>,
 ) -> String {
     let p = &refs.position;
     let share = p
@@ -256,24 +257,60 @@ pub fn compare(reports: &[(String, EvalReport)]) -> String {
     t
 }
 
+/// One bar panel's data: a value per model, an optional error half-width
+/// per model, and horizontal reference lines (label, value).
+struct Panel<'a> {
+    title: &'a str,
+    values: Vec<Option<f64>>,
+    errors: Vec<Option<f64>>,
+    lines: Vec<(String, f64, RGBColor)>,
+}
+
+/// `name` cut into lines of at most `width` characters (at spaces or `-`
+/// where possible), for labels under narrow bars.
+fn wrap(name: &str, width: usize) -> Vec<String> {
+    let mut lines = vec![];
+    let mut cur = String::new();
+    for word in name.split_inclusive([' ', '-', '(']) {
+        let len = word.trim_end().chars().count();
+        if cur.chars().count() + len > width && !cur.is_empty() {
+            lines.push(cur.trim_end().to_string());
+            cur = String::new();
+        }
+        if len > width {
+            let chars: Vec<char> = word.trim_end().chars().collect();
+            for chunk in chars.chunks(width) {
+                lines.push(chunk.iter().collect());
+            }
+        } else {
+            cur.push_str(word);
+        }
+    }
+    if !cur.trim().is_empty() {
+        lines.push(cur.trim_end().to_string());
+    }
+    lines
+}
+
 fn bars<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
-    title: &str,
+    p: &Panel<'_>,
     names: &[String],
-    values: &[Option<f64>],
 ) -> std::result::Result<(), String> {
-    let top = values
+    let top = p
+        .values
         .iter()
-        .flatten()
-        .copied()
+        .zip(&p.errors)
+        .filter_map(|(v, e)| v.map(|v| v + e.unwrap_or(0.0)))
+        .chain(p.lines.iter().map(|l| l.1))
         .filter(|v| v.is_finite())
         .fold(0.0f64, f64::max);
-    let top = if top > 0.0 { top * 1.15 } else { 1.0 };
+    let top = if top > 0.0 { top * 1.18 } else { 1.0 };
     let n = names.len().max(1);
     let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 22))
+        .caption(p.title, ("sans-serif", 22))
         .margin(14)
-        .x_label_area_size(40)
+        .x_label_area_size(70)
         .y_label_area_size(60)
         .build_cartesian_2d(0f64..n as f64, 0f64..top)
         .map_err(|e| e.to_string())?;
@@ -281,14 +318,31 @@ fn bars<DB: DrawingBackend>(
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(0)
-        .y_label_formatter(&|y| format!("{y:.2}"))
+        .y_label_formatter(&|y| format!("{y:.1}"))
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| e.to_string())?;
-    for (i, (name, v)) in names.iter().zip(values).enumerate() {
+    for (label, y, color) in &p.lines {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(0.0, *y), (n as f64, *y)],
+                6,
+                4,
+                color.stroke_width(2),
+            ))
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("{label} {y:.1}"),
+                (0.02, *y + top * 0.015),
+                ("sans-serif", 13).into_font().color(color),
+            )))
+            .map_err(|e| e.to_string())?;
+    }
+    for (i, v) in p.values.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
-        let x0 = i as f64 + 0.15;
-        let x1 = i as f64 + 0.85;
+        let (x0, x1) = (i as f64 + 0.2, i as f64 + 0.8);
+        let xm = i as f64 + 0.5;
         let label = match v {
             Some(v) if v.is_finite() => {
                 chart
@@ -297,24 +351,100 @@ fn bars<DB: DrawingBackend>(
                         color.filled(),
                     )))
                     .map_err(|e| e.to_string())?;
-                format!("{name}: {v:.2}")
+                if let Some(e) = p.errors[i].filter(|e| e.is_finite() && *e > 0.0) {
+                    let (lo, hi) = ((v - e).max(0.0), v + e);
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![(xm, lo), (xm, hi)],
+                            BLACK.stroke_width(2),
+                        )))
+                        .map_err(|e| e.to_string())?;
+                    for y in [lo, hi] {
+                        chart
+                            .draw_series(std::iter::once(PathElement::new(
+                                vec![(xm - 0.08, y), (xm + 0.08, y)],
+                                BLACK.stroke_width(2),
+                            )))
+                            .map_err(|e| e.to_string())?;
+                    }
+                }
+                format!("{v:.2}")
             }
-            _ => format!("{name}: -"),
+            _ => "-".into(),
         };
         chart
             .draw_series(std::iter::once(Text::new(
                 label,
-                (x0, top * 0.97),
+                (x0, v.filter(|v| v.is_finite()).unwrap_or(0.0) + top * 0.02),
                 ("sans-serif", 14).into_font().color(&BLACK),
             )))
             .map_err(|e| e.to_string())?;
     }
+    // model names under their bars, wrapped to the bar's width
+    let plot = chart.plotting_area();
+    let (px0, _) = plot.get_pixel_range();
+    let per = (px0.end - px0.start) as f64 / n as f64;
+    let chars = ((per / 7.5) as usize).max(6);
+    let (_, ys) = plot.get_pixel_range();
+    for (i, name) in names.iter().enumerate() {
+        for (k, line) in wrap(name, chars).iter().take(4).enumerate() {
+            area.draw(&Text::new(
+                line.clone(),
+                (
+                    px0.start + (per * i as f64 + 4.0) as i32,
+                    ys.end + 6 + 15 * k as i32,
+                ),
+                ("sans-serif", 13).into_font().color(&BLACK),
+            ))
+            .map_err(|e| e.to_string())?;
+        }
+    }
     Ok(())
+}
+
+/// Paired SE of each report's per-route DS minus the first report's, on
+/// the routes both drove (`None` for the first, and where fewer than two
+/// routes are shared).
+fn paired_se_against_first(reports: &[(String, EvalReport)]) -> Vec<Option<f64>> {
+    let scores = |r: &EvalReport| -> BTreeMap<usize, f64> {
+        r.closed_loop
+            .as_ref()
+            .map(|c| c.routes.iter().map(|x| (x.id, x.driving_score)).collect())
+            .unwrap_or_default()
+    };
+    let Some((_, first)) = reports.first() else {
+        return vec![];
+    };
+    let base = scores(first);
+    reports
+        .iter()
+        .enumerate()
+        .map(|(i, (_, r))| {
+            if i == 0 {
+                return None;
+            }
+            let d: Vec<f64> = scores(r)
+                .iter()
+                .filter_map(|(k, v)| base.get(k).map(|b| v - b))
+                .collect();
+            if d.len() < 2 {
+                return None;
+            }
+            let n = d.len() as f64;
+            let m = d.iter().sum::<f64>() / n;
+            let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+            Some((var / n).sqrt())
+        })
+        .collect()
 }
 
 /// A PNG with two bar panels: closed-loop driving score and collisions per
 /// km, one bar per `(label, report)` (a report without closed loop shows
-/// `-`). Written to a temporary name and renamed.
+/// `-`), the model names wrapped under their bars. The DS bars carry the
+/// paired per-route SE of each model's DS minus the first model's as error
+/// bars, and the blind floor and the oracle ceiling of the first report
+/// that has them are drawn as dashed lines. Written to a temporary name and
+/// renamed.
 pub fn compare_png(reports: &[(String, EvalReport)], path: &Path) -> Result<()> {
     crate::curves::register_font();
     let names: Vec<String> = reports.iter().map(|(n, _)| n.clone()).collect();
@@ -324,9 +454,35 @@ pub fn compare_png(reports: &[(String, EvalReport)], path: &Path) -> Result<()> 
             .map(|(_, r)| r.closed_loop.as_ref().map(|c| g(&c.summary)))
             .collect()
     };
-    let ds = get(|s| s.driving_score);
-    let coll = get(|s| s.collisions_per_km);
-    let width = (240 * reports.len().max(2)) as u32;
+    let refs = reports
+        .iter()
+        .find_map(|(_, r)| r.closed_loop.as_ref().and_then(|c| c.references.as_ref()));
+    let mut lines = vec![];
+    if let Some(r) = refs {
+        lines.push((
+            "oracle ceiling".to_string(),
+            r.ceiling.driving_score,
+            RGBColor(30, 120, 30),
+        ));
+        lines.push((
+            "blind floor".to_string(),
+            r.floor.driving_score,
+            RGBColor(190, 40, 40),
+        ));
+    }
+    let ds = Panel {
+        title: "driving score (closed loop, synthetic; bars: paired SE vs the first model)",
+        values: get(|s| s.driving_score),
+        errors: paired_se_against_first(reports),
+        lines,
+    };
+    let coll = Panel {
+        title: "collisions / km",
+        values: get(|s| s.collisions_per_km),
+        errors: vec![None; reports.len()],
+        lines: vec![],
+    };
+    let width = (260 * reports.len().max(3)) as u32;
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -337,12 +493,30 @@ pub fn compare_png(reports: &[(String, EvalReport)], path: &Path) -> Result<()> 
         detail,
     };
     {
-        let root = BitMapBackend::new(&tmp, (width, 800)).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, (width, 880)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let (a, b) = root.split_vertically(400);
-        bars(&a, "driving score (closed loop, synthetic)", &names, &ds).map_err(err)?;
-        bars(&b, "collisions / km", &names, &coll).map_err(err)?;
+        let (a, b) = root.split_vertically(440);
+        bars(&a, &ds, &names).map_err(err)?;
+        bars(&b, &coll, &names).map_err(err)?;
         root.present().map_err(|e| err(e.to_string()))?;
     }
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap;
+
+    #[test]
+    fn labels_wrap_to_the_bar_width_and_keep_every_character() {
+        let name = "student-bucketkd (bucketkd): tcp-5.4m seed 2";
+        let lines = wrap(name, 12);
+        assert!(lines.iter().all(|l| l.chars().count() <= 12), "{lines:?}");
+        let joined: String = lines.concat().split_whitespace().collect();
+        let want: String = name.split_whitespace().collect();
+        assert_eq!(joined, want);
+        assert_eq!(wrap("short", 12), ["short"]);
+        assert_eq!(wrap("abcdefghij", 4), ["abcd", "efgh", "ij"]);
+        assert_eq!(wrap("abcd efgh", 4), ["abcd", "efgh"]);
+    }
 }
