@@ -95,6 +95,15 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     let md = std::fs::read_to_string(e1.join("eval.md")).unwrap();
     assert!(md.contains("| blind floor |"), "{md}");
     assert!(md.contains("share of floor→ceiling"), "{md}");
+    // the closed loop's summary as TensorBoard events
+    let tb: Vec<_> = std::fs::read_dir(e1.join("tb"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        tb.len() == 1 && tb[0].starts_with("events.out.tfevents."),
+        "{tb:?}"
+    );
     assert_eq!(r["latency"]["fp32"]["iters"], 1);
     assert!(e1.join("eval.md").is_file());
     assert!(e1.join("closed_loop/topdown/route_000.png").is_file());

@@ -50,8 +50,27 @@ fn finite_range(series: &[Series], f: impl Fn(&(f64, f64)) -> f64) -> Option<(f6
     Some(if hi > lo {
         (lo, hi)
     } else {
-        (lo - 0.5, hi + 0.5)
+        // a constant series (a constant learning rate): a range around its
+        // value, ±10 % of it (±0.5 around 0), not ±0.5 whatever its size
+        let half = if lo != 0.0 { 0.1 * lo.abs() } else { 0.5 };
+        (lo - half, hi + half)
     })
+}
+
+#[cfg(test)]
+mod range_tests {
+    use super::*;
+
+    #[test]
+    fn a_constant_series_gets_a_range_around_its_value() {
+        let lr: Vec<Series> = vec![("lr".into(), vec![(0.0, 3e-4), (10.0, 3e-4)])];
+        let (lo, hi) = finite_range(&lr, |p| p.1).unwrap();
+        assert!((lo - 2.7e-4).abs() < 1e-12 && (hi - 3.3e-4).abs() < 1e-12, "{lo} {hi}");
+        let zero: Vec<Series> = vec![("z".into(), vec![(0.0, 0.0)])];
+        assert_eq!(finite_range(&zero, |p| p.1), Some((-0.5, 0.5)));
+        let ramp: Vec<Series> = vec![("r".into(), vec![(0.0, 1.0), (1.0, 2.0)])];
+        assert_eq!(finite_range(&ramp, |p| p.1), Some((1.0, 2.0)));
+    }
 }
 
 fn draw_panel<DB: DrawingBackend>(

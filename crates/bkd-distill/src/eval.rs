@@ -409,6 +409,9 @@ pub fn evaluate_with(
         Some(spec) => Some(closed_loop(req, &info, spec, progress)?),
         None => None,
     };
+    if let Some(c) = &closed_loop {
+        closed_loop_events(&req.out, c)?;
+    }
     let report = EvalReport {
         model: info,
         device: format!("{:?}", req.device),
@@ -642,6 +645,54 @@ fn closed_loop(
         routes: scores,
         references,
     })
+}
+
+/// The closed loop's summary as TensorBoard events in `out/tb/`
+/// (`closed_loop/driving_score`, `route_completion`, `infraction_score`,
+/// `collisions_per_km`, `infractions_per_km`; the floor, the ceiling and
+/// the share where driven) and the top-down PNGs of the three worst routes
+/// as images (`closed_loop/worst/route_NNN`).
+fn closed_loop_events(out: &Path, c: &ClosedLoopReport) -> Result<()> {
+    let mut tb = crate::tb::TbWriter::create(out, None)?;
+    let s = &c.summary;
+    for (k, v) in [
+        ("driving_score", s.driving_score),
+        ("route_completion", s.route_completion),
+        ("infraction_score", s.infraction_score),
+        ("collisions_per_km", s.collisions_per_km),
+        ("infractions_per_km", s.infractions_per_km),
+    ] {
+        tb.scalar(&format!("closed_loop/{k}"), 0, v)?;
+    }
+    if let Some(r) = &c.references {
+        tb.scalar("closed_loop/blind_floor", 0, r.floor.driving_score)?;
+        tb.scalar("closed_loop/oracle_ceiling", 0, r.ceiling.driving_score)?;
+        if let Some(x) = r.position.share {
+            tb.scalar("closed_loop/share_floor_to_ceiling", 0, x)?;
+        }
+    }
+    let mut worst: Vec<&RouteScore> = c.routes.iter().collect();
+    worst.sort_by(|a, b| a.driving_score.total_cmp(&b.driving_score));
+    for r in worst.into_iter().take(3) {
+        let png = c.dir.join("topdown").join(format!("route_{:03}.png", r.id));
+        if let Ok(bytes) = std::fs::read(&png)
+            && let Some((w, h)) = png_size(&bytes)
+        {
+            tb.png(&format!("closed_loop/worst/route_{:03}", r.id), 0, &bytes, w, h)?;
+        }
+    }
+    tb.flush()
+}
+
+/// Width and height from a PNG's IHDR chunk (the first chunk, fixed
+/// offsets), `None` if `bytes` is not a PNG.
+fn png_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    const SIG: [u8; 8] = [0x89, b'P', b'N', b'G', 0x0d, 0x0a, 0x1a, 0x0a];
+    if bytes.len() < 24 || bytes[..8] != SIG || &bytes[12..16] != b"IHDR" {
+        return None;
+    }
+    let be = |i: usize| u32::from_be_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
+    Some((be(16), be(20)))
 }
 
 /// Mean and (population) standard deviation of the per-route driving

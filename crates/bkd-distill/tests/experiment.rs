@@ -565,6 +565,7 @@ fn paper_config_plans_every_cell() -> R {
         ("cpu-small-routes", 5),
         ("cpu-small-valroutes", 19),
         ("cpu-small-clips108", 5),
+        ("cpu-small-eyes", 5),
     ] {
         let c = ExperimentConfig::load(&config(name))?;
         assert_eq!(experiment::cells(&c)?.len(), want, "{name}");
@@ -580,6 +581,11 @@ fn paper_config_plans_every_cell() -> R {
     assert_eq!((c108.routes.seed, c108.routes.per_type), (2_000_003, 4));
     assert_ne!(c108.routes.seed, small.routes.seed);
     assert_eq!(c108.teacher, small.teacher);
+    // cpu-small-eyes: teacher and plain students on validation routes only
+    let eyes = ExperimentConfig::load(&config("cpu-small-eyes"))?;
+    assert_eq!((eyes.routes.seed, eyes.routes.per_type), (2_000_003, 3));
+    assert_ne!(eyes.routes.seed, small.routes.seed);
+    assert_eq!(eyes.teacher, small.teacher);
     let routes = ExperimentConfig::load(&config("cpu-small-routes"))?;
     assert_eq!(
         routes.routes.per_type, 6,
