@@ -131,13 +131,43 @@ impl Ego {
     }
 }
 
+/// An ego-triggered start, as scenario_runner's trigger conditions
+/// (`InTriggerDistanceToLocation` or `InTimeToArrivalToLocation`, in
+/// parallel, first one wins): it fires once the ego is within `dist` metres
+/// of `point` or, moving, would reach it within `time` seconds at its
+/// current speed. Drawn per instance, so the hazard meets the ego whatever
+/// its speed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trigger {
+    /// The conflict point the ego approaches, world metres.
+    pub point: V2,
+    /// Distance trigger, metres.
+    pub dist: f64,
+    /// Time-to-arrival trigger, seconds.
+    pub time: f64,
+}
+
+impl Trigger {
+    /// True when the ego at `pos` with forward speed `speed` sets it off.
+    /// Only an ego still short of the point counts (it moves toward it).
+    pub fn fires(&self, pos: V2, yaw: f64, speed: f64) -> bool {
+        let rel = self.point - pos;
+        let d = rel.norm();
+        if d <= self.dist {
+            return true;
+        }
+        let toward = rel.dot(V2::from_yaw(yaw)) > 0.0;
+        toward && speed > 0.1 && d / speed <= self.time
+    }
+}
+
 /// Special behaviour of a scripted vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Behavior {
     /// Plain lane following.
     Normal,
     /// Changes into `target_lane` over `duration` s once it is `gap` m
-    /// ahead of the ego.
+    /// ahead of the ego, then slows to `after_v0` (m/s).
     CutIn {
         /// Lane to cut into.
         target_lane: usize,
@@ -145,15 +175,50 @@ pub enum Behavior {
         gap: f64,
         /// Lane-change duration, seconds.
         duration: f64,
+        /// Desired speed once the change has started, m/s.
+        after_v0: f64,
     },
-    /// Brakes at `decel` m/s² to a stop at time `at`, waits `hold` s.
+    /// Brakes at `decel` m/s² to a stop once the ego, behind it, is within
+    /// `within` metres of vehicle `watch` (itself, or the last car of its
+    /// platoon, so that the whole platoon stops at once as
+    /// scenario_runner's `StopFrontVehicles` does), waits `hold` s, then
+    /// drives on.
     HardBrake {
-        /// Start time, seconds.
-        at: f64,
+        /// Actor id of the vehicle whose distance to the ego triggers it.
+        watch: u32,
+        /// Trigger distance, metres (centre to centre).
+        within: f64,
         /// Deceleration, m/s².
         decel: f64,
         /// Standstill time, seconds.
         hold: f64,
+    },
+    /// Stands parked (at rest, offset from `target_lane`) until `trigger`
+    /// fires, then pulls out into `target_lane` over `duration` s while
+    /// accelerating to its desired speed (Bench2Drive's ParkingCutIn).
+    PullOut {
+        /// Lane it pulls into.
+        target_lane: usize,
+        /// What starts it.
+        trigger: Trigger,
+        /// Lane-change duration, seconds.
+        duration: f64,
+    },
+    /// Waits at rest until `trigger` fires, then drives at the speed that
+    /// brings it to the trigger's point when the ego would get there at its
+    /// speed then (scenario_runner's `SyncArrival` idea), clamped to
+    /// `v_max`; with `run_red` it ignores traffic lights
+    /// (OppositeVehicleRunningRedLight), else it obeys them.
+    SyncArrival {
+        /// The ego's trigger; its point is the conflict point.
+        trigger: Trigger,
+        /// Distance from the vehicle's spawn to the conflict point along
+        /// its path, metres.
+        to_conflict: f64,
+        /// Highest speed, m/s.
+        v_max: f64,
+        /// Runs red lights.
+        run_red: bool,
     },
 }
 
@@ -184,8 +249,12 @@ pub struct Vehicle {
     pub braking: bool,
     /// Scripted behaviour.
     pub behavior: Behavior,
-    /// Time the lane change started (cut-in), if started.
+    /// Time the scripted behaviour started (cut-in, stop, pull-out, sync
+    /// start), if it has.
     pub change_start: Option<f64>,
+    /// Lateral offset from the target lane when the lane change started,
+    /// metres.
+    pub change_from: f64,
     /// Last acceleration, m/s².
     pub accel: f64,
 }
@@ -210,6 +279,9 @@ pub enum WalkerStart {
     At(f64),
     /// When the ego comes within `r` metres of the walker.
     EgoWithin(f64),
+    /// When the ego sets off a [`Trigger`] (its point: where the walker
+    /// meets the ego's path).
+    Ego(Trigger),
 }
 
 /// A pedestrian walking a polyline.
@@ -229,6 +301,13 @@ pub struct Walker {
     pub started: bool,
     /// Current speed, m/s.
     pub speed: f64,
+    /// Where on its path it stands still for a while, metres (infinite:
+    /// nowhere), e.g. a pedestrian who stops in the ego's lane.
+    pub pause_at: f64,
+    /// How long it stands there, seconds.
+    pub pause_s: f64,
+    /// Time spent standing there so far, seconds.
+    pub paused: f64,
 }
 
 impl Walker {

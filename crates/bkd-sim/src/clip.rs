@@ -66,7 +66,7 @@ pub struct ClipInfo {
 pub const WAITING_SPEED: f64 = 0.1;
 
 /// The route spec of clip `k` of a run with master seed `seed`: type
-/// `k mod 9`, instance seed mixed from both.
+/// `k mod 16` ([`ScenarioKind::ALL`]), instance seed mixed from both.
 pub fn clip_spec(k: usize, seed: u64) -> RouteSpec {
     let kind = ScenarioKind::ALL[k % ScenarioKind::ALL.len()];
     RouteSpec {
@@ -485,9 +485,9 @@ mod tests {
     #[test]
     fn a_clip_cut_off_during_a_wait_is_flagged() {
         let root = tempfile::tempdir().unwrap();
-        // cpu-small's training clip 25 (seed 0): the expert stops for the
-        // main road's traffic at about frame 165 and waits past frame 397
-        let spec = clip_spec(25, 0);
+        // clip 23 of seed 0 (type 23 mod 16 = 7): the expert stops for the
+        // main road's traffic and is still waiting at frame 250
+        let spec = clip_spec(23, 0);
         assert_eq!(spec.kind, ScenarioKind::TJunctionMerge);
         let waiting = write_clip(&spec, root.path(), 48, 27, Some(250)).unwrap();
         assert_eq!(waiting.end_reason, EndReason::FrameLimit);

@@ -562,7 +562,7 @@ fn a_wider_route_set_extends_the_narrower_one_and_reuses_its_routes() {
     for (j, k) in [(1, 2), (1, 5), (2, 4)] {
         let a = route_set(j, 7);
         let b = route_set(k, 7);
-        assert_eq!(b.len(), 9 * k);
+        assert_eq!(b.len(), ScenarioKind::ALL.len() * k);
         assert_eq!(
             &b[..a.len()],
             &a[..],

@@ -3,7 +3,12 @@
 //! corridor (vehicles, parked cars, pedestrians and their short-term
 //! prediction), stopping for red / stoppable yellow lights, and gap
 //! acceptance at junctions (it waits at the junction entry while a
-//! predicted conflict with crossing or oncoming traffic exists).
+//! predicted conflict with crossing or oncoming traffic exists). The route
+//! runs through blocked lanes as Bench2Drive's does (no lane-change
+//! command around a parked car, an accident or a work zone): the expert
+//! sees the blocked stretch ahead and passes it in the lane to its left
+//! ([`Expert`]'s detour), once that lane is clear of traffic beside and
+//! behind it, and returns to its lane after it.
 //!
 //! Pure pursuit: `δ = atan(2 L sin α / L_d)`; IDM as in [`crate::world::idm`].
 
@@ -62,7 +67,45 @@ pub struct Expert {
     /// Parameters.
     pub params: ExpertParams,
     s: f64,
+    detour: Option<Detour>,
 }
+
+/// A pass around a blocked stretch of the route: the path's lateral offset
+/// ramps (smoothstep) from 0 at route arc length `a` to `offset` at `b`,
+/// holds to `c` and ramps back to 0 at `d` (negative offsets are to the
+/// left).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Detour {
+    a: f64,
+    b: f64,
+    c: f64,
+    d: f64,
+    offset: f64,
+}
+
+impl Detour {
+    fn lateral(&self, s: f64) -> f64 {
+        let ramp = |u: f64| {
+            let u = u.clamp(0.0, 1.0);
+            3.0 * u * u - 2.0 * u * u * u
+        };
+        if s <= self.a || s >= self.d {
+            0.0
+        } else if s < self.b {
+            self.offset * ramp((s - self.a) / (self.b - self.a).max(1e-6))
+        } else if s <= self.c {
+            self.offset
+        } else {
+            self.offset * (1.0 - ramp((s - self.c) / (self.d - self.c).max(1e-6)))
+        }
+    }
+}
+
+/// How far ahead the expert looks for a blocked stretch, metres.
+const DETOUR_LOOK: f64 = 70.0;
+/// Length of the detour's lateral ramps, metres (the route's lane change
+/// is 20 m too).
+const DETOUR_RAMP: f64 = 20.0;
 
 impl Default for Expert {
     fn default() -> Self {
@@ -73,12 +116,110 @@ impl Default for Expert {
 impl Expert {
     /// A new expert.
     pub fn new(params: ExpertParams) -> Self {
-        Self { params, s: 0.0 }
+        Self {
+            params,
+            s: 0.0,
+            detour: None,
+        }
     }
 
     /// Forgets progress (new route).
     pub fn reset(&mut self) {
         self.s = 0.0;
+        self.detour = None;
+    }
+
+    /// True while a detour around a blocked stretch is planned or under way.
+    pub fn detouring(&self) -> bool {
+        self.detour.is_some()
+    }
+
+    /// The route point at arc length `s`, shifted by the detour.
+    fn path_point(&self, route: &Route, s: f64) -> V2 {
+        let p = route.path.point_at(s);
+        match &self.detour {
+            Some(d) if s > d.a && s < d.d => p + route.path.heading_at(s).right() * d.lateral(s),
+            _ => p,
+        }
+    }
+
+    /// The blocked stretch ahead: route arc lengths of the first and last
+    /// static obstacle (parked vehicle, prop) within the ego's corridor in
+    /// the next [`DETOUR_LOOK`] m, obstacles less than 20 m apart forming
+    /// one stretch.
+    fn blocked_stretch(w: &World, route: &Route, s: f64) -> Option<(f64, f64)> {
+        let corridor = w.ego_params.half[1] + 0.5;
+        let mut hits: Vec<(f64, f64)> = vec![];
+        let boxes = (w.parked.iter().map(|p| p.obb)).chain(w.props.iter().map(|p| p.obb));
+        for obb in boxes {
+            let mut span: Option<(f64, f64)> = None;
+            for c in std::iter::once(obb.c).chain(obb.corners()) {
+                let pr = route.path.project_window(c, s, s + DETOUR_LOOK);
+                if pr.s > s && pr.lateral.abs() < corridor && pr.dist < corridor + 0.01 {
+                    span = Some(span.map_or((pr.s, pr.s), |(a, b)| (a.min(pr.s), b.max(pr.s))));
+                }
+            }
+            hits.extend(span);
+        }
+        hits.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut it = hits.into_iter();
+        let (a, mut b) = it.next()?;
+        for (h0, h1) in it {
+            if h0 > b + 20.0 {
+                break;
+            }
+            b = b.max(h1);
+        }
+        Some((a, b))
+    }
+
+    /// Plans (and commits to) a detour to the left around a blocked
+    /// stretch once it is near and the lane to the left is clear of
+    /// vehicles beside and up to 30 m behind the ego.
+    fn plan_detour(&mut self, w: &World, route: &Route) {
+        let s = self.s;
+        if let Some(d) = self.detour {
+            if s > d.d {
+                self.detour = None;
+            }
+            return;
+        }
+        let Some((s0, s1)) = Self::blocked_stretch(w, route, s) else {
+            return;
+        };
+        let half_len = w.ego_params.half[0];
+        let b = s0 - half_len - 2.0;
+        let a = b - DETOUR_RAMP;
+        if s < a - 10.0 {
+            return;
+        }
+        // only into a lane of the same direction to the left
+        let p0 = route.path.point_at(s0);
+        let Some((lane, _)) = w.map.road_lane_at(p0) else {
+            return;
+        };
+        if w.map.lanes[lane].left.is_none() {
+            return;
+        }
+        let offset = -crate::map::LANE_WIDTH;
+        let c = s1 + half_len + 3.0;
+        let clear = w.vehicles.iter().all(|v| {
+            let (p, _) = w.vehicle_pose(v);
+            let pr = route.path.project_window(p, s - 40.0, c + 10.0);
+            let in_left = (pr.lateral - offset).abs() < 2.2 && pr.dist < 5.0;
+            !(in_left && pr.s > s - 30.0 && pr.s < s + 8.0)
+        });
+        if !clear {
+            return;
+        }
+        let a = a.max(s);
+        self.detour = Some(Detour {
+            a,
+            b: b.max(a + 8.0),
+            c,
+            d: c + DETOUR_RAMP,
+            offset,
+        });
     }
 
     fn idm(&self, v: f64, v0: f64, gap: Option<(f64, f64)>) -> f64 {
@@ -155,6 +296,7 @@ impl Expert {
             .path
             .project_window(ego.pos, self.s - 5.0, self.s + 25.0);
         self.s = pr.s.max(self.s - 1.0);
+        self.plan_detour(w, route);
         let s = self.s;
         let v = ego.speed;
         // --- steering: pure pursuit
@@ -162,7 +304,7 @@ impl Expert {
         // past the goal the route's last segment is extended straight
         // (Polyline::point_at extrapolates): the expert drives through the
         // goal, as a Bench2Drive route simply ends when it is reached
-        let target = route.path.point_at(s + ld);
+        let target = self.path_point(route, s + ld);
         let alpha = wrap_angle((target - ego.pos).yaw() - ego.yaw);
         let delta = (2.0 * w.ego_params.wheelbase * alpha.sin() / ld).atan();
         let steer = (delta / w.ego_params.max_steer_deg.to_radians()).clamp(-1.0, 1.0);
@@ -183,7 +325,18 @@ impl Expert {
         let mut hazard = false;
         // remaining path as a polyline from the ego
         let horizon = 45.0;
-        let ahead = sub_path(&route.path, s, s + horizon, ego.pos);
+        let ahead = match &self.detour {
+            Some(_) => {
+                let mut pts = vec![ego.pos];
+                let mut k = s.ceil();
+                while k < s + horizon + 3.0 {
+                    pts.push(self.path_point(route, k));
+                    k += 1.0;
+                }
+                Polyline::new(pts)
+            }
+            None => sub_path(&route.path, s, s + horizon, ego.pos),
+        };
         // leaders in the corridor (vehicles, parked, walkers)
         if let Some((d, vl)) = w.leader_on_path(&ahead, EGO_ID, w.ego_params.half[1] + 0.5, horizon)
         {

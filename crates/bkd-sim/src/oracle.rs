@@ -62,6 +62,10 @@ impl OraclePolicy {
         // so +5 steps is 0.5 s as in the labels
         let mut w = world.clone();
         w.dt = crate::world::DT;
+        // hazards the real ego has not set off stay dormant in the roll-out:
+        // the roll-out ego cannot start them, or the oracle would stop
+        // short of a trigger it foresees and never set it off
+        w.triggers_frozen = true;
         let mut e = self.expert.clone();
         let mut out = [[0.0f32; 2]; ORACLE_WAYPOINTS];
         for k in 1..=ORACLE_HORIZON {

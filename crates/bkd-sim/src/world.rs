@@ -11,7 +11,7 @@
 //! (Treiber et al. 2000).
 
 use crate::agents::{
-    Behavior, Control, Ego, EgoParams, Parked, Prop, Spawner, Vehicle, Walker, WalkerStart,
+    Behavior, Control, Ego, EgoParams, Parked, Prop, Spawner, Trigger, Vehicle, Walker, WalkerStart,
 };
 use crate::geom::{Obb, Polyline, V2};
 use crate::map::{LaneKind, Map, Turn};
@@ -75,6 +75,23 @@ impl SignalTiming {
     }
 }
 
+/// A light that the ego turns: when `trigger` fires while phase group
+/// `group` of junction `node` is green, the junction's cycle is shifted so
+/// that the group turns yellow at once (red [`SignalTiming::yellow`] s
+/// later), as Bench2Drive's signalised scenarios switch the ego's light as
+/// it arrives.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalTrigger {
+    /// The junction node.
+    pub node: usize,
+    /// The ego's phase group.
+    pub group: u8,
+    /// What sets it off.
+    pub trigger: Trigger,
+    /// True once it has fired.
+    pub fired: bool,
+}
+
 /// What the ego touched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum ContactKind {
@@ -118,6 +135,12 @@ pub struct World {
     pub props: Vec<Prop>,
     /// Traffic sources.
     pub spawners: Vec<Spawner>,
+    /// Lights switched by the ego's approach.
+    pub signal_triggers: Vec<SignalTrigger>,
+    /// While true no ego-triggered start fires (walkers, stops, cut-ins,
+    /// pull-outs, timed cars, lights): set on the oracle's roll-out copies,
+    /// whose ego is a prediction, not the ego.
+    pub triggers_frozen: bool,
     /// Next free actor id.
     pub next_id: u32,
     /// Ids of actors the ego touches after the last step, sorted.
@@ -181,6 +204,8 @@ impl World {
             walkers: vec![],
             props: vec![],
             spawners: vec![],
+            signal_triggers: vec![],
+            triggers_frozen: false,
             next_id: 100,
             contacts: vec![],
         }
@@ -238,6 +263,7 @@ impl World {
             braking: false,
             behavior: Behavior::Normal,
             change_start: None,
+            change_from: 0.0,
             accel: 0.0,
         });
         self.vehicles.len() - 1
@@ -258,6 +284,22 @@ impl World {
         });
     }
 
+    /// Adds a parked vehicle with half sizes `half` (length, width,
+    /// height) and colour `color`.
+    pub fn add_parked_with(&mut self, c: V2, yaw: f64, half: [f64; 3], color: Rgb) {
+        let id = self.alloc_id();
+        self.parked.push(Parked {
+            id,
+            obb: Obb {
+                c,
+                yaw,
+                half: [half[0], half[1]],
+            },
+            half_z: half[2],
+            color,
+        });
+    }
+
     /// Adds a road-hazard prop of blueprint `type_id` with half sizes
     /// `half` (length, width, height), metres.
     pub fn add_prop(&mut self, type_id: &'static str, c: V2, yaw: f64, half: [f64; 3], color: Rgb) {
@@ -275,8 +317,8 @@ impl World {
         });
     }
 
-    /// Adds a walker.
-    pub fn add_walker(&mut self, path: Vec<V2>, walk_speed: f64, start: WalkerStart) {
+    /// Adds a walker; returns its index.
+    pub fn add_walker(&mut self, path: Vec<V2>, walk_speed: f64, start: WalkerStart) -> usize {
         let id = self.alloc_id();
         self.walkers.push(Walker {
             id,
@@ -286,7 +328,11 @@ impl World {
             start,
             started: false,
             speed: 0.0,
+            pause_at: f64::INFINITY,
+            pause_s: 0.0,
+            paused: 0.0,
         });
+        self.walkers.len() - 1
     }
 
     /// Pose of a vehicle: centre and yaw.
@@ -431,8 +477,18 @@ impl World {
         corridor: f64,
         horizon: f64,
     ) -> Option<(f64, f64)> {
+        self.leader_among(self.obstacles(skip), path, corridor, horizon)
+    }
+
+    fn leader_among(
+        &self,
+        obstacles: Vec<(Obb, V2)>,
+        path: &Polyline,
+        corridor: f64,
+        horizon: f64,
+    ) -> Option<(f64, f64)> {
         let mut best: Option<(f64, f64)> = None;
-        for (obb, vel) in self.obstacles(skip) {
+        for (obb, vel) in obstacles {
             let mut hit: Option<f64> = None;
             for c in std::iter::once(obb.c).chain(obb.corners()) {
                 let pr = path.project(c);
@@ -457,11 +513,28 @@ impl World {
     fn step_vehicles(&mut self) {
         let dt = self.dt;
         let ego_pos = self.ego.pos;
+        let ego_yaw = self.ego.yaw;
+        let ego_speed = self.ego.speed;
         let ego_fwd = V2::from_yaw(self.ego.yaw);
         let mut accels = Vec::with_capacity(self.vehicles.len());
         for v in &self.vehicles {
+            let started = v.change_start.is_some();
+            // an aggressive adversary (SyncArrival) does not give way to the ego
+            let (blind_to_ego, run_red, held) = match v.behavior {
+                Behavior::SyncArrival { run_red, .. } => (started, run_red && started, !started),
+                Behavior::PullOut { .. } => (false, false, !started),
+                _ => (false, false, false),
+            };
+            if held {
+                accels.push(-9.0);
+                continue;
+            }
             let path = self.vehicle_path(v, 60.0);
-            let mut a = match self.leader_on_path(&path, v.id, v.half[1] + 0.6, 60.0) {
+            let mut obstacles = self.obstacles(v.id);
+            if blind_to_ego && !obstacles.is_empty() {
+                obstacles.remove(0);
+            }
+            let mut a = match self.leader_among(obstacles, &path, v.half[1] + 0.6, 60.0) {
                 Some((s, vl)) => idm(
                     v.speed,
                     v.v0,
@@ -469,34 +542,110 @@ impl World {
                 ),
                 None => idm(v.speed, v.v0, None),
             };
-            if let Some(g) = self.red_light_gap(&path, v.speed, 60.0) {
+            if !run_red && let Some(g) = self.red_light_gap(&path, v.speed, 60.0) {
                 a = a.min(idm(
                     v.speed,
                     v.v0,
                     Some(((g - v.half[0] - 0.5).max(0.1), v.speed)),
                 ));
             }
-            if let Behavior::HardBrake { at, decel, hold } = v.behavior
-                && self.t >= at
-                && self.t < at + v.v0 / decel + hold + 1.0
+            if let Behavior::CutIn { .. } = v.behavior
+                && started
+            {
+                // it slows to its new speed at a moderate rate
+                a = a.max(-3.5);
+            }
+            if let Behavior::HardBrake { decel, hold, .. } = v.behavior
+                && let Some(t0) = v.change_start
+                && self.t < t0 + v.v0 / decel + hold
             {
                 a = a.min(-decel);
             }
             accels.push(a.max(-9.0));
         }
         let t = self.t;
+        let frozen = self.triggers_frozen;
+        let poses: Vec<(u32, V2)> = (self.vehicles.iter())
+            .map(|v| (v.id, self.vehicle_pose(v).0))
+            .collect();
         let mut keep = vec![true; self.vehicles.len()];
         for (i, a) in accels.into_iter().enumerate() {
             let (pose, _) = self.vehicle_pose(&self.vehicles[i]);
             let v = &mut self.vehicles[i];
-            // cut-in trigger
-            if let Behavior::CutIn {
-                target_lane,
-                gap,
-                duration,
-            } = v.behavior
-            {
-                if v.change_start.is_none() && (pose - ego_pos).dot(ego_fwd) > gap {
+            // ego-triggered starts
+            match v.behavior {
+                _ if frozen => {}
+                Behavior::HardBrake { watch, within, .. } if v.change_start.is_none() => {
+                    let near = poses.iter().any(|&(id, p)| {
+                        id == watch && p.dist(ego_pos) <= within && (p - ego_pos).dot(ego_fwd) > 0.0
+                    });
+                    if near {
+                        v.change_start = Some(t);
+                    }
+                }
+                Behavior::SyncArrival {
+                    trigger,
+                    to_conflict,
+                    v_max,
+                    ..
+                } if v.change_start.is_none() && trigger.fires(ego_pos, ego_yaw, ego_speed) => {
+                    let t_ego = trigger.point.dist(ego_pos) / ego_speed.max(1.0);
+                    let vs = (to_conflict / t_ego.max(0.1)).clamp(3.0, v_max.max(3.0));
+                    v.change_start = Some(t);
+                    v.speed = vs;
+                    v.v0 = vs;
+                }
+                Behavior::SyncArrival { trigger, v_max, .. }
+                    if v.change_start.is_some() && ego_speed > 2.0 =>
+                {
+                    // keeps the meeting: slows (never speeds up) while the
+                    // ego, moving, would get there later than it
+                    let rel = trigger.point - pose;
+                    if rel.dot(V2::from_yaw(
+                        self.map.lanes[v.lane].line.heading_at(v.s).yaw(),
+                    )) > 2.0
+                    {
+                        let t_ego = trigger.point.dist(ego_pos) / ego_speed;
+                        let vs = (rel.norm() / t_ego.max(0.1)).clamp(3.0, v_max.max(3.0));
+                        if vs < v.v0 {
+                            v.v0 = vs;
+                        }
+                    }
+                }
+                _ => {}
+            }
+            // lane changes: a cut-in once ahead of the ego, a pull-out on its trigger
+            let change = match v.behavior {
+                Behavior::CutIn {
+                    target_lane,
+                    gap,
+                    duration,
+                    after_v0,
+                } => {
+                    let go =
+                        !frozen && v.change_start.is_none() && (pose - ego_pos).dot(ego_fwd) > gap;
+                    if go {
+                        v.v0 = after_v0;
+                    }
+                    Some((target_lane, duration, go))
+                }
+                Behavior::PullOut {
+                    target_lane,
+                    trigger,
+                    duration,
+                } => {
+                    // it waits while another car is beside it or just ahead
+                    let busy = (poses.iter()).any(|&(id, p)| id != v.id && p.dist(pose) < 9.0);
+                    let go = !frozen
+                        && !busy
+                        && v.change_start.is_none()
+                        && trigger.fires(ego_pos, ego_yaw, ego_speed);
+                    Some((target_lane, duration, go))
+                }
+                _ => None,
+            };
+            if let Some((target_lane, duration, go)) = change {
+                if go {
                     v.change_start = Some(t);
                     // lateral offset of the current position relative to the target lane
                     let line = &self.map.lanes[target_lane].line;
@@ -504,16 +653,13 @@ impl World {
                     v.lane = target_lane;
                     v.s = pr.s;
                     v.offset = pr.lateral;
+                    v.change_from = pr.lateral;
                 }
                 if let Some(t0) = v.change_start {
                     let u = ((t - t0) / duration).clamp(0.0, 1.0);
                     let w = 1.0 - (3.0 * u * u - 2.0 * u * u * u);
                     let before = v.offset;
-                    v.offset = if u >= 1.0 {
-                        0.0
-                    } else {
-                        v.offset.signum() * crate::map::LANE_WIDTH * w
-                    };
+                    v.offset = if u >= 1.0 { 0.0 } else { v.change_from * w };
                     v.offset_rate = (v.offset - before) / dt;
                     if u >= 1.0 {
                         v.offset_rate = 0.0;
@@ -588,22 +734,52 @@ impl World {
     }
 
     fn step_walkers(&mut self) {
-        let ego = self.ego.pos;
+        let ego = self.ego;
+        let frozen = self.triggers_frozen;
         let t = self.t;
         let dt = self.dt;
         for w in &mut self.walkers {
-            if !w.started {
+            if !w.started && (!frozen || matches!(w.start, WalkerStart::At(_))) {
                 w.started = match w.start {
                     WalkerStart::At(t0) => t >= t0,
-                    WalkerStart::EgoWithin(r) => w.pos().dist(ego) <= r,
+                    WalkerStart::EgoWithin(r) => w.pos().dist(ego.pos) <= r,
+                    WalkerStart::Ego(tr) => tr.fires(ego.pos, ego.yaw, ego.speed),
                 };
             }
-            if w.started && w.s < w.path.length() {
+            let pausing = w.s >= w.pause_at && w.paused < w.pause_s;
+            if pausing && w.started {
+                w.paused += dt;
+                w.speed = 0.0;
+            } else if w.started && w.s < w.path.length() {
                 w.speed = w.walk_speed;
-                w.s += w.speed * dt;
+                w.s = (w.s + w.speed * dt).min(if w.paused < w.pause_s {
+                    w.pause_at
+                } else {
+                    f64::INFINITY
+                });
             } else {
                 w.speed = 0.0;
             }
+        }
+    }
+
+    fn step_signal_triggers(&mut self) {
+        let ego = self.ego;
+        for k in 0..self.signal_triggers.len() {
+            let st = self.signal_triggers[k];
+            if self.triggers_frozen || st.fired || !st.trigger.fires(ego.pos, ego.yaw, ego.speed) {
+                continue;
+            }
+            self.signal_triggers[k].fired = true;
+            let Some(Some(tm)) = self.timing.get(st.node).copied() else {
+                continue;
+            };
+            if tm.state(st.group, self.t) != LightState::Green {
+                continue;
+            }
+            let half = tm.green + tm.yellow + tm.all_red;
+            let offset = (tm.green + st.group as f64 * half - self.t).rem_euclid(2.0 * half);
+            self.timing[st.node] = Some(SignalTiming { offset, ..tm });
         }
     }
 
@@ -611,6 +787,7 @@ impl World {
     pub fn step(&mut self, c: &Control) {
         let p = self.ego_params;
         self.ego.step(c, &p, self.dt);
+        self.step_signal_triggers();
         self.step_vehicles();
         self.step_walkers();
         self.t += self.dt;
