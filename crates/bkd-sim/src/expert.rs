@@ -325,17 +325,23 @@ impl Expert {
         let mut hazard = false;
         // remaining path as a polyline from the ego
         let horizon = 45.0;
-        let ahead = match &self.detour {
-            Some(_) => {
-                let mut pts = vec![ego.pos];
-                let mut k = s.ceil();
-                while k < s + horizon + 3.0 {
-                    pts.push(self.path_point(route, k));
-                    k += 1.0;
-                }
-                Polyline::new(pts)
+        // where the ego is off its path (a controller's tracking error, or
+        // mid-detour) the corridor starts at the ego and rejoins the path
+        // over 12 m, so that hazards are judged where the ego will drive
+        let e0 = (ego.pos - self.path_point(route, s)).dot(route.path.heading_at(s).right());
+        let ahead = if self.detour.is_some() || e0.abs() > 0.3 {
+            let mut pts = vec![ego.pos];
+            let mut k = s.ceil();
+            while k < s + horizon + 3.0 {
+                let fade = (1.0 - (k - s) / 12.0).max(0.0);
+                pts.push(
+                    self.path_point(route, k) + route.path.heading_at(k).right() * (e0 * fade),
+                );
+                k += 1.0;
             }
-            None => sub_path(&route.path, s, s + horizon, ego.pos),
+            Polyline::new(pts)
+        } else {
+            sub_path(&route.path, s, s + horizon, ego.pos)
         };
         // leaders in the corridor (vehicles, parked, walkers)
         if let Some((d, vl)) = w.leader_on_path(&ahead, EGO_ID, w.ego_params.half[1] + 0.5, horizon)

@@ -43,7 +43,7 @@ fn perpendicular(arm: usize) -> [usize; 2] {
 /// junction (`j1`: the route's junction end), from the right sidewalk at
 /// 1.6–2.2 m/s; it starts 0.4–1.2 s before it would reach the ego's
 /// corridor at its arrival (or when the ego is within 8–12 m) and stands in
-/// the ego's lane 2–4 s. Returns the crossing's route arc length.
+/// the ego's lane 3–5 s. Returns the crossing's route arc length.
 fn exit_walker(w: &mut World, rng: &mut ChaCha8Rng, route: &Route, j1: f64) -> f64 {
     let s_c = j1 + rng.gen_range(8.0..14.0);
     let c = route.path.point_at(s_c);
@@ -71,7 +71,7 @@ fn exit_walker(w: &mut World, rng: &mut ChaCha8Rng, route: &Route, j1: f64) -> f
         WalkerStart::Ego(tr),
     );
     w.walkers[wi].pause_at = d_start;
-    w.walkers[wi].pause_s = rng.gen_range(2.0..4.0);
+    w.walkers[wi].pause_s = rng.gen_range(3.0..5.0);
     s_c
 }
 
@@ -156,7 +156,8 @@ pub(super) fn signalized_left_turn(
 /// From the stem of the T-junction, a right or left turn into the main
 /// road's traffic in both directions (from spawners sparse enough that a
 /// gap opens within the 60 s timeout); one eastbound car in the outer lane
-/// is timed to arrive with the ego and does not yield.
+/// is timed to arrive with the ego and does not yield, and a pedestrian
+/// crosses the main road after the turn ([`exit_walker`]).
 pub(super) fn t_junction_merge(rng: &mut ChaCha8Rng, seed: u64) -> Result<Built, SimError> {
     let map = Map::build(Layout::Tee, &[]);
     let right = rng.gen_bool(0.5);
@@ -192,7 +193,8 @@ pub(super) fn t_junction_merge(rng: &mut ChaCha8Rng, seed: u64) -> Result<Built,
     let east = (w.map.road_lane(0, 0, 1)).ok_or_else(|| SimError::Route("no main lane".into()))?;
     sync_vehicle(&mut w, rng, &route, east, 9.0, false, 15.0..22.0)?;
     let j = route.next_junction(0.0).unwrap_or((90.0, 120.0));
-    Ok((w, route, (j.0 - 40.0, j.1 + 10.0)))
+    let s_c = exit_walker(&mut w, rng, &route, j.1);
+    Ok((w, route, (j.0 - 40.0, s_c + 10.0)))
 }
 
 /// Straight through the signalised junction on a long green (t = 0 to
