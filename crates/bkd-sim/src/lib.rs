@@ -28,6 +28,7 @@ pub mod render;
 pub mod route;
 pub mod scenario;
 pub mod sensors;
+pub mod signals;
 pub mod tcp_policy;
 pub mod world;
 
