@@ -527,10 +527,14 @@ impl World {
                     v.v0 = vs;
                 }
                 Behavior::SyncArrival { trigger, v_max, .. }
-                    if v.change_start.is_some() && ego_speed > 2.0 =>
+                    if v.change_start.is_some()
+                        && ego_speed > 2.0
+                        && trigger.point.dist(ego_pos) > 15.0 =>
                 {
                     // keeps the meeting: slows (never speeds up) while the
-                    // ego, moving, would get there later than it
+                    // ego, moving and not yet near the conflict point (where
+                    // it may have committed to cross), would get there
+                    // later than it
                     let rel = trigger.point - pose;
                     if rel.dot(V2::from_yaw(
                         self.map.lanes[v.lane].line.heading_at(v.s).yaw(),
