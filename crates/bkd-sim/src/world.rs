@@ -68,6 +68,10 @@ pub struct World {
     pub spawners: Vec<Spawner>,
     /// Lights switched by the ego's approach.
     pub signal_triggers: Vec<SignalTrigger>,
+    /// The ego's route path, when known ([`crate::scenario::Scenario::build`]
+    /// sets it): timed cars measure the ego's distance to their conflict
+    /// point along it (a turning ego's arc is longer than the straight line).
+    pub ego_route: Option<Polyline>,
     /// While true no ego-triggered start fires (walkers, stops, cut-ins,
     /// pull-outs, timed cars, lights): set on the oracle's roll-out copies,
     /// whose ego is a prediction, not the ego.
@@ -137,6 +141,7 @@ impl World {
             spawners: vec![],
             signal_triggers: vec![],
             triggers_frozen: false,
+            ego_route: None,
             next_id: 100,
             contacts: vec![],
         }
@@ -499,8 +504,21 @@ impl World {
         let poses: Vec<(u32, V2)> = (self.vehicles.iter())
             .map(|v| (v.id, self.vehicle_pose(v).0))
             .collect();
+        // the ego's distance to each timed car's conflict point, along its
+        // route where it is known
+        let ego_s = (self.ego_route.as_ref()).map(|r| r.project(ego_pos).s);
+        let to_point: Vec<f64> = (self.vehicles.iter())
+            .map(|v| match (v.behavior, &self.ego_route, ego_s) {
+                (Behavior::SyncArrival { trigger, .. }, Some(r), Some(se)) => {
+                    (r.project(trigger.point).s - se).max(trigger.point.dist(ego_pos))
+                }
+                (Behavior::SyncArrival { trigger, .. }, ..) => trigger.point.dist(ego_pos),
+                _ => 0.0,
+            })
+            .collect();
         let mut keep = vec![true; self.vehicles.len()];
         for (i, a) in accels.into_iter().enumerate() {
+            let d_ego = to_point[i];
             let (pose, _) = self.vehicle_pose(&self.vehicles[i]);
             let v = &mut self.vehicles[i];
             // ego-triggered starts
@@ -519,8 +537,11 @@ impl World {
                     to_conflict,
                     v_max,
                     ..
-                } if v.change_start.is_none() && trigger.fires(ego_pos, ego_yaw, ego_speed) => {
-                    let t_ego = trigger.point.dist(ego_pos) / ego_speed.max(1.0);
+                } if v.change_start.is_none()
+                    && (trigger.fires(ego_pos, ego_yaw, ego_speed)
+                        || (ego_speed > 0.1 && d_ego / ego_speed <= trigger.time)) =>
+                {
+                    let t_ego = d_ego / ego_speed.max(1.0);
                     let vs = (to_conflict / t_ego.max(0.1)).clamp(3.0, v_max.max(3.0));
                     v.change_start = Some(t);
                     v.speed = vs;
@@ -540,7 +561,7 @@ impl World {
                         self.map.lanes[v.lane].line.heading_at(v.s).yaw(),
                     )) > 2.0
                     {
-                        let t_ego = trigger.point.dist(ego_pos) / ego_speed;
+                        let t_ego = d_ego / ego_speed;
                         let vs = (rel.norm() / t_ego.max(0.1)).clamp(3.0, v_max.max(3.0));
                         if vs < v.v0 {
                             v.v0 = vs;

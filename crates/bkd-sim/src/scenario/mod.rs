@@ -317,6 +317,8 @@ impl Scenario {
             }
             ScenarioKind::VehicleTurningRoute => junctions::vehicle_turning_route(r, arm, seed)?,
         };
+        let mut world = world;
+        world.ego_route = Some(route.path.clone());
         let town = world.map.layout.town();
         Ok(Scenario {
             kind,
