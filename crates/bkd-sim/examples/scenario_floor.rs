@@ -1,62 +1,28 @@
 //! How much of each scenario type perception decides: drives every route of
 //! a route set with the expert, the oracle (`bkd sim eval --policy oracle`'s
 //! defaults: reference controller, `only_traj`, no agent limits) and a
-//! **blind follower** (the oracle whose expert roll-out runs on a copy of
-//! the world stripped of every other actor, prop and signal: vehicles,
-//! walkers, parked cars, props, traffic sources and lights; it follows the
-//! route at the expert's speeds and sees nothing), and prints each type's
-//! mean driving score for the three and the overall means.
+//! **blind floor** (`bkd_sim::blind::BlindPolicy`: the oracle whose expert
+//! roll-out runs on `road_only`, a copy of the world stripped of every
+//! other actor, prop and signal; it follows the route at the expert's
+//! speeds and sees nothing), and prints each type's mean driving score for
+//! the three and the overall means.
 //!
 //! `cargo run --release -p bkd-sim --example scenario_floor -- [PER_TYPE] [SEED] [TYPE] [-v]`
 //!
 //! (defaults 5 and 0: the default route set; the experiments' test routes
 //! are `3 1000003`). `TYPE` (a scenario name) keeps one type; `-v` prints
-//! each route's events. This is a measurement through public API only; the
-//! blind follower here is a stand-in until the crate's own blind policy.
+//! each route's events. `bkd sim eval --policy expert|oracle|blind` gives
+//! the same scores one policy at a time.
 
-use bkd_sim::SimError;
-use bkd_sim::agents::Control;
-use bkd_sim::eval::{
-    EvalConfig, ExpertPolicy, Policy, RouteInfo, RunRecord, SensorFrame, run_route,
-};
+use bkd_sim::blind::BlindPolicy;
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, RunRecord, run_route};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::oracle::OraclePolicy;
 use bkd_sim::scenario::{RouteSpec, ScenarioKind, route_set};
 use bkd_sim::tcp_policy::ControlOptions;
-use bkd_sim::world::World;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
-/// The oracle driving from a world with nothing in it but the map and the
-/// ego.
-struct BlindFollower(OraclePolicy);
-
-fn stripped(world: &World) -> World {
-    let mut w = world.clone();
-    w.vehicles.clear();
-    w.walkers.clear();
-    w.parked.clear();
-    w.props.clear();
-    w.spawners.clear();
-    w.signal_triggers.clear();
-    w.map.lights.clear();
-    w
-}
-
-impl Policy for BlindFollower {
-    fn name(&self) -> String {
-        "blind follower".into()
-    }
-    fn reset(&mut self, info: &RouteInfo) -> Result<(), SimError> {
-        self.0.reset(info)
-    }
-    fn wants_images(&self) -> bool {
-        false
-    }
-    fn act(&mut self, frame: &SensorFrame, world: &World) -> Result<Control, SimError> {
-        self.0.act(frame, &stripped(world))
-    }
-}
 
 fn events(r: &RouteResult) -> String {
     let ev: Vec<String> = (r.events.iter())
@@ -97,7 +63,7 @@ fn main() {
         .map(|spec| {
             let mut e = ExpertPolicy::default();
             let mut o = OraclePolicy::new(ControlOptions::default());
-            let mut b = BlindFollower(OraclePolicy::new(ControlOptions::default()));
+            let mut b = BlindPolicy::new(ControlOptions::default());
             let r = [
                 run_route(spec, &mut e, &cfg).0,
                 run_route(spec, &mut o, &cfg).0,

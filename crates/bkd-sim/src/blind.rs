@@ -25,7 +25,7 @@ use crate::world::World;
 
 /// A copy of `world` holding only the road, the static layout (buildings,
 /// poles) and the ego: no other vehicle, parked car, walker, prop, traffic
-/// source or traffic light. The ego's state, the clock and the step length
+/// source, traffic light or light trigger. The ego's state, the clock and the step length
 /// are kept.
 pub fn road_only(world: &World) -> World {
     let mut w = world.clone();
@@ -34,6 +34,7 @@ pub fn road_only(world: &World) -> World {
     w.walkers.clear();
     w.props.clear();
     w.spawners.clear();
+    w.signal_triggers.clear();
     w.contacts.clear();
     w.map.lights.clear();
     w

@@ -732,6 +732,7 @@ fn road_only_keeps_the_road_and_the_ego() {
         let v = crate::blind::road_only(&sc.world);
         assert!(v.vehicles.is_empty() && v.parked.is_empty() && v.walkers.is_empty());
         assert!(v.props.is_empty() && v.spawners.is_empty() && v.map.lights.is_empty());
+        assert!(v.signal_triggers.is_empty());
         assert_eq!(v.ego.pos, sc.world.ego.pos);
         assert_eq!(v.map.lanes.len(), sc.world.map.lanes.len());
         assert_eq!(v.map.statics.len(), sc.world.map.statics.len());
