@@ -12,12 +12,22 @@
 //! The goal (issue 9, §5) is a distillation step ≤ 1.15× the plain student
 //! step with the cache. Timings are medians after warm-up, printed (and
 //! optionally written as JSON), never asserted.
+//!
+//! `--shares` prints, instead of timings, every objective term's gradient
+//! norm on the student's backbone and heads and on the KD modules at
+//! initialisation (`bkd_distill::grad_norms`), for every distillation
+//! variant under each reading of [`readings`] (docs/method.md, "Gradient
+//! shares"), on the synthetic batch or, with `--data ROOT`, on the first
+//! batch of the clips under ROOT (read at the bench's input and BEV size).
 
 use crate::bench::median_ms;
 use anyhow::{Context, Result};
 use bkd_buckets::facts::SceneFacts;
+use bkd_core::checkpoint::StorageDtype;
+use bkd_core::losses::ib::ZDistance;
 use bkd_core::objective::Variant;
 use bkd_data::{Batch, SampleId};
+use bkd_distill::readings::{AttentionTraining, M1Reading};
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_swd::Precision;
 use bkd_tcp::weights::TcpModel;
@@ -64,6 +74,165 @@ pub struct Args {
     /// Also write the results as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// `--shares` and its options.
+    #[command(flatten)]
+    pub shares: SharesArgs,
+}
+
+/// The options of `bkd bench kd --shares`.
+#[derive(clap::Args, Debug, Default)]
+pub struct SharesArgs {
+    /// Print per-term gradient norms and shares at initialisation instead
+    /// of timings.
+    #[arg(long = "shares")]
+    pub on: bool,
+    /// With `--shares`: read the batch from the clips under this folder
+    /// (first batch, unshuffled) instead of making a synthetic one.
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// With `--data`: BEV resolution in m/px (the bench's `--bev` is its side).
+    #[arg(long, default_value_t = 0.25)]
+    pub bev_resolution: f32,
+    /// With `--shares`: the run seed the models are initialised from.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// The readings `--shares` compares: name and the `[kd]` config.
+pub fn readings() -> Vec<(&'static str, KdConfig)> {
+    let literal = KdConfig::default();
+    let plankd_code = KdConfig {
+        m1: M1Reading::plankd(),
+        ..KdConfig::default()
+    };
+    let mut new = plankd_code.clone();
+    new.m1.l_z_distance = ZDistance::RelativeL1;
+    new.m2.attention_trained_by = AttentionTraining::RankAndEntropy;
+    new.weights.alpha_floor = 1.0;
+    vec![
+        ("literal", literal),
+        ("plankd-code", plankd_code),
+        ("new", new),
+    ]
+}
+
+fn data_batch(a: &Args, root: &std::path::Path, device: Device) -> Result<Batch> {
+    use bkd_data::{BevConfig, DataConfig, Dataset, ImageConfig, Loader, LoaderConfig};
+    let cfg = DataConfig {
+        image: ImageConfig {
+            height: a.height as usize,
+            width: a.width as usize,
+            ..ImageConfig::default()
+        },
+        bev: BevConfig {
+            size: a.bev as usize,
+            resolution: a.shares.bev_resolution,
+            ..BevConfig::default()
+        },
+        ..DataConfig::default()
+    };
+    let ds = std::sync::Arc::new(Dataset::open(root, cfg)?);
+    let loader = Loader::new(
+        ds,
+        LoaderConfig {
+            batch_size: a.batch as usize,
+            shuffle: false,
+            drop_last: true,
+            ..LoaderConfig::default()
+        },
+    )?;
+    let b = loader
+        .epoch(0)
+        .next()
+        .with_context(|| format!("{}: fewer samples than one batch", root.display()))??;
+    Ok(b.to_device(device))
+}
+
+fn shares(
+    a: &Args,
+    s_cfg: &bkd_tcp::TcpConfig,
+    t_cfg: &bkd_tcp::TcpConfig,
+    device: Device,
+) -> Result<()> {
+    use bkd_distill::grad_norms::{SETS, term_grad_norms};
+    let batch = match &a.shares.data {
+        Some(root) => data_batch(a, root, device)?,
+        None => synthetic_batch(a, device),
+    };
+    let teacher_file = tempfile::NamedTempFile::new()?;
+    tch::manual_seed(a.shares.seed as i64 ^ 0x7eac);
+    TcpModel::new(t_cfg, device)?.save(teacher_file.path(), StorageDtype::F32)?;
+    println!(
+        "bench kd --shares: {} from {}, batch {} at {}x{}, BEV {}, {}; seed {}",
+        a.student,
+        a.teacher,
+        a.batch,
+        a.height,
+        a.width,
+        a.bev,
+        a.shares
+            .data
+            .as_ref()
+            .map_or("synthetic batch".to_string(), |p| p.display().to_string()),
+        a.shares.seed
+    );
+    println!(
+        "  norms: L2 of each weighted term's gradient; share: of the summed norms on that set"
+    );
+    let mut all = serde_json::Map::new();
+    for v in [
+        Variant::Plankd,
+        Variant::Bucketkd,
+        Variant::BucketkdM1,
+        Variant::BucketkdM2,
+    ] {
+        for (reading, kd) in readings() {
+            let (student, teacher) = bkd_distill::build::build_models(
+                a.shares.seed,
+                s_cfg,
+                Some((t_cfg, teacher_file.path())),
+                device,
+            )?;
+            let d = Distiller::new(v, &kd, student, teacher, None)?;
+            tch::manual_seed(bkd_distill::state::seed_for_step(a.shares.seed, 0));
+            let out = d.loss(&batch, None, true)?;
+            let norms = term_grad_norms(&out.objective, &d.parameters())?;
+            println!("  {v} / {reading}:");
+            println!(
+                "    {:<9} {:>10} {:>10} {:>10} {:>10}   {:>7} {:>7}",
+                "term", SETS[0], SETS[1], SETS[2], SETS[3], "bb %", "heads %"
+            );
+            let sum = |set: &str| -> f64 { norms.values().filter_map(|m| m.get(set)).sum() };
+            let (sb, sh) = (sum("backbone"), sum("heads"));
+            for (term, m) in &norms {
+                let g = |set: &str| m.get(set).copied();
+                let cell = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3e}"));
+                let pct = |x: Option<f64>, tot: f64| {
+                    if tot > 0.0 {
+                        format!("{:.2}", 100.0 * x.unwrap_or(0.0) / tot)
+                    } else {
+                        "-".into()
+                    }
+                };
+                println!(
+                    "    {:<9} {:>10} {:>10} {:>10} {:>10}   {:>7} {:>7}",
+                    term,
+                    cell(g("backbone")),
+                    cell(g("heads")),
+                    cell(g("ib")),
+                    cell(g("attention")),
+                    pct(g("backbone"), sb),
+                    pct(g("heads"), sh)
+                );
+            }
+            all.insert(format!("{v}/{reading}"), serde_json::to_value(&norms)?);
+        }
+    }
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&all)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
 }
 
 /// The figures (milliseconds per step at `batch`).
@@ -128,6 +297,9 @@ pub fn run(a: Args) -> Result<()> {
     let tp: Preset = a.teacher.parse().context("--teacher")?;
     let s_cfg = sp.config().with_input(a.height, a.width);
     let t_cfg = tp.config().with_input(a.height, a.width);
+    if a.shares.on {
+        return shares(&a, &s_cfg, &t_cfg, device);
+    }
     let batch = synthetic_batch(&a, device);
     let step_ms = |d: &Distiller, cached: bool| -> Result<f64> {
         let teacher = if cached {

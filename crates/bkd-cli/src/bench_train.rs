@@ -120,6 +120,7 @@ fn batch(a: &Args, device: Device) -> Batch {
         obstacles: 32,
         device: a.device.clone(),
         json: None,
+        shares: Default::default(),
     };
     crate::bench_kd::synthetic_batch(&kd_args, device)
 }

@@ -2,7 +2,10 @@
 //! (docs/method.md, "Objective and variants"; paper §Optimization, Eq. (12)):
 //!
 //! `L = L_w + L_w* + L_IB + α_z L_z + α_r L_rank + α_e L_e + L_task`,
-//! α_z = 0.1, α_r = 0.1, α_e = 0.005 (PlanKD's values). `L_IB` is the
+//! α_z = 0.1, α_r = 0.1, α_e = 0.005 (PlanKD's values). Every other term
+//! has a weight too ([`ObjectiveWeights`], default 1), and an optional
+//! uniform waypoint floor `α_floor L_floor` (default off) sits beside the
+//! attention-weighted `L_w*` (docs/method.md, "Objective as implemented"). `L_IB` is the
 //! minimised form (the paper's `−L_IB`); `L_task` is the student's TCP
 //! objective *without* its waypoint term (which `L_w*` replaces), except for
 //! the `none` variant, where `L = L_task` and the caller computes `L_task`
@@ -206,13 +209,23 @@ pub fn variant_names() -> String {
     }
 }
 
-/// The weights α of the objective.
+/// The weights of the objective's terms.
+///
+/// α_z, α_r, α_e are Eq. 12's; the others are this project's switches
+/// (docs/method.md, "Objective and variants"), 1 for every printed term so
+/// that the defaults are Eq. 12 as printed, and 0 for the waypoint floor,
+/// which is not in the paper.
 ///
 /// TOML (all optional; defaults shown):
 /// ```text
-/// alpha_z = 0.1
-/// alpha_r = 0.1
-/// alpha_e = 0.005
+/// alpha_z = 0.1        # L_z (Eq. 3)
+/// alpha_r = 0.1        # L_rank (Eq. 9)
+/// alpha_e = 0.005      # L_e (Eq. 11)
+/// alpha_w = 1.0        # L_w (Eq. 10, against the teacher)
+/// alpha_w_star = 1.0   # L_w* (Eq. 10's form against the expert)
+/// alpha_ib = 1.0       # L_IB (Eq. 2's bound; trains the IB only)
+/// alpha_task = 1.0     # L_task (TCP's objective without its waypoint term)
+/// alpha_floor = 0.0    # L_floor: uniform waypoint L1 to the expert (0 = off)
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -223,6 +236,20 @@ pub struct ObjectiveWeights {
     pub alpha_r: f64,
     /// α_e, the weight of `L_e` (default 0.005).
     pub alpha_e: f64,
+    /// The weight of `L_w` (default 1, Eq. 12).
+    pub alpha_w: f64,
+    /// The weight of `L_w*` (default 1, Eq. 12).
+    pub alpha_w_star: f64,
+    /// The weight of `L_IB` (default 1, Eq. 12). Its gradient reaches only
+    /// the IB module, so it changes the IB's step size, never the student.
+    pub alpha_ib: f64,
+    /// The weight of `L_task` (default 1). 0 switches the task terms off
+    /// (the transfer tests distil with the KD terms alone).
+    pub alpha_task: f64,
+    /// The weight of `L_floor`, a uniform (1/T) waypoint L1 to the expert
+    /// beside the attention-weighted `L_w*` (default 0 = off, Eq. 12 as
+    /// printed). Distillation variants only.
+    pub alpha_floor: f64,
 }
 
 impl Default for ObjectiveWeights {
@@ -231,6 +258,11 @@ impl Default for ObjectiveWeights {
             alpha_z: 0.1,
             alpha_r: 0.1,
             alpha_e: 0.005,
+            alpha_w: 1.0,
+            alpha_w_star: 1.0,
+            alpha_ib: 1.0,
+            alpha_task: 1.0,
+            alpha_floor: 0.0,
         }
     }
 }
@@ -242,6 +274,11 @@ impl ObjectiveWeights {
             ("alpha_z", self.alpha_z),
             ("alpha_r", self.alpha_r),
             ("alpha_e", self.alpha_e),
+            ("alpha_w", self.alpha_w),
+            ("alpha_w_star", self.alpha_w_star),
+            ("alpha_ib", self.alpha_ib),
+            ("alpha_task", self.alpha_task),
+            ("alpha_floor", self.alpha_floor),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(Error::BadWeight { field, value });
@@ -269,12 +306,17 @@ pub struct KdTerms {
     /// `L_task`, the student's TCP objective (without its waypoint term
     /// except for `none`).
     pub l_task: Option<Tensor>,
+    /// `L_floor`, the uniform waypoint L1 to the expert
+    /// (`mean_b (1/T) Σ_i |w_i^S − w_i^*|`); given exactly when the variant
+    /// distils and `alpha_floor > 0`.
+    pub l_floor: Option<Tensor>,
 }
 
 /// One named term of an [`Objective`], for logging.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObjectivePart {
-    /// The term (`l_w`, `l_w_star`, `l_ib`, `l_z`, `l_rank`, `l_e`, `l_task`).
+    /// The term (`l_w`, `l_w_star`, `l_ib`, `l_z`, `l_rank`, `l_e`, `l_task`,
+    /// `l_floor`).
     pub name: &'static str,
     /// Its weight in the total (1 or α).
     pub weight: f64,
@@ -288,6 +330,7 @@ pub struct Objective {
     /// `L`, the scalar to call `backward` on.
     pub total: Tensor,
     terms: Vec<(&'static str, f64, Tensor)>,
+    weighted: Vec<(&'static str, Tensor)>,
 }
 
 impl Objective {
@@ -311,13 +354,23 @@ impl Objective {
             })
             .collect())
     }
+
+    /// Every used term *weighted* as it enters `total`, with its graph
+    /// (for per-term gradients, `bkd_distill::grad_norms`), in the order of
+    /// [`Objective::parts`] (without `total`). Weight-0 terms are included.
+    pub fn weighted_terms(&self) -> &[(&'static str, Tensor)] {
+        &self.weighted
+    }
 }
 
-/// Assembles `L = L_w + L_w* + L_IB + α_z L_z + α_r L_rank + α_e L_e + L_task`
-/// from the terms the variant uses.
+/// Assembles `L = α_w L_w + α_w* L_w* + α_IB L_IB + α_z L_z + α_r L_rank +
+/// α_e L_e + α_task L_task + α_floor L_floor` from the terms the variant
+/// uses (Eq. 12 with the default weights, where α_w = α_w* = α_IB = α_task
+/// = 1 and α_floor = 0).
 ///
 /// Errors ([`Error::ObjectiveTerm`]) when a term the variant needs is
-/// missing or a term it must not use is given (e.g. `L_rank` for
+/// missing or a term it must not use is given (`l_floor` is needed exactly
+/// when the variant distils and `alpha_floor > 0`) (e.g. `L_rank` for
 /// `bucketkd-m1`, `L_IB` for `bucketkd-m2`, anything but `L_task` for
 /// `none`); [`Error::BadLossInput`] when a term is not a scalar;
 /// [`Error::BadWeight`] for a negative or non-finite weight.
@@ -328,16 +381,24 @@ pub fn objective(
 ) -> Result<Objective> {
     weights.validate()?;
     let spec = variant.spec();
-    let table: [(&'static str, f64, bool, &Option<Tensor>); 7] = [
-        ("l_w", 1.0, spec.distill, &terms.l_w),
-        ("l_w_star", 1.0, spec.distill, &terms.l_w_star),
-        ("l_ib", 1.0, spec.m1, &terms.l_ib),
+    let floor = spec.distill && weights.alpha_floor > 0.0;
+    let table: [(&'static str, f64, bool, &Option<Tensor>); 8] = [
+        ("l_w", weights.alpha_w, spec.distill, &terms.l_w),
+        (
+            "l_w_star",
+            weights.alpha_w_star,
+            spec.distill,
+            &terms.l_w_star,
+        ),
+        ("l_ib", weights.alpha_ib, spec.m1, &terms.l_ib),
         ("l_z", weights.alpha_z, spec.m1, &terms.l_z),
         ("l_rank", weights.alpha_r, spec.m2, &terms.l_rank),
         ("l_e", weights.alpha_e, spec.m2, &terms.l_e),
-        ("l_task", 1.0, true, &terms.l_task),
+        ("l_task", weights.alpha_task, true, &terms.l_task),
+        ("l_floor", weights.alpha_floor, floor, &terms.l_floor),
     ];
     let mut used = Vec::new();
+    let mut weighted_terms = Vec::new();
     let mut total: Option<Tensor> = None;
     for (term, weight, needed, value) in table {
         match (needed, value) {
@@ -370,10 +431,11 @@ pub fn objective(
                     t.f_mul_scalar(weight)?
                 };
                 total = Some(match total {
-                    None => weighted,
+                    None => weighted.shallow_clone(),
                     Some(acc) => acc.f_add(&weighted)?,
                 });
                 used.push((term, weight, t.detach()));
+                weighted_terms.push((term, weighted));
             }
         }
     }
@@ -383,7 +445,11 @@ pub fn objective(
         term: "l_task",
         problem: "is required but missing",
     })?;
-    Ok(Objective { total, terms: used })
+    Ok(Objective {
+        total,
+        terms: used,
+        weighted: weighted_terms,
+    })
 }
 
 #[cfg(test)]
@@ -403,6 +469,7 @@ mod tests {
             l_rank: s(5.0),
             l_e: s(-6.0),
             l_task: s(7.0),
+            l_floor: None,
         }
     }
 
@@ -512,6 +579,7 @@ mod tests {
             alpha_z: 1.0,
             alpha_r: 0.0,
             alpha_e: 1.0,
+            ..Default::default()
         };
         let o = objective(Variant::Bucketkd, &w, &all_terms()).unwrap();
         assert!(close(
@@ -538,6 +606,52 @@ mod tests {
         o.total.backward();
         let g = |x: &Option<Tensor>| x.as_ref().unwrap().grad().double_value(&[]);
         assert!(close(g(&t.l_z), 0.1) && close(g(&t.l_e), 0.005) && close(g(&t.l_w), 1.0));
+    }
+
+    #[test]
+    fn extra_weights_and_the_floor() {
+        // Task off, floor on: the floor is required, L_task weighs 0.
+        let w = ObjectiveWeights {
+            alpha_task: 0.0,
+            alpha_floor: 0.5,
+            alpha_w_star: 2.0,
+            ..Default::default()
+        };
+        let e = objective(Variant::Bucketkd, &w, &all_terms())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("l_floor") && e.contains("missing"), "{e}");
+        let t = KdTerms {
+            l_floor: s(8.0),
+            ..all_terms()
+        };
+        let o = objective(Variant::Bucketkd, &w, &t).unwrap();
+        let want = 1.0 + 4.0 + 3.0 + 0.4 + 0.5 - 0.03 + 0.0 + 4.0;
+        assert!(close(o.total.double_value(&[]), want));
+        let names: Vec<_> = o.weighted_terms().iter().map(|(n, _)| *n).collect();
+        assert_eq!(
+            names,
+            [
+                "l_w", "l_w_star", "l_ib", "l_z", "l_rank", "l_e", "l_task", "l_floor"
+            ]
+        );
+        // Weighted terms carry the weight and the graph.
+        let (_, ws) = &o.weighted_terms()[1];
+        assert!(close(ws.double_value(&[]), 4.0) && ws.requires_grad());
+        // `none` never takes the floor, whatever its weight.
+        let none = KdTerms {
+            l_task: s(7.0),
+            ..Default::default()
+        };
+        assert!(objective(Variant::None, &w, &none).is_ok());
+        let bad = ObjectiveWeights {
+            alpha_floor: f64::NAN,
+            ..Default::default()
+        };
+        let e = objective(Variant::None, &bad, &none)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("alpha_floor"), "{e}");
     }
 
     #[test]

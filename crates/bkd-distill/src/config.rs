@@ -131,6 +131,12 @@ pub struct LogConfig {
     /// Print a plain progress line every N steps when stdout is not a
     /// terminal (default 10).
     pub print_every_steps: u64,
+    /// Record every objective term's gradient norm on the student's
+    /// backbone and heads and on the KD modules every N steps (steps 0, N,
+    /// 2N, …; `crate::grad_norms`); 0 = off (default). Each measurement is
+    /// one extra backward pass per term; it changes no weight and draws no
+    /// random number.
+    pub grad_norms_every_steps: u64,
 }
 
 impl Default for LogConfig {
@@ -138,6 +144,7 @@ impl Default for LogConfig {
         Self {
             curves_every_steps: 50,
             print_every_steps: 10,
+            grad_norms_every_steps: 0,
         }
     }
 }

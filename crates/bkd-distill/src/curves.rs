@@ -184,6 +184,37 @@ pub fn loss_series(log: &LogContents) -> (Vec<Series>, Vec<Series>) {
     (terms, lr)
 }
 
+/// The gradient-norm series of a log (steps with `grad_norms`): per
+/// parameter set of `crate::grad_norms::SETS`, one series per term of
+/// log10 of its weighted gradient's norm there (a zero norm is left out).
+pub fn grad_series(log: &LogContents) -> Vec<(&'static str, Vec<Series>)> {
+    crate::grad_norms::SETS
+        .iter()
+        .map(|set| {
+            let mut series: Vec<Series> = Vec::new();
+            for s in log.steps().filter(|s| !s.skipped) {
+                let Some(norms) = &s.grad_norms else {
+                    continue;
+                };
+                for (term, per_set) in norms {
+                    let Some(v) = per_set.0.get(*set).copied() else {
+                        continue;
+                    };
+                    if !(v.is_finite() && v > 0.0) {
+                        continue;
+                    }
+                    match series.iter_mut().find(|(n, _)| n == term) {
+                        Some((_, pts)) => pts.push((s.step as f64, v.log10())),
+                        None => series.push((term.clone(), vec![(s.step as f64, v.log10())])),
+                    }
+                }
+            }
+            (*set, series)
+        })
+        .filter(|(_, series)| !series.is_empty())
+        .collect()
+}
+
 /// The validation series of a log: (`val_loss`, ADE, FDE, L2 per horizon)
 /// and action accuracy, per validation.
 pub fn val_series(log: &LogContents) -> (Vec<Series>, Vec<Series>) {
@@ -222,7 +253,9 @@ pub fn val_series(log: &LogContents) -> (Vec<Series>, Vec<Series>) {
     (main, acc)
 }
 
-/// Draws `loss.png` and `val.png` into `out_dir` from a log already read.
+/// Draws `loss.png` and `val.png` into `out_dir` from a log already read,
+/// and `grads.png` (per-term gradient norms per parameter set,
+/// [`grad_series`]) when the log has any.
 pub fn draw(log: &LogContents, out_dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let (terms, lr) = loss_series(log);
@@ -243,7 +276,23 @@ pub fn draw(log: &LogContents, out_dir: &Path) -> Result<Vec<PathBuf>> {
             ("action accuracy", "share", acc),
         ],
     )?;
-    Ok(vec![loss, val])
+    let mut files = vec![loss, val];
+    let grads = grad_series(log);
+    if !grads.is_empty() {
+        let titles: Vec<String> = grads
+            .iter()
+            .map(|(set, _)| format!("gradient norm on {set}, per weighted term"))
+            .collect();
+        let panels: Vec<(&str, &str, Vec<Series>)> = grads
+            .into_iter()
+            .zip(&titles)
+            .map(|((_, series), title)| (title.as_str(), "log10 norm", series))
+            .collect();
+        let path = out_dir.join("grads.png");
+        render(&path, &panels)?;
+        files.push(path);
+    }
+    Ok(files)
 }
 
 /// Reads the log at `log_path` and redraws the curves into `out_dir`.
@@ -283,17 +332,32 @@ mod tests {
                 },
             ];
             let skip = (k == 7).then(|| "total".to_string());
-            w.step(StepRecord::new(
-                k,
-                (k / 10) as usize,
-                (k % 10) as usize,
-                &parts,
-                1e-4,
-                1.0,
-                50.0,
-                2.0,
-                skip,
-            ))
+            w.step(
+                StepRecord::new(
+                    k,
+                    (k / 10) as usize,
+                    (k % 10) as usize,
+                    &parts,
+                    1e-4,
+                    1.0,
+                    50.0,
+                    2.0,
+                    skip,
+                )
+                .with_grad_norms((k % 5 == 0).then(|| {
+                    let set = |b: f64| {
+                        [("backbone".to_string(), b), ("heads".to_string(), 2.0 * b)]
+                            .into_iter()
+                            .collect()
+                    };
+                    [
+                        ("l_task".to_string(), set(1.0)),
+                        ("l_z".to_string(), set(0.0)),
+                    ]
+                    .into_iter()
+                    .collect()
+                })),
+            )
             .unwrap();
             if k % 10 == 9 {
                 let mut m = OpenLoopMetrics::empty(4);
@@ -333,7 +397,17 @@ mod tests {
             .unwrap()
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
-        assert_eq!(names.len(), 2, "{names:?}");
+        assert_eq!(names.len(), 3, "{names:?}");
+        // Gradient norms: log10, zero norms left out, one panel per set.
+        let g = grad_series(&read_log(&log).unwrap());
+        assert_eq!(
+            g.iter().map(|(s, _)| *s).collect::<Vec<_>>(),
+            ["backbone", "heads"]
+        );
+        let heads = &g[1].1;
+        assert_eq!(heads.len(), 1, "l_z's zero norm is left out");
+        assert_eq!(heads[0].1.len(), 8);
+        assert!((heads[0].1[0].1 - 2f64.log10()).abs() < 1e-12);
         // An empty log draws placeholders, no error.
         draw(&LogContents::default(), &dir.path().join("empty")).unwrap();
     }

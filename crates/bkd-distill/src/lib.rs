@@ -12,6 +12,11 @@
 //!   cosine with warm-up.
 //! - [`state`]: checkpoints and the run state (atomic writes, resume).
 //! - [`log`], [`curves`]: JSONL logs and PNG curves.
+//! - [`readings`]: the `[kd.m1]`/`[kd.m2]` readings of the method (literal
+//!   or PlanKD's code / the paper's text).
+//! - [`grad_norms`]: per-term gradient norms on the student and KD modules.
+//! - [`build`]: the run's models, seeded so that a student's initial
+//!   weights depend only on (seed, architecture).
 //! - [`guard`]: the non-finite loss/gradient guard.
 //! - [`cache`]: the teacher-output cache.
 //! - [`metrics`]: open-loop validation metrics (and the safety-relevant
@@ -22,6 +27,7 @@
 //! - [`experiment`]: the experiment runner (dataset, teacher, students ×
 //!   variants × seeds, evaluation, results tables; `docs/experiments.md`).
 
+pub mod build;
 pub mod cache;
 pub mod config;
 pub mod curves;
@@ -29,10 +35,12 @@ pub mod dist;
 pub mod error;
 pub mod eval;
 pub mod experiment;
+pub mod grad_norms;
 pub mod guard;
 pub mod log;
 pub mod metrics;
 pub mod optim;
+pub mod readings;
 pub mod schedule;
 pub mod state;
 pub mod step;

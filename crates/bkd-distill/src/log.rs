@@ -141,7 +141,19 @@ pub struct StepRecord {
     /// The term that went non-finite, for a skipped step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skip_term: Option<String>,
+    /// Per objective term, the L2 norm of its weighted gradient on each
+    /// parameter set (`backbone`, `heads`, `ib`, `attention`;
+    /// `crate::grad_norms`), on the steps `log.grad_norms_every_steps`
+    /// selects; absent on the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_norms: Option<BTreeMap<String, GradNormSet>>,
 }
+
+/// One term's gradient norms per parameter set (non-finite values as in
+/// [`json_f64`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct GradNormSet(#[serde(with = "json_f64::map")] pub BTreeMap<String, f64>);
 
 impl StepRecord {
     /// A record with the terms of `parts` (see the field docs for the rest).
@@ -175,7 +187,15 @@ impl StepRecord {
             data_wait_ms,
             skipped: skip_term.is_some(),
             skip_term,
+            grad_norms: None,
         }
+    }
+
+    /// The record with per-term gradient norms
+    /// (`crate::grad_norms::term_grad_norms`), or as it is for `None`.
+    pub fn with_grad_norms(mut self, norms: Option<crate::grad_norms::TermGradNorms>) -> Self {
+        self.grad_norms = norms.map(|n| n.into_iter().map(|(k, v)| (k, GradNormSet(v))).collect());
+        self
     }
 }
 

@@ -4,12 +4,17 @@
 //! objective's terms for a batch (`docs/training.md`, "The step";
 //! the objective: `bkd_core::objective`).
 //!
-//! Gradient routing (method.md): nothing reaches the teacher (it is a
-//! [`FrozenTcp`]); `L_IB` trains the IB module on the detached teacher tap;
-//! `L_z` moves the student only (the IB encoder runs with detached
-//! parameters on the student's tap); `L_rank`, `L_e` and, through the
-//! attention, `L_w`/`L_w*` train the attention module; `L_w`, `L_w*` and
-//! `L_task` train the student.
+//! Gradient routing (method.md), with the default (literal) readings:
+//! nothing reaches the teacher (it is a [`FrozenTcp`]); `L_IB` trains the
+//! IB module on the detached teacher tap; `L_z` moves the student only (the
+//! IB encoder runs with detached parameters on the student's tap);
+//! `L_rank`, `L_e` and, through the attention, `L_w`/`L_w*` train the
+//! attention module; `L_w`, `L_w*`, `L_floor` and `L_task` train the
+//! student. `[kd.m1]` and `[kd.m2]` ([`crate::readings`]) change the
+//! routing: `ib_on_student` adds the VIB loss of the detached student tap
+//! to `L_IB`, `l_z_trains_encoder` lets `L_z` reach the IB encoder,
+//! `attention_trained_by = "rank_and_entropy"` detaches `a` inside `L_w`
+//! and `L_w*`.
 //!
 //! The teacher's contribution is a [`TeacherOutputs`] (its waypoints and
 //! the adapted IB tap), so a cached copy can replace the live forward
@@ -17,7 +22,7 @@
 
 use bkd_buckets::ib::{IbConfig, InformationBottleneck, tap_features};
 use bkd_buckets::spec::PlanningStates;
-use bkd_core::losses::ib::{IB_BETA, l_z, vib_loss};
+use bkd_core::losses::ib::{IB_BETA, l_z_with, vib_loss};
 use bkd_core::losses::swd::{Ties, attention_neg_entropy, attention_weighted_l1, ranking_loss};
 use bkd_core::losses::task::{TaskLossConfig, task_loss};
 use bkd_core::objective::{KdTerms, Objective, ObjectiveWeights, Variant, VariantSpec, objective};
@@ -31,6 +36,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::error::{Error, Result};
+use crate::readings::{AttentionTraining, M1Reading, M2Reading};
 
 /// What the step computes beyond the variant: weights, tap, module
 /// architectures, kernel constants. Every field has docs/method.md's default.
@@ -39,7 +45,10 @@ use crate::error::{Error, Result};
 /// ```text
 /// tap = "layer2"
 /// ties = "printed"
-/// [kd.weights]   alpha_z = 0.1, alpha_r = 0.1, alpha_e = 0.005
+/// [kd.weights]   alpha_z = 0.1, alpha_r = 0.1, alpha_e = 0.005, …
+///                (bkd_core::objective::ObjectiveWeights)
+/// [kd.m1]        (crate::readings::M1Reading)
+/// [kd.m2]        (crate::readings::M2Reading)
 /// [kd.task]      (bkd_core::losses::task::TaskLossConfig)
 /// [kd.attention] (bkd_swd::attention::WaypointAttentionConfig)
 /// [kd.kernel]    (bkd_swd::config::SafetyKernelConfig; default: the variant's)
@@ -51,8 +60,12 @@ pub struct KdConfig {
     pub tap: Tap,
     /// The ranking loss's treatment of equal ψ (default `printed`).
     pub ties: Ties,
-    /// α_z, α_r, α_e.
+    /// α_z, α_r, α_e and the other terms' weights.
     pub weights: ObjectiveWeights,
+    /// M1's gradient routing and `L_z` distance (default: literal).
+    pub m1: M1Reading,
+    /// M2's gradient routing (default: literal).
+    pub m2: M2Reading,
     /// The TCP task loss's weights (its waypoint term is switched by the
     /// variant, [`VariantSpec::task_waypoint_term`]).
     pub task: TaskLossConfig,
@@ -69,6 +82,8 @@ impl Default for KdConfig {
             tap: Tap::Layer2,
             ties: Ties::Printed,
             weights: ObjectiveWeights::default(),
+            m1: M1Reading::default(),
+            m2: M2Reading::default(),
             task: TaskLossConfig::default(),
             attention: WaypointAttentionConfig::default(),
             kernel: None,
@@ -360,11 +375,31 @@ impl Distiller {
                 })?;
                 let labels = states.labels(&b.facts)?.to_device(self.device());
                 let xs = tap_features(self.cfg.tap.get(&s_out), "student")?;
+                let m1 = self.cfg.m1;
                 let tr = ib.forward_t(&xt.detach(), train)?;
-                let st = ib.encode_student(&xs, train)?;
-                let vib = vib_loss(&tr.mu, &tr.sigma, &tr.logits, &labels, IB_BETA)?;
-                terms.l_ib = Some(vib.total);
-                terms.l_z = Some(l_z(&tr.z, &st.z)?);
+                // The literal reading draws exactly as before issue 35:
+                // the teacher pass, then the student encoding.
+                let st = (!m1.l_z_trains_encoder)
+                    .then(|| ib.encode_student(&xs, train))
+                    .transpose()?;
+                let l_ib_t = vib_loss(&tr.mu, &tr.sigma, &tr.logits, &labels, IB_BETA)?.total;
+                let l_ib = if m1.ib_on_student {
+                    let sr = ib.forward_t(&xs.detach(), train)?;
+                    l_ib_t + vib_loss(&sr.mu, &sr.sigma, &sr.logits, &labels, IB_BETA)?.total
+                } else {
+                    l_ib_t
+                };
+                terms.l_ib = Some(l_ib);
+                terms.l_z = Some(match st {
+                    Some(st) => l_z_with(&tr.z, &st.z, m1.l_z_distance, true)?,
+                    None => {
+                        // PlanKD's code: fresh encoder passes on both taps
+                        // with live parameters (`z_real`, `z_fake`).
+                        let zt = ib.encode(&xt.detach(), train)?.z;
+                        let zs = ib.encode(&xs, train)?.z;
+                        l_z_with(&zt, &zs, m1.l_z_distance, false)?
+                    }
+                });
             }
             let n_wp = b.waypoints.size()[1];
             let a = match &self.kd.attention {
@@ -397,8 +432,24 @@ impl Distiller {
                 )?);
                 terms.l_e = Some(attention_neg_entropy(&a)?);
             }
-            terms.l_w = Some(attention_weighted_l1(&a, &s_out.pred_wp, &t.pred_wp)?);
-            terms.l_w_star = Some(attention_weighted_l1(&a, &s_out.pred_wp, &b.waypoints)?);
+            let a_w = match self.cfg.m2.attention_trained_by {
+                AttentionTraining::AllTerms => a.shallow_clone(),
+                AttentionTraining::RankAndEntropy => a.detach(),
+            };
+            terms.l_w = Some(attention_weighted_l1(&a_w, &s_out.pred_wp, &t.pred_wp)?);
+            terms.l_w_star = Some(attention_weighted_l1(&a_w, &s_out.pred_wp, &b.waypoints)?);
+            if self.cfg.weights.alpha_floor > 0.0 {
+                let uniform = Tensor::full(
+                    [b.len() as i64, n_wp],
+                    1.0 / n_wp as f64,
+                    (Kind::Float, self.device()),
+                );
+                terms.l_floor = Some(attention_weighted_l1(
+                    &uniform,
+                    &s_out.pred_wp,
+                    &b.waypoints,
+                )?);
+            }
         }
         let objective = objective(self.variant, &self.cfg.weights, &terms)?;
         Ok(StepOutput {

@@ -37,8 +37,8 @@ use bkd_buckets::fit_edges;
 use bkd_buckets::spec::PlanningStates;
 use bkd_core::objective::{StatePreset, Variant};
 use bkd_data::{Batch, Dataset, Loader, LoaderConfig, SampleId};
+use bkd_tcp::TcpInput;
 use bkd_tcp::weights::TcpModel;
-use bkd_tcp::{FrozenTcp, TcpInput};
 use serde::Serialize;
 use tch::{Device, Tensor};
 
@@ -46,6 +46,7 @@ use crate::cache::{CacheKey, TeacherCache};
 use crate::config::{Precision, RunConfig};
 use crate::dist::{BatchNormMode, Dist};
 use crate::error::{Error, Result};
+use crate::grad_norms;
 use crate::guard::{Decision, NanGuard};
 use crate::log::{LogWriter, StepRecord, ValRecord};
 use crate::metrics::{OpenLoop, OpenLoopMetrics};
@@ -537,8 +538,8 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     }
     let total = cfg.total_steps(per_epoch);
 
-    // Models (the initialisation is seeded by the run's seed).
-    tch::manual_seed(state::seed_for_step(cfg.seed, u64::MAX));
+    // Models: the student first, so that its initialisation depends on
+    // (seed, architecture) only (`crate::build`).
     let teacher = if spec.distill {
         let path = opts.teacher.as_ref().ok_or_else(|| {
             Error::config(
@@ -550,11 +551,11 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             .teacher
             .as_ref()
             .ok_or_else(|| Error::config("teacher", "missing [teacher]"))?;
-        Some(FrozenTcp::load(tcfg, device, path)?)
+        Some((tcfg, path.as_path()))
     } else {
         None
     };
-    let student = TcpModel::new(&cfg.model, device)?;
+    let (student, teacher) = crate::build::build_models(cfg.seed, &cfg.model, teacher, device)?;
 
     // Planning states: the preset, with edges fitted on the training set.
     let buckets_path = out.join(files::BUCKETS);
@@ -584,6 +585,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         .then(|| dist.batch_norm_sync())
         .flatten()
         .map(bkd_nn::install_batch_norm_sync);
+    let (params, every_norm) = (d.parameters(), cfg.log.grad_norms_every_steps);
     let dist_params = if world > 1 {
         d.parameters()
     } else {
@@ -818,6 +820,8 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 return Err(Error::Dist(bkd_dist::Error::C10d(msg)));
             }
             let out_step = out_step?;
+            let norms =
+                grad_norms::if_due(every_norm, st.global_step, &out_step.objective, &params)?;
             let scale = acc.loss_scale();
             // f_backward: a synchronised BatchNorm's all-reduce in backward
             // that fails (a peer gone) comes back as an error.
@@ -842,11 +846,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
             let skip_term = match decision {
                 Decision::Step => {
                     if acc.micro_step() {
-                        grad_norm = if cfg.optim.clip_grad_norm > 0.0 {
-                            opt.clip_grad_norm(cfg.optim.clip_grad_norm)?
-                        } else {
-                            opt.grad_norm()?
-                        };
+                        grad_norm = opt.clip_by_group()?;
                         opt.step(lr)?;
                         opt.zero_grad();
                     }
@@ -878,17 +878,20 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 }
             }
             if let Some(log) = log.as_mut() {
-                log.step(StepRecord::new(
-                    st.global_step,
-                    st.epoch,
-                    st.batch_in_epoch,
-                    &parts,
-                    lr,
-                    grad_norm,
-                    sps,
-                    wait_s * 1e3,
-                    skip_term,
-                ))?;
+                log.step(
+                    StepRecord::new(
+                        st.global_step,
+                        st.epoch,
+                        st.batch_in_epoch,
+                        &parts,
+                        lr,
+                        grad_norm,
+                        sps,
+                        wait_s * 1e3,
+                        skip_term,
+                    )
+                    .with_grad_norms(norms),
+                )?;
             }
             st.global_step += 1;
             st.batch_in_epoch += 1;
@@ -996,7 +999,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
 mod tests {
     use super::*;
     use crate::step::KdConfig;
-    use bkd_tcp::TcpConfig;
+    use bkd_tcp::{FrozenTcp, TcpConfig};
     use tch::Kind;
 
     /// Runs with and without M1 on one teacher get their own default cache

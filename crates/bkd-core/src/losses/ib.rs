@@ -8,15 +8,36 @@
 //!   paper writes `−L_IB` with `L_IB` the bound to maximise; this is its
 //!   negative, which is what the objective adds.)
 //! - [`l_z`]: `L_z = mean |z^T − z^S|`, with `z^T` detached so that the
-//!   gradient reaches the student only.
+//!   gradient reaches the student only;
+//! - [`l_z_with`]: the same with a choice of distance ([`ZDistance`]: the
+//!   printed L1 or an L1 relative to the teacher code's scale) and of
+//!   whether `z^T` is detached (PlanKD's code does not detach it: its
+//!   `z_g_loss` also trains the IB encoder).
 //!
 //! Plain functions of tensors: the IB module itself lives in `bkd-buckets`.
 
 use std::f64::consts::LN_2;
 
+use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::{Error, Result};
+
+/// The distance of `L_z` between the teacher's and the student's IB codes
+/// (`[kd.m1] l_z_distance`; docs/method.md, "M1 losses").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ZDistance {
+    /// `mean |z^T − z^S|` over batch and latent dimensions (Eq. 3 averaged;
+    /// PlanKD's `torch.abs(z_real - z_fake).mean()`). Default.
+    #[default]
+    L1,
+    /// `mean |z^T − z^S| / (mean |z^T| + 1e-6)`, the denominator detached:
+    /// the printed L1 measured in units of the teacher code's own scale, so
+    /// that its size (and its gradient) does not depend on how large the
+    /// encoder happens to make the codes.
+    RelativeL1,
+}
 
 /// β of `L_IB` (docs/method.md, "M1 losses"): weight of the KL (compression) term.
 pub const IB_BETA: f64 = 1e-3;
@@ -143,9 +164,64 @@ pub fn l_z(z_teacher: &Tensor, z_student: &Tensor) -> Result<Tensor> {
     Ok((z_teacher.detach() - z_student).abs().mean(Kind::Float))
 }
 
+/// `L_z` with a choice of distance and of gradient routing: `distance`
+/// ([`ZDistance`]); `detach_teacher = true` detaches `z^T` ([`l_z`]'s
+/// routing), `false` lets the gradient reach whatever computed `z^T` (the
+/// IB encoder's parameters in PlanKD's code; never the frozen teacher,
+/// whose tap carries no graph). Both B×D (same shape).
+pub fn l_z_with(
+    z_teacher: &Tensor,
+    z_student: &Tensor,
+    distance: ZDistance,
+    detach_teacher: bool,
+) -> Result<Tensor> {
+    let (ts, ss) = (z_teacher.size(), z_student.size());
+    if ts != ss || ts.is_empty() {
+        return Err(Error::BadLossInput {
+            term: "l_z",
+            detail: format!("z^T and z^S must have one shape; got {ts:?} and {ss:?}"),
+        });
+    }
+    let zt = if detach_teacher {
+        z_teacher.detach()
+    } else {
+        z_teacher.shallow_clone()
+    };
+    let l1 = (&zt - z_student).abs().mean(Kind::Float);
+    Ok(match distance {
+        ZDistance::L1 => l1,
+        ZDistance::RelativeL1 => {
+            let scale = z_teacher.detach().abs().mean(Kind::Float) + 1e-6;
+            l1 / scale
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn l_z_with_distances_and_routing() {
+        let zt = t2(&[1.0, -1.0, 0.5, 2.0], 2, 2).set_requires_grad(true);
+        let zs = t2(&[0.0, 0.0, 1.0, 2.5], 2, 2).set_requires_grad(true);
+        // L1 as l_z: 0.75; relative: 0.75 / mean|zt| = 0.75 / 1.125.
+        let l = l_z_with(&zt, &zs, ZDistance::L1, true).unwrap();
+        close(l.double_value(&[]), 0.75);
+        let r = l_z_with(&zt, &zs, ZDistance::RelativeL1, true).unwrap();
+        close(r.double_value(&[]), 0.75 / (1.125 + 1e-6));
+        r.backward();
+        assert!(!zt.grad().defined());
+        // Not detached: the teacher side gets the opposite gradient.
+        let l = l_z_with(&zt, &zs, ZDistance::L1, false).unwrap();
+        l.backward();
+        let g = zt.grad();
+        assert!(g.defined());
+        close(g.view([-1]).double_value(&[0]), 0.25);
+        assert!(l_z_with(&zt, &zs.view([4]), ZDistance::L1, true).is_err());
+        let d: ZDistance = serde_json::from_str("\"relative_l1\"").unwrap();
+        assert_eq!(d, ZDistance::RelativeL1);
+    }
 
     fn t2(v: &[f32], r: i64, c: i64) -> Tensor {
         Tensor::from_slice(v).view([r, c])
