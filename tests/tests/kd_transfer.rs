@@ -24,8 +24,8 @@ use bkd_distill::readings::{AttentionTraining, M1Reading};
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{FrozenTcp, TcpConfig};
-use std::path::Path;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 use tch::{Device, Kind};
 
 /// The tests reseed libtorch's process-wide generator: they take turns.
@@ -37,9 +37,12 @@ fn rng_turn() -> MutexGuard<'static, ()> {
 
 const H: i64 = 32;
 const W: i64 = 96;
-/// Steps each transfer gets.
-const STEPS: i64 = 25;
-const LR: f64 = 1e-3;
+/// Steps each waypoint transfer gets.
+const STEPS: i64 = 12;
+/// Steps the M1-only transfer gets (features move more slowly than
+/// waypoints under `L_w`).
+const M1_STEPS: i64 = 20;
+const LR: f64 = 3e-3;
 
 fn tiny(width: i64) -> TcpConfig {
     TcpConfig {
@@ -99,9 +102,25 @@ fn new_reading(mut kd: KdConfig) -> KdConfig {
     kd
 }
 
-fn fixed_batch(root: &Path) -> anyhow::Result<Batch> {
-    bkd_tests::record_clips(root, 2, 34, 5)?;
-    let ds = Arc::new(Dataset::open(root, data_cfg())?);
+/// The synthetic clips of every test of this binary, recorded once (the
+/// folder lives as long as the process).
+fn clips() -> anyhow::Result<&'static Path> {
+    static DIR: OnceLock<Result<tempfile::TempDir, String>> = OnceLock::new();
+    let dir = DIR.get_or_init(|| {
+        let d = tempfile::tempdir().map_err(|e| e.to_string())?;
+        bkd_tests::record_clips(d.path(), 2, 34, 5).map_err(|e| e.to_string())?;
+        Ok(d)
+    });
+    match dir {
+        Ok(d) => Ok(d.path()),
+        Err(e) => Err(anyhow::anyhow!("recording the clips: {e}")),
+    }
+}
+
+/// The first 8 samples of the clips, as one fixed batch.
+fn fixed_batch() -> anyhow::Result<Batch> {
+    let root: PathBuf = clips()?.to_path_buf();
+    let ds = Arc::new(Dataset::open(&root, data_cfg())?);
     let loader = Loader::new(
         ds,
         LoaderConfig {
@@ -151,8 +170,8 @@ fn tap_distance(d: &Distiller, b: &Batch) -> anyhow::Result<f64> {
     Ok(((xs - &xt).norm() / xt.norm()).double_value(&[]))
 }
 
-/// `STEPS` steps of the run's optimiser (default groups, student rate LR).
-fn train(d: &Distiller, b: &Batch) -> anyhow::Result<()> {
+/// `steps` steps of the run's optimiser (default groups, student rate LR).
+fn train(d: &Distiller, b: &Batch, steps: i64) -> anyhow::Result<()> {
     let mut opt = Optimizer::new(
         d.parameters(),
         OptimConfig {
@@ -160,7 +179,7 @@ fn train(d: &Distiller, b: &Batch) -> anyhow::Result<()> {
             ..OptimConfig::default()
         },
     )?;
-    for step in 0..STEPS {
+    for step in 0..steps {
         tch::manual_seed(step);
         opt.zero_grad();
         let out = d.loss(b, None, true)?;
@@ -179,36 +198,51 @@ const DISTILLING: [Variant; 4] = [
     Variant::BucketkdM2,
 ];
 
-#[test]
-fn every_variant_moves_the_student_toward_the_teacher() -> anyhow::Result<()> {
+/// With only its KD terms, `variant` halves the distance of the student's
+/// waypoints to the teacher's within [`STEPS`] steps, under both readings.
+fn moves_the_student_toward_the_teacher(v: Variant) -> anyhow::Result<()> {
     let _turn = rng_turn();
-    let dir = tempfile::tempdir()?;
-    let b = fixed_batch(dir.path())?;
-    let mut report = Vec::new();
-    for v in DISTILLING {
-        for (reading, kd) in [("literal", kd_only()), ("new", new_reading(kd_only()))] {
-            let d = distiller(v, &kd)?;
-            let before = wp_distance(&d, &b)?;
-            train(&d, &b)?;
-            let after = wp_distance(&d, &b)?;
-            report.push(format!("{v}/{reading}: {before:.4} -> {after:.4} m"));
-            assert!(
-                after <= 0.5 * before,
-                "{v} ({reading}): the KD terms moved the student's waypoints from \
-                 {before:.4} m to {after:.4} m of the teacher's in {STEPS} steps \
-                 (needs at most half)"
-            );
-        }
+    let b = fixed_batch()?;
+    for (reading, kd) in [("literal", kd_only()), ("new", new_reading(kd_only()))] {
+        let d = distiller(v, &kd)?;
+        let before = wp_distance(&d, &b)?;
+        train(&d, &b, STEPS)?;
+        let after = wp_distance(&d, &b)?;
+        println!("{v}/{reading}: {before:.4} -> {after:.4} m");
+        assert!(
+            after <= 0.5 * before,
+            "{v} ({reading}): the KD terms moved the student's waypoints from \
+             {before:.4} m to {after:.4} m of the teacher's in {STEPS} steps \
+             (needs at most half)"
+        );
     }
-    println!("{}", report.join("\n"));
     Ok(())
+}
+
+#[test]
+fn plankd_moves_the_student_toward_the_teacher() -> anyhow::Result<()> {
+    moves_the_student_toward_the_teacher(Variant::Plankd)
+}
+
+#[test]
+fn bucketkd_moves_the_student_toward_the_teacher() -> anyhow::Result<()> {
+    moves_the_student_toward_the_teacher(Variant::Bucketkd)
+}
+
+#[test]
+fn bucketkd_m1_moves_the_student_toward_the_teacher() -> anyhow::Result<()> {
+    moves_the_student_toward_the_teacher(Variant::BucketkdM1)
+}
+
+#[test]
+fn bucketkd_m2_moves_the_student_toward_the_teacher() -> anyhow::Result<()> {
+    moves_the_student_toward_the_teacher(Variant::BucketkdM2)
 }
 
 #[test]
 fn each_kd_term_reaches_what_it_trains() -> anyhow::Result<()> {
     let _turn = rng_turn();
-    let dir = tempfile::tempdir()?;
-    let b = fixed_batch(dir.path())?;
+    let b = fixed_batch()?;
     for v in DISTILLING {
         let spec = v.spec();
         for (reading, kd) in [("literal", kd_only()), ("new", new_reading(kd_only()))] {
@@ -266,8 +300,7 @@ fn each_kd_term_reaches_what_it_trains() -> anyhow::Result<()> {
 #[test]
 fn m1_alone_moves_the_students_tap_and_the_literal_share_is_small() -> anyhow::Result<()> {
     let _turn = rng_turn();
-    let dir = tempfile::tempdir()?;
-    let b = fixed_batch(dir.path())?;
+    let b = fixed_batch()?;
     let m1_only = |mut kd: KdConfig| {
         kd.weights.alpha_w = 0.0;
         kd
@@ -292,7 +325,7 @@ fn m1_alone_moves_the_students_tap_and_the_literal_share_is_small() -> anyhow::R
         let d = distiller(Variant::BucketkdM1, &kd)?;
         let before = tap_distance(&d, &b)?;
         let wp_before = wp_distance(&d, &b)?;
-        train(&d, &b)?;
+        train(&d, &b, M1_STEPS)?;
         let after = tap_distance(&d, &b)?;
         println!(
             "bucketkd-m1/{reading}: L_z share of the backbone gradient {:.4}; \
@@ -303,7 +336,7 @@ fn m1_alone_moves_the_students_tap_and_the_literal_share_is_small() -> anyhow::R
         assert!(
             after <= 0.5 * before,
             "{reading}: M1 alone moved the student's tap from {before:.4} to {after:.4} \
-             (relative to the teacher's) in {STEPS} steps (needs at most half)"
+             (relative to the teacher's) in {M1_STEPS} steps (needs at most half)"
         );
     }
     let (literal, new) = (shares[0], shares[1]);
