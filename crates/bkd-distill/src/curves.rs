@@ -332,32 +332,31 @@ mod tests {
                 },
             ];
             let skip = (k == 7).then(|| "total".to_string());
-            w.step(
-                StepRecord::new(
-                    k,
-                    (k / 10) as usize,
-                    (k % 10) as usize,
-                    &parts,
-                    1e-4,
-                    1.0,
-                    50.0,
-                    2.0,
-                    skip,
-                )
-                .with_grad_norms((k % 5 == 0).then(|| {
-                    let set = |b: f64| {
-                        [("backbone".to_string(), b), ("heads".to_string(), 2.0 * b)]
-                            .into_iter()
-                            .collect()
-                    };
-                    [
-                        ("l_task".to_string(), set(1.0)),
-                        ("l_z".to_string(), set(0.0)),
-                    ]
-                    .into_iter()
-                    .collect()
-                })),
-            )
+            let norms = (k % 5 == 0).then(|| {
+                let set = |b: f64| {
+                    [("backbone".to_string(), b), ("heads".to_string(), 2.0 * b)]
+                        .into_iter()
+                        .collect()
+                };
+                [
+                    ("l_task".to_string(), set(1.0)),
+                    ("l_z".to_string(), set(0.0)),
+                ]
+                .into_iter()
+                .collect()
+            });
+            w.step(StepRecord::new(
+                k,
+                (k / 10) as usize,
+                (k % 10) as usize,
+                &parts,
+                1e-4,
+                1.0,
+                50.0,
+                2.0,
+                skip,
+                norms,
+            ))
             .unwrap();
             if k % 10 == 9 {
                 let mut m = OpenLoopMetrics::empty(4);

@@ -40,6 +40,7 @@ pub mod guard;
 pub mod log;
 pub mod metrics;
 pub mod optim;
+pub mod optim_groups;
 pub mod readings;
 pub mod schedule;
 pub mod state;

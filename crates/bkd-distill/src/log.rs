@@ -156,7 +156,9 @@ pub struct StepRecord {
 pub struct GradNormSet(#[serde(with = "json_f64::map")] pub BTreeMap<String, f64>);
 
 impl StepRecord {
-    /// A record with the terms of `parts` (see the field docs for the rest).
+    /// A record with the terms of `parts` and, when given, the per-term
+    /// gradient norms (`crate::grad_norms::term_grad_norms`); see the field
+    /// docs for the rest.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         step: u64,
@@ -168,6 +170,7 @@ impl StepRecord {
         samples_per_s: f64,
         data_wait_ms: f64,
         skip_term: Option<String>,
+        grad_norms: Option<crate::grad_norms::TermGradNorms>,
     ) -> Self {
         StepRecord {
             step,
@@ -187,15 +190,9 @@ impl StepRecord {
             data_wait_ms,
             skipped: skip_term.is_some(),
             skip_term,
-            grad_norms: None,
+            grad_norms: grad_norms
+                .map(|n| n.into_iter().map(|(k, v)| (k, GradNormSet(v))).collect()),
         }
-    }
-
-    /// The record with per-term gradient norms
-    /// (`crate::grad_norms::term_grad_norms`), or as it is for `None`.
-    pub fn with_grad_norms(mut self, norms: Option<crate::grad_norms::TermGradNorms>) -> Self {
-        self.grad_norms = norms.map(|n| n.into_iter().map(|(k, v)| (k, GradNormSet(v))).collect());
-        self
     }
 }
 
@@ -399,7 +396,7 @@ mod tests {
             },
         ];
         let skip = (!total.is_finite()).then(|| "total".to_string());
-        StepRecord::new(k, 0, k as usize, &parts, 1e-4, 0.5, 100.0, 1.5, skip)
+        StepRecord::new(k, 0, k as usize, &parts, 1e-4, 0.5, 100.0, 1.5, skip, None)
     }
 
     fn val(k: u64) -> ValRecord {

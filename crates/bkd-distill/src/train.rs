@@ -538,8 +538,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
     }
     let total = cfg.total_steps(per_epoch);
 
-    // Models: the student first, so that its initialisation depends on
-    // (seed, architecture) only (`crate::build`).
+    // Models: the student first, its weights a function of (seed, arch).
     let teacher = if spec.distill {
         let path = opts.teacher.as_ref().ok_or_else(|| {
             Error::config(
@@ -585,7 +584,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
         .then(|| dist.batch_norm_sync())
         .flatten()
         .map(bkd_nn::install_batch_norm_sync);
-    let (params, every_norm) = (d.parameters(), cfg.log.grad_norms_every_steps);
+    let (params, gn_every) = (d.parameters(), cfg.log.grad_norms_every_steps);
     let dist_params = if world > 1 {
         d.parameters()
     } else {
@@ -820,8 +819,7 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 return Err(Error::Dist(bkd_dist::Error::C10d(msg)));
             }
             let out_step = out_step?;
-            let norms =
-                grad_norms::if_due(every_norm, st.global_step, &out_step.objective, &params)?;
+            let norms = grad_norms::if_due(gn_every, st.global_step, &out_step.objective, &params)?;
             let scale = acc.loss_scale();
             // f_backward: a synchronised BatchNorm's all-reduce in backward
             // that fails (a peer gone) comes back as an error.
@@ -878,20 +876,18 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 }
             }
             if let Some(log) = log.as_mut() {
-                log.step(
-                    StepRecord::new(
-                        st.global_step,
-                        st.epoch,
-                        st.batch_in_epoch,
-                        &parts,
-                        lr,
-                        grad_norm,
-                        sps,
-                        wait_s * 1e3,
-                        skip_term,
-                    )
-                    .with_grad_norms(norms),
-                )?;
+                log.step(StepRecord::new(
+                    st.global_step,
+                    st.epoch,
+                    st.batch_in_epoch,
+                    &parts,
+                    lr,
+                    grad_norm,
+                    sps,
+                    wait_s * 1e3,
+                    skip_term,
+                    norms,
+                ))?;
             }
             st.global_step += 1;
             st.batch_in_epoch += 1;
