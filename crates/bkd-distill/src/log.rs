@@ -141,10 +141,24 @@ pub struct StepRecord {
     /// The term that went non-finite, for a skipped step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skip_term: Option<String>,
+    /// Per objective term, the L2 norm of its weighted gradient on each
+    /// parameter set (`backbone`, `heads`, `ib`, `attention`;
+    /// `crate::grad_norms`), on the steps `log.grad_norms_every_steps`
+    /// selects; absent on the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_norms: Option<BTreeMap<String, GradNormSet>>,
 }
 
+/// One term's gradient norms per parameter set (non-finite values as in
+/// [`json_f64`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct GradNormSet(#[serde(with = "json_f64::map")] pub BTreeMap<String, f64>);
+
 impl StepRecord {
-    /// A record with the terms of `parts` (see the field docs for the rest).
+    /// A record with the terms of `parts` and, when given, the per-term
+    /// gradient norms (`crate::grad_norms::term_grad_norms`); see the field
+    /// docs for the rest.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         step: u64,
@@ -156,6 +170,7 @@ impl StepRecord {
         samples_per_s: f64,
         data_wait_ms: f64,
         skip_term: Option<String>,
+        grad_norms: Option<crate::grad_norms::TermGradNorms>,
     ) -> Self {
         StepRecord {
             step,
@@ -175,6 +190,8 @@ impl StepRecord {
             data_wait_ms,
             skipped: skip_term.is_some(),
             skip_term,
+            grad_norms: grad_norms
+                .map(|n| n.into_iter().map(|(k, v)| (k, GradNormSet(v))).collect()),
         }
     }
 }
@@ -379,7 +396,7 @@ mod tests {
             },
         ];
         let skip = (!total.is_finite()).then(|| "total".to_string());
-        StepRecord::new(k, 0, k as usize, &parts, 1e-4, 0.5, 100.0, 1.5, skip)
+        StepRecord::new(k, 0, k as usize, &parts, 1e-4, 0.5, 100.0, 1.5, skip, None)
     }
 
     fn val(k: u64) -> ValRecord {

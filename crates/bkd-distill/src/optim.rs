@@ -26,6 +26,16 @@
 //! parameter takes part in every step, so this never differs from the
 //! default `set_to_none=True`.
 //!
+//! Parameter groups ([`ParamGroup`]: `student`, `ib`, `attention`, chosen
+//! by the parameter's name): each has its own settings ([`GroupSettings`],
+//! `[optim]` for the student, `[optim.ib]`, `[optim.attention]`), its own
+//! learning rate (following the schedule or constant) and its own
+//! gradient clipping ([`Optimizer::clip_by_group`]). Defaults: the IB is
+//! stepped as PlanKD's code steps it (its own `torch.optim.Adam(lr=1e-4)`:
+//! λ = 0, no schedule, no clipping), the attention like the student.
+//! The saved state is per parameter, so it holds every group's moments and
+//! checkpoints of the one-group optimiser load unchanged.
+//!
 //! Gradient accumulation (k micro-batches per update): the loop scales each
 //! micro-batch's loss by 1/k before `backward` (gradients add up in `.grad`),
 //! and calls `clip_grad_norm` / `step` / `zero_grad` only when
@@ -41,6 +51,10 @@ use tch::{Kind, Tensor};
 
 use crate::{Error, Result};
 
+pub use crate::optim_groups::{
+    GroupOptimConfig, GroupSchedule, GroupSettings, PLANKD_IB, ParamGroup,
+};
+
 /// Adam (L2 decay in the gradient) or AdamW (decoupled decay).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -52,7 +66,10 @@ pub enum OptimKind {
     Adamw,
 }
 
-/// Optimiser settings (TOML table `[optim]`; every key optional).
+/// Optimiser settings (TOML table `[optim]`; every key optional). The
+/// top-level keys are the student's group (and the attention's, unless
+/// `[optim.attention]` says otherwise); `[optim.ib]` and
+/// `[optim.attention]` are [`GroupOptimConfig`]s.
 ///
 /// ```text
 /// kind = "adam"          # or "adamw"
@@ -60,8 +77,11 @@ pub enum OptimKind {
 /// weight_decay = 1e-7    # λ
 /// betas = [0.9, 0.999]
 /// eps = 1e-8
-/// clip_grad_norm = 0.0   # max global L2 norm of the gradients; 0 = off
+/// clip_grad_norm = 0.0   # max L2 norm of the group's gradients; 0 = off
 /// accumulate = 1         # micro-batches per update
+/// [optim.ib]             # default: PlanKD's IB optimiser, Adam lr 1e-4,
+///                        # weight_decay 0, schedule "constant", no clipping
+/// [optim.attention]      # default: the student's settings
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -76,11 +96,17 @@ pub struct OptimConfig {
     pub betas: [f64; 2],
     /// ε, added outside the square root (default 1e-8).
     pub eps: f64,
-    /// Clip the global gradient L2 norm to this value before each update
-    /// (`torch.nn.utils.clip_grad_norm_`); 0 turns clipping off (default).
+    /// Clip the L2 norm of the student group's gradients to this value
+    /// before each update (`torch.nn.utils.clip_grad_norm_` over the
+    /// group); 0 turns clipping off (default).
     pub clip_grad_norm: f64,
     /// Gradient accumulation: micro-batches per update (default 1).
     pub accumulate: usize,
+    /// The IB module's group (`kd.ib.…`); unset keys: PlanKD's IB optimiser.
+    pub ib: GroupOptimConfig,
+    /// The waypoint attention's group (`kd.swd.…`); unset keys: the
+    /// student's.
+    pub attention: GroupOptimConfig,
 }
 
 impl Default for OptimConfig {
@@ -93,44 +119,9 @@ impl Default for OptimConfig {
             eps: 1e-8,
             clip_grad_norm: 0.0,
             accumulate: 1,
+            ib: GroupOptimConfig::default(),
+            attention: GroupOptimConfig::default(),
         }
-    }
-}
-
-impl OptimConfig {
-    /// Checks ranges: η > 0, λ ≥ 0, 0 ≤ β < 1, ε > 0, clip ≥ 0, k ≥ 1, all finite.
-    pub fn validate(&self) -> Result<()> {
-        let bad = |f: &str, d: String| Err(Error::config(format!("optim.{f}"), d));
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return bad("lr", format!("must be finite and > 0, got {}", self.lr));
-        }
-        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return bad(
-                "weight_decay",
-                format!("must be finite and >= 0, got {}", self.weight_decay),
-            );
-        }
-        for (i, b) in self.betas.iter().enumerate() {
-            if !(b.is_finite() && (0.0..1.0).contains(b)) {
-                return bad("betas", format!("beta{} must be in [0, 1), got {b}", i + 1));
-            }
-        }
-        if !(self.eps.is_finite() && self.eps > 0.0) {
-            return bad("eps", format!("must be finite and > 0, got {}", self.eps));
-        }
-        if !(self.clip_grad_norm.is_finite() && self.clip_grad_norm >= 0.0) {
-            return bad(
-                "clip_grad_norm",
-                format!(
-                    "must be finite and >= 0 (0 = off), got {}",
-                    self.clip_grad_norm
-                ),
-            );
-        }
-        if self.accumulate == 0 {
-            return bad("accumulate", "must be >= 1".into());
-        }
-        Ok(())
     }
 }
 
@@ -181,6 +172,7 @@ impl Accumulation {
 #[derive(Debug)]
 struct ParamState {
     name: String,
+    group: ParamGroup,
     param: Tensor,
     exp_avg: Tensor,
     exp_avg_sq: Tensor,
@@ -191,10 +183,11 @@ struct ParamState {
 /// Key of the update counter in [`Optimizer::state_tensors`].
 pub const STEPS_KEY: &str = "optimizer.steps";
 
-/// Adam / AdamW over named trainable tensors.
+/// Adam / AdamW over named trainable tensors, in groups.
 #[derive(Debug)]
 pub struct Optimizer {
     cfg: OptimConfig,
+    groups: [GroupSettings; 3],
     params: Vec<ParamState>,
     steps: i64,
 }
@@ -202,7 +195,8 @@ pub struct Optimizer {
 impl Optimizer {
     /// An optimiser over `params` (names unique, each a floating-point
     /// tensor that requires grad, e.g. `VarStore::trainable_variables` with
-    /// their names). Moments start at zero (as PyTorch's lazily created ones).
+    /// their names), each in the group its name gives ([`ParamGroup::of`]).
+    /// Moments start at zero (as PyTorch's lazily created ones).
     pub fn new(params: Vec<(String, Tensor)>, cfg: OptimConfig) -> Result<Self> {
         cfg.validate()?;
         let mut seen = BTreeSet::new();
@@ -226,6 +220,7 @@ impl Optimizer {
             let exp_avg = tch::no_grad(|| param.f_zeros_like())?;
             let exp_avg_sq = tch::no_grad(|| param.f_zeros_like())?;
             out.push(ParamState {
+                group: ParamGroup::of(&name),
                 name,
                 param,
                 exp_avg,
@@ -233,8 +228,10 @@ impl Optimizer {
                 step: 0,
             });
         }
+        let groups = ParamGroup::ALL.map(|g| cfg.group(g));
         Ok(Optimizer {
             cfg,
+            groups,
             params: out,
             steps: 0,
         })
@@ -243,6 +240,24 @@ impl Optimizer {
     /// The settings.
     pub fn config(&self) -> &OptimConfig {
         &self.cfg
+    }
+
+    /// The resolved settings of a group.
+    pub fn group_settings(&self, g: ParamGroup) -> &GroupSettings {
+        &self.groups[g as usize]
+    }
+
+    /// The learning rate each group steps with when the run's schedule
+    /// gives `lr` for the student (whose base rate is `optim.lr`):
+    /// `follow` groups `η_g · lr/η` (exactly `lr` when `η_g = η`),
+    /// `constant` groups `η_g`.
+    pub fn group_lr(&self, g: ParamGroup, lr: f64) -> f64 {
+        let s = &self.groups[g as usize];
+        match s.schedule {
+            GroupSchedule::Constant => s.lr,
+            GroupSchedule::Follow if s.lr == self.cfg.lr => lr,
+            GroupSchedule::Follow => s.lr * (lr / self.cfg.lr),
+        }
     }
 
     /// The parameter names, in the order given to [`Optimizer::new`].
@@ -334,6 +349,44 @@ impl Optimizer {
         })
     }
 
+    /// Clips each group's gradients on the group's own norm with its own
+    /// `clip_grad_norm` (groups with 0 are not clipped), as
+    /// `clip_grad_norm_` over that group's parameters; returns the global
+    /// norm of all gradients before clipping (for the log).
+    pub fn clip_by_group(&mut self) -> Result<f64> {
+        let total = self.grad_norm()?;
+        for g in ParamGroup::ALL {
+            let max_norm = self.groups[g as usize].clip_grad_norm;
+            if max_norm <= 0.0 {
+                continue;
+            }
+            let grads: Vec<Tensor> = self
+                .params
+                .iter()
+                .filter(|p| p.group == g)
+                .map(|p| p.param.grad())
+                .filter(|t| t.defined())
+                .collect();
+            tch::no_grad(|| -> Result<()> {
+                let Some(norm) = Self::total_norm(&grads)? else {
+                    return Ok(());
+                };
+                let coef = norm
+                    .f_add_scalar(1e-6)?
+                    .f_reciprocal()?
+                    .f_mul_scalar(max_norm)?
+                    .f_clamp_max(1.0)?;
+                for t in &grads {
+                    let mut t = t.shallow_clone();
+                    let c = coef.f_to_device(t.device())?;
+                    let _ = t.f_mul_(&c)?;
+                }
+                Ok(())
+            })?;
+        }
+        Ok(total)
+    }
+
     /// Whether every defined gradient is finite (one device sync).
     pub fn grads_finite(&self) -> Result<bool> {
         let grads = self.grads();
@@ -365,22 +418,28 @@ impl Optimizer {
         Ok(out)
     }
 
-    /// One Adam/AdamW update of every parameter with a defined gradient, at
-    /// learning rate `lr` (the schedule's value), in place, under `no_grad`.
+    /// One Adam/AdamW update of every parameter with a defined gradient, in
+    /// place, under `no_grad`: `lr` is the schedule's value for the student
+    /// group; every group steps with its own settings at
+    /// [`Optimizer::group_lr`].
     pub fn step(&mut self, lr: f64) -> Result<()> {
         if !(lr.is_finite() && lr >= 0.0) {
             return Err(Error::Optim(format!(
                 "learning rate must be finite and >= 0, got {lr}"
             )));
         }
-        let [beta1, beta2] = self.cfg.betas;
-        let (wd, eps, kind) = (self.cfg.weight_decay, self.cfg.eps, self.cfg.kind);
+        let lrs = ParamGroup::ALL.map(|g| self.group_lr(g, lr));
+        let groups = self.groups;
         tch::no_grad(|| -> Result<()> {
             for p in &mut self.params {
                 let grad = p.param.grad();
                 if !grad.defined() {
                     continue;
                 }
+                let g = &groups[p.group as usize];
+                let lr = lrs[p.group as usize];
+                let [beta1, beta2] = g.betas;
+                let (wd, eps, kind) = (g.weight_decay, g.eps, g.kind);
                 p.step += 1;
                 let grad = if wd != 0.0 {
                     match kind {

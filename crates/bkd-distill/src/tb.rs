@@ -270,7 +270,8 @@ impl TbWriter {
     /// A training step's JSONL record as scalars: `loss/<term>` for every
     /// objective term (unweighted, `total` included), `train/lr`,
     /// `train/grad_norm` (when finite), `train/samples_per_s`,
-    /// `train/data_wait_ms`.
+    /// `train/data_wait_ms`, and on the steps they are logged the per-term
+    /// gradient norms `grad_norm/<term>/<parameter set>`.
     pub fn step_record(&mut self, r: &crate::log::StepRecord) -> Result<()> {
         for (k, v) in &r.terms {
             if v.is_finite() {
@@ -282,6 +283,17 @@ impl TbWriter {
             self.scalar("train/grad_norm", r.step, r.grad_norm)?;
         }
         self.scalar("train/samples_per_s", r.step, r.samples_per_s)?;
+        // per-term gradient norms on the student and the KD modules, on
+        // the steps they are logged (`log.grad_norms_every_steps`)
+        if let Some(g) = &r.grad_norms {
+            for (term, sets) in g {
+                for (set, v) in &sets.0 {
+                    if v.is_finite() {
+                        self.scalar(&format!("grad_norm/{term}/{set}"), r.step, *v)?;
+                    }
+                }
+            }
+        }
         self.scalar("train/data_wait_ms", r.step, r.data_wait_ms)
     }
 
