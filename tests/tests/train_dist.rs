@@ -107,6 +107,24 @@ fn worker() {
         stop_after: die_after.filter(|_| rank == 1),
         inject_nan_at: Vec::new(),
     };
+    // Rank 1 alone asks for a stop (as if SIGUSR1 had reached it only) once
+    // rank 0's log holds that many steps.
+    if let (Ok(n), 1) = (std::env::var("BKD_TD_STOP_RANK1_AT"), rank) {
+        let n: usize = n.parse().unwrap();
+        let log = out.join("log.jsonl");
+        std::thread::spawn(move || {
+            loop {
+                let steps = std::fs::read_to_string(&log)
+                    .map(|t| t.lines().filter(|l| l.contains("\"kind\":\"step\"")).count())
+                    .unwrap_or(0);
+                if steps >= n {
+                    bkd_core::stop::request(Some(bkd_core::stop::Signal::Usr1));
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+    }
     let t0 = Instant::now();
     let res = if get("BKD_TD_MODE") == "resume" {
         resume_dist(&opts, &dist)
@@ -145,6 +163,7 @@ struct Job<'a> {
     set: &'a [&'a str],
     mode: &'a str,
     die_after: Option<u64>,
+    stop_rank1_at: Option<usize>,
     timeout_s: u64,
 }
 
@@ -171,6 +190,9 @@ fn run(job: Job<'_>) -> (Vec<Option<i32>>, Vec<String>) {
     }
     if let Some(n) = job.die_after {
         env.push(("BKD_TD_DIE_AFTER".into(), n.to_string()));
+    }
+    if let Some(n) = job.stop_rank1_at {
+        env.push(("BKD_TD_STOP_RANK1_AT".into(), n.to_string()));
     }
     let port = bkd_dist::free_port().unwrap();
     let report =
@@ -199,6 +221,7 @@ fn train_job<'a>(data: &'a Path, out: &'a Path, nproc: usize, set: &'a [&'a str]
         set,
         mode: "train",
         die_after: None,
+        stop_rank1_at: None,
         timeout_s: 60,
     }
 }
@@ -258,6 +281,7 @@ fn dead_rank(set: &[&str], expect: &str) {
         set,
         mode: "train",
         die_after: Some(1),
+        stop_rank1_at: None,
         timeout_s: 20,
     });
     assert_eq!(codes[1], Some(7), "{codes:?}");
@@ -380,6 +404,7 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
         set: &["checkpoint.every_steps=2", "budget.max_steps=6"],
         mode: "train",
         die_after: None,
+        stop_rank1_at: None,
         timeout_s: 60,
     });
     ok(&c, &l);
@@ -413,6 +438,7 @@ fn a_two_rank_checkpoint_resumes_on_one_rank() {
         set: &[],
         mode: "resume",
         die_after: None,
+        stop_rank1_at: None,
         timeout_s: 60,
     });
     ok(&c, &l);
@@ -477,4 +503,44 @@ fn walk_files(dir: &Path) -> usize {
             }
         })
         .sum()
+}
+
+/// A stop that reaches rank 1 only (SIGUSR1, say) stops both ranks at the
+/// same step; rank 0 checkpoints it, and the run resumed on two ranks ends
+/// with the weights of an uninterrupted two-rank run.
+#[test]
+fn a_stop_on_one_rank_stops_both_at_the_same_step_and_resumes() {
+    if std::env::var(ROLE).is_ok() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    bkd_tests::record_clips(&data, 2, 40, 9).unwrap();
+    const SET: [&str; 2] = ["budget.max_steps=10", "checkpoint.every_steps=4"];
+    let whole = dir.path().join("whole");
+    let (c, l) = run(train_job(&data, &whole, 2, &SET));
+    ok(&c, &l);
+    let out = dir.path().join("run");
+    let (_, l) = run(Job {
+        stop_rank1_at: Some(2),
+        ..train_job(&data, &out, 2, &SET)
+    });
+    let step_of = |line: &str| -> u64 {
+        let rest = line.split("stopped at step ").nth(1).unwrap_or_else(|| panic!("{line}"));
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    assert!(l.iter().all(|x| x.contains("by SIGUSR1")), "{l:?}");
+    let n = step_of(&l[0]);
+    assert_eq!(step_of(&l[1]), n, "{l:?}");
+    assert!((2..10).contains(&n), "{l:?}");
+    let ck = bkd_distill::state::load(&out).unwrap();
+    assert_eq!(ck.train.global_step, n);
+    assert_eq!(ck.train.extra.get("world_size"), Some(&serde_json::json!(2)));
+    let (c, l) = run(Job {
+        mode: "resume",
+        ..train_job(&data, &out, 2, &[])
+    });
+    ok(&c, &l);
+    let d = max_diff(&weights(&whole), &weights(&out));
+    assert!(d == 0.0, "stopped + resumed vs uninterrupted: max |Δw| = {d}");
 }

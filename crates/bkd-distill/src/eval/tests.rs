@@ -55,7 +55,9 @@ fn tiny_run(dir: &Path) -> PathBuf {
             seed: 5,
             width: w,
             height: h,
-            max_frames: Some(36),
+            // 20 s: the signalised clips reach their light, which turns
+            // red as the ego approaches, and wait at it
+            max_frames: Some(200),
         },
         &|_, _, _| {},
     )
@@ -161,8 +163,8 @@ fn evaluates_a_run_folder_end_to_end() {
     assert!(s >= o.frames_near_agent.max(o.frames_red_light));
     assert!(s <= o.frames_near_agent + o.frames_red_light);
     assert_eq!(o.safety_radius_m, 10.0);
-    // The two signalised-junction clips wait at a red light at the start:
-    // a real, strict subset.
+    // The two signalised-junction clips wait at a red light: a real, strict
+    // subset.
     assert!(o.frames_red_light > 0 && s < o.all.samples, "{o:?}");
     // Start from stop: the expert waits at that light, so there are stopped
     // frames, each either a start or a hold frame.
@@ -233,7 +235,7 @@ fn evaluates_a_run_folder_end_to_end() {
     let png = dir.path().join("cmp.png");
     compare_png(&two, &png).unwrap();
     let img = image::open(&png).unwrap();
-    assert_eq!((img.width(), img.height()), (480, 800));
+    assert_eq!((img.width(), img.height()), (780, 880));
 
     // Bad input.
     // Weights of another architecture: the loader's error, naming the file.

@@ -131,8 +131,10 @@ mod tests {
         let r = routes(2, 7, Some(11));
         assert_eq!(r.len(), 11);
         assert_eq!(routes(1, 7, None).len(), ScenarioKind::ALL.len());
-        assert_eq!(per_type_for(9), 1);
-        assert_eq!(per_type_for(10), 2);
+        let types = ScenarioKind::ALL.len();
+        assert_eq!(per_type_for(types - 1), 1);
+        assert_eq!(per_type_for(types), 1);
+        assert_eq!(per_type_for(types + 1), 2);
         let seeds: Vec<u64> = r.iter().map(|x| x.seed).collect();
         assert!(check_routes_unseen(&r, &[seeds[3]]).is_err());
         assert!(check_routes_unseen(&r, &[]).is_ok());
