@@ -115,7 +115,11 @@ fn worker() {
         std::thread::spawn(move || {
             loop {
                 let steps = std::fs::read_to_string(&log)
-                    .map(|t| t.lines().filter(|l| l.contains("\"kind\":\"step\"")).count())
+                    .map(|t| {
+                        t.lines()
+                            .filter(|l| l.contains("\"kind\":\"step\""))
+                            .count()
+                    })
                     .unwrap_or(0);
                 if steps >= n {
                     bkd_core::stop::request(Some(bkd_core::stop::Signal::Usr1));
@@ -526,7 +530,10 @@ fn a_stop_on_one_rank_stops_both_at_the_same_step_and_resumes() {
         ..train_job(&data, &out, 2, &SET)
     });
     let step_of = |line: &str| -> u64 {
-        let rest = line.split("stopped at step ").nth(1).unwrap_or_else(|| panic!("{line}"));
+        let rest = line
+            .split("stopped at step ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("{line}"));
         rest.split_whitespace().next().unwrap().parse().unwrap()
     };
     assert!(l.iter().all(|x| x.contains("by SIGUSR1")), "{l:?}");
@@ -535,12 +542,18 @@ fn a_stop_on_one_rank_stops_both_at_the_same_step_and_resumes() {
     assert!((2..10).contains(&n), "{l:?}");
     let ck = bkd_distill::state::load(&out).unwrap();
     assert_eq!(ck.train.global_step, n);
-    assert_eq!(ck.train.extra.get("world_size"), Some(&serde_json::json!(2)));
+    assert_eq!(
+        ck.train.extra.get("world_size"),
+        Some(&serde_json::json!(2))
+    );
     let (c, l) = run(Job {
         mode: "resume",
         ..train_job(&data, &out, 2, &[])
     });
     ok(&c, &l);
     let d = max_diff(&weights(&whole), &weights(&out));
-    assert!(d == 0.0, "stopped + resumed vs uninterrupted: max |Δw| = {d}");
+    assert!(
+        d == 0.0,
+        "stopped + resumed vs uninterrupted: max |Δw| = {d}"
+    );
 }

@@ -225,34 +225,12 @@ fn a_second_writer_on_one_folder_fails_at_once_naming_the_first() -> anyhow::Res
 #[test]
 fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
-    let data = dir.path().join("data");
-    let st = Command::new(BKD)
-        .args(["sim", "gen", "--out"])
-        .arg(&data)
-        .args([
-            "--clips", "3", "--frames", "60", "--width", "160", "--height", "90",
-        ])
-        .status()?;
-    assert!(st.success(), "bkd sim gen failed");
-    let cfg = dir.path().join("run.toml");
-    std::fs::write(&cfg, CONFIG)?;
+    let (data, cfg) = setup(dir.path())?;
     let a = dir.path().join("a");
     let b = dir.path().join("b");
-    let args = |out: &Path| {
-        vec![
-            "train".to_string(),
-            "--config".into(),
-            cfg.display().to_string(),
-            "--data".into(),
-            data.display().to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ]
-    };
 
     // A: uninterrupted.
-    let aa = args(&a);
-    let st = bkd(&to_refs(&aa)).status()?;
+    let st = bkd(&to_refs(&train_args(&cfg, &data, &a))).status()?;
     assert!(st.success(), "run A failed");
     let total_steps = step_lines(&a.join("log.jsonl"));
     assert!(
@@ -262,24 +240,10 @@ fn killed_and_resumed_equals_uninterrupted() -> anyhow::Result<()> {
 
     // B: killed after the 7th step (past the checkpoint at step 6, inside
     // an epoch), then resumed.
-    let bb = args(&b);
-    let mut child = bkd(&to_refs(&bb))
+    let mut child = bkd(&to_refs(&train_args(&cfg, &data, &b)))
         .stdout(std::process::Stdio::null())
         .spawn()?;
-    let t = Instant::now();
-    loop {
-        if step_lines(&b.join("log.jsonl")) >= 7 {
-            break;
-        }
-        if let Some(s) = child.try_wait()? {
-            panic!("run B ended ({s}) before it could be killed");
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(120),
-            "run B made no progress"
-        );
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    wait_for_steps(&mut child, &b.join("log.jsonl"), 7)?;
     child.kill()?; // SIGKILL on Unix
     let status = child.wait()?;
     assert!(!status.success(), "run B was not killed");

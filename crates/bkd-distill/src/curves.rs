@@ -65,7 +65,10 @@ mod range_tests {
     fn a_constant_series_gets_a_range_around_its_value() {
         let lr: Vec<Series> = vec![("lr".into(), vec![(0.0, 3e-4), (10.0, 3e-4)])];
         let (lo, hi) = finite_range(&lr, |p| p.1).unwrap();
-        assert!((lo - 2.7e-4).abs() < 1e-12 && (hi - 3.3e-4).abs() < 1e-12, "{lo} {hi}");
+        assert!(
+            (lo - 2.7e-4).abs() < 1e-12 && (hi - 3.3e-4).abs() < 1e-12,
+            "{lo} {hi}"
+        );
         let zero: Vec<Series> = vec![("z".into(), vec![(0.0, 0.0)])];
         assert_eq!(finite_range(&zero, |p| p.1), Some((-0.5, 0.5)));
         let ramp: Vec<Series> = vec![("r".into(), vec![(0.0, 1.0), (1.0, 2.0)])];

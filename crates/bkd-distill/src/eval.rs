@@ -678,7 +678,13 @@ fn closed_loop_events(out: &Path, c: &ClosedLoopReport) -> Result<()> {
         if let Ok(bytes) = std::fs::read(&png)
             && let Some((w, h)) = png_size(&bytes)
         {
-            tb.png(&format!("closed_loop/worst/route_{:03}", r.id), 0, &bytes, w, h)?;
+            tb.png(
+                &format!("closed_loop/worst/route_{:03}", r.id),
+                0,
+                &bytes,
+                w,
+                h,
+            )?;
         }
     }
     tb.flush()

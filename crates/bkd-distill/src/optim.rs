@@ -571,15 +571,17 @@ impl Optimizer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use tch::Device;
 
-    fn param(v: &[f32]) -> Tensor {
+    /// A leaf tensor with gradients on (shared with `optim_groups`' tests).
+    pub(crate) fn param(v: &[f32]) -> Tensor {
         Tensor::from_slice(v).set_requires_grad(true)
     }
 
-    fn set_grad(p: &Tensor, g: &[f32]) {
+    /// Sets `p`'s gradient to `g`.
+    pub(crate) fn set_grad(p: &Tensor, g: &[f32]) {
         // d/dp of sum(p * g) is g.
         let mut q = p.shallow_clone();
         q.zero_grad();

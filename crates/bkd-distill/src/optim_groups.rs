@@ -213,17 +213,8 @@ pub(crate) fn validate_group(prefix: &str, g: &GroupSettings) -> Result<()> {
 mod tests {
     use super::*;
     use crate::optim::Optimizer;
-    use tch::{Kind, Tensor};
-
-    fn param(v: &[f32]) -> Tensor {
-        Tensor::from_slice(v).set_requires_grad(true)
-    }
-
-    fn set_grad(p: &Tensor, g: &[f32]) {
-        let mut q = p.shallow_clone();
-        q.zero_grad();
-        (p * Tensor::from_slice(g)).sum(Kind::Float).backward();
-    }
+    use crate::optim::tests::{param, set_grad};
+    use tch::Tensor;
 
     #[test]
     fn groups_default_to_plankds_ib_and_the_students_attention() {

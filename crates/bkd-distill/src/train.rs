@@ -815,15 +815,6 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 stopped = true;
                 break 'epochs;
             }
-            // A stop signal: at a step boundary (no micro-batch pending),
-            // agreed by every rank, so that all stop at the same step.
-            if acc.pending() == 0
-                && let Some(sig) = dist.stop_requested()?
-            {
-                stopped = true;
-                signalled = Some(sig);
-                break 'epochs;
-            }
             let t0 = Instant::now();
             let Some(b) = it.next() else {
                 exhausted = true;
@@ -943,6 +934,17 @@ fn run_loop(cfg: &RunConfig, opts: &RunOptions, resuming: bool, dist: &Dist) -> 
                 && st.global_step.is_multiple_of(cfg.log.curves_every_steps)
             {
                 crate::curves::refresh(&log_path, &out.join(files::CURVES))?;
+            }
+            // A stop signal: at the end of a step (no micro-batch pending),
+            // agreed by every rank, so that all stop at the same step. (At
+            // the end, not the start: a step's first collective stays the
+            // one its forward pass makes.)
+            if acc.pending() == 0
+                && let Some(sig) = dist.stop_requested()?
+            {
+                stopped = true;
+                signalled = Some(sig);
+                break 'epochs;
             }
         }
         if !exhausted && st.batch_in_epoch < per_epoch {

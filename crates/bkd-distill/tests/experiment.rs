@@ -609,8 +609,13 @@ fn paper_config_plans_every_cell() -> R {
     );
     assert_eq!(v.students.select.len(), base.students.select.len());
     let text = experiment::plan::describe(&v, &experiment::cells(&v)?);
+    let types = bkd_sim::scenario::ScenarioKind::ALL.len();
     assert!(
-        text.contains("27 closed-loop routes, 18 validation routes"),
+        text.contains(&format!(
+            "{} closed-loop routes, {} validation routes",
+            3 * types,
+            2 * types
+        )),
         "{text}"
     );
     assert!(text.contains("validation clips + routes"), "{text}");

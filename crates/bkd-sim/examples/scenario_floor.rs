@@ -23,7 +23,6 @@ use bkd_sim::tcp_policy::ControlOptions;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
-
 fn events(r: &RouteResult) -> String {
     let ev: Vec<String> = (r.events.iter())
         .map(|e| format!("{:?}@{}", e.kind, e.frame))

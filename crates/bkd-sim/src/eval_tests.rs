@@ -746,7 +746,7 @@ fn blind_waypoints_ignore_what_the_oracle_stops_for() {
     use crate::tcp_policy::ControlOptions;
     let (mut w, route) = tiny(15.0, 100.0);
     w.ego.speed = 8.0;
-    // a parked car in the ego's lane 14 m ahead
+    // a parked car in the ego's lane 14 m ahead, the lane to its left clear
     let lane = w.map.road_lane(0, 0, 1).unwrap();
     let line = w.map.lanes[lane].line.clone();
     w.add_parked(line.point_at(29.0), line.heading_at(29.0).yaw());
@@ -761,10 +761,12 @@ fn blind_waypoints_ignore_what_the_oracle_stops_for() {
     assert!(blind.name().contains("blind floor (privileged reference"));
     let o = oracle.waypoints(&w, &route);
     let b = blind.waypoints(&w, &route);
-    // the oracle stops behind the car; the blind follower drives on
-    // through it at about 8 m/s, as on an empty road
-    assert!(o[3][0] < 12.0, "oracle {o:?}");
+    // the oracle leaves the lane to pass the car (the expert changes to
+    // the lane on its left, y < 0); the blind follower drives on through
+    // it on the lane centre at about 8 m/s, as on an empty road
+    assert!(o[3][1] < -1.5, "oracle {o:?}");
     assert!((b[3][0] - 16.0).abs() < 1.0, "blind {b:?}");
+    assert!(b.iter().all(|p| p[1].abs() < 0.05), "blind {b:?}");
     // the world was not changed by either roll-out
     assert_eq!(w.parked.len(), 1);
     assert_eq!(w.frame, 0);
