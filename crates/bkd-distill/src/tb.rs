@@ -220,9 +220,9 @@ impl TbWriter {
                     .iter()
                     .map(|(k, v)| {
                         let kind = match v {
-                            HValue::Number(x) => hp::Kind::NumberValue(*x),
-                            HValue::Text(s) => hp::Kind::StringValue(s.clone()),
-                            HValue::Bool(b) => hp::Kind::BoolValue(*b),
+                            HValue::Number(x) => hp::Kind::Number(*x),
+                            HValue::Text(s) => hp::Kind::Text(s.clone()),
+                            HValue::Bool(b) => hp::Kind::Bool(*b),
                         };
                         (k.clone(), hp::PbValue { kind: Some(kind) })
                     })
@@ -451,11 +451,14 @@ mod hp {
 
     #[derive(Clone, PartialEq, prost::Oneof)]
     pub enum Kind {
+        /// `number_value`.
         #[prost(double, tag = "2")]
-        NumberValue(f64),
+        Number(f64),
+        /// `string_value`.
         #[prost(string, tag = "3")]
-        StringValue(String),
+        Text(String),
+        /// `bool_value`.
         #[prost(bool, tag = "4")]
-        BoolValue(bool),
+        Bool(bool),
     }
 }

@@ -322,7 +322,7 @@ fn bars<DB: DrawingBackend>(
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(|e| e.to_string())?;
-    for (label, y, color) in &p.lines {
+    for (k, (label, y, color)) in p.lines.iter().enumerate() {
         chart
             .draw_series(DashedLineSeries::new(
                 [(0.0, *y), (n as f64, *y)],
@@ -331,10 +331,13 @@ fn bars<DB: DrawingBackend>(
                 color.stroke_width(2),
             ))
             .map_err(|e| e.to_string())?;
+        // the first line's label above it, the next ones' below, so two
+        // close lines keep readable labels
+        let dy = if k == 0 { 0.05 } else { -0.01 };
         chart
             .draw_series(std::iter::once(Text::new(
                 format!("{label} {y:.1}"),
-                (0.02, *y + top * 0.015),
+                (0.02, *y + top * dy),
                 ("sans-serif", 13).into_font().color(color),
             )))
             .map_err(|e| e.to_string())?;
@@ -381,18 +384,20 @@ fn bars<DB: DrawingBackend>(
             .map_err(|e| e.to_string())?;
     }
     // model names under their bars, wrapped to the bar's width
+    // (the plotting area's pixel range is in the backend's coordinates,
+    // `area`'s drawing in its own: subtract its origin)
     let plot = chart.plotting_area();
-    let (px0, _) = plot.get_pixel_range();
+    let (px0, ys) = plot.get_pixel_range();
+    let (ax, ay) = area.get_base_pixel();
     let per = (px0.end - px0.start) as f64 / n as f64;
     let chars = ((per / 7.5) as usize).max(6);
-    let (_, ys) = plot.get_pixel_range();
     for (i, name) in names.iter().enumerate() {
         for (k, line) in wrap(name, chars).iter().take(4).enumerate() {
             area.draw(&Text::new(
                 line.clone(),
                 (
-                    px0.start + (per * i as f64 + 4.0) as i32,
-                    ys.end + 6 + 15 * k as i32,
+                    px0.start - ax + (per * i as f64 + 4.0) as i32,
+                    ys.end - ay + 6 + 15 * k as i32,
                 ),
                 ("sans-serif", 13).into_font().color(&BLACK),
             ))
