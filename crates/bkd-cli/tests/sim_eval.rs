@@ -148,7 +148,8 @@ fn sigterm_stops_between_routes_and_the_same_command_resumes() {
     assert_eq!(o.status.code(), Some(143), "{err}");
     assert!(err.contains("stopped by SIGTERM after"), "{err}");
     let done = count();
-    assert!((2..18).contains(&done), "{done} routes of 18");
+    let total = 2 * bkd_sim::scenario::ScenarioKind::ALL.len();
+    assert!((2..total).contains(&done), "{done} routes of {total}");
     assert!(!out.join("results.json").exists());
     // the same command resumes; the result equals an uninterrupted run's
     let a = args(&out);
