@@ -379,15 +379,8 @@ fn run_eval(a: EvalArgs) -> Result<()> {
         out: out.clone(),
         restart: a.restart,
     };
-    let r = match evaluate(&req, &mut |s| eprintln!("{s}")) {
-        // stopped between routes: what is written resumes
-        Err(e) if e.stop_signal().is_some() => {
-            let sig = e.stop_signal().unwrap_or(bkd_core::stop::Signal::Term);
-            eprintln!("{e}");
-            std::process::exit(sig.exit_code());
-        }
-        r => r?,
-    };
+    // a stop between routes reaches main's stop handler (exit 128 + signal)
+    let r = evaluate(&req, &mut |s| eprintln!("{s}"))?;
     println!("{}", bkd_distill::eval::compare::report_markdown(&r));
     println!(
         "wrote {} and {}",

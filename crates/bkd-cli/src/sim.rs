@@ -318,16 +318,10 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
         eprintln!("{}", r.progress_line(done, total, resumed));
     };
-    let res = match bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
+    // a stop between routes reaches main's stop handler (exit 128 + signal)
+    let res = bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
         evaluate_pool(&routes, &mut policies, &cfg, &mut progress)
-    }) {
-        // stopped between routes: what is written resumes
-        Err(e @ bkd_sim::SimError::Stopped { signal, .. }) => {
-            eprintln!("{e}");
-            std::process::exit(signal.exit_code());
-        }
-        r => r?,
-    };
+    })?;
     let s = &res.summary;
     println!(
         "{}: {}  ({} routes) → {}",

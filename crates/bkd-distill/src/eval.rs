@@ -619,13 +619,8 @@ fn closed_loop(
     let references = match &spec.references {
         Some(rdir) => Some(references::references(
             rdir,
+            spec,
             &routes,
-            spec.route_seed,
-            spec.per_type,
-            spec.control,
-            spec.criteria,
-            spec.topdown,
-            spec.workers,
             // a folder of the evaluation's own is restarted with it; a
             // shared one (an experiment's) is only ever resumed
             req.restart && rdir.starts_with(&req.out),

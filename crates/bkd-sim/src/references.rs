@@ -20,7 +20,7 @@ use crate::scenario::RouteSpec;
 use crate::tcp_policy::ControlOptions;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Sub-folder of the references' folder holding the floor's bkd-sim run.
 pub const FLOOR_DIR: &str = "blind";
@@ -57,6 +57,22 @@ pub struct Position {
     pub above_floor_se: Option<f64>,
 }
 
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// The standard error of the mean of `x`: its sample standard deviation
+/// (n − 1) / √n; `None` with fewer than two values. Of per-route
+/// differences, the paired SE every closed-loop report quotes.
+pub fn standard_error(x: &[f64]) -> Option<f64> {
+    let n = x.len();
+    (n > 1).then(|| {
+        let m = mean(x);
+        let var = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+        (var / n as f64).sqrt()
+    })
+}
+
 /// Per-route driving scores by route id.
 pub fn route_scores(routes: &[RouteResult]) -> BTreeMap<usize, f64> {
     routes.iter().map(|r| (r.id, r.score)).collect()
@@ -86,14 +102,9 @@ pub fn position(
             "no route is shared by the model and the floor/ceiling runs".into(),
         ));
     }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (ds, floor, ceiling) = (mean(&m), mean(&f), mean(&c));
     let d: Vec<f64> = m.iter().zip(&f).map(|(a, b)| a - b).collect();
-    let above = mean(&d);
-    let se = (n > 1).then(|| {
-        let var = d.iter().map(|x| (x - above).powi(2)).sum::<f64>() / (n as f64 - 1.0);
-        (var / n as f64).sqrt()
-    });
+    let (above, se) = (mean(&d), standard_error(&d));
     Ok(Position {
         routes: n,
         ds,
@@ -203,11 +214,6 @@ impl References {
             &route_scores(&self.floor.routes),
             &route_scores(&self.ceiling.routes),
         )
-    }
-
-    /// The folder of a references run's floor (`<dir>/blind`).
-    pub fn floor_dir(dir: &Path) -> PathBuf {
-        dir.join(FLOOR_DIR)
     }
 }
 

@@ -432,13 +432,7 @@ fn paired_se_against_first(reports: &[(String, EvalReport)]) -> Vec<Option<f64>>
                 .iter()
                 .filter_map(|(k, v)| base.get(k).map(|b| v - b))
                 .collect();
-            if d.len() < 2 {
-                return None;
-            }
-            let n = d.len() as f64;
-            let m = d.iter().sum::<f64>() / n;
-            let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
-            Some((var / n).sqrt())
+            bkd_sim::references::standard_error(&d)
         })
         .collect()
 }

@@ -7,13 +7,12 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use bkd_sim::metrics::{Criteria, Summary as SimSummary};
+use bkd_sim::metrics::Summary as SimSummary;
 use bkd_sim::references::{Position, ReferenceConfig, run_references};
 use bkd_sim::scenario::RouteSpec;
-use bkd_sim::tcp_policy::ControlOptions;
 use serde::{Deserialize, Serialize};
 
-use super::RouteScore;
+use super::{ClosedLoopSpec, RouteScore};
 use crate::Result;
 
 /// Floor and ceiling on a model's route set, and where the model stands.
@@ -38,19 +37,15 @@ pub struct ReferenceReport {
     pub position: Position,
 }
 
-/// Drives the references on `routes` into `dir` (resumed route by route, so
-/// several models on one route set share one folder) and places the model
-/// whose per-route scores are `model` between them.
-#[allow(clippy::too_many_arguments)]
+/// Drives the references on `routes` (those of `spec`) into `dir` with
+/// `spec`'s controller options, criteria, top-down setting and workers
+/// (resumed route by route, so several models on one route set share one
+/// folder) and places the model whose per-route scores are `model` between
+/// them.
 pub fn references(
     dir: &Path,
+    spec: &ClosedLoopSpec,
     routes: &[RouteSpec],
-    route_seed: u64,
-    per_type: usize,
-    control: ControlOptions,
-    criteria: Criteria,
-    topdown: bool,
-    workers: usize,
     restart: bool,
     model: &[RouteScore],
     progress: &mut dyn FnMut(&str),
@@ -59,12 +54,12 @@ pub fn references(
         routes,
         &ReferenceConfig {
             dir: dir.to_path_buf(),
-            control,
-            route_seed,
-            per_type,
-            criteria,
-            topdown,
-            workers,
+            control: spec.control,
+            route_seed: spec.route_seed,
+            per_type: spec.per_type,
+            criteria: spec.criteria,
+            topdown: spec.topdown,
+            workers: spec.workers,
             restart,
         },
         &mut |name, done, total, r, resumed| {

@@ -192,10 +192,11 @@ pub fn mean_std(v: &[f64]) -> (f64, Option<f64>) {
     (m, s)
 }
 
-/// The per-route standard error of a mean over routes: sd(x) / sqrt(n).
+/// The per-route standard error of a mean over routes: sd(x) / sqrt(n)
+/// (`bkd_sim::references::standard_error`, the one every closed-loop
+/// report uses).
 pub fn standard_error(x: &[f64]) -> Option<f64> {
-    let (_, s) = mean_std(x);
-    s.map(|s| s / (x.len() as f64).sqrt())
+    bkd_sim::references::standard_error(x)
 }
 
 /// A row's aggregated numbers.
