@@ -177,7 +177,7 @@ def ego_target(pos, compass, point):
     """A world point (CARLA x, y, m) in the ego frame (x forward, y right,
     m) of an ego at `pos` with IMU compass `compass` (rad; CARLA's compass
     is yaw + π/2, as the data's `theta`): ψ = compass − π/2,
-    (cos ψ·dx + sin ψ·dy, −sin ψ·dx + cos ψ·dy) (docs/data.md, "Ego frame")."""
+    (cos ψ·dx + sin ψ·dy, −sin ψ·dx + cos ψ·dy) (docs/data.md, "The ego frame")."""
     theta = compass - math.pi / 2
     dx, dy = point[0] - pos[0], point[1] - pos[1]
     return (math.cos(theta) * dx + math.sin(theta) * dy,

@@ -3,7 +3,7 @@
 (Bench2DriveZoo, branch tcp/admlp), parametrised by preset and input size,
 with upstream's state-dict keys (torchvision ResNet layout written out here:
 torchvision is not needed). Its head modules are checked against upstream's
-own by crates/bkd-tcp/tests/upstream.rs (docs/models.md, "Parity").
+own by crates/bkd-tcp/tests/upstream.rs (docs/models.md, "Parity with PyTorch").
 
 Used by bkd-tcp's parity test and by `bkd bench models` as the PyTorch-eager
 baseline. Modes:

@@ -94,7 +94,7 @@ fn m4(m: &crate::camera::Mat4) -> Value {
 }
 
 /// A Bench2Drive `sensors` block for an ego at world `(x, y, 0)` with yaw
-/// `yaw_deg` and cameras of `w × h` (docs/data.md, "(a)" and "(f)").
+/// `yaw_deg` and cameras of `w × h` (docs/data.md, "(a) Camera matrices" and "(f) `sensors` entries without `intrinsic`").
 pub fn sensors_json(x: f64, y: f64, yaw_deg: f64, w: usize, h: usize) -> Value {
     use crate::camera::{carla_matrix, intrinsic, invert_rigid};
     let ego = carla_matrix([x, y, 0.0], [0.0, 0.0, yaw_deg]);

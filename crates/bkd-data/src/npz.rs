@@ -6,7 +6,7 @@
 //! (v1–v3 header, little/big-endian f4/f8 data) by [`parse_npy`] here:
 //! `npyz` parses the header dictionary with a general Python-literal
 //! parser that costs ~18 µs a file, 7× this whole read, on the loader's
-//! path (five npz files a sample; docs/data.md, "Expert assessments").
+//! path (five npz files a sample; docs/data.md, "A clip on disk").
 
 use std::io::Read;
 use std::path::Path;
