@@ -37,6 +37,7 @@ pub mod eval;
 pub mod experiment;
 pub mod grad_norms;
 pub mod guard;
+pub mod hooks;
 pub mod log;
 pub mod metrics;
 pub mod optim;
@@ -46,6 +47,8 @@ pub mod schedule;
 pub mod state;
 pub mod step;
 pub mod tb;
+pub mod teacher_rows;
 pub mod train;
+pub mod trainer;
 
 pub use error::{Error, Result};
