@@ -40,6 +40,9 @@ pub(crate) fn register_font() {
     });
 }
 
+/// Series with at most this many points are drawn with point markers.
+const SPARSE_POINTS: usize = 30;
+
 /// One named polyline.
 type Series = (String, Vec<(f64, f64)>);
 
@@ -114,6 +117,13 @@ fn draw_panel<DB: DrawingBackend>(
         .map_err(|e| e.to_string())?;
     for (i, (name, pts)) in series.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
+        // A sparse series (validation once per epoch, one point after the
+        // first epoch) gets its points marked: a line needs two of them.
+        if pts.len() <= SPARSE_POINTS {
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+                .map_err(|e| e.to_string())?;
+        }
         let line = chart
             .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))
             .map_err(|e| e.to_string())?;
@@ -431,5 +441,35 @@ mod tests {
         assert!((heads[0].1[0].1 - 2f64.log10()).abs() < 1e-12);
         // An empty log draws placeholders, no error.
         draw(&LogContents::default(), &dir.path().join("empty")).unwrap();
+    }
+
+    /// One validation (a run after its first epoch) is drawn as a marker:
+    /// the series' colour appears in the validation panel.
+    #[test]
+    fn a_single_validation_point_is_visible() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = dir.path().join("log.jsonl");
+        let mut w = LogWriter::create(&log).unwrap();
+        let mut m = OpenLoopMetrics::empty(4);
+        m.samples = 8;
+        (m.val_loss, m.ade, m.fde, m.action_accuracy) = (0.8, 0.4, 0.9, 0.5);
+        m.l2 = vec![0.1, 0.2, 0.3, 0.4];
+        w.val(ValRecord {
+            step: 858,
+            epoch: 0,
+            metrics: m,
+        })
+        .unwrap();
+        let files = refresh(&log, &dir.path().join("curves")).unwrap();
+        let val = files.iter().find(|f| f.ends_with("val.png")).unwrap();
+        let img = image::open(val).unwrap().to_rgb8();
+        let first = Palette99::pick(0).to_rgba();
+        let want = [first.0, first.1, first.2];
+        // outside the legend (its right-hand 20 %): the plotted point
+        let marked = img
+            .enumerate_pixels()
+            .filter(|(x, _, p)| *x < WIDTH * 4 / 5 && p.0 == want)
+            .count();
+        assert!(marked >= 20, "{marked} pixels of the series' colour");
     }
 }
