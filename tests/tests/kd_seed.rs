@@ -27,7 +27,7 @@ fn load(rel: &str) -> anyhow::Result<RunConfig> {
     .map(|s| s.to_string())
     .collect();
     let mut set = small.clone();
-    if rel.contains("bucketkd") {
+    if rel.contains("distill") {
         set.extend(
             ["teacher.image_height=64", "teacher.image_width=224"]
                 .iter()
@@ -51,8 +51,8 @@ fn initial_weights(cfg: &RunConfig, teacher: Option<&Path>, out: &Path) -> anyho
 #[test]
 fn plain_and_distilled_students_of_a_seed_start_alike() -> anyhow::Result<()> {
     let dir = tempfile::tempdir()?;
-    let plain = load("configs/distill/none-tcp-5.4m.toml")?;
-    let distilled = load("configs/distill/bucketkd-tcp-5.4m.toml")?;
+    let plain = load("configs/train/tcp-5.4m.toml")?;
+    let distilled = load("configs/distill/tcp-5.4m.toml")?;
     assert_eq!(plain.seed, distilled.seed);
     assert_eq!(plain.model, distilled.model);
     // A teacher weights file (any weights: only their loading matters).

@@ -1,4 +1,5 @@
-//! The shipped run configs (`configs/train`, `configs/distill`,
+//! The shipped run configs (`configs/train`, `configs/distill` with every
+//! variant by `--set`,
 //! `configs/main`) parse with unknown keys rejected, validate, and describe
 //! what their names say: the preset's architecture, the variant, the
 //! reference optimiser and schedule.
@@ -47,25 +48,56 @@ fn train_configs_match_the_presets() {
 
 #[test]
 fn distill_configs_cover_every_variant_and_student() {
-    let mut n = 0;
-    for v in Variant::ALL {
-        for p in [Preset::Tcp16m, Preset::Tcp10m, Preset::Tcp5m] {
-            let name = format!("configs/distill/{}-{}.toml", v.name(), p.name());
-            let c = load(&name);
+    let students = [Preset::Tcp16m, Preset::Tcp10m, Preset::Tcp5m];
+    for p in students {
+        let name = format!("configs/distill/{}.toml", p.name());
+        // bucketkd by default, every other distillation variant by --set;
+        // the training settings are the plain config's (its base)
+        let plain = load(&format!("configs/train/{}.toml", p.name()));
+        for v in Variant::ALL.into_iter().filter(|v| *v != Variant::None) {
+            let c = RunConfig::load(&root().join(&name), &[format!("variant={}", v.name())])
+                .unwrap_or_else(|e| panic!("{name} --set variant={v}: {e}"));
             assert_eq!(c.variant, v, "{name}");
             assert_eq!(c.model, p.config(), "{name}");
-            match v {
-                Variant::None => assert!(c.teacher.is_none(), "{name}"),
-                _ => assert_eq!(c.teacher, Some(Preset::Tcp26m.config()), "{name}"),
-            }
+            assert_eq!(c.teacher, Some(Preset::Tcp26m.config()), "{name}");
+            assert_eq!(
+                (&c.budget, &c.loader),
+                (&plain.budget, &plain.loader),
+                "{name}"
+            );
             reference_optimiser(&c, &name);
-            n += 1;
         }
+        assert_eq!(load(&name).variant, Variant::Bucketkd, "{name}");
+        // plain training is the base config, not this one with a teacher
+        let e = RunConfig::load(&root().join(&name), &["variant=none".into()]).unwrap_err();
+        assert!(e.to_string().contains("without a teacher"), "{e}");
     }
     let files = std::fs::read_dir(root().join("configs/distill"))
         .unwrap()
         .count();
-    assert_eq!(files, n, "a config in configs/distill is not checked here");
+    assert_eq!(
+        files,
+        students.len(),
+        "a config in configs/distill is not checked here"
+    );
+}
+
+#[test]
+fn a_preset_name_takes_the_input_size_of_the_data() {
+    let c = RunConfig::from_toml_str(
+        "model = \"tcp-5.4m\"\n[data.image]\nheight = 64\nwidth = 224\n",
+        "x.toml",
+        &["model.dropout=0.0".into()],
+    )
+    .unwrap();
+    let mut want = Preset::Tcp5m.config().with_input(64, 224);
+    want.dropout = 0.0;
+    assert_eq!(c.model, want);
+    let e = RunConfig::from_toml_str("model = \"tcp-1m\"\n", "x.toml", &[]).unwrap_err();
+    assert!(e.to_string().contains("tcp-1m"), "{e}");
+    let e = RunConfig::from_toml_str("base = \"a.toml\"\nmodel = \"tcp-5.4m\"\n", "x.toml", &[])
+        .unwrap_err();
+    assert!(e.to_string().contains("base"), "{e}");
 }
 
 #[test]

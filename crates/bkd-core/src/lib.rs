@@ -22,4 +22,4 @@ pub mod tcp_io;
 pub mod toml_file;
 
 pub use error::{Error, Result};
-pub use toml_file::{TomlError, read_toml};
+pub use toml_file::{TomlError, read_toml, read_toml_with_base};

@@ -226,15 +226,26 @@ fn yes() -> bool {
 
 impl RunConfig {
     /// Parses TOML text (`origin` names it in errors) after applying
-    /// `--set` overrides, and validates the result.
+    /// `--set` overrides, and validates the result. A `base` key is refused
+    /// here: only [`RunConfig::load`] knows the folder a base path is
+    /// relative to.
     pub fn from_toml_str(text: &str, origin: &str, overrides: &[String]) -> Result<Self> {
         let value: toml::Table = toml::from_str(text)
             .map_err(|e| Error::config(origin, format!("not valid TOML: {e}")))?;
+        if value.contains_key(bkd_core::toml_file::BASE_KEY) {
+            return Err(Error::config(
+                origin,
+                "a `base` is read relative to the config's file: load the file (RunConfig::load)",
+            ));
+        }
         Self::from_table(value, origin, overrides)
     }
 
-    /// [`RunConfig::from_toml_str`] of a table already parsed.
+    /// [`RunConfig::from_toml_str`] of a table already parsed: `model` and
+    /// `teacher` given as preset names expanded ([`expand_presets`]), then
+    /// the `--set` overrides, then the typed config, validated.
     fn from_table(mut value: toml::Table, origin: &str, overrides: &[String]) -> Result<Self> {
+        expand_presets(&mut value, origin)?;
         apply_overrides(&mut value, overrides)?;
         let cfg: RunConfig = value
             .try_into()
@@ -243,9 +254,11 @@ impl RunConfig {
         Ok(cfg)
     }
 
-    /// Reads a TOML file (see [`RunConfig::from_toml_str`]).
+    /// Reads a TOML file (see [`RunConfig::from_toml_str`]) with its `base`
+    /// chain resolved (`base = "other.toml"`, relative to the file: the
+    /// file merged over it, tables key by key; `bkd_core::toml_file`).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
-        let value: toml::Table = bkd_core::read_toml(path)?;
+        let (value, _) = bkd_core::read_toml_with_base(path)?;
         Self::from_table(value, &path.display().to_string(), overrides)
     }
 
@@ -386,6 +399,39 @@ impl RunConfig {
             (None, None) => 0,
         }
     }
+}
+
+/// `model = "tcp-5.4m"` / `teacher = "tcp-26.6m"`: a preset name instead
+/// of the architecture table, expanded to the preset's architecture
+/// (`bkd_tcp::Preset::config`) at the input size of `[data.image]` when
+/// the config sets one (else the preset's 256×900). `--set model.…`
+/// overrides apply to the expanded table.
+pub fn expand_presets(value: &mut toml::Table, origin: &str) -> Result<()> {
+    let image = value
+        .get("data")
+        .and_then(|d| d.get("image"))
+        .and_then(|i| {
+            Some((
+                i.get("height")?.as_integer()?,
+                i.get("width")?.as_integer()?,
+            ))
+        });
+    for key in ["model", "teacher"] {
+        let Some(toml::Value::String(name)) = value.get(key) else {
+            continue;
+        };
+        let preset: bkd_tcp::Preset = name
+            .parse()
+            .map_err(|e: bkd_tcp::Error| Error::config(key, format!("{origin}: {e}")))?;
+        let mut arch = preset.config();
+        if let Some((h, w)) = image {
+            (arch.image_height, arch.image_width) = (h, w);
+        }
+        let table = toml::Value::try_from(arch)
+            .map_err(|e| Error::config(key, format!("{origin}: {e}")))?;
+        value.insert(key.to_string(), table);
+    }
+    Ok(())
 }
 
 /// Applies `key=value` overrides to a TOML tree: `key` is a dotted path
