@@ -13,6 +13,12 @@
 //! input size, model, controller, once per model path (`--loop-paths`),
 //! with `--threads` intra-op threads for the model. Timings are printed and
 //! written as JSON; nothing asserts them.
+//!
+//! The world part runs once per look of `--visuals` (default plain and
+//! varied, side by side: two passes each, the second in reverse order, so
+//! that a machine whose load drifts weighs on both alike) and prints the
+//! varied/plain ratio of the per-frame cost; the closed loop drives in
+//! `--loop-visuals`.
 
 use anyhow::{Context, Result};
 use bkd_sim::eval::{EVAL_DT, RouteInfo, SensorFrame, to_ego};
@@ -21,6 +27,7 @@ use bkd_sim::route::RoutePlanner;
 use bkd_sim::scenario::{Scenario, ScenarioKind, route_set};
 use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
 use bkd_sim::tcp_policy::{ControlOptions, FrameTiming, ModelPath, TcpPolicy};
+use bkd_sim::visuals::VisualsMode;
 use bkd_tcp::infer::{InferOptions, Layout, Precision};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -61,6 +68,42 @@ pub struct Args {
     /// the zoo); e.g. `64x224` for the experiment configs' reduced input.
     #[arg(long)]
     input: Option<String>,
+    /// Looks of the world part, side by side: `plain`, `varied`.
+    #[arg(long, value_delimiter = ',', default_values_t = vec!["plain".to_string(), "varied".to_string()])]
+    visuals: Vec<String>,
+    /// Look of the closed-loop part.
+    #[arg(long, default_value = "varied")]
+    loop_visuals: String,
+}
+
+fn parse_visuals(s: &str) -> Result<VisualsMode> {
+    VisualsMode::from_name(s).with_context(|| format!("visuals '{s}': use plain or varied"))
+}
+
+/// Seconds of (sim, render, JPEG) and JPEG bytes over `frames` frames of
+/// the bench scene in look `mode`.
+fn world_pass(mode: VisualsMode, w: u32, h: u32, frames: usize) -> Result<[f64; 4]> {
+    let sc = Scenario::build_with(ScenarioKind::SignalizedJunctionLeftTurn, 3, mode)?;
+    let mut world = sc.world.clone();
+    let mut expert = Expert::default();
+    let mut cams = Cameras::new(w, h);
+    let mut t = [0.0; 4];
+    for _ in 0..frames {
+        let t0 = Instant::now();
+        let out = expert.act(&world, &sc.route);
+        world.step(&out.control);
+        let t1 = Instant::now();
+        let imgs = cams.render(&world);
+        let t2 = Instant::now();
+        for img in &imgs {
+            t[3] += encode_jpeg(img, JPEG_QUALITY)?.len() as f64;
+        }
+        let t3 = Instant::now();
+        t[0] += (t1 - t0).as_secs_f64();
+        t[1] += (t2 - t1).as_secs_f64();
+        t[2] += (t3 - t2).as_secs_f64();
+    }
+    Ok(t)
 }
 
 /// The closed-loop model's architecture: the preset at `--input`'s size.
@@ -130,7 +173,8 @@ fn closed_loop(
         .into_iter()
         .find(|r| r.kind == ScenarioKind::SignalizedJunctionLeftTurn)
         .context("route set has no SignalizedJunctionLeftTurn")?;
-    let sc = Scenario::build(spec.kind, spec.seed)?;
+    let spec = spec.with_visuals(parse_visuals(&a.loop_visuals)?);
+    let sc = Scenario::for_route(&spec)?;
     let mut world = sc.world.clone();
     world.dt = EVAL_DT;
     bkd_sim::eval::Policy::reset(
@@ -201,45 +245,56 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 pub fn run(a: Args) -> Result<()> {
     let mut rows = vec![];
     println!(
-        "bkd bench sim: 1 thread, scenario SignalizedJunctionLeftTurn (junction, traffic), {} frames per size",
+        "bkd bench sim: 1 thread, scenario SignalizedJunctionLeftTurn (junction, traffic), {} frames per size and look (2 passes of {})",
+        2 * a.frames,
         a.frames
     );
+    let modes = a
+        .visuals
+        .iter()
+        .map(|s| parse_visuals(s))
+        .collect::<Result<Vec<_>>>()?;
     for size in &a.sizes {
         let (w, h) = parse_size(size)?;
-        let sc = Scenario::build(ScenarioKind::SignalizedJunctionLeftTurn, 3)?;
-        let mut world = sc.world.clone();
-        let mut expert = Expert::default();
-        let mut cams = Cameras::new(w, h);
-        let (mut t_sim, mut t_render, mut t_jpeg, mut bytes) = (0.0, 0.0, 0.0, 0usize);
-        for _ in 0..a.frames {
-            let t0 = Instant::now();
-            let out = expert.act(&world, &sc.route);
-            world.step(&out.control);
-            let t1 = Instant::now();
-            let imgs = cams.render(&world);
-            let t2 = Instant::now();
-            for img in &imgs {
-                bytes += encode_jpeg(img, JPEG_QUALITY)?.len();
+        let mut sums = vec![[0.0f64; 4]; modes.len()];
+        for pass in 0..2 {
+            for k in 0..modes.len() {
+                let k = if pass == 0 { k } else { modes.len() - 1 - k };
+                let t = world_pass(modes[k], w, h, a.frames)?;
+                for (s, v) in sums[k].iter_mut().zip(t) {
+                    *s += v;
+                }
             }
-            let t3 = Instant::now();
-            t_sim += (t1 - t0).as_secs_f64();
-            t_render += (t2 - t1).as_secs_f64();
-            t_jpeg += (t3 - t2).as_secs_f64();
         }
-        let n = a.frames.max(1) as f64;
-        let total = t_sim + t_render + t_jpeg;
-        let fps = n / total.max(1e-12);
-        println!(
-            "{w}x{h}: {fps:8.1} frames/s/core  (per frame: sim {:.2} ms, render 3 cams {:.2} ms, jpeg q20 {:.2} ms; {:.0} KiB/frame)",
-            t_sim / n * 1e3,
-            t_render / n * 1e3,
-            t_jpeg / n * 1e3,
-            bytes as f64 / n / 1024.0
-        );
-        rows.push(serde_json::json!({
-            "width": w, "height": h, "frames": a.frames, "fps_per_core": fps,
-            "sim_ms": t_sim / n * 1e3, "render_ms": t_render / n * 1e3, "jpeg_ms": t_jpeg / n * 1e3,
-        }));
+        let n = 2.0 * a.frames.max(1) as f64;
+        let mut per_frame = vec![];
+        for (mode, [t_sim, t_render, t_jpeg, bytes]) in modes.iter().zip(&sums) {
+            let total = t_sim + t_render + t_jpeg;
+            let fps = n / total.max(1e-12);
+            per_frame.push(total / n * 1e3);
+            println!(
+                "{w}x{h} {:<6}: {fps:8.1} frames/s/core  (per frame: sim {:.2} ms, render 3 cams {:.2} ms, jpeg q20 {:.2} ms; {:.0} KiB/frame)",
+                mode.name(),
+                t_sim / n * 1e3,
+                t_render / n * 1e3,
+                t_jpeg / n * 1e3,
+                bytes / n / 1024.0
+            );
+            rows.push(serde_json::json!({
+                "width": w, "height": h, "visuals": mode.name(), "frames": 2 * a.frames,
+                "fps_per_core": fps, "sim_ms": t_sim / n * 1e3, "render_ms": t_render / n * 1e3,
+                "jpeg_ms": t_jpeg / n * 1e3, "frame_ms": total / n * 1e3,
+            }));
+        }
+        if let (Some(p), Some(v)) = (
+            modes.iter().position(|m| m.is_plain()),
+            modes.iter().position(|m| !m.is_plain()),
+        ) {
+            println!(
+                "{w}x{h}: varied / plain per frame = {:.3}",
+                per_frame[v] / per_frame[p].max(1e-12)
+            );
+        }
     }
     let mut loops = vec![];
     if a.loop_frames > 0 {
@@ -262,11 +317,12 @@ pub fn run(a: Args) -> Result<()> {
             }
         };
         println!(
-            "closed loop: {} at {}x{} driving (fusion only_traj), cameras {}, {} frames after 1 warm-up, model on {} threads{}",
+            "closed loop: {} at {}x{} driving (fusion only_traj), cameras {} ({} look), {} frames after 1 warm-up, model on {} threads{}",
             a.model,
             c.image_height,
             c.image_width,
             a.loop_size,
+            a.loop_visuals,
             a.loop_frames,
             a.threads,
             if a.weights.is_none() {

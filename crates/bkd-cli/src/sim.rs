@@ -4,10 +4,11 @@
 //! metrics.
 
 use anyhow::{Context, Result, bail};
-use bkd_sim::clip::{ClipInfo, GenConfig, generate};
+use bkd_sim::clip::{ClipInfo, GenConfig, generate_with};
 use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate_pool, file_fnv1a64};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::route_set;
+use bkd_sim::visuals::VisualsMode;
 use bkd_tcp::{FusionMode, PostProcess};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -50,6 +51,17 @@ struct GenArgs {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// The clips' look: `plain` (one look, the clips of before visual
+    /// variety, byte for byte) or `varied` (weather and time of day from
+    /// the weather id, actor sizes and colours, marking wear and buildings
+    /// per instance; docs/sim.md, "Visual variety"). Plain by default
+    /// while the closed loop (`bkd sim eval`) drives the plain look only.
+    #[arg(long, default_value = "plain", value_parser = parse_visuals)]
+    visuals: VisualsMode,
+}
+
+fn parse_visuals(s: &str) -> Result<VisualsMode, String> {
+    VisualsMode::from_name(s).ok_or_else(|| format!("'{s}': use plain or varied"))
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -203,7 +215,7 @@ fn run_gen(g: GenArgs) -> Result<()> {
         }
     };
     let t0 = std::time::Instant::now();
-    let infos = pool.install(|| generate(&cfg, &report))?;
+    let infos = pool.install(|| generate_with(&cfg, g.visuals, &report))?;
     if let Some(b) = &bar {
         b.finish();
     }

@@ -126,6 +126,7 @@ fn agent_per_frame_path_matches_tcp_policy() {
         id: 0,
         kind: ScenarioKind::SignalizedJunctionLeftTurn,
         seed: 17,
+        visuals: bkd_sim::visuals::VisualsMode::Plain,
     };
     let sc = Scenario::build(spec.kind, spec.seed).unwrap();
     let (route, mut world) = (sc.route.clone(), sc.world.clone());

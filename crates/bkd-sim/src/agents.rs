@@ -308,6 +308,9 @@ pub struct Walker {
     pub pause_s: f64,
     /// Time spent standing there so far, seconds.
     pub paused: f64,
+    /// Its own size and clothing ([`crate::visuals`]); `None`: the plain
+    /// look (footprint 0.6 × 0.6 m, 1.8 m tall).
+    pub look: Option<crate::visuals::WalkerLook>,
 }
 
 impl Walker {
@@ -324,7 +327,7 @@ impl Walker {
         Obb {
             c: self.pos(),
             yaw: self.yaw(),
-            half: [0.3, 0.3],
+            half: self.look.map_or([0.3, 0.3], |l| [l.half[0], l.half[1]]),
         }
     }
     /// Velocity, m/s.

@@ -14,6 +14,7 @@ use crate::metrics::{Criteria, EndReason, RouteMonitor};
 use crate::route::{Route, RoutePlanner};
 use crate::scenario::{RouteSpec, Scenario, ScenarioKind};
 use crate::sensors::{CAMERA_DIRS, Cameras, Imu, JPEG_QUALITY, encode_jpeg, sensors_json};
+use crate::visuals::{Visuals, VisualsMode, WeatherPreset};
 use crate::world::{EGO_ID, LIGHT_ID_BASE, World};
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -75,6 +76,7 @@ pub fn clip_spec(k: usize, seed: u64) -> RouteSpec {
         seed: seed
             .wrapping_mul(0x2545_F491_4F6C_DD1D)
             .wrapping_add(k as u64 * 977 + 17),
+        visuals: VisualsMode::Plain,
     }
 }
 
@@ -83,7 +85,25 @@ fn r3(v: f64) -> f64 {
     (v * 1e4).round() / 1e4
 }
 
-fn weather_json(id: u32) -> Value {
+/// The annotation's `weather`: in the varied look CARLA's preset of the id
+/// (what the cameras show; the sun's azimuth as drawn), in the plain look
+/// the numbers written before the looks existed (annotation only).
+fn weather_json(id: u32, visuals: &Visuals) -> Value {
+    if visuals.varied() {
+        let p = WeatherPreset::of(id);
+        return json!({
+            "id": id,
+            "name": p.name,
+            "cloudiness": r3(p.cloudiness),
+            "precipitation": r3(p.precipitation),
+            "precipitation_deposits": r3(p.precipitation_deposits),
+            "wind_intensity": r3(p.wind_intensity),
+            "sun_azimuth_angle": r3(visuals.sun_azimuth_deg),
+            "sun_altitude_angle": r3(p.sun_altitude_angle),
+            "fog_density": r3(p.fog_density),
+            "wetness": r3(p.wetness() * 100.0),
+        });
+    }
     let f = id as f64;
     json!({
         "id": id,
@@ -237,13 +257,15 @@ pub fn annotation(
         if d > ANNO_RADIUS_M {
             continue;
         }
+        // the footprint and box the walker has (its own in the varied look)
+        let half = w.look.map_or([0.3, 0.3, 0.9], |l| l.half.map(r3));
         boxes.push(json!({
             "class": "walker",
             "id": w.id,
             "location": [r3(p.x), r3(p.y), 0.0],
             "rotation": [0.0, 0.0, deg(w.yaw())],
-            "center": [r3(p.x), r3(p.y), 0.9],
-            "extent": [0.3, 0.3, 0.9],
+            "center": [r3(p.x), r3(p.y), half[2]],
+            "extent": half,
             // CARLA records walker speeds as 0; readers recover them from positions
             "speed": 0.0,
             "distance": r3(d),
@@ -315,7 +337,7 @@ pub fn annotation(
         "next_command": cmds.far.1,
         "should_brake": cmds.should_brake,
         "only_ap_brake": false,
-        "weather": weather_json(weather),
+        "weather": weather_json(weather, &world.visuals),
         "acceleration": imu.0.map(r3),
         "angular_velocity": imu.1.map(r3),
         "sensors": sensors_json(world, width, height),
@@ -351,7 +373,7 @@ pub fn write_clip(
     height: u32,
     max_frames: Option<usize>,
 ) -> Result<ClipInfo, SimError> {
-    let sc = Scenario::build(spec.kind, spec.seed)?;
+    let sc = Scenario::for_route(spec)?;
     let name = sc.folder_name(spec.id);
     let fin = root.join(&name);
     let dir = root.join(format!(".{name}.partial"));
@@ -411,7 +433,7 @@ pub fn write_clip(
     };
     let (rc, _) = mon.finish(&world);
     let ends_waiting = end == EndReason::FrameLimit && world.ego.speed < WAITING_SPEED;
-    let meta = json!({
+    let mut meta = json!({
         "scenario": sc.kind.name(),
         "town": sc.town,
         "route": spec.id,
@@ -427,6 +449,15 @@ pub fn write_clip(
         "ends_waiting": ends_waiting,
         "generator": "bkd-sim (synthetic stand-in for CARLA 0.9.15 + Think2Drive)",
     });
+    if sc.world.visuals.varied()
+        && let Some(m) = meta.as_object_mut()
+    {
+        m.insert("visuals".into(), json!(spec.visuals.name()));
+        m.insert(
+            "weather_preset".into(),
+            json!(WeatherPreset::of(sc.weather).name),
+        );
+    }
     let text =
         serde_json::to_vec_pretty(&meta).map_err(|e| SimError::json(dir.join("meta.json"), e))?;
     write(&dir.join("meta.json"), &text)?;
@@ -445,10 +476,21 @@ pub fn write_clip(
     })
 }
 
-/// Records `cfg.clips` clips in parallel (rayon); `progress` is called once
-/// per finished clip with (done, total, info). Results are in clip order.
+/// Records `cfg.clips` clips in parallel (rayon) in the plain look;
+/// `progress` is called once per finished clip with (done, total, info).
+/// Results are in clip order.
 pub fn generate(
     cfg: &GenConfig,
+    progress: &(dyn Fn(usize, usize, &ClipInfo) + Sync),
+) -> Result<Vec<ClipInfo>, SimError> {
+    generate_with(cfg, VisualsMode::Plain, progress)
+}
+
+/// [`generate`] in the look `visuals` (clip `k` is
+/// `clip_spec(k, seed).with_visuals(visuals)`).
+pub fn generate_with(
+    cfg: &GenConfig,
+    visuals: VisualsMode,
     progress: &(dyn Fn(usize, usize, &ClipInfo) + Sync),
 ) -> Result<Vec<ClipInfo>, SimError> {
     std::fs::create_dir_all(&cfg.out).map_err(|e| SimError::io(&cfg.out, e))?;
@@ -457,7 +499,7 @@ pub fn generate(
         .into_par_iter()
         .map(|k| {
             let info = write_clip(
-                &clip_spec(k, cfg.seed),
+                &clip_spec(k, cfg.seed).with_visuals(visuals),
                 &cfg.out,
                 cfg.width,
                 cfg.height,
@@ -513,6 +555,7 @@ mod tests {
             id: 8,
             kind: ScenarioKind::ConstructionObstacle,
             seed: 5,
+            visuals: VisualsMode::Plain,
         };
         let info = write_clip(&spec, root.path(), 48, 27, Some(3)).unwrap();
         assert!(!info.replaced);

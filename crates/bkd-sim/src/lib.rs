@@ -8,6 +8,8 @@
 //! - [`route`], [`scenario`]: routes, commands, the 8 scenario types, route set.
 //! - [`expert`]: the privileged rule-based driver.
 //! - [`sensors`]: the camera rig and rendering of the three front cameras.
+//! - [`visuals`]: visual variety per instance (weather and time of day,
+//!   actor sizes and colours, marking wear, buildings), or the plain look.
 //! - [`light_view`]: whether a camera planner can see its own traffic light.
 //! - [`clip`]: the Bench2Drive clip writer (`sim gen`).
 //! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the evaluator.
@@ -36,6 +38,7 @@ pub mod scenario;
 pub mod sensors;
 pub mod signals;
 pub mod tcp_policy;
+pub mod visuals;
 pub mod world;
 
 #[cfg(test)]

@@ -212,8 +212,8 @@ pub struct Map {
 
 const GRASS: Rgb = [86, 120, 70];
 const WALK: Rgb = [170, 168, 160];
-const ASPHALT: Rgb = [70, 70, 74];
-const WHITE: Rgb = [230, 230, 230];
+pub(crate) const ASPHALT: Rgb = [70, 70, 74];
+pub(crate) const WHITE: Rgb = [230, 230, 230];
 const YELLOW: Rgb = [220, 190, 60];
 
 fn rect(c0: V2, c1: V2, half_w: f64) -> Vec<[f32; 2]> {

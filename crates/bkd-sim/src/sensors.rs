@@ -47,8 +47,13 @@ impl Cameras {
             height,
         }
     }
-    /// Renders (front_left, front, front_right).
+    /// Renders (front_left, front, front_right) with the world's own look
+    /// ([`World::visuals`]: the clip writer and the closed loop both draw
+    /// through here, so they show the same world).
     pub fn render(&mut self, world: &World) -> [RgbImage; 3] {
+        if *self.renderer.style() != world.visuals.style {
+            self.renderer.set_style(world.visuals.style.clone());
+        }
         let scene = world.render_scene(false);
         let xy = world.ego.pos.f32();
         let yaw = world.ego.yaw as f32;

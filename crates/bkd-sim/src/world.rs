@@ -17,6 +17,7 @@ use crate::geom::{Obb, Polyline, V2};
 use crate::map::{LaneKind, Map, Turn};
 use crate::render::scene::Rgb;
 pub use crate::signals::{LightState, SignalTiming, SignalTrigger};
+use crate::visuals::Visuals;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -80,7 +81,13 @@ pub struct World {
     pub next_id: u32,
     /// Ids of actors the ego touches after the last step, sorted.
     pub contacts: Vec<(ContactKind, u32)>,
+    /// The instance's look (plain unless the scenario drew one), which
+    /// also gives actors added later their sizes and colours.
+    pub visuals: Visuals,
 }
+
+/// Colour of a parked car of the plain look ([`World::add_parked`]).
+pub const PARKED_GREY: Rgb = [120, 120, 130];
 
 /// Actor id of the ego.
 pub const EGO_ID: u32 = 1;
@@ -144,6 +151,7 @@ impl World {
             ego_route: None,
             next_id: 100,
             contacts: vec![],
+            visuals: Visuals::plain(),
         }
         .with_nodes(n)
     }
@@ -202,6 +210,11 @@ impl World {
             change_from: 0.0,
             accel: 0.0,
         });
+        if let (Some((half, color)), Some(v)) =
+            (self.visuals.vehicle_look(id), self.vehicles.last_mut())
+        {
+            (v.half, v.color) = (half, color);
+        }
         self.vehicles.len() - 1
     }
 
@@ -216,8 +229,13 @@ impl World {
                 half: [2.3, 1.0],
             },
             half_z: 0.75,
-            color: [120, 120, 130],
+            color: PARKED_GREY,
         });
+        if let (Some((half, color)), Some(p)) =
+            (self.visuals.vehicle_look(id), self.parked.last_mut())
+        {
+            (p.obb.half, p.half_z, p.color) = ([half[0], half[1]], half[2], color);
+        }
     }
 
     /// Adds a parked vehicle with half sizes `half` (length, width,
@@ -267,6 +285,7 @@ impl World {
             pause_at: f64::INFINITY,
             pause_s: 0.0,
             paused: 0.0,
+            look: self.visuals.walker_look(id),
         });
         self.walkers.len() - 1
     }

@@ -13,7 +13,9 @@
 use bkd_sim::SimError;
 use bkd_sim::agents::Control;
 use bkd_sim::clip::{clip_spec, write_clip};
-use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RouteInfo, RunRecord, SensorFrame, run_route};
+use bkd_sim::eval::{
+    EvalConfig, ExpertPolicy, Policy, RouteInfo, RunRecord, SensorFrame, run_route,
+};
 use bkd_sim::metrics::Criteria;
 use bkd_sim::scenario::{ScenarioKind, route_set};
 use bkd_sim::world::World;
@@ -115,5 +117,8 @@ fn plain_closed_loop_is_the_bytes_of_c19fdf7() {
         policy.h = fnv(policy.h, &serde_json::to_vec(&res).unwrap());
     }
     println!("plain closed loop: {:#018x}", policy.h);
-    assert_eq!(policy.h, PLAIN_LOOP_FNV, "plain closed loop drifted from c19fdf7");
+    assert_eq!(
+        policy.h, PLAIN_LOOP_FNV,
+        "plain closed loop drifted from c19fdf7"
+    );
 }

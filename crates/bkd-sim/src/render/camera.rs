@@ -63,6 +63,11 @@ pub struct RenderStyle {
     pub lamp_min_radius_px: f32,
     /// Ground farther than this (depth, metres) is drawn as fog. Default 1000.
     pub max_ground_distance_m: f32,
+    /// Colour of the light on boxes (a per-channel factor of their shaded
+    /// colour: dim and warm at sunset, dim under rain). The ground's
+    /// polygons carry their light already ([`crate::visuals`]).
+    /// Default `[1, 1, 1]`.
+    pub light: [f32; 3],
 }
 
 impl Default for RenderStyle {
@@ -77,6 +82,7 @@ impl Default for RenderStyle {
             ground_texture: 0.025,
             lamp_min_radius_px: 2.0,
             max_ground_distance_m: 1000.0,
+            light: [1.0, 1.0, 1.0],
         }
     }
 }
@@ -98,6 +104,11 @@ impl Renderer {
     /// The style it draws with.
     pub fn style(&self) -> &RenderStyle {
         &self.style
+    }
+
+    /// Draws with `style` from now on (the ground index is kept).
+    pub fn set_style(&mut self, style: RenderStyle) {
+        self.style = style;
     }
 
     /// Renders `scene` from `cam` into a `width × height` image; rebuilds
@@ -403,7 +414,8 @@ impl Frame<'_> {
             }
             let n_w = axes_w[axis].map(|x| x * sign);
             let lit = self.style.ambient + (1.0 - self.style.ambient) * dot(n_w, self.sun).max(0.0);
-            let color = base.map(|c| c * lit);
+            let light = self.style.light;
+            let color = [0, 1, 2].map(|k| base[k] * lit * light[k]);
             self.draw_face(&idx.map(|i| corners[i]), n_c, dpl, color);
         }
     }

@@ -48,12 +48,11 @@ impl World {
             ));
         }
         for w in &self.walkers {
-            boxes.extend(walker_boxes(
-                w.pos().f32(),
-                w.yaw() as f32,
-                [0.25, 0.3, 0.9],
-                [200, 120, 90],
-            ));
+            let (half, color) = match w.look {
+                Some(l) => (h32(l.half), l.color),
+                None => ([0.25, 0.3, 0.9], [200, 120, 90]),
+            };
+            boxes.extend(walker_boxes(w.pos().f32(), w.yaw() as f32, half, color));
         }
         let lights = (0..self.map.lights.len())
             .map(|i| {

@@ -13,6 +13,7 @@ use crate::agents::{Behavior, Spawner, Trigger};
 use crate::geom::{Polyline, V2};
 use crate::map::{JUNCTION_HALF, Map};
 use crate::route::Route;
+use crate::visuals::{Visuals, VisualsMode};
 use crate::world::{SignalTiming, World};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -130,7 +131,9 @@ pub struct Scenario {
     pub seed: u64,
     /// Town name (map layout).
     pub town: &'static str,
-    /// Weather id (annotation only: the renderer has one look).
+    /// Weather id, CARLA's preset order
+    /// ([`crate::visuals::WEATHER_PRESETS`]): what the cameras show in the
+    /// varied look, annotation only in the plain one.
     pub weather: u32,
     /// The initial world.
     pub world: World,
@@ -284,7 +287,27 @@ impl Scenario {
     /// draws the weather and the arm the ego starts on, then the type's own
     /// step (one function per type) builds the map, the ego's route, the
     /// other actors and the scenario zone.
+    ///
+    /// The plain look ([`VisualsMode::Plain`]); [`Scenario::build_with`]
+    /// draws the varied one, [`Scenario::for_route`] the route's.
     pub fn build(kind: ScenarioKind, seed: u64) -> Result<Scenario, SimError> {
+        Self::build_with(kind, seed, VisualsMode::Plain)
+    }
+
+    /// The instance of `route` (its type, seed and look).
+    pub fn for_route(route: &RouteSpec) -> Result<Scenario, SimError> {
+        Self::build_with(route.kind, route.seed, route.visuals)
+    }
+
+    /// [`Scenario::build`] in the look `visuals`: the same scenario (the
+    /// look has a random stream of its own, so every draw of the scenario's
+    /// stays), then, when varied, [`World::apply_visuals`] with the look
+    /// drawn from the type, the seed and the weather id.
+    pub fn build_with(
+        kind: ScenarioKind,
+        seed: u64,
+        visuals: VisualsMode,
+    ) -> Result<Scenario, SimError> {
         let mut rng = rng_for(kind, seed);
         let weather = rng.gen_range(0..14u32);
         let arm = rng.gen_range(0..4usize);
@@ -319,6 +342,11 @@ impl Scenario {
         };
         let mut world = world;
         world.ego_route = Some(route.path.clone());
+        let k = ScenarioKind::ALL
+            .iter()
+            .position(|&x| x == kind)
+            .unwrap_or(0);
+        world.apply_visuals(Visuals::draw(visuals, k as u64, seed, weather));
         let town = world.map.layout.town();
         Ok(Scenario {
             kind,
@@ -353,6 +381,16 @@ pub struct RouteSpec {
     pub kind: ScenarioKind,
     /// Instance seed.
     pub seed: u64,
+    /// The look it is drawn in (not written when plain).
+    #[serde(skip_serializing_if = "VisualsMode::is_plain")]
+    pub visuals: VisualsMode,
+}
+
+impl RouteSpec {
+    /// The same route in the look `visuals`.
+    pub fn with_visuals(self, visuals: VisualsMode) -> Self {
+        RouteSpec { visuals, ..self }
+    }
 }
 
 fn ser_kind<S: serde::Serializer>(k: &ScenarioKind, s: S) -> Result<S::Ok, S::Error> {
@@ -360,7 +398,8 @@ fn ser_kind<S: serde::Serializer>(k: &ScenarioKind, s: S) -> Result<S::Ok, S::Er
 }
 
 /// The default route set: `per_type` instances of every type, interleaved
-/// (route `i` has type `i mod 16`, instance `i / 16`), seeded from `seed`.
+/// (route `i` has type `i mod 16`, instance `i / 16`), seeded from `seed`,
+/// in the plain look ([`RouteSpec::with_visuals`] for another).
 pub fn route_set(per_type: usize, seed: u64) -> Vec<RouteSpec> {
     let n = ScenarioKind::ALL.len();
     let mut out = vec![];
@@ -372,6 +411,7 @@ pub fn route_set(per_type: usize, seed: u64) -> Vec<RouteSpec> {
                 seed: seed
                     .wrapping_mul(7_654_321)
                     .wrapping_add((inst * n + k) as u64 + 1000),
+                visuals: VisualsMode::Plain,
             });
         }
     }

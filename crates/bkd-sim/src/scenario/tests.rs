@@ -92,6 +92,7 @@ fn the_expert_passes_a_blocked_lane_in_the_lane_to_its_left() {
         id: 0,
         kind: ScenarioKind::Accident,
         seed: 3,
+        visuals: crate::visuals::VisualsMode::Plain,
     };
     let (r, end) = run_route(&spec, &mut ExpertPolicy::default(), &cfg());
     assert_eq!(r.score, 100.0, "{:?}", r.events);
