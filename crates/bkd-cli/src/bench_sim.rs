@@ -257,9 +257,10 @@ pub fn run(a: Args) -> Result<()> {
     for size in &a.sizes {
         let (w, h) = parse_size(size)?;
         let mut sums = vec![[0.0f64; 4]; modes.len()];
-        for pass in 0..2 {
-            for k in 0..modes.len() {
-                let k = if pass == 0 { k } else { modes.len() - 1 - k };
+        let forward: Vec<usize> = (0..modes.len()).collect();
+        let backward: Vec<usize> = forward.iter().rev().copied().collect();
+        for order in [forward, backward] {
+            for k in order {
                 let t = world_pass(modes[k], w, h, a.frames)?;
                 for (s, v) in sums[k].iter_mut().zip(t) {
                     *s += v;

@@ -5,17 +5,63 @@
 //! the expert in both looks (20 Hz, scored as the closed loop scores it)
 //! and prints each type's mean driving score and the overall means.
 //!
-//! `cargo run --release -p bkd-sim --example visuals_expert -- [PER_TYPE] [SEED] [-v]`
+//! `cargo run --release -p bkd-sim --example visuals_expert -- [PER_TYPE] [SEED] [-v] [--cost] [--snap=DIR]`
 //!
 //! (defaults 5 and 0: the default route set; the experiments' test routes
-//! are `3 1000003`). `-v` prints the routes below 100.
+//! are `3 1000003`). `-v` prints the routes below 100. `--cost` also times
+//! a frame (expert step, three cameras, JPEG q20) of `bkd bench sim`'s
+//! scene in both looks, side by side (`bkd bench sim --visuals
+//! plain,varied` measures the same). `--snap=DIR` writes the front camera
+//! of one instance per type in both looks into DIR.
 
 use bkd_sim::eval::EVAL_DT;
 use bkd_sim::expert::Expert;
 use bkd_sim::metrics::{Criteria, RouteMonitor, RouteResult};
 use bkd_sim::scenario::{RouteSpec, Scenario, ScenarioKind, route_set};
+use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
 use bkd_sim::visuals::VisualsMode;
 use rayon::prelude::*;
+use std::time::Instant;
+
+/// Seconds per frame (expert step + three cameras + JPEG) over `frames`
+/// frames of the bench scene in look `mode`.
+fn frame_cost(mode: VisualsMode, w: u32, h: u32, frames: usize) -> f64 {
+    let sc = Scenario::build_with(ScenarioKind::SignalizedJunctionLeftTurn, 3, mode)
+        .expect("bench scene");
+    let mut world = sc.world.clone();
+    let mut ex = Expert::default();
+    let mut cams = Cameras::new(w, h);
+    let t0 = Instant::now();
+    for _ in 0..frames {
+        let c = ex.act(&world, &sc.route).control;
+        world.step(&c);
+        for img in cams.render(&world) {
+            std::hint::black_box(encode_jpeg(&img, JPEG_QUALITY).expect("jpeg"));
+        }
+    }
+    t0.elapsed().as_secs_f64() / frames as f64
+}
+
+/// Plain and varied side by side: two passes each, the second in reverse
+/// order.
+fn cost() {
+    for (w, h) in [(464, 261), (400, 225), (1600, 900)] {
+        let frames = if w > 1000 { 6 } else { 30 };
+        let mut t = [0.0; 2];
+        for order in [[0, 1], [1, 0]] {
+            for m in order {
+                let mode = [VisualsMode::Plain, VisualsMode::Varied][m];
+                t[m] += frame_cost(mode, w, h, frames) / 2.0;
+            }
+        }
+        println!(
+            "{w}x{h}: plain {:.2} ms, varied {:.2} ms per frame; varied / plain = {:.3}",
+            t[0] * 1e3,
+            t[1] * 1e3,
+            t[1] / t[0]
+        );
+    }
+}
 
 /// The expert on `spec` in the route's own look.
 fn drive(spec: &RouteSpec) -> RouteResult {
@@ -57,6 +103,20 @@ fn main() {
     let pos: Vec<&String> = args.iter().filter(|a| !a.starts_with('-')).collect();
     let per: usize = pos.first().and_then(|s| s.parse().ok()).unwrap_or(5);
     let seed: u64 = pos.get(1).and_then(|s| s.parse().ok()).unwrap_or(0);
+    if args.iter().any(|a| a == "--cost") {
+        cost();
+    }
+    if let Some(dir) = args.iter().find_map(|a| a.strip_prefix("--snap=")) {
+        // the front camera of one instance per type in both looks, as PNGs
+        for (k, kind) in ScenarioKind::ALL.iter().enumerate() {
+            for mode in [VisualsMode::Plain, VisualsMode::Varied] {
+                let sc = Scenario::build_with(*kind, 40 + k as u64, mode).expect("scenario");
+                let img = Cameras::new(400, 225).render(&sc.world);
+                let name = format!("{dir}/{}_{}_w{}.png", kind.name(), mode.name(), sc.weather);
+                img[1].save(&name).expect("png");
+            }
+        }
+    }
     let modes = [VisualsMode::Plain, VisualsMode::Varied];
     let mut table = vec![[0.0f64; 2]; ScenarioKind::ALL.len()];
     let mut counts = vec![0usize; ScenarioKind::ALL.len()];

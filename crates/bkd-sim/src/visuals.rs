@@ -291,7 +291,7 @@ impl Visuals {
     }
 
     fn hash(&self, id: u32, salt: u64) -> u64 {
-        mix(self.seed ^ mix((id as u64) << 8 | salt))
+        mix(self.seed ^ mix(((id as u64) << 8) | salt))
     }
 
     /// A vehicle's half sizes and paint (None in the plain look), from its
