@@ -349,7 +349,7 @@ pub fn run_route(
         r.frames = frames;
         r
     };
-    let sc = match Scenario::build(spec.kind, spec.seed) {
+    let sc = match Scenario::for_route(spec) {
         Ok(s) => s,
         Err(e) => return (failed(0.0, 0, e.to_string()), None),
     };

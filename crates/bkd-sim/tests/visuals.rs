@@ -153,11 +153,10 @@ fn plain_clip_and_closed_loop_show_the_same_world() {
     assert_eq!(clip, looped);
 }
 
-/// Needs `bkd_sim::eval::run_route` to build its world with
-/// `Scenario::for_route(spec)` (today `Scenario::build(spec.kind,
-/// spec.seed)`, the plain look): then the closed loop takes the route's look.
+/// The closed loop builds its world with `Scenario::for_route(spec)`, so
+/// it takes the route's look: a varied clip's first frame is the varied
+/// closed loop's.
 #[test]
-#[ignore = "run_route builds the plain look until it calls Scenario::for_route"]
 fn varied_clip_and_closed_loop_show_the_same_world() {
     let spec = clip_spec(2, 9).with_visuals(VisualsMode::Varied);
     let (clip, looped) = clip_and_loop_frame0(&spec);
