@@ -6,9 +6,9 @@
 //! process-wide libtorch thread count.
 
 use bkd_core::checkpoint::StorageDtype;
-use bkd_distill::eval::{ClosedLoopSpec, EvalRequest, camera_for_input, evaluate};
+use bkd_eval::tcp_policy::ControlOptions;
+use bkd_eval::{ClosedLoopSpec, EvalRequest, camera_for_input, evaluate};
 use bkd_sim::metrics::Criteria;
-use bkd_sim::tcp_policy::ControlOptions;
 use bkd_tcp::TcpConfig;
 use bkd_tcp::weights::TcpModel;
 use std::path::{Path, PathBuf};

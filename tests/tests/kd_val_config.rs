@@ -5,8 +5,8 @@
 
 use bkd_core::losses::ib::ZDistance;
 use bkd_core::objective::Variant;
-use bkd_distill::experiment::{self, ExperimentConfig};
 use bkd_distill::readings::{AttentionTraining, M1Reading, M2Reading};
+use bkd_experiment::{self as experiment, ExperimentConfig};
 use bkd_tcp::Preset;
 use std::path::PathBuf;
 

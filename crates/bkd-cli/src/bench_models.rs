@@ -276,7 +276,7 @@ pub(crate) fn bench_torch(p: Preset, a: &Args) -> Result<serde_json::Value> {
 }
 
 fn bench_torch_cfg(cfg: &TcpConfig, a: &Args) -> Result<serde_json::Value> {
-    let mut cmd = bkd_testsupport::python_command();
+    let mut cmd = crate::python::python_command();
     cmd.arg(script())
         .args(["--bench", "--preset", "tcp-5.4m", "--arch", &arch_json(cfg)])
         .args(["--iters", &a.iters.to_string()])

@@ -15,12 +15,12 @@
 //! written as JSON; nothing asserts them.
 
 use anyhow::{Context, Result};
+use bkd_eval::tcp_policy::{ControlOptions, FrameTiming, ModelPath, TcpPolicy};
 use bkd_sim::eval::{EVAL_DT, RouteInfo, SensorFrame, to_ego};
 use bkd_sim::expert::Expert;
 use bkd_sim::route::RoutePlanner;
 use bkd_sim::scenario::{Scenario, ScenarioKind, route_set};
 use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
-use bkd_sim::tcp_policy::{ControlOptions, FrameTiming, ModelPath, TcpPolicy};
 use bkd_tcp::infer::{InferOptions, Layout, Precision};
 use std::path::PathBuf;
 use std::time::Instant;

@@ -3,16 +3,16 @@
 //! synthetic route set, parameters and batch-1 latency; writes
 //! `OUT/eval.json` and `OUT/eval.md`. `bkd eval compare DIR…` puts several
 //! evaluations in one table and a bar chart. The work is
-//! `bkd_distill::eval`; this file parses arguments and prints.
+//! `bkd_eval`; this file parses arguments and prints.
 
 use anyhow::{Context, Result, bail};
 use bkd_data::{DataConfig, Dataset};
-use bkd_distill::eval::{
+use bkd_eval::tcp_policy::ControlOptions;
+use bkd_eval::{
     ClosedLoopSpec, EvalReport, EvalRequest, LatencySpec, OpenLoopSpec, camera_for_input, compare,
     compare_png, evaluate, from_run,
 };
 use bkd_sim::metrics::Criteria;
-use bkd_sim::tcp_policy::ControlOptions;
 use bkd_tcp::{FusionMode, PostProcess};
 use bkd_tcp::{Preset, TcpConfig};
 use std::path::{Path, PathBuf};
@@ -381,11 +381,11 @@ fn run_eval(a: EvalArgs) -> Result<()> {
     };
     // a stop between routes reaches main's stop handler (exit 128 + signal)
     let r = evaluate(&req, &mut |s| eprintln!("{s}"))?;
-    println!("{}", bkd_distill::eval::compare::report_markdown(&r));
+    println!("{}", bkd_eval::compare::report_markdown(&r));
     println!(
         "wrote {} and {}",
-        out.join(bkd_distill::eval::files::REPORT).display(),
-        out.join(bkd_distill::eval::files::MARKDOWN).display()
+        out.join(bkd_eval::files::REPORT).display(),
+        out.join(bkd_eval::files::MARKDOWN).display()
     );
     Ok(())
 }

@@ -1,9 +1,9 @@
 //! `bkd experiment`: the paper's comparison and ablation as one resumable
 //! plan of cells (`docs/experiments.md`); the library is
-//! `bkd_distill::experiment`, this file parses arguments and prints.
+//! `bkd_experiment`, this file parses arguments and prints.
 
 use anyhow::{Context, Result};
-use bkd_distill::experiment::{self, ExperimentConfig, Options, plan};
+use bkd_experiment::{self as experiment, ExperimentConfig, Options, plan};
 use std::path::PathBuf;
 
 /// Settings of `bkd experiment`.

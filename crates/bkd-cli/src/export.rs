@@ -421,7 +421,7 @@ pub fn max_rel_error(got: &[Tensor], want: &[(&str, &Tensor)]) -> Result<f64> {
 
 fn torchscript(m: &TcpModel, config: &Path, weights: &Path, pt: &Path) -> Result<TorchScriptSpec> {
     let script = script()?;
-    let out = bkd_testsupport::python_command()
+    let out = crate::python::python_command()
         .arg(&script)
         .arg("--config")
         .arg(config)

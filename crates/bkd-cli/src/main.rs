@@ -20,6 +20,7 @@ mod export;
 mod main_job;
 mod models;
 mod predict;
+mod python;
 mod sim;
 mod train;
 
@@ -132,7 +133,11 @@ fn stop_signal(e: &anyhow::Error) -> Option<bkd_core::stop::Signal> {
         c.downcast_ref::<bkd_distill::Error>()
             .and_then(bkd_distill::Error::stop_signal)
             .or_else(|| {
-                c.downcast_ref::<bkd_distill::experiment::ExperimentError>()
+                c.downcast_ref::<bkd_eval::Error>()
+                    .and_then(bkd_eval::Error::stop_signal)
+            })
+            .or_else(|| {
+                c.downcast_ref::<bkd_experiment::ExperimentError>()
                     .and_then(|x| x.stop_signal())
             })
             .or_else(|| match c.downcast_ref::<bkd_sim::SimError>() {

@@ -19,13 +19,13 @@
 use anyhow::{Context, Result};
 use bkd_core::objective::Variant;
 use bkd_distill::config::RunConfig;
-use bkd_distill::experiment::{self, data::ClipSet, data::Recorded};
 use bkd_distill::train::{RunOptions, Summary, train};
+use bkd_experiment::{self as experiment, data::ClipSet, data::Recorded};
 use bkd_sim::clip::clip_spec;
 use bkd_sim::eval::{EvalConfig, RunRecord, evaluate, file_fnv1a64};
 use bkd_sim::metrics::Criteria;
 
-use bkd_sim::tcp_policy::{ControlOptions, TcpPolicy};
+use bkd_eval::tcp_policy::{ControlOptions, TcpPolicy};
 use bkd_tcp::TcpConfig;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -264,18 +264,18 @@ pub fn run(a: &Args, device: &str, threads: i32) -> Result<()> {
         r
     };
     let ceiling_res = closed_loop(
-        &mut bkd_sim::oracle::OraclePolicy::new(options),
+        &mut bkd_eval::oracle::OraclePolicy::new(options),
         "oracle ceiling (privileged reference)",
         "oracle",
         plain("oracle"),
     )?;
     let floor_res = closed_loop(
-        &mut bkd_sim::blind::BlindPolicy::new(options),
+        &mut bkd_eval::blind::BlindPolicy::new(options),
         "blind floor (privileged reference)",
         "blind",
         plain("blind"),
     )?;
-    let refs = bkd_sim::references::References {
+    let refs = bkd_eval::references::References {
         floor: floor_res,
         ceiling: ceiling_res,
     };

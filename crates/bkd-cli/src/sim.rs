@@ -221,14 +221,14 @@ fn run_gen(g: GenArgs) -> Result<()> {
 }
 
 fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy + Send>> {
-    let options = bkd_sim::tcp_policy::ControlOptions {
+    let options = bkd_eval::tcp_policy::ControlOptions {
         mode: e.fusion,
         post: e.agent_limits,
     };
     match e.policy {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
-        PolicyKind::Oracle => Ok(Box::new(bkd_sim::oracle::OraclePolicy::new(options))),
-        PolicyKind::Blind => Ok(Box::new(bkd_sim::blind::BlindPolicy::new(options))),
+        PolicyKind::Oracle => Ok(Box::new(bkd_eval::oracle::OraclePolicy::new(options))),
+        PolicyKind::Blind => Ok(Box::new(bkd_eval::blind::BlindPolicy::new(options))),
         PolicyKind::Tcp => {
             let model = e
                 .model
@@ -239,7 +239,7 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy + Send>> {
                 .as_deref()
                 .context("--policy tcp needs --weights FILE")?;
             let device = crate::device::parse_device(&e.device)?;
-            Ok(Box::new(bkd_sim::tcp_policy::TcpPolicy::load(
+            Ok(Box::new(bkd_eval::tcp_policy::TcpPolicy::load(
                 model, weights, options, device,
             )?))
         }
@@ -263,7 +263,7 @@ fn run_record(e: &EvalArgs, routes: usize, model_threads: usize) -> Result<RunRe
     if e.policy == PolicyKind::Tcp {
         let device = crate::device::parse_device(&e.device)?;
         r.model = e.model.clone();
-        r.model_path = Some(bkd_sim::tcp_policy::ModelPath::fastest(device).name());
+        r.model_path = Some(bkd_eval::tcp_policy::ModelPath::fastest(device).name());
         r.model_threads = (device == tch::Device::Cpu).then_some(model_threads);
         if let Some(w) = &e.weights {
             r.weights = Some(w.display().to_string());
@@ -305,7 +305,7 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     let mut policies = (0..e.route_workers)
         .map(|_| make_policy(&e))
         .collect::<Result<Vec<_>>>()?;
-    let (threads, model_threads) = bkd_sim::tcp_policy::threads_per_copy(e.route_workers);
+    let (threads, model_threads) = bkd_eval::tcp_policy::threads_per_copy(e.route_workers);
     let cfg = EvalConfig {
         out: e.out.clone(),
         width: e.width,
@@ -319,7 +319,7 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         eprintln!("{}", r.progress_line(done, total, resumed));
     };
     // a stop between routes reaches main's stop handler (exit 128 + signal)
-    let res = bkd_sim::tcp_policy::with_threads(threads, model_threads, || {
+    let res = bkd_eval::tcp_policy::with_threads(threads, model_threads, || {
         evaluate_pool(&routes, &mut policies, &cfg, &mut progress)
     })?;
     let s = &res.summary;
@@ -345,11 +345,11 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         );
     }
     if e.policy == PolicyKind::Tcp && !e.no_references {
-        let refs = bkd_sim::references::run_references(
+        let refs = bkd_eval::references::run_references(
             &routes,
-            &bkd_sim::references::ReferenceConfig {
+            &bkd_eval::references::ReferenceConfig {
                 dir: e.out.join("references"),
-                control: bkd_sim::tcp_policy::ControlOptions {
+                control: bkd_eval::tcp_policy::ControlOptions {
                     mode: e.fusion,
                     post: e.agent_limits,
                 },

@@ -14,12 +14,12 @@
 //! another encoder, and is not part of this check.
 
 use bkd_core::checkpoint::StorageDtype;
+use bkd_eval::tcp_policy::{ControlOptions, ModelPath, TcpPolicy};
 use bkd_sim::eval::{EVAL_DT, Policy, RouteInfo, SensorFrame, to_ego};
 use bkd_sim::expert::Expert;
 use bkd_sim::route::RoutePlanner;
 use bkd_sim::scenario::{RouteSpec, Scenario, ScenarioKind};
 use bkd_sim::sensors::{Cameras, JPEG_QUALITY, encode_jpeg};
-use bkd_sim::tcp_policy::{ControlOptions, ModelPath, TcpPolicy};
 use bkd_tcp::fusion::{FusionMode, PostProcess};
 use bkd_tcp::infer::InferOptions;
 use bkd_tcp::weights::TcpModel;
@@ -139,7 +139,7 @@ fn agent_per_frame_path_matches_tcp_policy() {
     }
     let mut expert = Expert::default();
     let mut planner = RoutePlanner::new(&route.plan, 4.0, 50.0);
-    let (cw, ch) = bkd_distill::eval::camera_for_input(H, W, false);
+    let (cw, ch) = bkd_eval::camera_for_input(H, W, false);
     let mut cams = Cameras::new(cw, ch);
     let frames_dir = dir.path().join("frames");
     std::fs::create_dir_all(&frames_dir).unwrap();

@@ -1,7 +1,7 @@
 //! `bkd eval` and `bkd eval compare` on a tiny synthetic data root with a
 //! random-init tcp-5.4m at 64×96: the held-out split, a short closed loop,
 //! latency, the comparison table and chart, and bad input refused clearly.
-//! (The library's own test, `bkd_distill::eval`, checks the numbers.)
+//! (The library's own test, `bkd_eval`, checks the numbers.)
 
 use bkd_core::checkpoint::StorageDtype;
 use bkd_tcp::Preset;

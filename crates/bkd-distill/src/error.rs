@@ -23,12 +23,8 @@ pub enum Error {
     /// A data error from `bkd-data`.
     #[error(transparent)]
     Data(#[from] bkd_data::Error),
-    /// A closed-loop error from `bkd-sim` (a route folder, a policy that
-    /// cannot be built; failing routes are scored 0 instead).
-    #[error(transparent)]
-    Sim(Box<bkd_sim::SimError>),
-    /// Evaluation input that cannot be used (a missing clip folder, a run
-    /// folder without weights), naming the file.
+    /// A file that cannot be used or written as asked (TensorBoard events
+    /// that cannot be written), naming the file.
     #[error("{path}: {detail}")]
     Input {
         /// The file or folder.
@@ -146,14 +142,10 @@ pub enum Error {
 
 impl Error {
     /// The stop signal behind this error, if it is a stop (a training run
-    /// after its checkpoint, a closed loop after its routes in flight).
+    /// after its checkpoint).
     pub fn stop_signal(&self) -> Option<bkd_core::stop::Signal> {
         match self {
             Error::Stopped { signal, .. } => Some(*signal),
-            Error::Sim(e) => match e.as_ref() {
-                bkd_sim::SimError::Stopped { signal, .. } => Some(*signal),
-                _ => None,
-            },
             _ => None,
         }
     }
@@ -178,17 +170,11 @@ impl Error {
 /// `Result` with this crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;
 
-// The planning-state and simulator errors are boxed so that `Error` stays
-// under clippy's large-error bound (they hold paths and source errors
-// inline); `?` converts them as it would with `#[from]`.
+// The planning-state error is boxed so that `Error` stays under clippy's
+// large-error bound (it holds paths and source errors inline); `?`
+// converts it as it would with `#[from]`.
 impl From<bkd_buckets::Error> for Error {
     fn from(e: bkd_buckets::Error) -> Self {
         Error::Buckets(Box::new(e))
-    }
-}
-
-impl From<bkd_sim::SimError> for Error {
-    fn from(e: bkd_sim::SimError) -> Self {
-        Error::Sim(Box::new(e))
     }
 }

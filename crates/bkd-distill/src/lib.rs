@@ -11,7 +11,8 @@
 //! - [`optim`], [`schedule`]: Adam/AdamW on tensors with saved state; StepLR,
 //!   cosine with warm-up.
 //! - [`state`]: checkpoints and the run state (atomic writes, resume).
-//! - [`log`], [`curves`], [`tb`]: JSONL logs, PNG curves and TensorBoard event files.
+//! - [`log`], [`curves`], [`tb`]: JSONL logs, PNG curves and TensorBoard event files;
+//!   [`json_f64`]: the serde of their non-finite numbers.
 //! - [`readings`]: the `[kd.m1]`/`[kd.m2]` readings of the method (literal
 //!   or PlanKD's code / the paper's text).
 //! - [`grad_norms`]: per-term gradient norms on the student and KD modules.
@@ -21,11 +22,10 @@
 //! - [`cache`]: the teacher-output cache.
 //! - [`metrics`]: open-loop validation metrics (and the safety-relevant
 //!   frame mask).
-//! - [`eval`]: evaluation of a trained model (open loop, closed loop on
-//!   bkd-sim, cost) and comparison across models.
 //! - [`dist`]: data-parallel training on c10d (`docs/distributed.md`).
-//! - [`experiment`]: the experiment runner (dataset, teacher, students ×
-//!   variants × seeds, evaluation, results tables; `docs/experiments.md`).
+//!
+//! Evaluating a trained model is `bkd-eval`'s, the experiment runner
+//! `bkd-experiment`'s; the engine knows neither, nor the simulator.
 
 pub mod build;
 pub mod cache;
@@ -33,10 +33,9 @@ pub mod config;
 pub mod curves;
 pub mod dist;
 pub mod error;
-pub mod eval;
-pub mod experiment;
 pub mod grad_norms;
 pub mod guard;
+pub mod json_f64;
 pub mod log;
 pub mod metrics;
 pub mod optim;

@@ -27,7 +27,7 @@ use bkd_tcp::model::TcpOutput;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use crate::log::json_f64;
+use crate::json_f64;
 use crate::{Error, Result};
 
 /// Horizon of waypoint `t` (0-based), seconds: 0.5·(t + 1).

@@ -348,7 +348,7 @@ pub fn validate(model: &TcpModel, loader: &Loader, device: Device) -> Result<Ope
 /// The validation pass with a hook: the model in eval mode (no grad) over
 /// one epoch of `loader` (its order), each batch moved to `device`, and
 /// `each(output, batch)` called per batch (e.g. several
-/// [`OpenLoop`] accumulators with different masks, `crate::eval`).
+/// [`OpenLoop`] accumulators with different masks, `bkd_eval`).
 /// Returns the epoch's skip report (samples the reader skipped).
 pub fn validate_with(
     model: &TcpModel,

@@ -65,8 +65,32 @@ pub trait Policy {
     fn act(&mut self, frame: &SensorFrame, world: &World) -> Result<Control, SimError>;
     /// Per-frame model latency so far, for policies that run a model
     /// (default none).
-    fn model_latency(&self) -> Option<crate::tcp_policy::ModelLatency> {
+    fn model_latency(&self) -> Option<ModelLatency> {
         None
+    }
+}
+
+/// Per-frame model latency of a policy so far: the model call only (input
+/// tensors built → waypoints and logits on the host), not the image
+/// preparation or the controller. A plain timing record, so that the
+/// [`Policy`] trait stays model-agnostic: a policy that runs a model
+/// (bkd-eval's `TcpPolicy`) fills it with [`ModelLatency::add`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ModelLatency {
+    /// Frames timed.
+    pub frames: u64,
+    /// Mean milliseconds per frame.
+    pub mean_ms: f64,
+    /// Largest milliseconds of one frame.
+    pub max_ms: f64,
+}
+
+impl ModelLatency {
+    /// Counts one frame of `ms` milliseconds (running mean and maximum).
+    pub fn add(&mut self, ms: f64) {
+        self.frames += 1;
+        self.mean_ms += (ms - self.mean_ms) / self.frames as f64;
+        self.max_ms = self.max_ms.max(ms);
     }
 }
 
@@ -147,7 +171,7 @@ pub struct RunRecord {
     /// `bench2drive` (the agent limits).
     pub agent_limits: Option<String>,
     /// The model's inference path (`eager`, `folded-fp32-cl`,
-    /// `folded-bf16-cl`, …: [`crate::tcp_policy::ModelPath::name`]); bf16
+    /// `folded-bf16-cl`, …: bkd-eval's `ModelPath::name`); bf16
     /// paths drive slightly differently from fp32 ones, so a run folder
     /// records which one it was scored with.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -10,17 +10,14 @@
 //! - [`sensors`]: the camera rig and rendering of the three front cameras.
 //! - [`light_view`]: whether a camera planner can see its own traffic light.
 //! - [`clip`]: the Bench2Drive clip writer (`sim gen`).
-//! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the evaluator.
-//! - [`tcp_policy`]: a bkd-tcp model as a closed-loop policy.
-//! - [`oracle`]: the privileged ceiling policy (perfect waypoints through
-//!   TCP's controller), a reference, never a baseline.
-//! - [`blind`]: the privileged floor policy (the oracle in a world without
-//!   other actors or signals), a reference, never a baseline.
-//! - [`references`]: floor and ceiling on a route set, and a model's share
-//!   of floor→ceiling.
+//! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the
+//!   evaluator, which drives any [`eval::Policy`].
+//!
+//! The crate knows no model: the policies that run one, or TCP's
+//! controller (a TCP model, the oracle ceiling, the blind floor), and the
+//! floor→ceiling references live in `bkd-eval`.
 
 pub mod agents;
-pub mod blind;
 pub mod clip;
 pub mod eval;
 pub mod expert;
@@ -28,14 +25,11 @@ pub mod geom;
 pub mod light_view;
 pub mod map;
 pub mod metrics;
-pub mod oracle;
-pub mod references;
 pub mod render;
 pub mod route;
 pub mod scenario;
 pub mod sensors;
 pub mod signals;
-pub mod tcp_policy;
 pub mod world;
 
 #[cfg(test)]
@@ -103,29 +97,18 @@ pub enum SimError {
         #[source]
         source: render::RenderError,
     },
-    /// A TCP preset name that is not one of bkd-tcp's presets.
-    #[error("{0}")]
-    Tcp(#[source] Box<bkd_tcp::Error>),
-    /// TCP weights could not be loaded.
-    #[error("{path}: {source}")]
-    Weights {
-        /// The weights file.
-        path: PathBuf,
-        /// What went wrong (boxed: bkd-tcp's error is large).
-        #[source]
-        source: Box<bkd_tcp::Error>,
-    },
     /// bkd-data could not build a policy's input image.
     #[error("policy: image: {0}")]
     PolicyImage(#[source] bkd_data::Error),
-    /// A libtorch call of a policy failed.
+    /// A call of a policy's model runtime (libtorch, for a TCP model)
+    /// failed.
     #[error("policy: {what}: {source}")]
     Torch {
         /// What was being done (`waypoints`, `logits`).
         what: &'static str,
-        /// What went wrong.
+        /// What went wrong (the runtime's own error).
         #[source]
-        source: tch::TchError,
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A route could not be built on the map.
     #[error("route: {0}")]

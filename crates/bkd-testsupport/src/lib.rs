@@ -1,7 +1,8 @@
 //! `bkd-testsupport`: finds a Python that can `import torch`, for parity
-//! tests, benchmarks against PyTorch eager and the checkpoint import
-//! script. Libraries list this crate as a dev-dependency only; the `bkd`
-//! binary uses it where it runs Python (`bkd export`, `bkd bench models`).
+//! tests and the tests' PyTorch comparisons. Every crate lists it as a
+//! dev-dependency only; the `bkd` binary, which runs Python for `bkd
+//! export` and `bkd bench models`, has its own locator (`bkd-cli`'s
+//! `python` module) and does not link this crate.
 //!
 //! Order: `BKD_PYTHON` (a python executable); else `python3` with the torch
 //! this crate was linked against put first on `PYTHONPATH` (when libtorch

@@ -1,0 +1,100 @@
+//! The blind floor and the oracle ceiling beside a model's closed loop
+//! (`docs/evaluation.md`, "Floor and ceiling"): both references driven on
+//! the model's routes with its controller options
+//! ([`super::run_references`]), and the model's position between them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use bkd_sim::metrics::Summary as SimSummary;
+use bkd_sim::scenario::RouteSpec;
+use serde::{Deserialize, Serialize};
+
+use super::{Position, ReferenceConfig, run_references};
+use crate::{ClosedLoopSpec, Result, RouteScore};
+
+/// Floor and ceiling on a model's route set, and where the model stands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceReport {
+    /// The folder of the two bkd-sim runs (`blind/`, `oracle/`).
+    pub dir: PathBuf,
+    /// The blind floor over all routes.
+    pub floor: SimSummary,
+    /// The oracle ceiling over all routes.
+    pub ceiling: SimSummary,
+    /// The floor per scenario type.
+    pub floor_per_scenario: BTreeMap<String, SimSummary>,
+    /// The ceiling per scenario type.
+    pub ceiling_per_scenario: BTreeMap<String, SimSummary>,
+    /// The floor's routes.
+    pub floor_routes: Vec<RouteScore>,
+    /// The ceiling's routes.
+    pub ceiling_routes: Vec<RouteScore>,
+    /// The model between them (share of floor→ceiling, DS − floor and its
+    /// paired SE).
+    pub position: Position,
+}
+
+/// Drives the references on `routes` (those of `spec`) into `dir` with
+/// `spec`'s controller options, criteria, top-down setting and workers
+/// (resumed route by route, so several models on one route set share one
+/// folder) and places the model whose per-route scores are `model` between
+/// them.
+pub fn references(
+    dir: &Path,
+    spec: &ClosedLoopSpec,
+    routes: &[RouteSpec],
+    restart: bool,
+    model: &[RouteScore],
+    progress: &mut dyn FnMut(&str),
+) -> Result<ReferenceReport> {
+    let refs = run_references(
+        routes,
+        &ReferenceConfig {
+            dir: dir.to_path_buf(),
+            control: spec.control,
+            route_seed: spec.route_seed,
+            per_type: spec.per_type,
+            criteria: spec.criteria,
+            topdown: spec.topdown,
+            workers: spec.workers,
+            restart,
+        },
+        &mut |name, done, total, r, resumed| {
+            progress(&format!(
+                "{name}: {}",
+                r.progress_line(done, total, resumed)
+            ))
+        },
+    )?;
+    let scores = |v: &[RouteScore]| -> BTreeMap<usize, f64> {
+        v.iter().map(|r| (r.id, r.driving_score)).collect()
+    };
+    let floor_routes: Vec<RouteScore> = refs.floor.routes.iter().map(RouteScore::from).collect();
+    let ceiling_routes: Vec<RouteScore> =
+        refs.ceiling.routes.iter().map(RouteScore::from).collect();
+    let position = super::position(
+        &scores(model),
+        &scores(&floor_routes),
+        &scores(&ceiling_routes),
+    )?;
+    progress(&format!(
+        "blind floor (privileged reference): {}",
+        refs.floor.summary.one_line()
+    ));
+    progress(&format!(
+        "oracle ceiling (privileged reference): {}",
+        refs.ceiling.summary.one_line()
+    ));
+    progress(&format!("model: {}", position.one_line()));
+    Ok(ReferenceReport {
+        dir: dir.to_path_buf(),
+        floor: refs.floor.summary,
+        ceiling: refs.ceiling.summary,
+        floor_per_scenario: refs.floor.per_scenario,
+        ceiling_per_scenario: refs.ceiling.per_scenario,
+        floor_routes,
+        ceiling_routes,
+        position,
+    })
+}

@@ -1,0 +1,207 @@
+//! Tests of the results: the statistics, the rows and tables from done
+//! markers, the plot.
+
+use super::*;
+
+#[test]
+fn mean_std_and_standard_error() {
+    let (m, s) = mean_std(&[1.0, 2.0, 3.0]);
+    assert!((m - 2.0).abs() < 1e-12);
+    assert!((s.unwrap() - 1.0).abs() < 1e-12);
+    assert_eq!(mean_std(&[4.0]).1, None);
+    assert!((standard_error(&[1.0, 2.0, 3.0]).unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+}
+
+fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)]) -> CellRecord {
+    CellRecord {
+        id: id.into(),
+        kind: CellKind::Student {
+            size: Preset::Tcp5m,
+            variant: Variant::Bucketkd,
+            seed,
+        },
+        key: "k".into(),
+        data: None,
+        run: None,
+        weights: None,
+        eval: Some(format!("cells/{id}/eval")),
+        steps: 1,
+        train: None,
+        metrics: Some(CellMetrics {
+            parameters: 10,
+            driving_score: 50.0,
+            route_completion: 90.0,
+            infraction_score: 0.5,
+            success_rate: 0.0,
+            collisions_per_km: 0.0,
+            infractions_per_km: 0.0,
+            routes: routes
+                .iter()
+                .enumerate()
+                .map(|(k, (t, d))| super::super::RouteScore {
+                    id: k,
+                    scenario: (*t).into(),
+                    score: *d,
+                })
+                .collect(),
+            open_loop_l2: Some(1.0),
+            open_loop_l2_horizons: horizons,
+            open_loop_samples: 1,
+            safety_l2: None,
+            safety_frames: 0,
+        }),
+        selection: None,
+        seconds: 0.0,
+    }
+}
+
+#[test]
+fn horizons_are_read_back_for_old_markers_and_tabulated() {
+    let dir = tempfile::tempdir().unwrap();
+    let eval = dir.path().join("cells/a/eval");
+    std::fs::create_dir_all(&eval).unwrap();
+    std::fs::write(
+        eval.join("eval.json"),
+        r#"{"open_loop": {"all": {"l2": [0.5, 1.0, 2.0, 4.0]}}}"#,
+    )
+    .unwrap();
+    let old = record("a", 0, None, &[("X", 40.0), ("Y", 100.0), ("X", 60.0)]);
+    let new = record(
+        "b",
+        1,
+        Some(vec![0.5, 1.0, 1.0, 2.0]),
+        &[("X", 20.0), ("Y", 80.0)],
+    );
+    let no_file = record("c", 2, None, &[]);
+    let filled = with_horizons(dir.path(), &[old, new, no_file]);
+    let h = |k: usize| {
+        filled[k]
+            .metrics
+            .as_ref()
+            .unwrap()
+            .open_loop_l2_horizons
+            .clone()
+    };
+    assert_eq!(h(0), Some(vec![0.5, 1.0, 2.0, 4.0]), "read from eval.json");
+    assert_eq!(
+        h(1),
+        Some(vec![0.5, 1.0, 1.0, 2.0]),
+        "the marker's own kept"
+    );
+    assert_eq!(h(2), None, "no eval.json: left empty");
+    let r = row(
+        Preset::Tcp5m,
+        Variant::Bucketkd,
+        false,
+        &[&filled[0], &filled[1]],
+    )
+    .unwrap();
+    assert_eq!(r.horizons, Some(vec![0.5, 1.0, 1.5, 3.0]));
+    // X: 40, 60 (seed 0) and 20 (seed 1); Y: 100 and 80.
+    assert_eq!(r.scenario_ds["X"], 40.0);
+    assert_eq!(r.scenario_ds["Y"], 90.0);
+}
+
+fn route(
+    id: usize,
+    end: bkd_sim::metrics::EndReason,
+    events: &[bkd_sim::metrics::EventKind],
+) -> bkd_sim::metrics::RouteResult {
+    bkd_sim::metrics::RouteResult {
+        id,
+        scenario: "X".into(),
+        seed: 0,
+        length_m: 100.0,
+        route_completion: 100.0,
+        infraction_penalty: 1.0,
+        score: 100.0,
+        success: true,
+        end_reason: end,
+        events: events
+            .iter()
+            .map(|&kind| bkd_sim::metrics::Event {
+                kind,
+                frame: 1,
+                x: 0.0,
+                y: 0.0,
+                actor: None,
+                value: None,
+                detail: String::new(),
+            })
+            .collect(),
+        frames: 100 * (id as u64 + 1),
+        outside_m: 0.0,
+        error: None,
+    }
+}
+
+#[test]
+fn behaviour_is_read_back_from_the_cells_files() {
+    use bkd_sim::metrics::{EndReason as E, EventKind as K};
+    let dir = tempfile::tempdir().unwrap();
+    let eval = dir.path().join("cells/a/eval");
+    std::fs::create_dir_all(eval.join("closed_loop")).unwrap();
+    std::fs::write(
+        eval.join("eval.json"),
+        r#"{"open_loop": {"all": {"l2": [1.0]}, "start_from_stop": {"stopped_speed_mps": 0.1, "brake_speed_mps": 0.4, "start_frames": 40, "start_recall": 0.75, "hold_frames": 0, "hold_rate": "NaN", "start": {}}}}"#,
+    )
+    .unwrap();
+    let routes = vec![
+        route(0, E::Completed, &[K::RedLight, K::CollisionVehicle]),
+        route(1, E::AgentBlocked, &[K::ScenarioTimeout, K::AgentBlocked]),
+        route(2, E::RouteTimeout, &[K::CollisionStatic, K::RedLight]),
+        route(3, E::RouteDeviation, &[]),
+    ];
+    let res = bkd_sim::eval::EvalResults {
+        policy: "tcp".into(),
+        summary: bkd_sim::metrics::summarise(&routes, 4),
+        per_scenario: BTreeMap::new(),
+        routes,
+    };
+    std::fs::write(
+        eval.join("closed_loop/results.json"),
+        serde_json::to_string(&res).unwrap(),
+    )
+    .unwrap();
+    // an evaluated cell with nothing on disk, and one without evaluation
+    let missing = record("b", 1, None, &[]);
+    let mut unevaluated = record("c", 2, None, &[]);
+    unevaluated.eval = None;
+    let b = behaviours(
+        dir.path(),
+        &[record("a", 0, None, &[]), missing, unevaluated],
+    );
+    assert_eq!(b.len(), 2);
+    assert_eq!(b[0].start, Some((40, 0.75)));
+    assert_eq!(b[0].hold.map(|h| h.0), Some(0));
+    assert_eq!(
+        b[0].routes,
+        Some(RouteEnds {
+            routes: 4,
+            completed: 1,
+            blocked: 1,
+            timed_out: 1,
+            other: 1,
+            red_lights: 2,
+            scenario_timeouts: 1,
+            collisions: 2,
+            frames: 1000,
+        })
+    );
+    assert_eq!((b[1].start, b[1].routes.as_ref()), (None, None));
+    let md = behaviour_markdown(&b);
+    assert!(
+        md.contains("| a | 75.0 % of 40 | no frames | 1 | 1 | 1 | 1 | 2 | 1 | 2 | 1000 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| b | - | - | - | - | - | - | - | - | - | - |"),
+        "{md}"
+    );
+}
+
+#[test]
+fn verdict_calls_within_noise() {
+    assert!(verdict("a", "b", 1.0, Some(1.0)).contains("within"));
+    assert!(verdict("a", "b", -3.0, Some(1.0)).starts_with("b ahead"));
+}
