@@ -29,7 +29,7 @@ static FONT: Once = Once::new();
 
 /// Registers the embedded DejaVu Sans as plotters' `sans-serif` once per
 /// process (every chart of this crate draws its labels with it).
-pub(crate) fn register_font() {
+pub fn register_font() {
     FONT.call_once(|| {
         // The embedded TTF is valid; a failure would only lose the labels.
         let _ = plotters::style::register_font(

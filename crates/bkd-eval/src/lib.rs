@@ -547,7 +547,8 @@ pub fn open_loop(
     })
 }
 
-fn count_true(t: &tch::Tensor) -> Result<usize> {
+/// Inside training's validation hook, whose errors are the engine's.
+fn count_true(t: &tch::Tensor) -> bkd_distill::Result<usize> {
     Ok(t.f_to_kind(tch::Kind::Int64)?
         .f_sum(tch::Kind::Int64)?
         .int64_value(&[]) as usize)
@@ -702,7 +703,7 @@ fn closed_loop_events(out: &Path, c: &ClosedLoopReport) -> Result<()> {
             )?;
         }
     }
-    tb.flush()
+    Ok(tb.flush()?)
 }
 
 /// Width and height from a PNG's IHDR chunk (the first chunk, fixed

@@ -284,7 +284,7 @@ impl TcpPolicy {
             .images
             .iter()
             .map(|img| encode_jpeg(img, JPEG_QUALITY))
-            .collect::<Result<Vec<_>, _>>()?;
+            .collect::<std::result::Result<Vec<_>, _>>()?;
         let encode_ms = ms(t);
         let t = Instant::now();
         let refs: Vec<&[u8]> = jpegs.iter().map(|j| j.as_slice()).collect();

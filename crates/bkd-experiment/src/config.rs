@@ -20,7 +20,7 @@ mod base;
 mod check;
 
 pub use base::{BASE_KEY, MAX_BASE_DEPTH, merge_tables};
-use base::{Parsed, load_table, parse_config_text, read_config, resolve_base};
+use base::{Parsed, parse_config_text, read_config, resolve_base};
 
 /// The model input every run of the experiment uses (H×W, pixels).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

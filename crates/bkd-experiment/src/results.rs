@@ -12,8 +12,7 @@ use std::path::{Path, PathBuf};
 
 use bkd_core::objective::Variant;
 use bkd_tcp::Preset;
-use plotters::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::config::ExperimentConfig;
 use super::plan::CellKind;

@@ -2,8 +2,8 @@
 //! when it is read): value ranges, disjoint seeds of the clip sets and the
 //! route sets, the `[validation_routes]` and each `[[students.select]]`.
 
-use super::{ExperimentConfig, RouteSetSpec, SelectSpec, cfg_err};
-use crate::Result;
+use super::{ExperimentConfig, RUNNER_KEYS, RouteSetSpec, SelectSpec, cfg_err, control_options};
+use crate::{ExperimentError, Result, data};
 
 /// A route set (`[routes]` or `[validation_routes]`, named `field`) holds
 /// at least one route and its `limit` at most the set's `9 · per_type`;
@@ -212,13 +212,13 @@ impl ExperimentConfig {
             return Ok(());
         };
         check_route_set(origin, "validation_routes", v, "no validation route")?;
-        let val = super::data::routes(v.per_type, v.seed, v.limit);
+        let val = data::routes(v.per_type, v.seed, v.limit);
         let test: Vec<u64> =
-            super::data::routes(self.routes.per_type, self.routes.seed, self.routes.limit)
+            data::routes(self.routes.per_type, self.routes.seed, self.routes.limit)
                 .iter()
                 .map(|t| t.seed)
                 .collect();
-        if let Some(r) = super::data::route_seen(&val, &test) {
+        if let Some(r) = data::route_seen(&val, &test) {
             return Err(cfg_err(
                 origin,
                 "validation_routes.seed",
@@ -233,14 +233,14 @@ impl ExperimentConfig {
             (d.train_clips, d.train_seed, "data.train_seed"),
             (d.val_clips, d.val_seed, "data.val_seed"),
         ] {
-            let set = super::data::ClipSet {
+            let set = data::ClipSet {
                 clips,
                 frames: d.frames,
                 width: d.camera_width,
                 height: d.camera_height,
                 seed,
             };
-            if let Some(r) = super::data::route_seen(&val, &set.clip_seeds()) {
+            if let Some(r) = data::route_seen(&val, &set.clip_seeds()) {
                 return Err(cfg_err(
                     origin,
                     "validation_routes.seed",

@@ -7,6 +7,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::Row;
+use bkd_core::objective::Variant;
 use crate::{ExperimentError, Result};
 
 fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
