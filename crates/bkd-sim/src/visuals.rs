@@ -487,7 +487,9 @@ fn style_of(p: &WeatherPreset, azimuth_deg: f64, exposure: f32) -> RenderStyle {
     // overcast: grey sky, a softer, dimmer light
     let grey_z = [140.0, 146.0, 156.0].map(|v: f32| v * if p.is_sunset() { 0.7 } else { 1.0 });
     let grey_h = [190.0, 192.0, 196.0].map(|v: f32| v * if p.is_sunset() { 0.8 } else { 1.0 });
-    zenith = lerp3(zenith, grey_z, cloud * 0.85);
+    // (CARLA's CloudyNoon, cloudiness 60, is an overcast sky: the zenith is
+    // nearly grey from about 60 % cloud on)
+    zenith = lerp3(zenith, grey_z, (cloud * 1.6).min(1.0) * 0.9);
     horizon = lerp3(horizon, grey_h, cloud * 0.7);
     ambient += (0.85 - ambient) * cloud * 0.6;
     let dim = (1.0 - 0.2 * cloud) * (1.0 - 0.3 * rain) * exposure;

@@ -87,7 +87,7 @@ impl Policy for Hashing {
         self.expert.reset(info)
     }
     fn act(&mut self, frame: &SensorFrame, world: &World) -> Result<Control, SimError> {
-        if frame.frame % 10 == 0 {
+        if frame.frame.is_multiple_of(10) {
             for img in &frame.images {
                 self.h = fnv(self.h, img.as_raw());
             }

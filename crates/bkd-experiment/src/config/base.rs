@@ -7,11 +7,11 @@ use std::path::Path;
 use super::{ExperimentConfig, cfg_err};
 use crate::{ExperimentError, Result};
 
-/// The top-level key naming a config file's base (see [`ExperimentConfig::load`]).
-pub const BASE_KEY: &str = "base";
-
-/// How many bases deep a config may go.
-pub const MAX_BASE_DEPTH: usize = 8;
+/// The `base` key, its depth limit and the merge are the workspace's one
+/// reading of a based TOML file (`bkd_core::toml_file`, which run configs
+/// use too); the chain is resolved here so that its errors are the
+/// experiment's.
+pub use bkd_core::toml_file::{BASE_KEY, MAX_BASE_DEPTH, merge_tables};
 
 /// A config file's text.
 pub(super) fn read_config(path: &Path) -> Result<String> {
@@ -94,16 +94,4 @@ pub(super) fn resolve_base(
     let mut merged = load_table(&base_path, chain)?;
     merge_tables(&mut merged, &table);
     Ok(merged)
-}
-
-/// Merges `over` into `base` recursively (tables merge, other values replace).
-pub fn merge_tables(base: &mut toml::Table, over: &toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
-            _ => {
-                base.insert(k.clone(), v.clone());
-            }
-        }
-    }
 }
