@@ -588,16 +588,18 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// Tensors that differ per `seed`, made without libtorch's global RNG
+    /// (tests of this binary run in parallel and seed it concurrently).
     fn named(seed: i64) -> Vec<(String, Tensor)> {
-        tch::manual_seed(seed);
+        let opts = (Kind::Float, Device::Cpu);
         vec![
             (
                 "a.weight".into(),
-                Tensor::randn([3, 4], (Kind::Float, Device::Cpu)),
+                (Tensor::arange(12, opts) + seed as f64).view([3, 4]) / 7.0,
             ),
             (
                 "bn.running_var".into(),
-                Tensor::rand([4], (Kind::Float, Device::Cpu)),
+                (Tensor::arange(4, opts) + seed as f64) * 0.1 + 0.5,
             ),
         ]
     }
