@@ -4,64 +4,18 @@
 //! (final weights byte-equal to a run with the standard hooks only); an
 //! error from a hook stops the run with that error.
 
-use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
+
+mod common;
 
 use bkd_distill::config::RunConfig;
 use bkd_distill::dist::Dist;
 use bkd_distill::error::{Error, Result};
 use bkd_distill::hooks::{Ctx, End, Hook};
 use bkd_distill::log::{StepRecord, ValRecord};
-use bkd_distill::train::{RunOptions, train};
+use bkd_distill::train::train;
 use bkd_distill::trainer::Trainer;
-use tch::Device;
-
-const CONFIG: &str = r#"
-variant = "none"
-seed = 3
-[model]
-resnet_blocks = [1, 1, 1, 1]
-resnet_width = 8
-fc_dim = 64
-measurement_dim = 16
-join_dim = 32
-hidden_dim = 32
-image_height = 64
-image_width = 128
-[data.image]
-height = 64
-width = 128
-[data.bev]
-size = 32
-resolution = 1.0
-[loader]
-batch_size = 8
-workers = 1
-prefetch = 2
-[budget]
-epochs = 2
-[optim]
-lr = 1e-3
-[validation]
-holdout = 0.3
-batch_size = 8
-[checkpoint]
-every_steps = 4
-[log]
-curves_every_steps = 0
-"#;
-
-fn opts(data: &Path, out: PathBuf) -> RunOptions {
-    RunOptions {
-        data: data.to_path_buf(),
-        out,
-        teacher: None,
-        device: Device::Cpu,
-        progress: false,
-        stop_after: None,
-        inject_nan_at: vec![],
-    }
-}
+use common::{CONFIG, opts, record_clips};
 
 /// Records what it is called with.
 #[derive(Clone, Default)]
@@ -115,29 +69,18 @@ fn hooks_see_every_event_and_change_nothing() {
     tch::set_num_threads(1);
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    bkd_sim::clip::generate(
-        &bkd_sim::clip::GenConfig {
-            out: data.clone(),
-            clips: 3,
-            seed: 8,
-            width: 160,
-            height: 90,
-            max_frames: Some(60),
-        },
-        &|_, _, _| {},
-    )
-    .unwrap();
+    record_clips(&data, 8);
     let cfg = RunConfig::from_toml_str(CONFIG, "hooks test", &[]).unwrap();
 
     // the standard hooks only
     let plain = dir.path().join("plain");
-    let summary = train(&cfg, &opts(&data, plain.clone())).unwrap();
+    let summary = train(&cfg, &opts(&data, plain.clone(), None)).unwrap();
     assert!(summary.finished && summary.steps >= 4, "{summary:?}");
 
     // the standard hooks and a recorder
     let with = dir.path().join("with");
     let single = Dist::single();
-    let trainer = Trainer::start(&cfg, &opts(&data, with.clone()), &single).unwrap();
+    let trainer = Trainer::start(&cfg, &opts(&data, with.clone(), None), &single).unwrap();
     let rec = Recorder::default();
     let mut hooks = trainer.standard_hooks().unwrap();
     hooks.push(Box::new(rec.clone()));
@@ -176,7 +119,7 @@ fn hooks_see_every_event_and_change_nothing() {
 
     // a hook's error stops the run with that error
     let fail = dir.path().join("fail");
-    let trainer = Trainer::start(&cfg, &opts(&data, fail.clone()), &single).unwrap();
+    let trainer = Trainer::start(&cfg, &opts(&data, fail.clone(), None), &single).unwrap();
     let mut hooks: Vec<Box<dyn Hook>> = vec![Box::new(FailAt(1))];
     let err = trainer.fit(&mut hooks).unwrap_err();
     assert!(err.to_string().contains("stop at step 1"), "{err}");

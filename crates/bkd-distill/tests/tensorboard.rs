@@ -6,48 +6,13 @@
 //! one. The test fails, not skips, when the reader is missing.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+mod common;
 
 use bkd_distill::config::RunConfig;
-use bkd_distill::train::{RunOptions, resume, train};
-use tch::Device;
-
-const CONFIG: &str = r#"
-variant = "none"
-seed = 5
-[model]
-resnet_blocks = [1, 1, 1, 1]
-resnet_width = 8
-fc_dim = 64
-measurement_dim = 16
-join_dim = 32
-hidden_dim = 32
-image_height = 64
-image_width = 128
-[data.image]
-height = 64
-width = 128
-[data.bev]
-size = 32
-resolution = 1.0
-[loader]
-batch_size = 4
-workers = 1
-prefetch = 4
-[budget]
-epochs = 2
-[optim]
-lr = 1e-3
-[validation]
-holdout = 0.3
-batch_size = 8
-[checkpoint]
-every_steps = 3
-keep_last = 2
-[log]
-curves_every_steps = 0
-print_every_steps = 2
-"#;
+use bkd_distill::train::{resume, train};
+use common::{CONFIG, opts, record_clips};
 
 type Dump = serde_json::Value;
 
@@ -76,18 +41,6 @@ fn read_events(tb: &Path) -> Dump {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-fn opts(data: &Path, out: PathBuf, stop_after: Option<u64>) -> RunOptions {
-    RunOptions {
-        data: data.to_path_buf(),
-        out,
-        teacher: None,
-        device: Device::Cpu,
-        progress: false,
-        stop_after,
-        inject_nan_at: vec![],
-    }
-}
-
 /// `tag -> [(step, value)]` of the tags that do not measure time.
 fn deterministic(d: &Dump) -> BTreeMap<String, Vec<(u64, f32)>> {
     d["scalars"]
@@ -112,18 +65,7 @@ fn tensorboard_reads_what_the_log_says_and_a_resumed_run_reads_as_one() {
     tch::set_num_threads(1);
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
-    bkd_sim::clip::generate(
-        &bkd_sim::clip::GenConfig {
-            out: data.clone(),
-            clips: 3,
-            seed: 4,
-            width: 160,
-            height: 90,
-            max_frames: Some(60),
-        },
-        &|_, _, _| {},
-    )
-    .unwrap();
+    record_clips(&data, 4);
     let cfg = RunConfig::from_toml_str(CONFIG, "tensorboard test", &[]).unwrap();
     let a = dir.path().join("a");
     train(&cfg, &opts(&data, a.clone(), None)).unwrap();
