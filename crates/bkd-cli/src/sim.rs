@@ -55,7 +55,7 @@ struct GenArgs {
     /// variety, byte for byte) or `varied` (weather and time of day from
     /// the weather id, actor sizes and colours, marking wear and buildings
     /// per instance; docs/sim.md, "Visual variety"). Plain by default
-    /// while the closed loop (`bkd sim eval`) drives the plain look only.
+    /// while `bkd sim eval` and the experiments drive the plain look only.
     #[arg(long, default_value = "plain", value_parser = parse_visuals)]
     visuals: VisualsMode,
 }
