@@ -1,7 +1,8 @@
 //! Issue 35's validation study (`configs/experiments/cpu-small-kd-val.toml`
 //! and `cpu-small-kd-val-new.toml`): the two configs plan the same cells on
-//! cpu-small's validation routes only, and their run configs differ in the
-//! readings alone (literal against new).
+//! cpu-small-eyes's data, teacher and validation routes only (so that its
+//! cells are reused), and their run configs differ in the readings alone
+//! (literal against new).
 
 use bkd_core::losses::ib::ZDistance;
 use bkd_core::objective::Variant;
@@ -21,17 +22,33 @@ fn the_kd_validation_study_compares_the_readings_only() -> anyhow::Result<()> {
     let literal = ExperimentConfig::load(&config("cpu-small-kd-val"))?;
     let new = ExperimentConfig::load(&config("cpu-small-kd-val-new"))?;
     let small = ExperimentConfig::load(&config("cpu-small"))?;
+    let eyes = ExperimentConfig::load(&config("cpu-small-eyes"))?;
     for c in [&literal, &new] {
         // data, teacher, 3 plain + 3 plankd + 3 bucketkd
         assert_eq!(experiment::cells(c)?.len(), 11, "{}", c.name);
-        assert_eq!((c.routes.seed, c.routes.per_type), (2_000_003, 4));
+        assert_eq!((c.routes.seed, c.routes.per_type), (2_000_003, 3));
         assert_ne!(c.routes.seed, small.routes.seed, "never the test routes");
         assert!(c.students.select.is_empty());
-        assert_eq!(c.data, small.data);
-        assert_eq!(c.teacher, small.teacher);
+        assert_eq!(c.data, eyes.data);
+        assert_eq!(c.teacher, eyes.teacher);
+        assert_eq!(c.routes, eyes.routes);
     }
-    assert_eq!(literal.students.runs, new.students.runs);
+    let plan = |c: &ExperimentConfig| -> Vec<(Variant, Vec<u64>)> {
+        c.students
+            .runs
+            .iter()
+            .map(|r| (r.variant, r.seeds.clone()))
+            .collect()
+    };
+    assert_eq!(plan(&literal), plan(&new));
     let (p, h) = (Preset::Tcp5m, 0.0);
+    // the plain students are cpu-small-eyes's runs, so its cells are reused
+    for c in [&literal, &new] {
+        assert_eq!(
+            c.run_config(Some((p, Variant::None)), 1, h)?,
+            eyes.run_config(Some((p, Variant::None)), 1, h)?
+        );
+    }
     for v in [Variant::Plankd, Variant::Bucketkd] {
         let a = literal.run_config(Some((p, v)), 1, h)?;
         let b = new.run_config(Some((p, v)), 1, h)?;

@@ -1,6 +1,6 @@
 //! The shipped run configs (`configs/train`, `configs/distill` with every
-//! variant by `--set`,
-//! `configs/main`) parse with unknown keys rejected, validate, and describe
+//! variant by `--set`, `configs/main`, which are the main experiment's
+//! runs) parse with unknown keys rejected, validate, and describe
 //! what their names say: the preset's architecture, the variant, the
 //! reference optimiser and schedule.
 
@@ -100,14 +100,42 @@ fn a_preset_name_takes_the_input_size_of_the_data() {
     assert!(e.to_string().contains("base"), "{e}");
 }
 
+/// configs/main/*.toml are the run configs the main job
+/// (configs/experiments/main.toml) trains: the same teacher, and the same
+/// students with `bucketkd` and with `none`, up to the validation split,
+/// which the runner sets from its own validation clips.
 #[test]
-fn main_job_configs_parse() {
+fn main_job_configs_are_the_main_experiments_runs() {
     let t = load("configs/main/teacher.toml");
     assert_eq!(t.model, Preset::Tcp26m.config().with_input(64, 224));
     let s = load("configs/main/student.toml");
     assert_eq!(s.variant, Variant::Bucketkd);
     assert_eq!(s.model, Preset::Tcp5m.config().with_input(64, 224));
     assert_eq!(s.teacher.as_ref(), Some(&t.model));
+
+    let main =
+        bkd_experiment::ExperimentConfig::load(&root().join("configs/experiments/main.toml"))
+            .unwrap();
+    let h = 0.5;
+    let at = |rel: &str, set: &[&str]| {
+        let mut set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        set.push(format!("validation.holdout={h}"));
+        RunConfig::load(&root().join(rel), &set).unwrap_or_else(|e| panic!("{rel}: {e}"))
+    };
+    assert_eq!(
+        main.run_config(None, 0, h).unwrap(),
+        at("configs/main/teacher.toml", &[])
+    );
+    assert_eq!(
+        main.run_config(Some((Preset::Tcp5m, Variant::Bucketkd)), 0, h)
+            .unwrap(),
+        at("configs/main/student.toml", &[])
+    );
+    assert_eq!(
+        main.run_config(Some((Preset::Tcp5m, Variant::None)), 0, h)
+            .unwrap(),
+        at("configs/main/student-none.toml", &[])
+    );
 }
 
 #[test]

@@ -84,29 +84,19 @@ pub fn run(a: Args) -> Result<()> {
         out.display(),
         plan::hms(cells.iter().map(|c| c.estimate_s).sum())
     );
-    let report = experiment::run(
-        &cfg,
-        &Options {
-            out: out.clone(),
-            resume: a.resume,
-            allow_config_change: a.allow_config_change,
-            device,
-            progress: true,
-        },
-        &mut |s| println!("{s}"),
+    let resume_hint = format!(
+        "bkd experiment --config {} --out {} --resume",
+        a.config.display(),
+        out.display()
     );
-    let report = match report {
-        Err(e) if e.stop_signal().is_some() => {
-            let sig = e.stop_signal().unwrap_or(bkd_core::stop::Signal::Term);
-            eprintln!(
-                "{e}\nstopped by {sig}; continue with bkd experiment --config {} --out {} --resume",
-                a.config.display(),
-                out.display()
-            );
-            std::process::exit(sig.exit_code());
-        }
-        r => r?,
-    };
+    let report = drive(
+        &cfg,
+        &out,
+        a.resume,
+        a.allow_config_change,
+        device,
+        &resume_hint,
+    )?;
     println!(
         "done in {}: {} cells run, {} reused; {}",
         plan::hms(report.seconds),
@@ -116,4 +106,36 @@ pub fn run(a: Args) -> Result<()> {
     );
     println!("{}", std::fs::read_to_string(&report.results)?);
     Ok(())
+}
+
+/// Runs (or resumes) `cfg` into `out`, printing one line per cell event;
+/// a stop signal between cells exits with the signal's status after
+/// printing how to continue (`resume_hint`, a command line).
+pub(crate) fn drive(
+    cfg: &ExperimentConfig,
+    out: &std::path::Path,
+    resume: bool,
+    allow_config_change: bool,
+    device: tch::Device,
+    resume_hint: &str,
+) -> Result<experiment::RunReport> {
+    let report = experiment::run(
+        cfg,
+        &Options {
+            out: out.to_path_buf(),
+            resume,
+            allow_config_change,
+            device,
+            progress: true,
+        },
+        &mut |s| println!("{s}"),
+    );
+    match report {
+        Err(e) if e.stop_signal().is_some() => {
+            let sig = e.stop_signal().unwrap_or(bkd_core::stop::Signal::Term);
+            eprintln!("{e}\nstopped by {sig}; continue with {resume_hint}");
+            std::process::exit(sig.exit_code());
+        }
+        r => Ok(r?),
+    }
 }

@@ -493,8 +493,8 @@ pub fn sha256_file(p: &Path) -> Result<String> {
 }
 
 fn write_json(p: &Path, v: &ExportConfig) -> Result<()> {
-    let tmp = p.with_file_name(format!(".config.json.tmp-{}", std::process::id()));
-    std::fs::write(&tmp, serde_json::to_string_pretty(v)? + "\n")
-        .with_context(|| format!("writing {}", p.display()))?;
-    std::fs::rename(&tmp, p).with_context(|| format!("writing {}", p.display()))
+    Ok(bkd_core::atomic::write(
+        p,
+        (serde_json::to_string_pretty(v)? + "\n").as_bytes(),
+    )?)
 }

@@ -5,7 +5,7 @@
 
 use anyhow::{Context, Result, bail};
 use bkd_sim::clip::{ClipInfo, GenConfig, generate_with};
-use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate_pool, file_fnv1a64};
+use bkd_sim::eval::{EvalConfig, ExpertPolicy, Policy, RunRecord, evaluate_pool};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::route_set;
 use bkd_sim::visuals::VisualsMode;
@@ -241,26 +241,13 @@ fn make_policy(e: &EvalArgs) -> Result<Box<dyn Policy + Send>> {
         PolicyKind::Expert => Ok(Box::new(ExpertPolicy::default())),
         PolicyKind::Oracle => Ok(Box::new(bkd_eval::oracle::OraclePolicy::new(options))),
         PolicyKind::Blind => Ok(Box::new(bkd_eval::blind::BlindPolicy::new(options))),
-        PolicyKind::Tcp => {
-            let model = e
-                .model
-                .as_deref()
-                .context("--policy tcp needs --model PRESET")?;
-            let weights = e
-                .weights
-                .as_deref()
-                .context("--policy tcp needs --weights FILE")?;
-            let device = crate::device::parse_device(&e.device)?;
-            Ok(Box::new(bkd_eval::tcp_policy::TcpPolicy::load(
-                model, weights, options, device,
-            )?))
-        }
+        PolicyKind::Tcp => bail!("--policy tcp drives through bkd-eval (run_tcp_eval)"),
     }
 }
 
-/// What produced this run, for `run.json`; `model_threads` is the libtorch
-/// thread count of each TCP copy on a CPU.
-fn run_record(e: &EvalArgs, routes: usize, model_threads: usize) -> Result<RunRecord> {
+/// What produced this run (the expert or a privileged reference), for
+/// `run.json`.
+fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
     let name = match e.policy {
         PolicyKind::Expert => "expert",
         PolicyKind::Tcp => "tcp",
@@ -271,16 +258,6 @@ fn run_record(e: &EvalArgs, routes: usize, model_threads: usize) -> Result<RunRe
     if e.policy != PolicyKind::Expert {
         r.fusion = Some(e.fusion.name().into());
         r.agent_limits = Some(e.agent_limits.name().into());
-    }
-    if e.policy == PolicyKind::Tcp {
-        let device = crate::device::parse_device(&e.device)?;
-        r.model = e.model.clone();
-        r.model_path = Some(bkd_eval::tcp_policy::ModelPath::fastest(device).name());
-        r.model_threads = (device == tch::Device::Cpu).then_some(model_threads);
-        if let Some(w) = &e.weights {
-            r.weights = Some(w.display().to_string());
-            r.weights_fnv1a64 = Some(file_fnv1a64(w)?);
-        }
     }
     Ok(r)
 }
@@ -314,26 +291,26 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         }
         routes.truncate(n);
     }
+    if e.policy == PolicyKind::Tcp {
+        return run_tcp_eval(&e);
+    }
     let mut policies = (0..e.route_workers)
         .map(|_| make_policy(&e))
         .collect::<Result<Vec<_>>>()?;
-    let (threads, model_threads) = bkd_eval::tcp_policy::threads_per_copy(e.route_workers);
     let cfg = EvalConfig {
         out: e.out.clone(),
         width: e.width,
         height: e.height,
         criteria: Criteria::default(),
         topdown: !e.no_topdown,
-        record: run_record(&e, routes.len(), model_threads)?,
+        record: run_record(&e, routes.len())?,
         restart: e.restart,
     };
     let mut progress = |done: usize, total: usize, r: &RouteResult, resumed: bool| {
         eprintln!("{}", r.progress_line(done, total, resumed));
     };
     // a stop between routes reaches main's stop handler (exit 128 + signal)
-    let res = bkd_eval::tcp_policy::with_threads(threads, model_threads, || {
-        evaluate_pool(&routes, &mut policies, &cfg, &mut progress)
-    })?;
+    let res = evaluate_pool(&routes, &mut policies, &cfg, &mut progress)?;
     let s = &res.summary;
     println!(
         "{}: {}  ({} routes) → {}",
@@ -342,53 +319,73 @@ fn run_eval(e: EvalArgs) -> Result<()> {
         s.routes_total,
         e.out.join("results.json").display()
     );
-    let latencies: Vec<_> = policies.iter().filter_map(|p| p.model_latency()).collect();
-    let frames: u64 = latencies.iter().map(|l| l.frames).sum();
-    if frames > 0 {
-        let mean = latencies
-            .iter()
-            .map(|l| l.mean_ms * l.frames as f64)
-            .sum::<f64>()
-            / frames as f64;
-        let max = latencies.iter().map(|l| l.max_ms).fold(0.0, f64::max);
-        println!(
-            "model latency: {mean:.2} ms per frame (mean of {frames} frames over {} copies, max {max:.2} ms)",
-            policies.len()
-        );
-    }
-    if e.policy == PolicyKind::Tcp && !e.no_references {
-        let refs = bkd_eval::references::run_references(
-            &routes,
-            &bkd_eval::references::ReferenceConfig {
-                dir: e.out.join("references"),
-                control: bkd_eval::tcp_policy::ControlOptions {
-                    mode: e.fusion,
-                    post: e.agent_limits,
-                },
-                route_seed: e.seed,
-                per_type: e.per_type,
-                criteria: Criteria::default(),
-                topdown: !e.no_topdown,
-                workers: e.route_workers,
-                restart: e.restart,
-            },
-            &mut |name, done, total, r, resumed| {
-                eprintln!("{name}: {}", r.progress_line(done, total, resumed));
-            },
-        )?;
+    Ok(())
+}
+
+/// `--policy tcp`: the model's closed loop through bkd-eval, so that its
+/// folder is every model evaluation's (`OUT/eval.json`, `OUT/eval.md`,
+/// bkd-sim's route files in `OUT/closed_loop/`, the floor and ceiling in
+/// `OUT/references/`), which `bkd eval compare` reads.
+fn run_tcp_eval(e: &EvalArgs) -> Result<()> {
+    let preset = e
+        .model
+        .as_deref()
+        .context("--policy tcp needs --model PRESET")?;
+    let weights = e
+        .weights
+        .clone()
+        .context("--policy tcp needs --weights FILE")?;
+    let model = preset
+        .parse::<bkd_tcp::Preset>()
+        .map_err(|err| anyhow::anyhow!("--model {preset}: {err}"))?
+        .config();
+    let control = bkd_eval::tcp_policy::ControlOptions {
+        mode: e.fusion,
+        post: e.agent_limits,
+    };
+    let req = bkd_eval::EvalRequest {
+        name: preset.to_string(),
+        model,
+        weights,
+        open_loop: None,
+        closed_loop: Some(bkd_eval::ClosedLoopSpec {
+            route_seed: e.seed,
+            per_type: e.per_type,
+            routes: e.routes,
+            width: e.width,
+            height: e.height,
+            control,
+            topdown: !e.no_topdown,
+            criteria: Criteria::default(),
+            workers: e.route_workers,
+            references: (!e.no_references).then(|| e.out.join("references")),
+        }),
+        latency: None,
+        device: crate::device::parse_device(&e.device)?,
+        out: e.out.clone(),
+        restart: e.restart,
+    };
+    let report = bkd_eval::evaluate(&req, &mut |line| eprintln!("{line}"))?;
+    let c = report
+        .closed_loop
+        .as_ref()
+        .context("the evaluation ran no closed loop")?;
+    println!(
+        "tcp {preset}: {}  ({} routes) → {}",
+        c.summary.one_line(),
+        c.summary.routes_total,
+        e.out.join(bkd_eval::files::REPORT).display()
+    );
+    if let Some(r) = &c.references {
         println!(
             "blind floor (privileged reference): {}",
-            refs.floor.summary.one_line()
+            r.floor.one_line()
         );
         println!(
             "oracle ceiling (privileged reference): {}",
-            refs.ceiling.summary.one_line()
+            r.ceiling.one_line()
         );
-        println!(
-            "{}: {}",
-            res.policy,
-            refs.position_of(&res.routes)?.one_line()
-        );
+        println!("tcp {preset}: {}", r.position.one_line());
     }
     Ok(())
 }

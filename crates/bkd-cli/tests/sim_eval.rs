@@ -1,6 +1,8 @@
 //! `bkd sim eval --route-workers N`: several routes at once give the same
 //! route files and `results.json` as one at a time (the expert policy, which
-//! has no model threads), and bad counts are refused.
+//! has no model threads), and bad counts are refused. (`--policy tcp` writes
+//! bkd-eval's folder, `eval.json`; `crates/bkd-cli/tests/eval.rs` covers
+//! that format.)
 
 use std::path::Path;
 use std::process::Output;
@@ -61,6 +63,15 @@ fn routes_at_once_match_one_at_a_time() {
     let o = sim_eval(&two, "1");
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(read(&one, "results.json"), read(&two, "results.json"));
+    // an expert's route folder is not a model evaluation: compare says so
+    // (and names the folder) instead of a missing eval.json
+    let o = bkd(&["eval", "compare", p(&one), "--out", p(&dir.path().join("c.png"))]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("bkd-sim route folder") && t.contains(p(&one)) && t.contains("eval.json"),
+        "{t}"
+    );
 }
 
 #[test]

@@ -25,7 +25,7 @@
 use crate::{Error, Result};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tch::{Device, Kind, Tensor, nn::VarStore};
 
 /// Suffix of PyTorch BatchNorm buffers that hold no weights and are ignored.
@@ -419,46 +419,31 @@ pub fn save_tensors(named: &[(String, Tensor)], path: &Path, dtype: StorageDtype
             folder: dir.to_path_buf(),
         });
     }
-    let tmp = temp_path(path);
     // Errors name the target; the temporary file is an implementation detail.
-    let written = (|| -> Result<()> {
-        Tensor::write_safetensors(&out, &tmp).map_err(|source| match source {
-            // an OS error while writing (the disk full): said as a sentence
-            // with the OS's message, not safetensors' debug form
-            tch::TchError::SafeTensorError {
-                err: safetensors::SafeTensorError::IoError(source),
-                ..
-            } => Error::Write {
-                path: path.to_path_buf(),
-                source,
-            },
-            source => Error::TorchFile {
-                path: path.to_path_buf(),
-                source,
-            },
-        })?;
-        std::fs::File::open(&tmp)
-            .and_then(|f| f.sync_all())
-            .map_err(|source| Error::Write {
-                path: path.to_path_buf(),
-                source,
-            })?;
-        std::fs::rename(&tmp, path).map_err(|source| Error::Write {
+    crate::atomic::write_with(
+        path,
+        |tmp| {
+            Tensor::write_safetensors(&out, tmp).map_err(|source| match source {
+                // an OS error while writing (the disk full): said as a sentence
+                // with the OS's message, not safetensors' debug form
+                tch::TchError::SafeTensorError {
+                    err: safetensors::SafeTensorError::IoError(source),
+                    ..
+                } => Error::Write {
+                    path: path.to_path_buf(),
+                    source,
+                },
+                source => Error::TorchFile {
+                    path: path.to_path_buf(),
+                    source,
+                },
+            })
+        },
+        |_, source| Error::Write {
             path: path.to_path_buf(),
             source,
-        })
-    })();
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written?;
-    // Persist the rename itself (best effort: not every platform can open a folder).
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
-        && let Ok(d) = std::fs::File::open(dir)
-    {
-        let _ = d.sync_all();
-    }
-    Ok(())
+        },
+    )
 }
 
 /// Saves every variable of a `VarStore` to `path` atomically, keys as the
@@ -467,14 +452,6 @@ pub fn save_varstore(vs: &VarStore, path: &Path, dtype: StorageDtype) -> Result<
     let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
     named.sort_by(|a, b| a.0.cmp(&b.0));
     save_tensors(&named, path, dtype)
-}
-
-fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
 #[cfg(test)]
@@ -587,7 +564,7 @@ mod tests {
         assert!(vs.variables()["bn.weight"].equal(&before));
     }
 
-    fn saved_store(dir: &Path) -> PathBuf {
+    fn saved_store(dir: &Path) -> std::path::PathBuf {
         let p = dir.join("m.safetensors");
         save_varstore(&store(), &p, StorageDtype::F32).unwrap();
         p
@@ -734,8 +711,9 @@ mod tests {
     #[cfg(target_os = "linux")]
     #[test]
     fn a_full_disk_is_said_as_a_sentence_and_leaves_no_file() {
-        // the temporary file save_tensors writes is a link to /dev/full,
-        // whose every write fails with ENOSPC
+        // the temporary file save_tensors writes (from this thread) is a
+        // link to /dev/full, whose every write fails with ENOSPC
+        use crate::atomic::temp_path;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("model.safetensors");
         std::os::unix::fs::symlink("/dev/full", temp_path(&path)).unwrap();

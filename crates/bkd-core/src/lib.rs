@@ -1,6 +1,7 @@
 //! `bkd-core`: the pieces every other crate of bucketkd-rs stands on.
 //!
 //! - [`error`]: the crate's error type.
+//! - [`atomic`]: the one atomic file write (temporary, fsync, rename).
 //! - [`checkpoint`]: strict safetensors load / atomic save.
 //! - [`toml_file`]: the one TOML-file reader ([`read_toml`]).
 //! - [`stop`]: stopping at the next safe point on SIGTERM / SIGINT / SIGUSR1.
@@ -12,6 +13,7 @@
 //! line (the binary picks the device; the Python locator for parity tests
 //! is the dev-only `bkd-testsupport`).
 
+pub mod atomic;
 pub mod checkpoint;
 pub mod error;
 pub mod lock;

@@ -31,7 +31,6 @@
 //! final name.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -219,8 +218,6 @@ pub fn load_u8(cams: &[&Path], cfg: &ImageConfig) -> std::result::Result<Vec<u8>
     Ok(bytes)
 }
 
-static TMP_SEQ: AtomicU64 = AtomicU64::new(0);
-
 /// Builds the exact-path u8 image of these cameras and writes it to
 /// `path` atomically (temp file in the same folder, then rename).
 pub fn write_cache(cams: &[&Path], cfg: &ImageConfig, path: &Path) -> Result<()> {
@@ -237,18 +234,7 @@ pub fn write_cache(cams: &[&Path], cfg: &ImageConfig, path: &Path) -> Result<()>
         source: e,
     };
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-    let name = path.file_name().map(|s| s.to_string_lossy().into_owned());
-    let tmp = dir.join(format!(
-        ".{}.tmp{}-{}",
-        name.unwrap_or_default(),
-        std::process::id(),
-        TMP_SEQ.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::write(&tmp, &bytes).map_err(|e| io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(path, e)
-    })
+    bkd_core::atomic::write_no_sync(path, &bytes).map_err(|e| io(&e.path, e.source))
 }
 
 /// What [`prepare`] did.

@@ -109,17 +109,21 @@ impl Canvas {
 }
 
 /// Renders the picture: camera image (with projected waypoints, magenta)
-/// left, BEV raster (×`bev_zoom`) right. Returns `(width, height, RGB)`.
+/// left, BEV raster right, drawn `bev_px` pixels square (nearest
+/// neighbour; `None`: the camera image's height, so that neither half
+/// leaves a band, but never smaller than the raster). Returns `(width,
+/// height, RGB)`.
 pub fn render(
     sample: &Sample,
     cam_w: usize,
     cam_h: usize,
-    bev_zoom: usize,
+    bev_px: Option<usize>,
 ) -> (usize, usize, Vec<u8>) {
     let (ih, iw) = sample.image_hw;
     let s = sample.bev_size;
-    let z = bev_zoom.max(1);
-    let bw = s * z;
+    let bw = bev_px.unwrap_or(ih).max(s).max(1);
+    // canvas pixels per BEV cell
+    let z = bw as f32 / s.max(1) as f32;
     let gap = 8;
     let w = iw + gap + bw;
     let h = ih.max(bw);
@@ -179,8 +183,9 @@ pub fn render(
         (1, [255, 60, 60]),
         (2, [60, 220, 60]),
     ];
-    for r in 0..s {
-        for c in 0..s {
+    for py in 0..bw {
+        for px in 0..bw {
+            let (r, c) = ((py * s / bw).min(s - 1), (px * s / bw).min(s - 1));
             let mut col = [0u8, 0, 0];
             for &(ch, rgb) in &colours {
                 if sample
@@ -193,11 +198,7 @@ pub fn render(
                     col = rgb;
                 }
             }
-            for dy in 0..z {
-                for dx in 0..z {
-                    cv.put((ox + c * z + dx) as i64, (r * z + dy) as i64, col);
-                }
-            }
+            cv.put((ox + px) as i64, py as i64, col);
         }
     }
     // BEV pixel coordinates of an ego-frame point (zoomed canvas).
@@ -209,7 +210,7 @@ pub fn render(
         let hh = s as f32 / 2.0;
         let r = hh - x / bev_res - 0.5;
         let c = y / bev_res + hh - 0.5;
-        (ox as f32 + (c + 0.5) * z as f32, (r + 0.5) * z as f32)
+        (ox as f32 + (c + 0.5) * z, (r + 0.5) * z)
     };
     for o in &sample.obstacles {
         let a = to_px(o.pos[0], o.pos[1]);
@@ -225,13 +226,19 @@ pub fn render(
 
 /// Writes [`render`] as a PNG.
 pub fn write_png(sample: &Sample, cam_w: usize, cam_h: usize, out: &Path) -> Result<()> {
-    let (w, h, px) = render(sample, cam_w, cam_h, 2);
-    image::save_buffer(out, &px, w as u32, h as u32, image::ExtendedColorType::Rgb8).map_err(|e| {
-        Error::Io {
-            path: out.to_path_buf(),
-            source: std::io::Error::other(e),
-        }
-    })
+    let (w, h, px) = render(sample, cam_w, cam_h, None);
+    let io = |p: &Path, source| Error::Io {
+        path: p.to_path_buf(),
+        source,
+    };
+    bkd_core::atomic::write_with(
+        out,
+        |tmp| {
+            image::save_buffer(tmp, &px, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+                .map_err(|e| io(out, std::io::Error::other(e)))
+        },
+        io,
+    )
 }
 
 #[cfg(test)]

@@ -407,18 +407,7 @@ impl TeacherCache {
         buf.extend_from_slice(&sum.to_le_bytes());
         let parent = p.parent().expect("entry paths have a parent");
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-        let tmp = parent.join(format!(
-            ".{}.tmp-{}-{:?}",
-            p.file_name().expect("file name").to_string_lossy(),
-            std::process::id(),
-            std::thread::current().id()
-        ));
-        std::fs::write(&tmp, &buf)
-            .and_then(|_| std::fs::rename(&tmp, &p))
-            .map_err(|e| {
-                let _ = std::fs::remove_file(&tmp);
-                Error::io(&p, e)
-            })?;
+        bkd_core::atomic::write_no_sync(&p, &buf).map_err(|e| Error::io(&e.path, e.source))?;
         self.written.fetch_add(1, Ordering::Relaxed);
         Ok(())
     }

@@ -143,17 +143,12 @@ fn draw_panel<DB: DrawingBackend>(
 
 fn render(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<()> {
     register_font();
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}.png", std::process::id()));
     let plot_err = |detail: String| Error::Plot {
         path: path.to_path_buf(),
         detail,
     };
-    {
-        let root = BitMapBackend::new(&tmp, (WIDTH, HEIGHT)).into_drawing_area();
+    let draw = |tmp: &Path| -> Result<()> {
+        let root = BitMapBackend::new(tmp, (WIDTH, HEIGHT)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(e.to_string()))?;
         let heights: Vec<u32> = match panels.len() {
             1 => vec![HEIGHT],
@@ -169,12 +164,9 @@ fn render(path: &Path, panels: &[(&str, &str, Vec<Series>)]) -> Result<()> {
             draw_panel(&top, title, y, series).map_err(&plot_err)?;
             rest = bottom;
         }
-        root.present().map_err(|e| plot_err(e.to_string()))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
+        root.present().map_err(|e| plot_err(e.to_string()))
+    };
+    bkd_core::atomic::write_with(path, draw, |p, e| Error::io(p, e))
 }
 
 /// The loss series of a log: weighted contribution of every term (and

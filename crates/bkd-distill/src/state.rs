@@ -97,39 +97,13 @@ pub fn hash_file(path: &Path) -> Result<u128> {
     Ok(h.digest128())
 }
 
-/// fsyncs a folder (persists renames in it). Best effort where folders
-/// cannot be opened.
-pub fn fsync_dir(dir: &Path) {
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-}
+pub use bkd_core::atomic::fsync_dir;
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same
-/// folder, fsync, rename over `path`, fsync of the folder.
+/// Writes `bytes` to `path` atomically ([`bkd_core::atomic::write`]:
+/// a temporary file in the same folder, fsync, rename over `path`, fsync of
+/// the folder), with this crate's error.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let res = (|| -> std::io::Result<()> {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = res {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
-    }
-    fsync_dir(dir);
-    Ok(())
+    bkd_core::atomic::write(path, bytes).map_err(|e| Error::io(&e.path, e.source))
 }
 
 /// Where a run is (saved in every checkpoint; `serde`, unknown keys

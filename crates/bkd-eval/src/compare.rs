@@ -481,24 +481,22 @@ pub fn compare_png(reports: &[(String, EvalReport)], path: &Path) -> Result<()> 
         lines: vec![],
     };
     let width = (260 * reports.len().max(3)) as u32;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}.png", std::process::id()));
     let err = |detail: String| Error::Plot {
         path: path.to_path_buf(),
         detail,
     };
-    {
-        let root = BitMapBackend::new(&tmp, (width, 880)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let (a, b) = root.split_vertically(440);
-        bars(&a, &ds, &names).map_err(err)?;
-        bars(&b, &coll, &names).map_err(err)?;
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    bkd_core::atomic::write_with(
+        path,
+        |tmp| {
+            let root = BitMapBackend::new(tmp, (width, 880)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+            let (a, b) = root.split_vertically(440);
+            bars(&a, &ds, &names).map_err(err)?;
+            bars(&b, &coll, &names).map_err(err)?;
+            root.present().map_err(|e| err(e.to_string()))
+        },
+        |p, e| Error::io(p, e),
+    )
 }
 
 #[cfg(test)]

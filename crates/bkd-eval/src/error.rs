@@ -107,6 +107,12 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 // The engine's and the simulator's errors are boxed so that `Error` stays
 // under clippy's large-error bound; `?` converts them as `#[from]` would.
+impl From<bkd_core::atomic::AtomicWriteError> for Error {
+    fn from(e: bkd_core::atomic::AtomicWriteError) -> Self {
+        Error::io(e.path, e.source)
+    }
+}
+
 impl From<bkd_distill::Error> for Error {
     fn from(e: bkd_distill::Error) -> Self {
         Error::Distill(Box::new(e))

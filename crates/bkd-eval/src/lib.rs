@@ -234,7 +234,12 @@ pub struct StartFromStop {
     pub start: OpenLoopMetrics,
 }
 
-/// One route's scores (kept so that a caller can compute a spread).
+/// One route's scores, the one per-route record of the workspace: in
+/// `eval.json`, in the floor and ceiling report, and in an experiment
+/// cell's done marker (per-route spread and paired comparisons). Done
+/// markers written before the runner kept this record held only `id`,
+/// `scenario` and the DS (as `score`); they read with the other fields
+/// `None`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RouteScore {
     /// Route id in the set.
@@ -242,16 +247,22 @@ pub struct RouteScore {
     /// Scenario type.
     pub scenario: String,
     /// Instance seed.
-    pub seed: u64,
+    #[serde(default)]
+    pub seed: Option<u64>,
     /// Driving score (RC × IS), 0..100.
+    #[serde(alias = "score")]
     pub driving_score: f64,
     /// Route completion, %.
-    pub route_completion: f64,
+    #[serde(default)]
+    pub route_completion: Option<f64>,
     /// Infraction penalty (the route's IS), 0..1.
-    pub infraction_penalty: f64,
+    #[serde(default)]
+    pub infraction_penalty: Option<f64>,
     /// Reached the goal without a collision etc. (bkd-sim's success).
-    pub success: bool,
+    #[serde(default)]
+    pub success: Option<bool>,
     /// Why the route failed outright (scored 0), if it did.
+    #[serde(default)]
     pub error: Option<String>,
 }
 
@@ -260,11 +271,11 @@ impl From<&RouteResult> for RouteScore {
         RouteScore {
             id: r.id,
             scenario: r.scenario.clone(),
-            seed: r.seed,
+            seed: Some(r.seed),
             driving_score: r.score,
-            route_completion: r.route_completion,
-            infraction_penalty: r.infraction_penalty,
-            success: r.success,
+            route_completion: Some(r.route_completion),
+            infraction_penalty: Some(r.infraction_penalty),
+            success: Some(r.success),
             error: r.error.clone(),
         }
     }
@@ -320,6 +331,12 @@ impl EvalReport {
         } else {
             path.to_path_buf()
         };
+        if path.is_dir() && !f.exists() && path.join("results.json").is_file() {
+            return Err(Error::Input {
+                path: path.to_path_buf(),
+                detail: "a bkd-sim route folder (results.json) of the expert or a privileged reference, not a model evaluation: compare reads eval.json, which `bkd eval`, `bkd sim eval --policy tcp` and the experiment cells write (the floor and the ceiling come with a model's evaluation)".into(),
+            });
+        }
         let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
         serde_json::from_str(&text).map_err(|e| Error::Input {
             path: f.clone(),
@@ -442,8 +459,8 @@ pub fn evaluate_with(
     };
     let json = serde_json::to_string_pretty(&report)
         .map_err(|e| Error::config("eval.json", e.to_string()))?;
-    bkd_distill::state::write_atomic(&req.out.join(files::REPORT), json.as_bytes())?;
-    bkd_distill::state::write_atomic(
+    bkd_core::atomic::write(&req.out.join(files::REPORT), json.as_bytes())?;
+    bkd_core::atomic::write(
         &req.out.join(files::MARKDOWN),
         compare::report_markdown(&report).as_bytes(),
     )?;

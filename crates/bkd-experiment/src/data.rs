@@ -77,7 +77,7 @@ pub fn ensure_clips(
         progress,
     )?;
     let text = serde_json::to_string_pretty(set).map_err(|e| ExperimentError::json(&marker, e))?;
-    bkd_distill::state::write_atomic(&marker, text.as_bytes())?;
+    bkd_core::atomic::write(&marker, text.as_bytes())?;
     Ok(Recorded::Fresh(infos))
 }
 

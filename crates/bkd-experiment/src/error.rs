@@ -8,6 +8,15 @@ impl From<bkd_distill::Error> for ExperimentError {
     }
 }
 
+impl From<bkd_core::atomic::AtomicWriteError> for ExperimentError {
+    fn from(e: bkd_core::atomic::AtomicWriteError) -> Self {
+        ExperimentError::Io {
+            path: e.path,
+            source: e.source,
+        }
+    }
+}
+
 impl From<bkd_eval::Error> for ExperimentError {
     fn from(e: bkd_eval::Error) -> Self {
         ExperimentError::Eval(Box::new(e))

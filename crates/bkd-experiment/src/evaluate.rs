@@ -11,7 +11,7 @@ use bkd_tcp::TcpConfig;
 use tch::Device;
 
 use crate::config::{ClosedLoopSettings, control_options};
-use crate::{CellMetrics, ExperimentConfig, ExperimentError, Result, RouteScore};
+use crate::{CellMetrics, ExperimentConfig, ExperimentError, Result};
 use bkd_distill::config::RunConfig;
 use bkd_eval::{self as eval, ClosedLoopSpec, EvalRequest, OpenLoopSpec};
 
@@ -152,15 +152,7 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
         success_rate: s.success_rate,
         collisions_per_km: s.collisions_per_km,
         infractions_per_km: s.infractions_per_km,
-        routes: cl
-            .routes
-            .iter()
-            .map(|r| RouteScore {
-                id: r.id,
-                scenario: r.scenario.clone(),
-                score: r.driving_score,
-            })
-            .collect(),
+        routes: cl.routes.clone(),
         open_loop_l2: ol.map(|o| o.all.ade).filter(|v| v.is_finite()),
         open_loop_l2_horizons: ol
             .map(|o| o.all.l2.clone())

@@ -89,7 +89,7 @@ pub(crate) fn read_key(dir: &Path) -> Option<String> {
 pub(crate) fn write_key(dir: &Path, key: &str) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     let text = serde_json::json!({ "key": key }).to_string();
-    bkd_distill::state::write_atomic(&dir.join(INPUTS), text.as_bytes())?;
+    bkd_core::atomic::write(&dir.join(INPUTS), text.as_bytes())?;
     Ok(())
 }
 

@@ -106,6 +106,9 @@ pub struct RunReport {
     pub reused: Vec<String>,
     /// `OUT/results.md`.
     pub results: PathBuf,
+    /// Its main table with the floor and ceiling section
+    /// ([`results::main_table`]).
+    pub main_table: String,
     /// Wall-clock seconds.
     pub seconds: f64,
 }
@@ -193,7 +196,7 @@ fn prepare_out(cfg: &ExperimentConfig, opts: &Options) -> Result<()> {
     }
     std::fs::create_dir_all(opts.out.join("cells"))
         .map_err(|e| ExperimentError::io(&opts.out, e))?;
-    bkd_distill::state::write_atomic(&path, cfg.to_toml()?.as_bytes())?;
+    bkd_core::atomic::write(&path, cfg.to_toml()?.as_bytes())?;
     Ok(())
 }
 
@@ -325,11 +328,12 @@ pub fn run(cfg: &ExperimentConfig, opts: &Options, log: &mut dyn FnMut(&str)) ->
         records.push(rec);
     }
     let floors = references::run(cfg, &opts.out, ctx.log)?;
-    let results = results::write(cfg, &opts.out, &records, Some(&floors))?;
+    let written = results::write(cfg, &opts.out, &records, Some(&floors))?;
     Ok(RunReport {
         executed: ctx.executed,
         reused: ctx.reused,
-        results,
+        results: written.path,
+        main_table: written.main_table,
         seconds: started.elapsed().as_secs_f64(),
     })
 }

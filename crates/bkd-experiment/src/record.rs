@@ -12,16 +12,8 @@ use crate::{ExperimentError, Result, SelectMetric};
 /// A cell's done marker.
 pub const DONE: &str = "done.json";
 
-/// One route's score (per-route spread and paired comparisons).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RouteScore {
-    /// Route id in the set.
-    pub id: usize,
-    /// Scenario type.
-    pub scenario: String,
-    /// Driving score of the route, 0–100.
-    pub score: f64,
-}
+/// One route's score (per-route spread and paired comparisons): bkd-eval's.
+pub use bkd_eval::RouteScore;
 
 /// What a model's evaluation gave (from [`bkd_eval`]'s report).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -151,6 +143,6 @@ pub fn read_record(out: &Path, id: &str) -> Option<CellRecord> {
 pub(crate) fn write_record(out: &Path, r: &CellRecord) -> Result<()> {
     let p = out.join("cells").join(&r.id).join(DONE);
     let text = serde_json::to_string_pretty(r).map_err(|e| ExperimentError::json(&p, e))?;
-    bkd_distill::state::write_atomic(&p, text.as_bytes())?;
+    bkd_core::atomic::write(&p, text.as_bytes())?;
     Ok(())
 }

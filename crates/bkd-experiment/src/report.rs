@@ -86,7 +86,7 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
         }
     }
     let floors = references::load(out);
-    let results = results::write(cfg, out, &records, floors.as_ref())?;
+    let results = results::write(cfg, out, &records, floors.as_ref())?.path;
     if !missing.is_empty() {
         let mut md =
             std::fs::read_to_string(&results).map_err(|e| ExperimentError::io(&results, e))?;
@@ -94,7 +94,7 @@ pub fn report(cfg: &ExperimentConfig, out: &Path) -> Result<PartialReport> {
             "\n## Not done\n\nWritten by `bkd experiment --report` from the cells done so far; these cells of the plan have no current done marker and are not in the tables above: {}.\n",
             missing.join(", ")
         ));
-        bkd_distill::state::write_atomic(&results, md.as_bytes())?;
+        bkd_core::atomic::write(&results, md.as_bytes())?;
     }
     Ok(PartialReport {
         current: records.iter().map(|r| r.id.clone()).collect(),

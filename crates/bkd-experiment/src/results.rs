@@ -114,7 +114,7 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
     let mut per: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
     for (_, m) in &ms {
         for r in &m.routes {
-            per.entry(r.id).or_default().push(r.score);
+            per.entry(r.id).or_default().push(r.driving_score);
         }
     }
     let route_ds: BTreeMap<usize, f64> =
@@ -123,7 +123,10 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
     let mut by_type: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for (_, m) in &ms {
         for r in &m.routes {
-            by_type.entry(r.scenario.clone()).or_default().push(r.score);
+            by_type
+                .entry(r.scenario.clone())
+                .or_default()
+                .push(r.driving_score);
         }
     }
     let hs: Vec<&Vec<f64>> = ms
@@ -240,6 +243,53 @@ pub fn label(r: &Row) -> String {
     }
 }
 
+/// The main table of `results.md` (one row per model: DS, RC, success,
+/// collisions and infractions per km, open-loop L2, DS as a share of the
+/// teacher's, the route SE) followed, when the references were driven, by
+/// the floor and ceiling section ([`floors::markdown`]): what `bkd
+/// distill`'s main job prints and writes as `comparison.md`.
+pub fn main_table(rows: &[Row], floors: Option<&super::references::Floors>) -> String {
+    let teacher_ds = rows
+        .iter()
+        .find(|r| r.teacher)
+        .and_then(|r| r.stats.get("ds"))
+        .map(|x| x.0);
+    let mut s = String::from(
+        "## Main table\n\nMean ± sample standard deviation over seeds (no ± with one seed). DS, RC, success in %, per km of driving; L2 = mean waypoint L2 over the 4 horizons, m. Route SE = standard error of the DS from the per-route spread (std of the per-route DS, averaged over seeds, / √routes).\n\n",
+    );
+    s.push_str("| model | seeds | params | DS | RC | success | collisions/km | infractions/km | open-loop L2 | safety-frame L2 | DS / teacher DS | route SE |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in rows {
+        let ds = r.stats.get("ds").map(|x| x.0);
+        let share = match (ds, teacher_ds) {
+            (Some(d), Some(t)) if t > 0.0 => format!("{:.0} %", 100.0 * d / t),
+            _ => "-".into(),
+        };
+        s.push_str(&format!(
+            "| {} | {} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            label(r),
+            if r.teacher {
+                "-".into()
+            } else {
+                r.seeds.len().to_string()
+            },
+            r.parameters as f64 / 1e6,
+            pm(r.stats.get("ds"), 1),
+            pm(r.stats.get("rc"), 1),
+            pm(r.stats.get("success"), 1),
+            pm(r.stats.get("collisions_km"), 2),
+            pm(r.stats.get("infractions_km"), 2),
+            pm(r.stats.get("l2"), 3),
+            pm(r.stats.get("safety_l2"), 3),
+            share,
+            r.route_se.map_or("-".into(), |x| format!("{x:.1}")),
+        ));
+    }
+    if let Some(f) = floors {
+        s.push_str(&floors::markdown(rows, f));
+    }
+    s
+}
+
 /// The markdown of `results.md`; `behaviour` is [`behaviours`] of the same
 /// records.
 pub fn markdown(
@@ -277,42 +327,7 @@ pub fn markdown(
     if !cfg.teacher.model.is_empty() || !cfg.students.model.is_empty() {
         s.push_str("**The architectures are overridden** (`[teacher.model]` / `[students.model]`): the preset names label rows, the parameter column is the real count.\n\n");
     }
-    let teacher_ds = rows
-        .iter()
-        .find(|r| r.teacher)
-        .and_then(|r| r.stats.get("ds"))
-        .map(|x| x.0);
-    s.push_str("## Main table\n\nMean ± sample standard deviation over seeds (no ± with one seed). DS, RC, success in %, per km of driving; L2 = mean waypoint L2 over the 4 horizons, m. Route SE = standard error of the DS from the per-route spread (std of the per-route DS, averaged over seeds, / √routes).\n\n");
-    s.push_str("| model | seeds | params | DS | RC | success | collisions/km | infractions/km | open-loop L2 | safety-frame L2 | DS / teacher DS | route SE |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-    for r in rows {
-        let ds = r.stats.get("ds").map(|x| x.0);
-        let share = match (ds, teacher_ds) {
-            (Some(d), Some(t)) if t > 0.0 => format!("{:.0} %", 100.0 * d / t),
-            _ => "-".into(),
-        };
-        s.push_str(&format!(
-            "| {} | {} | {:.2}M | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            label(r),
-            if r.teacher {
-                "-".into()
-            } else {
-                r.seeds.len().to_string()
-            },
-            r.parameters as f64 / 1e6,
-            pm(r.stats.get("ds"), 1),
-            pm(r.stats.get("rc"), 1),
-            pm(r.stats.get("success"), 1),
-            pm(r.stats.get("collisions_km"), 2),
-            pm(r.stats.get("infractions_km"), 2),
-            pm(r.stats.get("l2"), 3),
-            pm(r.stats.get("safety_l2"), 3),
-            share,
-            r.route_se.map_or("-".into(), |x| format!("{x:.1}")),
-        ));
-    }
-    if let Some(f) = floors {
-        s.push_str(&floors::markdown(rows, f));
-    }
+    s.push_str(&main_table(rows, floors));
     // Ablation.
     let find = |size: Preset, v: Variant| {
         rows.iter()
@@ -453,32 +468,43 @@ pub fn markdown(
     s
 }
 
-/// Writes `results.md`, `results.json` and the plot into `out`; returns
-/// the path of `results.md`.
+/// What [`write`] wrote.
+#[derive(Debug, Clone)]
+pub struct Written {
+    /// `OUT/results.md`.
+    pub path: PathBuf,
+    /// Its main table with the floor and ceiling section ([`main_table`]).
+    pub main_table: String,
+}
+
+/// Writes `results.md`, `results.json` and the plot into `out`.
 pub fn write(
     cfg: &ExperimentConfig,
     out: &Path,
     records: &[CellRecord],
     floors: Option<&super::references::Floors>,
-) -> Result<PathBuf> {
+) -> Result<Written> {
     let records = with_horizons(out, records);
     let records = &records[..];
     let rows = rows(cfg, records);
     let behaviour = behaviours(out, records);
     let md = markdown(cfg, records, &rows, &behaviour, floors);
     let path = out.join("results.md");
-    bkd_distill::state::write_atomic(&path, md.as_bytes())?;
+    bkd_core::atomic::write(&path, md.as_bytes())?;
     let json = out.join("results.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "experiment": cfg.name, "rows": rows, "cells": records,
         "behaviour": behaviour, "references": floors,
     }))
     .map_err(|e| ExperimentError::json(&json, e))?;
-    bkd_distill::state::write_atomic(&json, text.as_bytes())?;
+    bkd_core::atomic::write(&json, text.as_bytes())?;
     if !rows.is_empty() {
         plot(&rows, &out.join(PLOT))?;
     }
-    Ok(path)
+    Ok(Written {
+        path,
+        main_table: main_table(&rows, floors),
+    })
 }
 
 /// `records` with the per-horizon open-loop L2 filled in from each cell's

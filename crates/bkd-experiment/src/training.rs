@@ -109,7 +109,7 @@ pub(crate) fn train_run(
         v["model"] = serde_json::Value::String(run_dir.join(files::MODEL).display().to_string());
         let text = serde_json::to_string_pretty(&v)
             .map_err(|e| ExperimentError::json(&summary_path, e))?;
-        bkd_distill::state::write_atomic(&summary_path, text.as_bytes())?;
+        bkd_core::atomic::write(&summary_path, text.as_bytes())?;
         return Ok(v);
     }
     let s = if same && bkd_distill::state::latest(run_dir)?.is_some() {

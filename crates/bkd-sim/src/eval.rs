@@ -688,9 +688,7 @@ fn drive_and_save(
     }
     let f = route_file(&cfg.out, spec.id);
     let text = serde_json::to_vec_pretty(&res).map_err(|e| SimError::json(&f, e))?;
-    let tmp = f.with_extension("json.tmp");
-    std::fs::write(&tmp, &text).map_err(|e| SimError::io(&tmp, e))?;
-    std::fs::rename(&tmp, &f).map_err(|e| SimError::io(&f, e))?;
+    bkd_core::atomic::write(&f, &text).map_err(|e| SimError::io(&e.path, e.source))?;
     Ok(res)
 }
 

@@ -662,9 +662,10 @@ fn a_pool_returns_the_first_error_and_keeps_the_routes_it_finished() {
     use crate::eval::evaluate_pool;
     let dir = tempfile::tempdir().unwrap();
     let routes: Vec<RouteSpec> = route_set(1, 0).into_iter().take(3).collect();
-    // route 1's result cannot be written: its temporary file is a folder
-    let blocker = dir.path().join("routes").join("route_001.json.tmp");
-    std::fs::create_dir_all(&blocker).unwrap();
+    // route 1's result cannot be written: its file is a folder, which the
+    // atomic write cannot rename over
+    let blocker = dir.path().join("routes").join("route_001.json");
+    std::fs::create_dir_all(blocker.join("x")).unwrap();
     let c = short(dir.path());
     std::fs::write(
         dir.path().join("run.json"),
@@ -677,7 +678,7 @@ fn a_pool_returns_the_first_error_and_keeps_the_routes_it_finished() {
     let err = evaluate_pool(&routes, &mut policies, &c, &mut |_, _, _, _| {})
         .unwrap_err()
         .to_string();
-    assert!(err.contains("route_001.json.tmp"), "{err}");
+    assert!(err.contains("route_001.json"), "{err}");
     assert!(!dir.path().join("results.json").exists());
     // route 0 was handed out first and finished: its file is kept
     assert!(dir.path().join("routes").join("route_000.json").is_file());

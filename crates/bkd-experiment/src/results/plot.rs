@@ -22,13 +22,8 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
 /// line per variant, the teacher as a point.
 pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
     bkd_distill::curves::register_font();
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}.png", std::process::id()));
-    {
-        let root = BitMapBackend::new(&tmp, (1000, 700)).into_drawing_area();
+    let draw = |tmp: &Path| -> Result<()> {
+        let root = BitMapBackend::new(tmp, (1000, 700)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
         let xs: Vec<f64> = rows.iter().map(|r| r.parameters as f64 / 1e6).collect();
         let x1 = xs.iter().cloned().fold(1.0f64, f64::max) * 1.1;
@@ -103,8 +98,7 @@ pub fn plot(rows: &[Row], path: &Path) -> Result<()> {
             .position(SeriesLabelPosition::LowerRight)
             .draw()
             .map_err(|e| plot_err(path, e))?;
-        root.present().map_err(|e| plot_err(path, e))?;
-    }
-    std::fs::rename(&tmp, path).map_err(|e| ExperimentError::io(path, e))?;
-    Ok(())
+        root.present().map_err(|e| plot_err(path, e))
+    };
+    bkd_core::atomic::write_with(path, draw, ExperimentError::io)
 }

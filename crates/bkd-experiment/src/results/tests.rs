@@ -41,7 +41,12 @@ fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)
                 .map(|(k, (t, d))| super::super::RouteScore {
                     id: k,
                     scenario: (*t).into(),
-                    score: *d,
+                    seed: None,
+                    driving_score: *d,
+                    route_completion: None,
+                    infraction_penalty: None,
+                    success: None,
+                    error: None,
                 })
                 .collect(),
             open_loop_l2: Some(1.0),
