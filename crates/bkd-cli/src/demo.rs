@@ -25,7 +25,7 @@ pub struct Args {
     /// Output folder (clips, evaluation, demo.json).
     #[arg(long, default_value = "runs/demo")]
     out: PathBuf,
-    /// Clips to record (clip k has scenario type k mod 9).
+    /// Clips to record (clip k has scenario type k mod 16, `ScenarioKind::ALL`).
     #[arg(long, default_value_t = 4)]
     clips: usize,
     /// Frames per clip (the reader needs at least 27 for one sample).

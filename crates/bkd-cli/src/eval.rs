@@ -91,7 +91,7 @@ struct EvalArgs {
     /// Route-set seed (the default differs from `bkd sim gen`'s clip seeds).
     #[arg(long, default_value_t = 1_000_003)]
     routes_seed: u64,
-    /// Route instances per scenario type (9 types).
+    /// Route instances per scenario type (16 types).
     #[arg(long, default_value_t = 5)]
     per_type: usize,
     /// Run only the first N routes of the set.

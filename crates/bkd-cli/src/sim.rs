@@ -33,7 +33,7 @@ struct GenArgs {
     /// Output folder (one sub-folder per clip).
     #[arg(long)]
     out: PathBuf,
-    /// Number of clips (clip k has scenario type k mod 9).
+    /// Number of clips (clip k has scenario type k mod 16, `ScenarioKind::ALL`).
     #[arg(long, default_value_t = 8)]
     clips: usize,
     /// Master seed (same seed → same bytes).
@@ -98,7 +98,7 @@ struct EvalArgs {
     /// none (docs/sim.md, "Agent limits").
     #[arg(long, default_value = "none")]
     agent_limits: PostProcess,
-    /// Number of routes of the set to run (default: all 45).
+    /// Number of routes of the set to run (default: all, 16 × --per-type: 80 at the default 5).
     #[arg(long)]
     routes: Option<usize>,
     /// Instances per scenario type in the route set.

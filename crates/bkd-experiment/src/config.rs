@@ -38,7 +38,7 @@ pub struct InputSize {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataSpec {
-    /// Training clips (clip k has scenario type k mod 9).
+    /// Training clips (clip k has scenario type k mod 16, `ScenarioKind::ALL`).
     pub train_clips: usize,
     /// Validation clips (held out from training; hyper-parameters are
     /// chosen on these, never on the route set).
@@ -71,9 +71,9 @@ impl DataSpec {
 pub struct RouteSetSpec {
     /// Master seed of the routes (its route seeds must differ from every clip's).
     pub seed: u64,
-    /// Instances per scenario type (9 types).
+    /// Instances per scenario type (16 types).
     pub per_type: usize,
-    /// Run only the first N routes of the set (default: all `9 · per_type`).
+    /// Run only the first N routes of the set (default: all `16 · per_type`).
     #[serde(default)]
     pub limit: Option<usize>,
 }
