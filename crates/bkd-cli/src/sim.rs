@@ -377,10 +377,7 @@ fn run_tcp_eval(e: &EvalArgs) -> Result<()> {
         e.out.join(bkd_eval::files::REPORT).display()
     );
     if let Some(r) = &c.references {
-        println!(
-            "blind floor (privileged reference): {}",
-            r.floor.one_line()
-        );
+        println!("blind floor (privileged reference): {}", r.floor.one_line());
         println!(
             "oracle ceiling (privileged reference): {}",
             r.ceiling.one_line()

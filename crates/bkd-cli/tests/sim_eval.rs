@@ -65,7 +65,13 @@ fn routes_at_once_match_one_at_a_time() {
     assert_eq!(read(&one, "results.json"), read(&two, "results.json"));
     // an expert's route folder is not a model evaluation: compare says so
     // (and names the folder) instead of a missing eval.json
-    let o = bkd(&["eval", "compare", p(&one), "--out", p(&dir.path().join("c.png"))]);
+    let o = bkd(&[
+        "eval",
+        "compare",
+        p(&one),
+        "--out",
+        p(&dir.path().join("c.png")),
+    ]);
     assert!(!o.status.success());
     let t = text(&o);
     assert!(
