@@ -52,39 +52,13 @@ pub fn write_with<E>(
     fill: impl FnOnce(&Path) -> Result<(), E>,
     io: impl Fn(&Path, std::io::Error) -> E,
 ) -> Result<(), E> {
-    let tmp = temp_path(path);
-    let res = fill(&tmp).and_then(|()| {
-        std::fs::File::open(&tmp)
-            .and_then(|f| f.sync_all())
-            .map_err(|e| io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| io(path, e))
-    });
-    if res.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-        return res;
-    }
-    fsync_dir(folder(path));
-    Ok(())
+    replace(path, fill, io, true)
 }
 
 /// Writes `bytes` to `path` atomically ([`write_with`]); the error says
 /// which file (`path`, or its temporary sibling) failed.
 pub fn write(path: &Path, bytes: &[u8]) -> Result<(), AtomicWriteError> {
-    write_with(
-        path,
-        |tmp| {
-            std::fs::File::create(tmp)
-                .and_then(|mut f| f.write_all(bytes))
-                .map_err(|source| AtomicWriteError {
-                    path: tmp.to_path_buf(),
-                    source,
-                })
-        },
-        |p, source| AtomicWriteError {
-            path: p.to_path_buf(),
-            source,
-        },
-    )
+    write_bytes(path, bytes, true)
 }
 
 /// [`write`] without the two fsyncs: atomic against readers (they see the
@@ -92,18 +66,51 @@ pub fn write(path: &Path, bytes: &[u8]) -> Result<(), AtomicWriteError> {
 /// entries, which are checked on reading and recomputed when damaged, and
 /// are written too often for an fsync each.
 pub fn write_no_sync(path: &Path, bytes: &[u8]) -> Result<(), AtomicWriteError> {
+    write_bytes(path, bytes, false)
+}
+
+fn write_bytes(path: &Path, bytes: &[u8], durable: bool) -> Result<(), AtomicWriteError> {
     let err = |p: &Path, source| AtomicWriteError {
         path: p.to_path_buf(),
         source,
     };
+    replace(
+        path,
+        |tmp| {
+            std::fs::File::create(tmp)
+                .and_then(|mut f| f.write_all(bytes))
+                .map_err(|e| err(tmp, e))
+        },
+        err,
+        durable,
+    )
+}
+
+/// The one implementation: `fill` the temporary sibling, (fsync it,) rename
+/// it over `path`, (fsync the folder); the temporary is removed on error.
+fn replace<E>(
+    path: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+    io: impl Fn(&Path, std::io::Error) -> E,
+    durable: bool,
+) -> Result<(), E> {
     let tmp = temp_path(path);
-    let res = std::fs::write(&tmp, bytes)
-        .map_err(|e| err(&tmp, e))
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| err(path, e)));
+    let res = fill(&tmp).and_then(|()| {
+        if durable {
+            std::fs::File::open(&tmp)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| io(&tmp, e))?;
+        }
+        std::fs::rename(&tmp, path).map_err(|e| io(path, e))
+    });
     if res.is_err() {
         let _ = std::fs::remove_file(&tmp);
+        return res;
     }
-    res
+    if durable {
+        fsync_dir(folder(path));
+    }
+    Ok(())
 }
 
 /// An I/O error of [`write`], with the file it concerns.
