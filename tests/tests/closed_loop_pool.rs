@@ -52,6 +52,7 @@ fn request(model: &TcpConfig, weights: &Path, out: PathBuf, workers: usize) -> E
             },
             workers,
             references: None,
+            visuals: bkd_sim::visuals::VisualsMode::Plain,
         }),
         latency: None,
         device: Device::Cpu,

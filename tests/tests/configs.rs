@@ -4,8 +4,8 @@
 //! to (re)write them from the presets.
 
 use bkd_buckets::spec::PlanningStates;
-use bkd_core::objective::ObjectiveWeights;
 use bkd_data::DataConfig;
+use bkd_distill::objective::ObjectiveWeights;
 use bkd_swd::attention::WaypointAttentionConfig;
 use bkd_swd::config::SafetyKernelConfig;
 use serde::Serialize;

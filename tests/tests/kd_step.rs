@@ -7,8 +7,8 @@
 //! (docs/method.md, "Roles" and "Information bottleneck"): none into the teacher, L_IB into the IB module,
 //! L_z and L_w into the student, and that the teacher is left bit-identical.
 
-use bkd_core::objective::Variant;
 use bkd_data::{Batch, BevConfig, DataConfig, Dataset, ImageConfig, Loader, LoaderConfig};
+use bkd_distill::objective::Variant;
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_tcp::FrozenTcp;
 use bkd_tcp::config::Preset;

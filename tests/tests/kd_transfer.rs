@@ -15,10 +15,10 @@
 //!   the student's backbone is a small share of the plain objective's,
 //!   which the new reading (`relative_l1`) raises.
 
-use bkd_core::losses::ib::ZDistance;
-use bkd_core::objective::Variant;
+use bkd_buckets::loss::ZDistance;
 use bkd_data::{Batch, BevConfig, DataConfig, Dataset, ImageConfig, Loader, LoaderConfig};
 use bkd_distill::grad_norms::term_grad_norms;
+use bkd_distill::objective::Variant;
 use bkd_distill::optim::{OptimConfig, Optimizer};
 use bkd_distill::readings::{AttentionTraining, M1Reading};
 use bkd_distill::step::{Distiller, KdConfig};

@@ -4,8 +4,8 @@
 //! cells are reused), and their run configs differ in the readings alone
 //! (literal against new).
 
-use bkd_core::losses::ib::ZDistance;
-use bkd_core::objective::Variant;
+use bkd_buckets::loss::ZDistance;
+use bkd_distill::objective::Variant;
 use bkd_distill::readings::{AttentionTraining, M1Reading, M2Reading};
 use bkd_experiment::{self as experiment, ExperimentConfig};
 use bkd_tcp::Preset;

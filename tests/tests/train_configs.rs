@@ -4,8 +4,8 @@
 //! what their names say: the preset's architecture, the variant, the
 //! reference optimiser and schedule.
 
-use bkd_core::objective::Variant;
 use bkd_distill::config::RunConfig;
+use bkd_distill::objective::Variant;
 use bkd_distill::optim::{OptimConfig, OptimKind};
 use bkd_distill::schedule::ScheduleConfig;
 use bkd_tcp::Preset;

@@ -3,9 +3,9 @@
 //! teacher cache gives the live teacher's losses, and a NaN in a batch is
 //! skipped and counted (`docs/training.md`).
 
-use bkd_core::objective::Variant;
 use bkd_data::{Batch, BevConfig, DataConfig, Dataset, ImageConfig, Loader, LoaderConfig};
 use bkd_distill::config::RunConfig;
+use bkd_distill::objective::Variant;
 use bkd_distill::optim::{OptimConfig, Optimizer};
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_distill::train::{RunOptions, train};

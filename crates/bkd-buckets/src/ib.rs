@@ -14,7 +14,7 @@
 //!   between; split into one logit group per planning state.
 //!
 //! Training (method.md): the module learns from `L_IB`
-//! (`bkd_core::losses::ib::vib_loss`) on the *detached* teacher features;
+//! (`crate::loss::vib_loss`) on the *detached* teacher features;
 //! z^S is the same encoder on the student's features, and `L_z` must move
 //! the student only. [`InformationBottleneck::encode_student`] runs the
 //! encoder with detached parameters, so no gradient from `L_z` reaches the
@@ -342,7 +342,7 @@ impl InformationBottleneck {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bkd_core::losses::ib::{IB_BETA, l_z, vib_loss};
+    use crate::loss::{IB_BETA, l_z, vib_loss};
     use tch::{Device, Kind, nn::OptimizerConfig};
 
     fn small_cfg(input: i64, groups: Vec<i64>) -> IbConfig {

@@ -1,6 +1,6 @@
 //! Planning-state labels from scene facts (docs/method.md, "Planning states", table):
 //! one rule function per variable, and [`PlanningStates::labels`], the B×M
-//! label tensor the VIB loss reads (`bkd_core::losses::ib::vib_loss`).
+//! label tensor the VIB loss reads (`crate::loss::vib_loss`).
 //!
 //! Conventions (ego frame, metres): "within r" is `‖centre‖ ≤ r`
 //! (Euclidean, centre of the box); CARLA RoadOption values: LEFT 1, RIGHT 2,

@@ -393,6 +393,27 @@ impl BucketSpec {
     }
 }
 
+/// The two built-in planning-state presets of M1: which [`PlanningStates`]
+/// a distillation variant uses ([`PlanningStates::for_preset`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StatePreset {
+    /// BucketKD's multi-class bucket states (`configs/states/bucketkd.toml`).
+    Bucketkd,
+    /// PlanKD's binary states (`configs/states/plankd.toml`).
+    Plankd,
+}
+
+impl StatePreset {
+    /// The config name (`bucketkd` / `plankd`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StatePreset::Bucketkd => "bucketkd",
+            StatePreset::Plankd => "plankd",
+        }
+    }
+}
+
 /// The M planning states of a run, in label-column order. TOML layout:
 /// `name = "…"`, optional `fitted_on = N`, then one `[[state]]` per state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -506,12 +527,12 @@ impl PlanningStates {
         }
     }
 
-    /// The preset a distillation variant names
-    /// ([`bkd_core::objective::VariantSpec::states`]).
-    pub fn for_preset(preset: bkd_core::objective::StatePreset) -> Self {
+    /// The states of a preset (the one a distillation variant names,
+    /// `bkd_distill::objective::VariantSpec::states`).
+    pub fn for_preset(preset: StatePreset) -> Self {
         match preset {
-            bkd_core::objective::StatePreset::Bucketkd => Self::bucketkd(),
-            bkd_core::objective::StatePreset::Plankd => Self::plankd(),
+            StatePreset::Bucketkd => Self::bucketkd(),
+            StatePreset::Plankd => Self::plankd(),
         }
     }
 

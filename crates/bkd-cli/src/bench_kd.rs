@@ -23,10 +23,10 @@
 use crate::bench::median_ms;
 use anyhow::{Context, Result};
 use bkd_buckets::facts::SceneFacts;
+use bkd_buckets::loss::ZDistance;
 use bkd_core::checkpoint::StorageDtype;
-use bkd_core::losses::ib::ZDistance;
-use bkd_core::objective::Variant;
 use bkd_data::{Batch, SampleId};
+use bkd_distill::objective::Variant;
 use bkd_distill::readings::{AttentionTraining, M1Reading};
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_swd::Precision;

@@ -42,6 +42,12 @@ struct CompareArgs {
     /// The bar chart PNG (the table is also written beside it, as .md).
     #[arg(long, default_value = "eval-compare.png")]
     out: PathBuf,
+    /// A folder of references already driven on the models' routes (its
+    /// `blind/` and `oracle/` bkd-sim folders, e.g. an experiment's
+    /// `references/`): every evaluation without floor and ceiling of its
+    /// own is placed between these (the experiment's cells carry none).
+    #[arg(long)]
+    references: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -126,6 +132,12 @@ struct EvalArgs {
     /// floor→ceiling (docs/evaluation.md, "Floor and ceiling").
     #[arg(long)]
     no_references: bool,
+    /// The look of the closed loop's worlds: `plain`, or `varied` (as
+    /// `bkd sim gen --visuals`; docs/sim.md, "Visual variety"). Give the
+    /// look the model's clips were recorded in; the references drive the
+    /// same worlds.
+    #[arg(long, default_value = "plain", value_parser = parse_visuals)]
+    visuals: bkd_sim::visuals::VisualsMode,
     /// Skip the latency measurement.
     #[arg(long)]
     no_latency: bool,
@@ -359,6 +371,7 @@ fn run_eval(a: EvalArgs) -> Result<()> {
             },
             workers: a.route_workers,
             references: (!a.no_references).then(|| out.join("references")),
+            visuals: a.visuals,
         })
     } else {
         None
@@ -404,10 +417,19 @@ fn clips_camera(clips: &[PathBuf]) -> Option<(u32, u32, PathBuf)> {
     })
 }
 
+fn parse_visuals(s: &str) -> std::result::Result<bkd_sim::visuals::VisualsMode, String> {
+    bkd_sim::visuals::VisualsMode::from_name(s).ok_or_else(|| format!("'{s}': use plain or varied"))
+}
+
 fn run_compare(c: CompareArgs) -> Result<()> {
     let mut reports: Vec<(String, EvalReport)> = Vec::new();
     for d in &c.dirs {
-        let r = EvalReport::load(d)?;
+        let mut r = EvalReport::load(d)?;
+        if let (Some(dir), Some(cl)) = (&c.references, r.closed_loop.as_mut())
+            && cl.references.is_none()
+        {
+            cl.references = Some(bkd_eval::references::load_references(dir, &cl.routes)?);
+        }
         let mut label = r.model.name.clone();
         if reports.iter().any(|(l, _)| *l == label) {
             label = format!("{label} [{}]", d.display());

@@ -45,7 +45,7 @@ enum Cmd {
     /// Eval-mode TCP forward on tensors from a safetensors file (parity checks).
     Predict(predict::Args),
     /// Evaluate a trained model (open loop, closed loop, cost); `eval compare` tabulates several.
-    Eval(eval::Args),
+    Eval(Box<eval::Args>),
     /// Export weights for PyTorch and a Bench2Drive agent (safetensors, TorchScript, config.json).
     Export(export::Args),
     /// Bench2Drive-format data: index, dump and show samples.
@@ -106,7 +106,7 @@ fn main() -> anyhow::Result<()> {
         Cmd::Env(a) => env::run(a),
         Cmd::Models(a) => models::run(a),
         Cmd::Predict(a) => predict::run(a),
-        Cmd::Eval(a) => eval::run(a),
+        Cmd::Eval(a) => eval::run(*a),
         Cmd::Export(a) => export::run(a),
         Cmd::Data(a) => data::run(a),
         Cmd::Sim(a) => sim::run(a),

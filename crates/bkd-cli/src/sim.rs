@@ -137,6 +137,13 @@ struct EvalArgs {
     /// model's share of floor→ceiling.
     #[arg(long)]
     no_references: bool,
+    /// The look of the worlds driven (docs/sim.md, "Visual variety"):
+    /// `plain`, or `varied` (weather, time of day, actor looks, marking
+    /// wear, buildings drawn per route instance), as `bkd sim gen
+    /// --visuals`. A model is evaluated in the look its clips were
+    /// recorded in; the references drive the same worlds.
+    #[arg(long, default_value = "plain", value_parser = parse_visuals)]
+    visuals: VisualsMode,
 }
 
 /// Runs `bkd sim`.
@@ -254,7 +261,8 @@ fn run_record(e: &EvalArgs, routes: usize) -> Result<RunRecord> {
         PolicyKind::Oracle => "oracle",
         PolicyKind::Blind => "blind",
     };
-    let mut r = RunRecord::plain(name, e.seed, e.per_type, routes, e.width, e.height);
+    let mut r = RunRecord::plain(name, e.seed, e.per_type, routes, e.width, e.height)
+        .with_visuals(e.visuals);
     if e.policy != PolicyKind::Expert {
         r.fusion = Some(e.fusion.name().into());
         r.agent_limits = Some(e.agent_limits.name().into());
@@ -279,7 +287,10 @@ fn run_eval(e: EvalArgs) -> Result<()> {
     }
     // the device is checked for every policy, also those that do not use it
     crate::device::parse_device(&e.device).with_context(|| format!("--device '{}'", e.device))?;
-    let mut routes = route_set(e.per_type, e.seed);
+    let mut routes: Vec<_> = route_set(e.per_type, e.seed)
+        .into_iter()
+        .map(|r| r.with_visuals(e.visuals))
+        .collect();
     if let Some(n) = e.routes {
         if n > routes.len() {
             bail!(
@@ -359,6 +370,7 @@ fn run_tcp_eval(e: &EvalArgs) -> Result<()> {
             criteria: Criteria::default(),
             workers: e.route_workers,
             references: (!e.no_references).then(|| e.out.join("references")),
+            visuals: e.visuals,
         }),
         latency: None,
         device: crate::device::parse_device(&e.device)?,

@@ -151,6 +151,59 @@ fn eval_writes_reports_and_compare_tabulates_them() {
         "{out}"
     );
     assert!(png.is_file() && png.with_extension("md").is_file());
+    // an evaluation without references of its own (as an experiment's
+    // cells are) placed between references driven elsewhere on its route
+    let share = |out: &str, name: &str| -> String {
+        let row = out
+            .lines()
+            .find(|l| l.starts_with(&format!("| {name} |")))
+            .unwrap_or_else(|| panic!("no row {name} in {out}"));
+        row.split('|').nth(11).unwrap().trim().to_string()
+    };
+    let png3 = dir.path().join("cmp/with-refs.png");
+    let o = bkd(&["eval", "compare", p(&e3), "--out", p(&png3)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(share(&String::from_utf8_lossy(&o.stdout), "tcp-5.4m"), "-");
+    let refs_dir = e1.join("references");
+    let o = bkd(&[
+        "eval",
+        "compare",
+        p(&e1),
+        p(&e3),
+        "--references",
+        p(&refs_dir),
+        "--out",
+        p(&png3),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let own = share(&out, "tcp-5.4m");
+    let lent = out
+        .lines()
+        .find(|l| l.starts_with("| tcp-5.4m [") && l.contains("e3"))
+        .unwrap_or_else(|| panic!("no e3 row in {out}"))
+        .split('|')
+        .nth(11)
+        .unwrap()
+        .trim()
+        .to_string();
+    // the same references (one route), so a share exactly where e1 has one
+    assert_eq!(own == "-", lent == "-", "{out}");
+    // a folder without the references' files is named in the error
+    let o = bkd(&[
+        "eval",
+        "compare",
+        p(&e3),
+        "--references",
+        p(&e2),
+        "--out",
+        p(&png3),
+    ]);
+    assert!(
+        !o.status.success() && text(&o).contains("blind/results.json"),
+        "{}",
+        text(&o)
+    );
 
     // bad input
     let mut args = common.to_vec();

@@ -16,8 +16,9 @@ pub enum Error {
         /// What went wrong.
         source: std::io::Error,
     },
-    /// The tensors given to a loss term (`losses::ib`, `losses::swd`,
-    /// `losses::task`) have shapes or dtypes that do not fit together.
+    /// The tensors given to a loss term (`bkd_buckets::loss`,
+    /// `bkd_swd::loss`, `bkd_tcp::loss`, the objective) have shapes or
+    /// dtypes that do not fit together.
     #[error("loss term '{term}': {detail}")]
     BadLossInput {
         /// The loss term (e.g. `vib`, `l_z`, `task.action`).
@@ -39,29 +40,6 @@ pub enum Error {
         unexpected: Vec<String>,
         /// Keys present on both sides with different shapes.
         mis_shaped: Vec<crate::checkpoint::ShapeMismatch>,
-    },
-    /// The loss terms given to `objective::objective` do not fit the variant
-    /// (a term it needs is missing, or one it must not use is given).
-    #[error("objective, variant '{variant}': term '{term}' {problem}")]
-    ObjectiveTerm {
-        /// The variant's name (`none`, `plankd`, `bucketkd`, …).
-        variant: &'static str,
-        /// The term (`l_w`, `l_ib`, …).
-        term: &'static str,
-        /// `is required but missing` or `must not be given`.
-        problem: &'static str,
-    },
-    /// A distillation variant name that is not one of
-    /// `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
-    #[error("unknown variant '{0}': use {names}", names = crate::objective::variant_names())]
-    UnknownVariant(String),
-    /// An objective weight (`alpha_z`, `alpha_r`, `alpha_e`) that is not finite and ≥ 0.
-    #[error("objective weight '{field}': must be finite and >= 0, got {value}")]
-    BadWeight {
-        /// The field, as spelled in the TOML.
-        field: &'static str,
-        /// The value given.
-        value: f64,
     },
     /// A file that is not a valid safetensors file (truncated, bad header,
     /// offsets that do not fit); `reason` says what is wrong.

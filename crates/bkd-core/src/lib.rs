@@ -7,18 +7,17 @@
 //! - [`stop`]: stopping at the next safe point on SIGTERM / SIGINT / SIGUSR1.
 //! - [`lock`]: one writer per folder (an advisory lock on `FOLDER/.lock`).
 //!
-//! Losses (every term of the BucketKD objective, docs/method.md) and
-//! strict checkpoint I/O live here as plain functions of tensors; this crate
-//! knows nothing of models, data files, devices to choose or the command
-//! line (the binary picks the device; the Python locator for parity tests
-//! is the dev-only `bkd-testsupport`).
+//! This crate knows nothing of models, losses, data files, devices to
+//! choose or the command line: each loss lives beside the module it trains
+//! (`bkd_tcp::loss`, `bkd_buckets::loss`, `bkd_swd::loss`) and the objective
+//! that assembles them in `bkd_distill::objective`; the binary picks the
+//! device; the Python locator for parity tests is the dev-only
+//! `bkd-testsupport`.
 
 pub mod atomic;
 pub mod checkpoint;
 pub mod error;
 pub mod lock;
-pub mod losses;
-pub mod objective;
 pub mod stop;
 pub mod tcp_io;
 pub mod toml_file;

@@ -2,8 +2,8 @@
 //! site renames fields by hand: [`Batch::tcp_input`] (the TCP's inputs) and
 //! [`Batch::task_targets`] (the expert labels of the TCP task loss).
 
-use bkd_core::losses::task::TaskTargets;
 use bkd_tcp::TcpInput;
+use bkd_tcp::loss::TaskTargets;
 
 use crate::loader::Batch;
 

@@ -7,7 +7,7 @@
 
 use std::path::Path;
 
-use bkd_core::objective::Variant;
+use crate::objective::Variant;
 use bkd_data::DataConfig;
 use bkd_tcp::TcpConfig;
 use serde::{Deserialize, Serialize};

@@ -77,6 +77,26 @@ mod range_tests {
         let ramp: Vec<Series> = vec![("r".into(), vec![(0.0, 1.0), (1.0, 2.0)])];
         assert_eq!(finite_range(&ramp, |p| p.1), Some((1.0, 2.0)));
     }
+
+    #[test]
+    fn a_short_run_gets_one_step_label_per_step_at_most() {
+        assert_eq!(x_label_count(0.0, 1.0), 2);
+        assert_eq!(x_label_count(0.0, 4.0), 5);
+        assert_eq!(x_label_count(0.0, 249.0), 10);
+        assert_eq!(x_label_count(-0.5, 0.5), 2);
+        assert_eq!(x_label_count(0.0, f64::INFINITY), 10);
+    }
+}
+
+/// How many step labels the x axis of `x0..x1` gets: 10, or one per step
+/// of a shorter range (plotters then picks a tick every whole step or more).
+fn x_label_count(x0: f64, x1: f64) -> usize {
+    let span = (x1 - x0).abs();
+    if span.is_finite() {
+        (span.floor() as usize + 1).clamp(2, 10)
+    } else {
+        10
+    }
 }
 
 fn draw_panel<DB: DrawingBackend>(
@@ -104,6 +124,9 @@ fn draw_panel<DB: DrawingBackend>(
         .configure_mesh()
         .x_desc("step")
         .y_desc(y_label)
+        // steps are whole numbers: at most one label per step, so a short
+        // run is not labelled 0 0 0 1 1 1
+        .x_labels(x_label_count(x0, x1))
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_label_formatter(&|y| {
             if *y == 0.0 || (0.01..1e4).contains(&y.abs()) {
@@ -329,7 +352,7 @@ mod tests {
     use super::*;
     use crate::log::{LogWriter, StepRecord, ValRecord};
     use crate::metrics::OpenLoopMetrics;
-    use bkd_core::objective::ObjectivePart;
+    use crate::objective::ObjectivePart;
 
     #[test]
     fn draws_pngs_from_a_log() {

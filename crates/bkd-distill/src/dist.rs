@@ -16,7 +16,7 @@
 //! (synchronised BatchNorm, [`ProcessGroup::sync_batch_norm`]) or
 //! `"frozen"` (running statistics).
 
-use bkd_core::objective::ObjectivePart;
+use crate::objective::ObjectivePart;
 use std::rc::Rc;
 
 use bkd_dist::ProcessGroup;

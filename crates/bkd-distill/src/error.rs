@@ -49,6 +49,34 @@ pub enum Error {
         /// What is wrong with it.
         detail: String,
     },
+    /// The loss terms given to the objective (`objective::objective`) do not fit the variant
+    /// (a term it needs is missing, or one it must not use is given).
+    #[error("objective, variant '{variant}': term '{term}' {problem}")]
+    ObjectiveTerm {
+        /// The variant's name (`none`, `plankd`, `bucketkd`, …).
+        variant: &'static str,
+        /// The term (`l_w`, `l_ib`, …).
+        term: &'static str,
+        /// `is required but missing` or `must not be given`.
+        problem: &'static str,
+    },
+    /// A distillation variant name that is not one of
+    /// `none`, `plankd`, `bucketkd`, `bucketkd-m1`, `bucketkd-m2`.
+    #[error("unknown variant '{given}': use {known}")]
+    UnknownVariant {
+        /// The name given.
+        given: String,
+        /// Every variant name, as `a, b, … or e`.
+        known: String,
+    },
+    /// An objective weight (`alpha_z`, `alpha_r`, `alpha_e`) that is not finite and ≥ 0.
+    #[error("objective weight '{field}': must be finite and >= 0, got {value}")]
+    BadWeight {
+        /// The field, as spelled in the TOML.
+        field: &'static str,
+        /// The value given.
+        value: f64,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

@@ -15,7 +15,7 @@
 
 use std::collections::BTreeMap;
 
-use bkd_core::objective::Objective;
+use crate::objective::Objective;
 use tch::{Kind, Tensor};
 
 use crate::error::Result;
@@ -107,7 +107,7 @@ pub fn shares(norms: &TermGradNorms, set: &str) -> BTreeMap<String, f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bkd_core::objective::{KdTerms, ObjectiveWeights, Variant, objective};
+    use crate::objective::{KdTerms, ObjectiveWeights, Variant, objective};
 
     #[test]
     fn norms_per_term_and_set_without_touching_grad() {

@@ -9,7 +9,7 @@
 
 use std::collections::BTreeMap;
 
-use bkd_core::objective::ObjectivePart;
+use crate::objective::ObjectivePart;
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};

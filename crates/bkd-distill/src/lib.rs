@@ -39,6 +39,7 @@ pub mod hooks;
 pub mod json_f64;
 pub mod log;
 pub mod metrics;
+pub mod objective;
 pub mod optim;
 pub mod optim_groups;
 pub mod readings;

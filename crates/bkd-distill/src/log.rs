@@ -18,7 +18,7 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use bkd_core::objective::ObjectivePart;
+use crate::objective::ObjectivePart;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::OpenLoopMetrics;

@@ -17,7 +17,7 @@
 //! attention_trained_by = "all_terms"   # or "rank_and_entropy" (paper §IV-C)
 //! ```
 
-use bkd_core::losses::ib::ZDistance;
+use bkd_buckets::loss::ZDistance;
 use serde::{Deserialize, Serialize};
 
 /// M1's gradient routing and distance (`[kd.m1]`).

@@ -2,7 +2,7 @@
 //! the student, the KD modules (the IB of M1 and the waypoint attention of
 //! M2, in their own `VarStore`) and the frozen teacher, and computes the
 //! objective's terms for a batch (`docs/training.md`, "The step";
-//! the objective: `bkd_core::objective`).
+//! the objective: `crate::objective`).
 //!
 //! Gradient routing (method.md), with the default (literal) readings:
 //! nothing reaches the teacher (it is a [`FrozenTcp`]); `L_IB` trains the
@@ -20,16 +20,16 @@
 //! the adapted IB tap), so a cached copy can replace the live forward
 //! ([`Distiller::loss`] with `Some(cached)`) and give the same losses.
 
+use crate::objective::{KdTerms, Objective, ObjectiveWeights, Variant, VariantSpec, objective};
 use bkd_buckets::ib::{IbConfig, InformationBottleneck, tap_features};
+use bkd_buckets::loss::{IB_BETA, l_z_with, vib_loss};
 use bkd_buckets::spec::PlanningStates;
-use bkd_core::losses::ib::{IB_BETA, l_z_with, vib_loss};
-use bkd_core::losses::swd::{Ties, attention_neg_entropy, attention_weighted_l1, ranking_loss};
-use bkd_core::losses::task::{TaskLossConfig, task_loss};
-use bkd_core::objective::{KdTerms, Objective, ObjectiveWeights, Variant, VariantSpec, objective};
 use bkd_data::Batch;
 use bkd_swd::attention::{WaypointAttention, WaypointAttentionConfig, measurements_from_state};
 use bkd_swd::config::SafetyKernelConfig;
 use bkd_swd::kernel::{Obstacles, safety_kernel};
+use bkd_swd::loss::{Ties, attention_neg_entropy, attention_weighted_l1, ranking_loss};
+use bkd_tcp::loss::{TaskLossConfig, task_loss};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{FrozenTcp, Tap, TcpConfig, TcpInput, TcpOutput};
 use serde::{Deserialize, Serialize};
@@ -46,10 +46,10 @@ use crate::readings::{AttentionTraining, M1Reading, M2Reading};
 /// tap = "layer2"
 /// ties = "printed"
 /// [kd.weights]   alpha_z = 0.1, alpha_r = 0.1, alpha_e = 0.005, …
-///                (bkd_core::objective::ObjectiveWeights)
+///                (crate::objective::ObjectiveWeights)
 /// [kd.m1]        (crate::readings::M1Reading)
 /// [kd.m2]        (crate::readings::M2Reading)
-/// [kd.task]      (bkd_core::losses::task::TaskLossConfig)
+/// [kd.task]      (bkd_tcp::loss::TaskLossConfig)
 /// [kd.attention] (bkd_swd::attention::WaypointAttentionConfig)
 /// [kd.kernel]    (bkd_swd::config::SafetyKernelConfig; default: the variant's)
 /// ```

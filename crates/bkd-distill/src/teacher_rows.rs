@@ -112,8 +112,8 @@ fn teacher_from_cache(
 mod tests {
     use super::*;
     use crate::cache::CacheKey;
+    use crate::objective::Variant;
     use crate::step::KdConfig;
-    use bkd_core::objective::Variant;
     use bkd_tcp::weights::TcpModel;
     use bkd_tcp::{FrozenTcp, TcpConfig};
     use tch::Device;

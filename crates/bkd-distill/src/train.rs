@@ -31,7 +31,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use bkd_core::objective::Variant;
+use crate::objective::Variant;
 use bkd_data::{Batch, Dataset, Loader};
 use bkd_tcp::weights::TcpModel;
 use serde::Serialize;

@@ -18,7 +18,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use bkd_buckets::spec::PlanningStates;
-use bkd_core::objective::StatePreset;
+use bkd_buckets::spec::StatePreset;
 use bkd_data::{Dataset, Loader, LoaderConfig};
 use tch::Tensor;
 

@@ -53,6 +53,7 @@ use bkd_distill::metrics::{
 use bkd_sim::eval::{EvalConfig, RunRecord, file_fnv1a64};
 use bkd_sim::metrics::{Criteria, RouteResult, Summary as SimSummary};
 use bkd_sim::scenario::{RouteSpec, route_set};
+use bkd_sim::visuals::VisualsMode;
 use bkd_tcp::TcpConfig;
 use bkd_tcp::weights::TcpModel;
 use serde::{Deserialize, Serialize};
@@ -123,6 +124,11 @@ pub struct ClosedLoopSpec {
     /// one route set can share a folder); `None`: not driven, and the
     /// report has no floor, ceiling or share.
     pub references: Option<PathBuf>,
+    /// The look of the worlds driven (`bkd_sim::visuals`, docs/sim.md,
+    /// "Visual variety"): the look the model's clips were recorded in, so
+    /// that the closed loop shows it the world it was trained on; the
+    /// references drive the same worlds.
+    pub visuals: VisualsMode,
 }
 
 impl ClosedLoopSpec {
@@ -131,7 +137,10 @@ impl ClosedLoopSpec {
         if self.per_type == 0 {
             return Err(Error::config("closed_loop.per_type", "must be >= 1"));
         }
-        let mut r = route_set(self.per_type, self.route_seed);
+        let mut r: Vec<RouteSpec> = route_set(self.per_type, self.route_seed)
+            .into_iter()
+            .map(|r| r.with_visuals(self.visuals))
+            .collect();
         if let Some(n) = self.routes {
             if n == 0 || n > r.len() {
                 return Err(Error::config(
@@ -623,7 +632,8 @@ fn closed_loop(
         routes.len(),
         spec.width,
         spec.height,
-    );
+    )
+    .with_visuals(spec.visuals);
     record.model = Some(format!(
         "{} ({})",
         info.name,

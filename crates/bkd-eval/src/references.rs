@@ -16,7 +16,7 @@
 
 pub mod report;
 
-pub use report::{ReferenceReport, references};
+pub use report::{ReferenceReport, load_references, references};
 
 use crate::blind::BlindPolicy;
 use crate::oracle::OraclePolicy;
@@ -25,6 +25,7 @@ use bkd_sim::SimError;
 use bkd_sim::eval::{EvalConfig, EvalResults, Policy, RunRecord, evaluate_pool};
 use bkd_sim::metrics::{Criteria, RouteResult};
 use bkd_sim::scenario::RouteSpec;
+use bkd_sim::visuals::VisualsMode;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -180,7 +181,10 @@ pub fn run_references(
                progress: &mut dyn FnMut(&str, usize, usize, &RouteResult, bool)|
      -> Result<EvalResults, SimError> {
         let mut policies: Vec<_> = (0..cfg.workers).map(|_| make()).collect();
-        let mut record = RunRecord::plain(name, cfg.route_seed, cfg.per_type, routes.len(), 0, 0);
+        // the references drive the routes' worlds, in the routes' look
+        let visuals = routes.first().map_or(VisualsMode::Plain, |r| r.visuals);
+        let mut record = RunRecord::plain(name, cfg.route_seed, cfg.per_type, routes.len(), 0, 0)
+            .with_visuals(visuals);
         record.fusion = Some(cfg.control.mode.name().into());
         record.agent_limits = Some(cfg.control.post.name().into());
         let ec = EvalConfig {

@@ -98,6 +98,7 @@ fn short_routes(cam: (u32, u32)) -> ClosedLoopSpec {
         },
         workers: 1,
         references: None,
+        visuals: bkd_sim::visuals::VisualsMode::Plain,
     }
 }
 

@@ -8,8 +8,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use bkd_core::objective::Variant;
+use bkd_distill::objective::Variant;
 use bkd_eval::tcp_policy::ControlOptions;
+use bkd_sim::visuals::VisualsMode;
 use bkd_tcp::{Preset, TcpConfig};
 use serde::{Deserialize, Serialize};
 
@@ -56,6 +57,17 @@ pub struct DataSpec {
     pub train_seed: u64,
     /// Master seed of the validation clips.
     pub val_seed: u64,
+    /// The look of the recorded clips and of the closed loop's worlds
+    /// (`plain`, the default, or `varied`: weather, time of day, actor
+    /// looks, marking wear and buildings drawn per instance; docs/sim.md,
+    /// "Visual variety"). The plain look is not written into the keys, so
+    /// configs without it keep their cells.
+    #[serde(default = "plain_look", skip_serializing_if = "VisualsMode::is_plain")]
+    pub visuals: VisualsMode,
+}
+
+fn plain_look() -> VisualsMode {
+    VisualsMode::Plain
 }
 
 impl DataSpec {

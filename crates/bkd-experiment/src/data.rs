@@ -6,8 +6,9 @@
 
 use std::path::Path;
 
-use bkd_sim::clip::{ClipInfo, GenConfig, clip_spec, generate};
+use bkd_sim::clip::{ClipInfo, GenConfig, clip_spec, generate_with};
 use bkd_sim::scenario::{RouteSpec, ScenarioKind, route_set};
+use bkd_sim::visuals::VisualsMode;
 
 use super::{ExperimentError, Result};
 
@@ -27,6 +28,14 @@ pub struct ClipSet {
     pub height: u32,
     /// Master seed (`bkd_sim::clip::clip_spec`).
     pub seed: u64,
+    /// The look (`bkd_sim::visuals`); plain is not written, so a plain
+    /// folder's marker is what it was before this field.
+    #[serde(default = "plain_look", skip_serializing_if = "VisualsMode::is_plain")]
+    pub visuals: VisualsMode,
+}
+
+fn plain_look() -> VisualsMode {
+    VisualsMode::Plain
 }
 
 impl ClipSet {
@@ -65,7 +74,7 @@ pub fn ensure_clips(
     if dir.exists() {
         std::fs::remove_dir_all(dir).map_err(|e| ExperimentError::io(dir, e))?;
     }
-    let infos = generate(
+    let infos = generate_with(
         &GenConfig {
             out: dir.join("clips"),
             clips: set.clips,
@@ -74,6 +83,7 @@ pub fn ensure_clips(
             height: set.height,
             max_frames: Some(set.frames),
         },
+        set.visuals,
         progress,
     )?;
     let text = serde_json::to_string_pretty(set).map_err(|e| ExperimentError::json(&marker, e))?;
@@ -81,12 +91,20 @@ pub fn ensure_clips(
     Ok(Recorded::Fresh(infos))
 }
 
-/// The first `limit` routes (all `9 · per_type` when `None`) of
-/// `bkd_sim::scenario::route_set(per_type, seed)`.
-pub fn routes(per_type: usize, seed: u64, limit: Option<usize>) -> Vec<RouteSpec> {
+/// The first `limit` routes (all `16 · per_type` when `None`) of
+/// `bkd_sim::scenario::route_set(per_type, seed)`, in the look `visuals`.
+pub fn routes(
+    per_type: usize,
+    seed: u64,
+    limit: Option<usize>,
+    visuals: VisualsMode,
+) -> Vec<RouteSpec> {
     let all = route_set(per_type.max(1), seed);
     let n = limit.unwrap_or(all.len()).min(all.len());
-    all.into_iter().take(n).collect()
+    all.into_iter()
+        .take(n)
+        .map(|r| r.with_visuals(visuals))
+        .collect()
 }
 
 /// `per_type` for `n` routes: enough instances that the set has `n`.
@@ -128,9 +146,12 @@ mod tests {
 
     #[test]
     fn route_subset_and_seed_checks() {
-        let r = routes(2, 7, Some(11));
+        let r = routes(2, 7, Some(11), VisualsMode::Plain);
         assert_eq!(r.len(), 11);
-        assert_eq!(routes(1, 7, None).len(), ScenarioKind::ALL.len());
+        assert_eq!(
+            routes(1, 7, None, VisualsMode::Plain).len(),
+            ScenarioKind::ALL.len()
+        );
         let types = ScenarioKind::ALL.len();
         assert_eq!(per_type_for(types - 1), 1);
         assert_eq!(per_type_for(types), 1);
@@ -144,6 +165,7 @@ mod tests {
             width: 64,
             height: 36,
             seed: 0,
+            visuals: VisualsMode::Plain,
         };
         assert!(check_clips_disjoint(&a, &a).is_err());
         let b = ClipSet {

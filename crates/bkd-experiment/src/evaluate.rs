@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use bkd_data::DataConfig;
 use bkd_sim::scenario::RouteSpec;
+use bkd_sim::visuals::VisualsMode;
 use bkd_tcp::TcpConfig;
 use tch::Device;
 
@@ -46,6 +47,8 @@ pub struct ModelEval<'a> {
     pub camera: (u32, u32),
     /// Fusion, agent limits, top-down.
     pub closed_loop: &'a ClosedLoopSettings,
+    /// The look of the closed loop's worlds (the clips').
+    pub visuals: VisualsMode,
     /// The device.
     pub device: Device,
     /// The evaluation folder.
@@ -80,6 +83,7 @@ impl<'a> ModelEval<'a> {
             limit: cfg.routes.limit,
             camera: (cfg.data.camera_width, cfg.data.camera_height),
             closed_loop: &cfg.closed_loop,
+            visuals: cfg.data.visuals,
             device,
             out,
         }
@@ -129,9 +133,11 @@ pub fn evaluate_model(m: &ModelEval, log: &mut dyn FnMut(&str)) -> Result<CellMe
         workers: m.closed_loop.workers,
         // driven once per route set by the runner (experiment::references)
         references: None,
+        visuals: m.visuals,
     };
-    let want: Vec<(usize, u64)> = spec.route_specs()?.iter().map(|r| (r.id, r.seed)).collect();
-    let have: Vec<(usize, u64)> = m.routes.iter().map(|r| (r.id, r.seed)).collect();
+    let key = |r: &RouteSpec| (r.id, r.seed, r.visuals);
+    let want: Vec<_> = spec.route_specs()?.iter().map(key).collect();
+    let have: Vec<_> = m.routes.iter().map(key).collect();
     if want != have {
         return Err(ExperimentError::Refused(format!(
             "{}: the evaluation's route set differs from the data cell's",

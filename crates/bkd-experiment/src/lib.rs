@@ -209,6 +209,7 @@ pub fn clip_sets(cfg: &ExperimentConfig) -> (ClipSet, ClipSet) {
         width: d.camera_width,
         height: d.camera_height,
         seed,
+        visuals: d.visuals,
     };
     (
         set(d.train_clips, d.frames, d.train_seed),

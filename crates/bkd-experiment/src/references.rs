@@ -39,7 +39,12 @@ pub struct Floors {
 /// Drives the floor and the ceiling on `cfg`'s test routes (with its
 /// closed-loop controller options) into `out/references/`.
 pub fn run(cfg: &ExperimentConfig, out: &Path, log: &mut dyn FnMut(&str)) -> Result<Floors> {
-    let routes = data::routes(cfg.routes.per_type, cfg.routes.seed, cfg.routes.limit);
+    let routes = data::routes(
+        cfg.routes.per_type,
+        cfg.routes.seed,
+        cfg.routes.limit,
+        cfg.data.visuals,
+    );
     let rel = PathBuf::from(DIR);
     log(&format!(
         "[references] blind floor and oracle ceiling on the {} test routes -> {}",

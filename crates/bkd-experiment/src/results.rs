@@ -10,7 +10,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use bkd_core::objective::Variant;
+use bkd_distill::objective::Variant;
 use bkd_tcp::Preset;
 use serde::Serialize;
 
@@ -317,7 +317,7 @@ pub fn markdown(
             match &cfg.validation_routes {
                 Some(v) if cfg.students.select.iter().any(|x| x.metric.drives()) => format!(
                     " and on {} validation routes (seed {}, none of them a test route)",
-                    super::data::routes(v.per_type, v.seed, v.limit).len(),
+                    super::data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals).len(),
                     v.seed
                 ),
                 _ => String::new(),
@@ -499,7 +499,11 @@ pub fn write(
     .map_err(|e| ExperimentError::json(&json, e))?;
     bkd_core::atomic::write(&json, text.as_bytes())?;
     if !rows.is_empty() {
-        plot(&rows, &out.join(PLOT))?;
+        plot(
+            &rows,
+            floors.map(|f| (f.floor_ds, f.ceiling_ds)),
+            &out.join(PLOT),
+        )?;
     }
     Ok(Written {
         path,

@@ -126,7 +126,9 @@ pub(crate) fn select_cell(
     }
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
     let val_routes = match &cfg.validation_routes {
-        Some(v) if sel.metric.drives() => data::routes(v.per_type, v.seed, v.limit),
+        Some(v) if sel.metric.drives() => {
+            data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals)
+        }
         _ => Vec::new(),
     };
     let mut m = evaluate::ModelEval::of_run(
@@ -239,7 +241,7 @@ mod tests {
             kind: CellKind::Select {
                 spec: 0,
                 size,
-                variant: bkd_core::objective::Variant::Bucketkd,
+                variant: bkd_distill::objective::Variant::Bucketkd,
                 seed: 0,
                 value,
             },

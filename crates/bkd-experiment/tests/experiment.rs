@@ -365,10 +365,11 @@ fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
             .filter_map(|r| r["seed"].as_u64())
             .collect())
     };
-    let val_seeds: Vec<u64> = experiment::data::routes(1, 2_000_003, Some(1))
-        .iter()
-        .map(|r| r.seed)
-        .collect();
+    let val_seeds: Vec<u64> =
+        experiment::data::routes(1, 2_000_003, Some(1), bkd_sim::visuals::VisualsMode::Plain)
+            .iter()
+            .map(|r| r.seed)
+            .collect();
     let test_seeds = seeds_of(&ids[4])?;
     assert_eq!(test_seeds.len(), 1);
     assert_ne!(val_seeds, test_seeds);
@@ -423,10 +424,11 @@ fn a_val_ds_selection_drives_the_validation_routes_only() -> R {
             "{id} retrained: {lines:?}"
         );
     }
-    let new_seeds: Vec<u64> = experiment::data::routes(1, 3_000_017, Some(1))
-        .iter()
-        .map(|r| r.seed)
-        .collect();
+    let new_seeds: Vec<u64> =
+        experiment::data::routes(1, 3_000_017, Some(1), bkd_sim::visuals::VisualsMode::Plain)
+            .iter()
+            .map(|r| r.seed)
+            .collect();
     assert_eq!(seeds_of(&ids[2])?, new_seeds);
     assert!(
         !third.executed.contains(&ids[4]),

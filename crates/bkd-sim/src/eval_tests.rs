@@ -683,3 +683,40 @@ fn a_pool_returns_the_first_error_and_keeps_the_routes_it_finished() {
     // route 0 was handed out first and finished: its file is kept
     assert!(dir.path().join("routes").join("route_000.json").is_file());
 }
+
+#[test]
+fn a_run_folder_has_one_look_and_records_it() {
+    use crate::visuals::VisualsMode;
+    let dir = tempfile::tempdir().unwrap();
+    let varied: Vec<_> = route_set(1, 0)
+        .into_iter()
+        .take(1)
+        .map(|r| r.with_visuals(VisualsMode::Varied))
+        .collect();
+    // routes in one look, a record of the other: refused before driving
+    let e = evaluate(
+        &varied,
+        &mut ExpertPolicy::default(),
+        &cfg(dir.path()),
+        &mut |_, _, _, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("route 0 is drawn varied") && e.contains("says plain"),
+        "{e}"
+    );
+    assert!(!dir.path().join("run.json").exists());
+    // the plain look is not written (run.json as before the field); the
+    // varied one is, and a plain run is not resumed into its folder
+    let plain = serde_json::to_value(&cfg(dir.path()).record).unwrap();
+    assert!(plain.get("visuals").is_none(), "{plain}");
+    let back: crate::eval::RunRecord = serde_json::from_value(plain).unwrap();
+    assert_eq!(back.visuals, VisualsMode::Plain);
+    let rec = cfg(dir.path()).record.with_visuals(VisualsMode::Varied);
+    assert_eq!(serde_json::to_value(&rec).unwrap()["visuals"], "varied");
+    let d = cfg(dir.path()).record.differences(&rec);
+    assert_eq!(d, ["visuals: plain there, varied now"]);
+    let d = rec.differences(&cfg(dir.path()).record);
+    assert_eq!(d, ["visuals: varied there, plain now"]);
+}

@@ -5,7 +5,7 @@
 //!
 //! - [`geom`], [`map`], [`agents`], [`world`]: the world (roads, lane graph,
 //!   the ego and the other actors, how they move together).
-//! - [`route`], [`scenario`]: routes, commands, the 8 scenario types, route set.
+//! - [`route`], [`scenario`]: routes, commands, the 16 scenario types, route set.
 //! - [`expert`]: the privileged rule-based driver.
 //! - [`sensors`]: the camera rig and rendering of the three front cameras.
 //! - [`visuals`]: visual variety per instance (weather and time of day,
@@ -13,7 +13,8 @@
 //! - [`light_view`]: whether a camera planner can see its own traffic light.
 //! - [`clip`]: the Bench2Drive clip writer (`sim gen`).
 //! - [`metrics`], [`eval`]: Bench2Drive's closed-loop scoring and the
-//!   evaluator, which drives any [`eval::Policy`].
+//!   evaluator, which drives any [`eval::Policy`]; [`run_record`]: what
+//!   produced a run folder (`run.json`), checked when it is resumed.
 //!
 //! The crate knows no model: the policies that run one, or TCP's
 //! controller (a TCP model, the oracle ceiling, the blind floor), and the
@@ -29,6 +30,7 @@ pub mod map;
 pub mod metrics;
 pub mod render;
 pub mod route;
+pub mod run_record;
 pub mod scenario;
 pub mod sensors;
 pub mod signals;

@@ -110,12 +110,12 @@ impl SafetyKernelConfig {
         }
     }
 
-    /// The kernel a distillation variant names
-    /// ([`bkd_core::objective::VariantSpec::psi_kernel`]).
-    pub fn for_kernel(kernel: bkd_core::objective::PsiKernel) -> Self {
+    /// The defaults of a kernel kind (the one a distillation variant names,
+    /// `bkd_distill::objective::VariantSpec::psi_kernel`).
+    pub fn for_kernel(kernel: KernelKind) -> Self {
         match kernel {
-            bkd_core::objective::PsiKernel::Ttc => Self::bucketkd(),
-            bkd_core::objective::PsiKernel::Distance => Self::plankd(),
+            KernelKind::Ttc => Self::bucketkd(),
+            KernelKind::Distance => Self::plankd(),
         }
     }
 

@@ -11,12 +11,13 @@
 //!   its BEV encoder `f_bev` and waypoint encoder `f_w`.
 //!
 //! The losses that use ψ and `a` (`L_rank`, `L_e`, `L_w`, `L_w*`) are plain
-//! tensor functions in `bkd_core::losses::swd`.
+//! tensor functions beside them, in [`loss`].
 
 pub mod attention;
 pub mod config;
 pub mod error;
 pub mod kernel;
+pub mod loss;
 
 pub use attention::{
     AttentionOutput, Precision, WaypointAttention, WaypointAttentionConfig, measurements_from_state,

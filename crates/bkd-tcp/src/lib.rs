@@ -29,6 +29,7 @@ pub mod fusion;
 pub mod infer;
 pub mod input;
 pub mod layers;
+pub mod loss;
 pub mod model;
 pub mod resnet;
 pub mod tap;

@@ -4,8 +4,8 @@
 //! [`TcpOutput`] that the task loss takes ([`TcpOutput::task_outputs`]).
 
 use crate::config::TcpConfig;
+use crate::loss::TaskOutputs;
 use crate::model::TcpOutput;
-use bkd_core::losses::task::TaskOutputs;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;

@@ -10,8 +10,9 @@ use bkd_sim::metrics::Summary as SimSummary;
 use bkd_sim::scenario::RouteSpec;
 use serde::{Deserialize, Serialize};
 
-use super::{Position, ReferenceConfig, run_references};
-use crate::{ClosedLoopSpec, Result, RouteScore};
+use super::{CEILING_DIR, FLOOR_DIR, Position, ReferenceConfig, run_references};
+use crate::{ClosedLoopSpec, Error, Result, RouteScore};
+use bkd_sim::eval::EvalResults;
 
 /// Floor and ceiling on a model's route set, and where the model stands.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -93,6 +94,64 @@ pub fn references(
         ceiling: refs.ceiling.summary,
         floor_per_scenario: refs.floor.per_scenario,
         ceiling_per_scenario: refs.ceiling.per_scenario,
+        floor_routes,
+        ceiling_routes,
+        position,
+    })
+}
+
+/// Reads the references already driven into `dir` (its `blind/` and
+/// `oracle/` bkd-sim folders, as [`references`] and an experiment's
+/// `references/` folder leave them) and places the model whose per-route
+/// scores are `model` between them, without driving anything.
+///
+/// Errors ([`Error::Input`], naming the file) when a results file is
+/// missing or unreadable, and when a route of `model` is not among the
+/// references' (other routes, not the same route set).
+pub fn load_references(dir: &Path, model: &[RouteScore]) -> Result<ReferenceReport> {
+    let read = |sub: &str| -> Result<EvalResults> {
+        let f = dir.join(sub).join("results.json");
+        let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+        serde_json::from_str(&text).map_err(|e| Error::Input {
+            path: f.clone(),
+            detail: format!("not a bkd-sim results file: {e}"),
+        })
+    };
+    let floor = read(FLOOR_DIR)?;
+    let ceiling = read(CEILING_DIR)?;
+    for (sub, refs) in [(FLOOR_DIR, &floor), (CEILING_DIR, &ceiling)] {
+        let ids: std::collections::BTreeSet<usize> = refs.routes.iter().map(|r| r.id).collect();
+        let missing: Vec<usize> = model
+            .iter()
+            .map(|r| r.id)
+            .filter(|id| !ids.contains(id))
+            .collect();
+        if !missing.is_empty() || model.is_empty() {
+            return Err(Error::Input {
+                path: dir.join(sub).join("results.json"),
+                detail: format!(
+                    "does not hold the model's routes (missing ids {missing:?} of {}): the references must be driven on the model's route set",
+                    model.len()
+                ),
+            });
+        }
+    }
+    let floor_routes: Vec<RouteScore> = floor.routes.iter().map(RouteScore::from).collect();
+    let ceiling_routes: Vec<RouteScore> = ceiling.routes.iter().map(RouteScore::from).collect();
+    let scores = |v: &[RouteScore]| -> BTreeMap<usize, f64> {
+        v.iter().map(|r| (r.id, r.driving_score)).collect()
+    };
+    let position = super::position(
+        &scores(model),
+        &scores(&floor_routes),
+        &scores(&ceiling_routes),
+    )?;
+    Ok(ReferenceReport {
+        dir: dir.to_path_buf(),
+        floor: floor.summary,
+        ceiling: ceiling.summary,
+        floor_per_scenario: floor.per_scenario,
+        ceiling_per_scenario: ceiling.per_scenario,
         floor_routes,
         ceiling_routes,
         position,

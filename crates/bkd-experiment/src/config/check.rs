@@ -212,12 +212,16 @@ impl ExperimentConfig {
             return Ok(());
         };
         check_route_set(origin, "validation_routes", v, "no validation route")?;
-        let val = data::routes(v.per_type, v.seed, v.limit);
-        let test: Vec<u64> =
-            data::routes(self.routes.per_type, self.routes.seed, self.routes.limit)
-                .iter()
-                .map(|t| t.seed)
-                .collect();
+        let val = data::routes(v.per_type, v.seed, v.limit, self.data.visuals);
+        let test: Vec<u64> = data::routes(
+            self.routes.per_type,
+            self.routes.seed,
+            self.routes.limit,
+            self.data.visuals,
+        )
+        .iter()
+        .map(|t| t.seed)
+        .collect();
         if let Some(r) = data::route_seen(&val, &test) {
             return Err(cfg_err(
                 origin,
@@ -239,6 +243,7 @@ impl ExperimentConfig {
                 width: d.camera_width,
                 height: d.camera_height,
                 seed,
+                visuals: d.visuals,
             };
             if let Some(r) = data::route_seen(&val, &set.clip_seeds()) {
                 return Err(cfg_err(

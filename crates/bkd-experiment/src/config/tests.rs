@@ -188,10 +188,11 @@ fn val_ds_needs_validation_routes_disjoint_from_the_test_routes_and_clips() {
         width: 64,
         height: 36,
         seed: t,
+        visuals: bkd_sim::visuals::VisualsMode::Plain,
     }
     .clip_seeds()[0];
     assert_eq!(
-        super::super::data::routes(1, v, Some(1))[0].seed,
+        super::super::data::routes(1, v, Some(1), bkd_sim::visuals::VisualsMode::Plain)[0].seed,
         clip0,
         "bkd_sim's seed formulas changed: solve again"
     );
@@ -273,4 +274,48 @@ fn merge_is_deep() {
     assert_eq!(a["x"]["a"].as_integer(), Some(1));
     assert_eq!(a["x"]["b"].as_integer(), Some(3));
     assert_eq!(a["y"]["c"].as_integer(), Some(4));
+}
+
+#[test]
+fn the_look_is_plain_by_default_and_keys_only_a_varied_config() {
+    use bkd_sim::visuals::VisualsMode;
+    let plain = ExperimentConfig::from_toml_str(SMOKE, "smoke.toml").unwrap();
+    assert_eq!(plain.data.visuals, VisualsMode::Plain);
+    // the plain look is written nowhere: the keys of configs without the
+    // setting are those of before it
+    let v = serde_json::to_value(&plain.data).unwrap();
+    assert!(v.get("visuals").is_none(), "{v}");
+    let pinned = ExperimentConfig::from_toml_str(
+        &SMOKE.replace("[data]\n", "[data]\nvisuals = \"plain\"\n"),
+        "smoke.toml",
+    )
+    .unwrap();
+    assert_eq!(
+        crate::keys::data_key(&pinned),
+        crate::keys::data_key(&plain)
+    );
+    let varied_text = SMOKE.replace("[data]\n", "[data]\nvisuals = \"varied\"\n");
+    assert_ne!(varied_text, SMOKE, "smoke.toml has no [data] table");
+    let varied = ExperimentConfig::from_toml_str(&varied_text, "smoke.toml").unwrap();
+    assert_eq!(varied.data.visuals, VisualsMode::Varied);
+    assert_ne!(
+        crate::keys::data_key(&varied),
+        crate::keys::data_key(&plain)
+    );
+    // the clips and every route of the closed loop are drawn in it
+    let (train, val) = crate::clip_sets(&varied);
+    assert_eq!(
+        (train.visuals, val.visuals),
+        (VisualsMode::Varied, VisualsMode::Varied)
+    );
+    let routes = crate::data::routes(
+        varied.routes.per_type,
+        varied.routes.seed,
+        varied.routes.limit,
+        varied.data.visuals,
+    );
+    assert!(!routes.is_empty() && routes.iter().all(|r| r.visuals == VisualsMode::Varied));
+    let bad = SMOKE.replace("[data]\n", "[data]\nvisuals = \"foggy\"\n");
+    let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml").unwrap_err();
+    assert!(e.to_string().contains("foggy"), "{e}");
 }

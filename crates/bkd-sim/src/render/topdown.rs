@@ -268,6 +268,34 @@ impl TopDownPlot {
         self
     }
 
+    /// Writes `lines` of text (5×7 font) on a white box in the image's
+    /// top-left corner (`top`) or bottom-left corner, at `scale`, or at
+    /// scale 1 where a line would not fit the image's width at `scale`.
+    pub fn caption(&mut self, lines: &[&str], top: bool, scale: u32) -> &mut Self {
+        let width = |s: u32| {
+            lines.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32 * (GLYPH_W + 1) * s
+        };
+        let mut s = scale.max(1);
+        if s > 1 && width(s) + 8 > self.img.width() {
+            s = 1;
+        }
+        let line_h = (GLYPH_H + 3) * s;
+        let (w, h) = (width(s) + 6, lines.len() as u32 * line_h + 4);
+        let y0 = if top {
+            2
+        } else {
+            self.img.height().saturating_sub(h + 2)
+        };
+        let (x0, y0f) = (2.0, y0 as f32);
+        let (x1, y1) = (x0 + w as f32, y0f + h as f32);
+        self.fill_px(&[[x0, y0f], [x1, y0f], [x1, y1], [x0, y1]], [255, 255, 255]);
+        for (k, line) in lines.iter().enumerate() {
+            let org = [x0 + 3.0, y0f + 3.0 + (k as u32 * line_h) as f32];
+            self.text_px(org, line, [0, 0, 0], s);
+        }
+        self
+    }
+
     /// Saves the plot as a PNG.
     pub fn save_png(&self, path: impl AsRef<Path>) -> Result<(), RenderError> {
         let path = path.as_ref();
@@ -442,6 +470,31 @@ mod tests {
         let img = p.image();
         let white = img.pixels().filter(|c| c.0 == [255, 255, 255]).count();
         assert!(white > 10, "the letter is drawn");
+    }
+
+    #[test]
+    fn captions_fit_the_width_and_sit_in_their_corner() {
+        let mut p = TopDownPlot::new([-50.0, -50.0, 50.0, 50.0], 2.0).unwrap();
+        // 29 characters are 348 px at scale 2, wider than the 200-px image:
+        // drawn at scale 1 (174 px), on a box 180 px wide from x = 2
+        p.caption(&["ParkingCrossingPedestrian 11a", "RC 1"], true, 2);
+        p.caption(&["legend"], false, 1);
+        let img = p.image();
+        let inked = |x: u32, y: u32| img.get_pixel(x, y).0 != BACKGROUND;
+        assert!(
+            inked(150, 4) && inked(181, 20),
+            "the top box spans the text"
+        );
+        assert!(!inked(190, 4), "and ends where the text does");
+        let dark = (0..200)
+            .flat_map(|x| (0..30).map(move |y| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0 == [0, 0, 0])
+            .count();
+        assert!(dark > 50, "the text is drawn: {dark}");
+        assert!(
+            inked(5, 196) && !inked(5, 150),
+            "the legend sits at the bottom"
+        );
     }
 
     #[test]

@@ -25,6 +25,9 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
+use bkd_buckets::spec::StatePreset;
+use bkd_swd::config::KernelKind;
+
 use crate::error::{Error, Result};
 
 /// Which distillation recipe a run uses (one config switch, docs/method.md,
@@ -48,36 +51,6 @@ pub enum Variant {
     BucketkdM2,
 }
 
-/// The planning-state preset of M1 (`bkd_buckets::spec::PlanningStates`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StatePreset {
-    /// BucketKD's multi-class bucket states (`configs/states/bucketkd.toml`).
-    Bucketkd,
-    /// PlanKD's binary states (`configs/states/plankd.toml`).
-    Plankd,
-}
-
-impl StatePreset {
-    /// The config name (`bucketkd` / `plankd`).
-    pub fn name(self) -> &'static str {
-        match self {
-            StatePreset::Bucketkd => "bucketkd",
-            StatePreset::Plankd => "plankd",
-        }
-    }
-}
-
-/// The safety kernel ψ of M2 (`bkd_swd::config::KernelKind`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum PsiKernel {
-    /// BucketKD: proximity × time to collision.
-    Ttc,
-    /// PlanKD: proximity only.
-    Distance,
-}
-
 /// What a [`Variant`] uses, for the distillation engine to build the right
 /// modules and compute the right terms.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -93,7 +66,7 @@ pub struct VariantSpec {
     /// The planning-state preset of M1 (`None` without M1).
     pub states: Option<StatePreset>,
     /// The safety kernel of M2 (`None` without M2).
-    pub psi_kernel: Option<PsiKernel>,
+    pub psi_kernel: Option<KernelKind>,
     /// The ranking margin m.
     pub margin: Option<f64>,
     /// `L_task` includes the waypoint L1 (only when no `L_w*` replaces it).
@@ -140,7 +113,7 @@ impl Variant {
             distill: true,
             task_waypoint_term: false,
             states: Some(StatePreset::Bucketkd),
-            psi_kernel: Some(PsiKernel::Ttc),
+            psi_kernel: Some(KernelKind::Ttc),
             margin: Some(0.0),
             ..off
         };
@@ -148,7 +121,7 @@ impl Variant {
             Variant::None => off,
             Variant::Plankd => VariantSpec {
                 states: Some(StatePreset::Plankd),
-                psi_kernel: Some(PsiKernel::Distance),
+                psi_kernel: Some(KernelKind::Distance),
                 margin: Some(0.1),
                 ..full
             },
@@ -182,7 +155,10 @@ impl FromStr for Variant {
         Variant::ALL
             .into_iter()
             .find(|v| v.name() == s)
-            .ok_or_else(|| Error::UnknownVariant(s.to_string()))
+            .ok_or_else(|| Error::UnknownVariant {
+                given: s.to_string(),
+                known: variant_names(),
+            })
     }
 }
 
@@ -372,7 +348,7 @@ impl Objective {
 /// missing or a term it must not use is given (`l_floor` is needed exactly
 /// when the variant distils and `alpha_floor > 0`) (e.g. `L_rank` for
 /// `bucketkd-m1`, `L_IB` for `bucketkd-m2`, anything but `L_task` for
-/// `none`); [`Error::BadLossInput`] when a term is not a scalar;
+/// `none`); [`bkd_core::Error::BadLossInput`] when a term is not a scalar;
 /// [`Error::BadWeight`] for a negative or non-finite weight.
 pub fn objective(
     variant: Variant,
@@ -419,10 +395,11 @@ pub fn objective(
             (false, None) => {}
             (true, Some(t)) => {
                 if t.numel() != 1 {
-                    return Err(Error::BadLossInput {
+                    return Err(bkd_core::Error::BadLossInput {
                         term,
                         detail: format!("expected a scalar, got shape {:?}", t.size()),
-                    });
+                    }
+                    .into());
                 }
                 let t = t.f_reshape([])?;
                 let weighted = if weight == 1.0 {
@@ -527,20 +504,24 @@ mod tests {
             (p.states, p.psi_kernel, p.margin),
             (
                 Some(StatePreset::Plankd),
-                Some(PsiKernel::Distance),
+                Some(KernelKind::Distance),
                 Some(0.1)
             )
         );
         let b = Variant::Bucketkd.spec();
         assert_eq!(
             (b.states, b.psi_kernel, b.margin),
-            (Some(StatePreset::Bucketkd), Some(PsiKernel::Ttc), Some(0.0))
+            (
+                Some(StatePreset::Bucketkd),
+                Some(KernelKind::Ttc),
+                Some(0.0)
+            )
         );
         assert!(b.m1 && b.m2 && !b.uniform_attention && !b.task_waypoint_term);
         let m1 = Variant::BucketkdM1.spec();
         assert!(m1.m1 && !m1.m2 && m1.uniform_attention && m1.psi_kernel.is_none());
         let m2 = Variant::BucketkdM2.spec();
-        assert!(!m2.m1 && m2.m2 && m2.states.is_none() && m2.psi_kernel == Some(PsiKernel::Ttc));
+        assert!(!m2.m1 && m2.m2 && m2.states.is_none() && m2.psi_kernel == Some(KernelKind::Ttc));
         let n = Variant::None.spec();
         assert!(!n.distill && n.task_waypoint_term);
     }

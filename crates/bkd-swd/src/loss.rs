@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::error::{Error, Result};
+use bkd_core::{Error, Result};
 
 fn bad(term: &'static str, detail: String) -> Error {
     Error::BadLossInput { term, detail }

@@ -14,14 +14,14 @@
 //!   whether `z^T` is detached (PlanKD's code does not detach it: its
 //!   `z_g_loss` also trains the IB encoder).
 //!
-//! Plain functions of tensors: the IB module itself lives in `bkd-buckets`.
+//! Plain functions of tensors, beside the IB module ([`crate::ib`]) they train.
 
 use std::f64::consts::LN_2;
 
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::{Error, Result};
+use bkd_core::{Error, Result};
 
 /// The distance of `L_z` between the teacher's and the student's IB codes
 /// (`[kd.m1] l_z_distance`; docs/method.md, "M1 losses").

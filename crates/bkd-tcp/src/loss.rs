@@ -21,7 +21,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::{Error, Result};
+use bkd_core::{Error, Result};
 
 /// Weights of the task terms. Defaults are the reference's; TOML keys are
 /// the field names.
@@ -49,7 +49,7 @@ pub struct TaskLossConfig {
     /// (default 0.05, the reference's features weight).
     pub future_features_weight: f64,
     /// Speed normalisation: the speed branch predicts `speed / speed_scale`
-    /// (default 12, [`crate::tcp_io::SPEED_SCALE`]).
+    /// (default 12, [`bkd_core::tcp_io::SPEED_SCALE`]).
     pub speed_scale: f64,
 }
 
@@ -64,7 +64,7 @@ impl Default for TaskLossConfig {
             waypoint_weight: 1.0,
             future_action_weight: 1.0,
             future_features_weight: 0.05,
-            speed_scale: crate::tcp_io::SPEED_SCALE as f64,
+            speed_scale: bkd_core::tcp_io::SPEED_SCALE as f64,
         }
     }
 }

@@ -1,0 +1,55 @@
+//! Every shipped experiment config (`configs/experiments/*.toml`) loads and
+//! passes the runner's checks, and `same-bytes.toml` does cpu-small-eyes's
+//! work: the same recorded clips, the same plain student's run config and
+//! the first 16 of the same validation routes (docs/experiments.md, "Same
+//! bytes across builds").
+
+use bkd_distill::objective::Variant;
+use bkd_experiment::{self as experiment, ExperimentConfig};
+use bkd_tcp::Preset;
+use std::path::PathBuf;
+
+fn dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/experiments")
+}
+
+#[test]
+fn every_shipped_experiment_config_loads_and_plans() -> anyhow::Result<()> {
+    let mut n = 0;
+    for e in std::fs::read_dir(dir())? {
+        let p = e?.path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let c =
+                ExperimentConfig::load(&p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+            assert!(!experiment::cells(&c)?.is_empty(), "{}", p.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 8, "only {n} experiment configs found");
+    Ok(())
+}
+
+#[test]
+fn same_bytes_does_cpu_small_eyes_work() -> anyhow::Result<()> {
+    let same = ExperimentConfig::load(&dir().join("same-bytes.toml"))?;
+    let eyes = ExperimentConfig::load(&dir().join("cpu-small-eyes.toml"))?;
+    assert_eq!(same.data, eyes.data);
+    assert_eq!(same.image, eyes.image);
+    assert_eq!(same.closed_loop, eyes.closed_loop);
+    assert_eq!(
+        (same.routes.seed, same.routes.per_type, same.routes.limit),
+        (eyes.routes.seed, eyes.routes.per_type, Some(16))
+    );
+    let (train, val) = experiment::clip_sets(&same);
+    assert_eq!((train, val), experiment::clip_sets(&eyes));
+    let holdout = experiment::plan::holdout_for(same.data.train_clips, same.data.val_clips);
+    let student =
+        |c: &ExperimentConfig| c.run_config(Some((Preset::Tcp5m, Variant::None)), 0, holdout);
+    assert_eq!(student(&same)?.to_toml()?, student(&eyes)?.to_toml()?);
+    assert_eq!(
+        experiment::cells(&same)?.len(),
+        3,
+        "data, teacher, one student"
+    );
+    Ok(())
+}
