@@ -42,6 +42,7 @@ import warnings
 warnings.filterwarnings("ignore", message="Failed to initialize NumPy")
 import torch  # noqa: E402
 import torch.nn as nn  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
 
 PRESETS = {
     "tcp-26.6m": dict(blocks=[3, 4, 6, 3], width=64, fc=1000, m=128, j=512, h=256),
@@ -293,6 +294,48 @@ def fold_bn(model):
     return model
 
 
+def task_targets(b, t, f, n_actions):
+    """Random labels with the shapes of `bkd bench kd`'s synthetic batch
+    (every sample with the expert's assessment)."""
+    return {
+        "waypoints": torch.randn(b, t, 2) * 3,
+        "speed": torch.full((b,), 6.0),
+        "value": torch.randn(b),
+        "features": torch.randn(b, f),
+        "action_index": torch.randint(0, n_actions, (b,)),
+        "future_action_index": torch.randint(0, n_actions, (b, t)),
+        "future_features": torch.randn(b, t, f),
+        "has_expert": torch.ones(b),
+    }
+
+
+def _masked_mean(x, mask):
+    keep = mask > 0.5
+    return torch.where(keep, x, torch.zeros_like(x)).sum() / keep.float().sum().clamp_min(1.0)
+
+
+def task_loss(out, tgt, speed_scale=12.0):
+    """TCP's objective as bkd_tcp::loss::task_loss computes it with its
+    default weights (docs/models.md, "TCP training objective"): action CE,
+    0.05 speed L1, 0.001 value MSEs, 0.05 feature MSEs, waypoint L1, future
+    action CE, 0.05 future feature MSE; expert terms masked by has_expert."""
+    m = tgt["has_expert"]
+    b, t, _ = out["pred_wp"].shape
+    action = F.cross_entropy(out["action_index"], tgt["action_index"])
+    speed = 0.05 * (out["pred_speed"].view(-1) - tgt["speed"] / speed_scale).abs().mean()
+    vse = lambda p: (p.view(-1) - tgt["value"]) ** 2
+    value = 0.001 * (_masked_mean(vse(out["pred_value_traj"]), m) + _masked_mean(vse(out["pred_value_ctrl"]), m))
+    fse = lambda p: ((p - tgt["features"]) ** 2).mean(-1)
+    features = 0.05 * (_masked_mean(fse(out["pred_features_traj"]), m)
+                       + _masked_mean(fse(out["pred_features_ctrl"]), m))
+    waypoints = (out["pred_wp"] - tgt["waypoints"]).abs().mean()
+    fl = out["future_action_index"]
+    future_action = F.cross_entropy(fl.reshape(b * t, fl.shape[-1]), tgt["future_action_index"].reshape(b * t))
+    ff = ((out["future_feature"] - tgt["future_features"]) ** 2).mean((1, 2))
+    future_features = 0.05 * _masked_mean(ff, m)
+    return action + speed + value + features + waypoints + future_action + future_features
+
+
 def bench(a):
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -353,6 +396,20 @@ def bench(a):
         opt.step()
 
     res["train_step_per_sample_ms"] = 1e3 * _median_time(step, max(a.iters // 2, 2), 1) / 4
+
+    # The same step with TCP's own objective (bkd_tcp::loss::task_loss, the
+    # one `bkd bench train` times on our side) on random labels of the
+    # shapes `bench kd`'s synthetic batch has: like for like.
+    tgt = task_targets(4, PRED_LEN, FEATURE_DIM, NUM_ACTIONS)
+
+    def step_task():
+        out = model(*x4)
+        loss = task_loss(out, tgt)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    res["train_step_task_per_sample_ms"] = 1e3 * _median_time(step_task, max(a.iters // 2, 2), 1) / 4
     print(json.dumps(res))
 
 

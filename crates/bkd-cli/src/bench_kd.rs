@@ -20,7 +20,7 @@
 //! shares"), on the synthetic batch or, with `--data ROOT`, on the first
 //! batch of the clips under ROOT (read at the bench's input and BEV size).
 
-use crate::bench::median_ms;
+use crate::bench_timing::median_ms;
 use anyhow::{Context, Result};
 use bkd_buckets::facts::SceneFacts;
 use bkd_buckets::loss::ZDistance;

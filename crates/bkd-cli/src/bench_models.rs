@@ -13,7 +13,7 @@
 //! time per perception stage as shares of its pass (`docs/models.md`,
 //! "Inference path"). Timings are printed, never asserted.
 
-use crate::bench::{median_ms, sync};
+use crate::bench_timing::{median_ms, sync};
 use crate::models::PresetArg;
 use anyhow::{Context, Result};
 use bkd_tcp::infer::{InferOptions, InferenceModel, Layout, Precision};

@@ -6,9 +6,11 @@
 //!    the real TCP objective): fp32, and bf16 autocast where the device has
 //!    it (CUDA; tch's autocast has no CPU path), beside PyTorch eager's
 //!    train step of the same preset (`scripts/tcp_reference.py --bench`,
-//!    through `bench models`' runner, same threads, same run; its loss is
-//!    a stand-in Σ mean|output|, whose cost is negligible next to the
-//!    network's).
+//!    through `bench models`' runner, same threads, same run) with the same
+//!    objective: TCP's task loss on random labels of the same shapes
+//!    (`task_loss` there, `bkd_tcp::loss::task_loss` here), PyTorch's Adam.
+//!    The script's stand-in step (Σ mean|output| as the loss) is reported
+//!    beside it in the JSON.
 //! 2. Distillation against plain training of the student: `bucketkd` with
 //!    cached teacher outputs and with the live teacher, against `none`
 //!    (issue 9 §5's goal: ≤ 1.15× with the cache).
@@ -16,11 +18,11 @@
 //! Timings are medians after warm-up, printed (and optionally written as
 //! JSON), never asserted.
 
-use crate::bench::median_ms;
+use crate::bench_timing::median_ms;
 use crate::models::PresetArg;
 use anyhow::{Context, Result};
-use bkd_core::objective::Variant;
 use bkd_data::Batch;
+use bkd_distill::objective::Variant;
 use bkd_distill::optim::{OptimConfig, Optimizer};
 use bkd_distill::step::{Distiller, KdConfig};
 use bkd_tcp::weights::TcpModel;
@@ -78,7 +80,10 @@ struct PresetRow {
     preset: String,
     ours_fp32_ms: f64,
     ours_bf16_ms: Option<f64>,
+    /// PyTorch eager with TCP's objective.
     torch_fp32_ms: Option<f64>,
+    /// PyTorch eager with the stand-in loss Σ mean|output|.
+    torch_standin_fp32_ms: Option<f64>,
 }
 
 /// Part 2, milliseconds per sample.
@@ -145,7 +150,9 @@ fn step_ms(a: &Args, d: &Distiller, b: &Batch, cached: bool, autocast: bool) -> 
     })
 }
 
-fn torch_train_ms(p: Preset, a: &Args) -> Result<f64> {
+/// PyTorch eager's train step per sample, ms: (TCP's objective, the
+/// stand-in loss).
+fn torch_train_ms(p: Preset, a: &Args) -> Result<(f64, f64)> {
     let m = crate::bench_models::Args {
         presets: Vec::new(),
         configs: Vec::new(),
@@ -161,9 +168,14 @@ fn torch_train_ms(p: Preset, a: &Args) -> Result<f64> {
         json: None,
     };
     let v = crate::bench_models::bench_torch(p, &m)?;
-    v["train_step_per_sample_ms"]
-        .as_f64()
-        .context("tcp_reference.py --bench: no train_step_per_sample_ms")
+    let get = |k: &str| {
+        v[k].as_f64()
+            .with_context(|| format!("tcp_reference.py --bench: no {k}"))
+    };
+    Ok((
+        get("train_step_task_per_sample_ms")?,
+        get("train_step_per_sample_ms")?,
+    ))
 }
 
 /// Runs `bkd bench train`.
@@ -203,15 +215,17 @@ pub fn run(a: Args) -> Result<()> {
             preset: p.name().into(),
             ours_fp32_ms: fp32,
             ours_bf16_ms: bf16,
-            torch_fp32_ms: torch,
+            torch_fp32_ms: torch.map(|t| t.0),
+            torch_standin_fp32_ms: torch.map(|t| t.1),
         };
         let f = |x: Option<f64>| x.map_or("n/a".to_string(), |v| format!("{v:.1}"));
         println!(
-            "  {:<10} ours fp32 {:>8.1}  ours bf16 {:>8}  torch fp32 {:>8}  ours/torch {}",
+            "  {:<10} ours fp32 {:>8.1}  ours bf16 {:>8}  torch fp32 {:>8} (stand-in loss {:>8})  ours/torch {}",
             row.preset,
             row.ours_fp32_ms,
             f(row.ours_bf16_ms),
             f(row.torch_fp32_ms),
+            f(row.torch_standin_fp32_ms),
             row.torch_fp32_ms.map_or("n/a".to_string(), |t| format!(
                 "{:.2} (goal <= 1.0)",
                 fp32 / t

@@ -9,6 +9,7 @@ mod bench_data;
 mod bench_kd;
 mod bench_models;
 mod bench_sim;
+mod bench_timing;
 mod bench_train;
 mod data;
 mod demo;

@@ -1,7 +1,9 @@
 //! TCP's measurement input (docs/models.md, "TCP inputs"):
-//! `state = [speed / 12, target_x, target_y, command one-hot(6)]`.
+//! `state = [speed / 12, target_x, target_y, command one-hot(6)]`, and
+//! [`TcpInput`], what one TCP pass reads.
 
 pub use bkd_core::tcp_io::{SPEED_SCALE, STATE_DIM};
+use tch::Tensor;
 
 /// Index 0..6 of a CARLA RoadOption value in TCP's command one-hot.
 ///
@@ -46,5 +48,28 @@ mod tests {
     fn state_layout() {
         let s = state_vector(6.0, [10.0, -2.0], 2).unwrap();
         assert_eq!(s, [0.5, 10.0, -2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+}
+
+/// What one TCP pass reads. `B` is the batch.
+#[derive(Debug)]
+pub struct TcpInput {
+    /// B×3×H×W, ImageNet-normalised.
+    pub image: Tensor,
+    /// B×9 measurement vector ([`bkd_core::tcp_io`]).
+    pub state: Tensor,
+    /// B×2 ego-frame target point, metres.
+    pub target_point: Tensor,
+}
+
+impl TcpInput {
+    /// The batch size B.
+    pub fn len(&self) -> usize {
+        self.image.size().first().copied().unwrap_or(0) as usize
+    }
+
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
     }
 }

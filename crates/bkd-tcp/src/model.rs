@@ -295,7 +295,7 @@ impl Tcp {
     }
 
     /// One pass on a [`TcpInput`] (see [`Tcp::forward_t`]).
-    pub fn forward(&self, x: &crate::tap::TcpInput, train: bool) -> TcpOutput {
+    pub fn forward(&self, x: &crate::input::TcpInput, train: bool) -> TcpOutput {
         self.forward_t(&x.image, &x.state, &x.target_point, train)
     }
 

@@ -1,4 +1,4 @@
-//! The model's inputs as one value ([`TcpInput`]), the named feature taps a
+//! The model's inputs as one value ([`TcpInput`], defined in [`crate::input`]), the named feature taps a
 //! distillation module can read ([`Tap`]), with each tap's shape computed
 //! from the [`TcpConfig`] alone (no dummy forward), and the view of a
 //! [`TcpOutput`] that the task loss takes ([`TcpOutput::task_outputs`]).
@@ -11,28 +11,7 @@ use std::fmt;
 use std::str::FromStr;
 use tch::Tensor;
 
-/// What one TCP pass reads. `B` is the batch.
-#[derive(Debug)]
-pub struct TcpInput {
-    /// B×3×H×W, ImageNet-normalised.
-    pub image: Tensor,
-    /// B×9 measurement vector ([`bkd_core::tcp_io`]).
-    pub state: Tensor,
-    /// B×2 ego-frame target point, metres.
-    pub target_point: Tensor,
-}
-
-impl TcpInput {
-    /// The batch size B.
-    pub fn len(&self) -> usize {
-        self.image.size().first().copied().unwrap_or(0) as usize
-    }
-
-    /// Whether the batch is empty.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
+pub use crate::input::TcpInput;
 
 /// A named intermediate feature of TCP that distillation can tap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
