@@ -428,7 +428,14 @@ fn run_compare(c: CompareArgs) -> Result<()> {
         if let (Some(dir), Some(cl)) = (&c.references, r.closed_loop.as_mut())
             && cl.references.is_none()
         {
-            cl.references = Some(bkd_eval::references::load_references(dir, &cl.routes)?);
+            let refs = bkd_eval::references::load_references(dir, &cl.routes)?;
+            eprintln!(
+                "{}: placed between the references in {}: {}",
+                d.display(),
+                dir.display(),
+                refs.position.one_line()
+            );
+            cl.references = Some(refs);
         }
         let mut label = r.model.name.clone();
         if reports.iter().any(|(l, _)| *l == label) {

@@ -153,17 +153,20 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     assert!(png.is_file() && png.with_extension("md").is_file());
     // an evaluation without references of its own (as an experiment's
     // cells are) placed between references driven elsewhere on its route
-    let share = |out: &str, name: &str| -> String {
+    // the share of floor→ceiling column of the first row that `is_row` picks
+    let share = |out: &str, is_row: &dyn Fn(&str) -> bool| -> String {
         let row = out
             .lines()
-            .find(|l| l.starts_with(&format!("| {name} |")))
-            .unwrap_or_else(|| panic!("no row {name} in {out}"));
+            .find(|l| is_row(l))
+            .unwrap_or_else(|| panic!("no such row in {out}"));
         row.split('|').nth(11).unwrap().trim().to_string()
     };
+    let plain_row = |l: &str| l.starts_with("| tcp-5.4m |");
     let png3 = dir.path().join("cmp/with-refs.png");
     let o = bkd(&["eval", "compare", p(&e3), "--out", p(&png3)]);
     assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(share(&String::from_utf8_lossy(&o.stdout), "tcp-5.4m"), "-");
+    assert_eq!(share(&String::from_utf8_lossy(&o.stdout), &plain_row), "-");
+    assert!(!text(&o).contains("placed between"), "{}", text(&o));
     let refs_dir = e1.join("references");
     let o = bkd(&[
         "eval",
@@ -177,18 +180,26 @@ fn eval_writes_reports_and_compare_tabulates_them() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    let own = share(&out, "tcp-5.4m");
-    let lent = out
-        .lines()
-        .find(|l| l.starts_with("| tcp-5.4m [") && l.contains("e3"))
-        .unwrap_or_else(|| panic!("no e3 row in {out}"))
-        .split('|')
-        .nth(11)
-        .unwrap()
-        .trim()
-        .to_string();
+    let own = share(&out, &plain_row);
+    let lent = share(&out, &|l| l.starts_with("| tcp-5.4m [") && l.contains("e3"));
     // the same references (one route), so a share exactly where e1 has one
     assert_eq!(own == "-", lent == "-", "{out}");
+    // e3 (and only e3, e1 has references of its own) was placed between
+    // e1's floor and ceiling, whatever the share
+    let floor = r["closed_loop"]["references"]["position"]["floor"]
+        .as_f64()
+        .unwrap();
+    let all = text(&o);
+    let said: Vec<&str> = all
+        .lines()
+        .filter(|l| l.contains("placed between the references"))
+        .collect();
+    assert_eq!(said.len(), 1, "{all}");
+    assert!(
+        said[0].contains("e3") && said[0].contains(&format!("floor {floor:.1}")),
+        "{}",
+        said[0]
+    );
     // a folder without the references' files is named in the error
     let o = bkd(&[
         "eval",

@@ -16,7 +16,7 @@
 
 pub mod report;
 
-pub use report::{ReferenceReport, load_references, references};
+pub use report::{ReferenceReport, load_references, read_references, references};
 
 use crate::blind::BlindPolicy;
 use crate::oracle::OraclePolicy;

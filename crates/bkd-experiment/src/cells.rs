@@ -29,12 +29,7 @@ pub(crate) fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     (ctx.log)(&format!("[{id}] recording clips and fixing the route set"));
     let (train_set, val_set) = clip_sets(cfg);
     data::check_clips_disjoint(&train_set, &val_set)?;
-    let routes = data::routes(
-        cfg.routes.per_type,
-        cfg.routes.seed,
-        cfg.routes.limit,
-        cfg.data.visuals,
-    );
+    let routes = data::routes_of(cfg, &cfg.routes);
     let mut seeds = train_set.clip_seeds();
     seeds.extend(val_set.clip_seeds());
     data::check_routes_unseen(&routes, &seeds)?;
@@ -284,12 +279,7 @@ pub(crate) fn model_cell(
         eval_dir.display()
     ));
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
-    let routes = data::routes(
-        cfg.routes.per_type,
-        cfg.routes.seed,
-        cfg.routes.limit,
-        cfg.data.visuals,
-    );
+    let routes = data::routes_of(cfg, &cfg.routes);
     let mut metrics = evaluate::evaluate_model(
         &evaluate::ModelEval {
             routes: &routes,

@@ -10,6 +10,7 @@ use bkd_sim::clip::{ClipInfo, GenConfig, clip_spec, generate_with};
 use bkd_sim::scenario::{RouteSpec, ScenarioKind, route_set};
 use bkd_sim::visuals::VisualsMode;
 
+use super::config::{ExperimentConfig, RouteSetSpec};
 use super::{ExperimentError, Result};
 
 /// The settings marker of a recorded clip folder.
@@ -105,6 +106,12 @@ pub fn routes(
         .take(n)
         .map(|r| r.with_visuals(visuals))
         .collect()
+}
+
+/// The routes of `set`, one of `cfg`'s route-set tables (`[routes]`, the
+/// test routes, or `[validation_routes]`), in the look of `cfg`'s clips.
+pub fn routes_of(cfg: &ExperimentConfig, set: &RouteSetSpec) -> Vec<RouteSpec> {
+    routes(set.per_type, set.seed, set.limit, cfg.data.visuals)
 }
 
 /// `per_type` for `n` routes: enough instances that the set has `n`.

@@ -112,13 +112,7 @@ pub fn run_estimate(cfg: &ExperimentConfig, rc: &RunConfig, size: Preset, steps:
 
 /// The closed-loop part of [`run_estimate`] (the test routes).
 fn closed_loop_estimate(cfg: &ExperimentConfig, size: Preset) -> f64 {
-    let routes = super::data::routes(
-        cfg.routes.per_type,
-        cfg.routes.seed,
-        cfg.routes.limit,
-        cfg.data.visuals,
-    )
-    .len();
+    let routes = super::data::routes_of(cfg, &cfg.routes).len();
     routes_estimate(cfg, size, routes)
 }
 
@@ -139,11 +133,9 @@ pub fn select_estimate(
     steps: u64,
 ) -> f64 {
     let driven = match &cfg.validation_routes {
-        Some(v) if sel.metric.drives() => routes_estimate(
-            cfg,
-            size,
-            super::data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals).len(),
-        ),
+        Some(v) if sel.metric.drives() => {
+            routes_estimate(cfg, size, super::data::routes_of(cfg, v).len())
+        }
         _ => 0.0,
     };
     train_estimate(cfg, rc, size, steps) + driven
@@ -284,17 +276,11 @@ pub fn hms(s: f64) -> String {
 /// The dry-run listing: one line per cell and the total, marked as estimates.
 pub fn describe(cfg: &ExperimentConfig, cells: &[Cell]) -> String {
     let (train_n, val_n) = nominal_samples(cfg);
-    let routes = super::data::routes(
-        cfg.routes.per_type,
-        cfg.routes.seed,
-        cfg.routes.limit,
-        cfg.data.visuals,
-    )
-    .len();
+    let routes = super::data::routes_of(cfg, &cfg.routes).len();
     let val_routes = cfg.validation_routes.as_ref().map_or(String::new(), |v| {
         format!(
             ", {} validation routes",
-            super::data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals).len()
+            super::data::routes_of(cfg, v).len()
         )
     });
     let mut s = format!(
@@ -403,13 +389,7 @@ mod tests {
         );
         assert!((next - full - step).abs() < 1e-6, "{full} {next}");
         // one step: no validation during training, the evaluation's pass only
-        let routes = super::super::data::routes(
-            cfg.routes.per_type,
-            cfg.routes.seed,
-            cfg.routes.limit,
-            cfg.data.visuals,
-        )
-        .len();
+        let routes = super::super::data::routes_of(&cfg, &cfg.routes).len();
         let closed = routes as f64 * c.frames_per_route * c.frame_s[t.name()]
             / cfg.closed_loop.workers as f64;
         let one = run_estimate(&cfg, &rc, t, 1);

@@ -39,12 +39,7 @@ pub struct Floors {
 /// Drives the floor and the ceiling on `cfg`'s test routes (with its
 /// closed-loop controller options) into `out/references/`.
 pub fn run(cfg: &ExperimentConfig, out: &Path, log: &mut dyn FnMut(&str)) -> Result<Floors> {
-    let routes = data::routes(
-        cfg.routes.per_type,
-        cfg.routes.seed,
-        cfg.routes.limit,
-        cfg.data.visuals,
-    );
+    let routes = data::routes_of(cfg, &cfg.routes);
     let rel = PathBuf::from(DIR);
     log(&format!(
         "[references] blind floor and oracle ceiling on the {} test routes -> {}",
@@ -76,14 +71,7 @@ pub fn run(cfg: &ExperimentConfig, out: &Path, log: &mut dyn FnMut(&str)) -> Res
 /// `results.json` present and readable), for `bkd experiment --report`,
 /// which drives nothing; `None` otherwise.
 pub fn load(out: &Path) -> Option<Floors> {
-    let read = |sub: &str| -> Option<bkd_sim::eval::EvalResults> {
-        let p = out.join(DIR).join(sub).join("results.json");
-        serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
-    };
-    let refs = bkd_eval::references::References {
-        floor: read(bkd_eval::references::FLOOR_DIR)?,
-        ceiling: read(bkd_eval::references::CEILING_DIR)?,
-    };
+    let refs = bkd_eval::references::read_references(&out.join(DIR)).ok()?;
     Some(floors_of(PathBuf::from(DIR), &refs))
 }
 

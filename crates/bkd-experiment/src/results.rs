@@ -317,7 +317,7 @@ pub fn markdown(
             match &cfg.validation_routes {
                 Some(v) if cfg.students.select.iter().any(|x| x.metric.drives()) => format!(
                     " and on {} validation routes (seed {}, none of them a test route)",
-                    super::data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals).len(),
+                    super::data::routes_of(cfg, v).len(),
                     v.seed
                 ),
                 _ => String::new(),

@@ -126,9 +126,7 @@ pub(crate) fn select_cell(
     }
     let val_clips: Vec<PathBuf> = d.val_clips.iter().map(|c| out.join(c)).collect();
     let val_routes = match &cfg.validation_routes {
-        Some(v) if sel.metric.drives() => {
-            data::routes(v.per_type, v.seed, v.limit, cfg.data.visuals)
-        }
+        Some(v) if sel.metric.drives() => data::routes_of(cfg, v),
         _ => Vec::new(),
     };
     let mut m = evaluate::ModelEval::of_run(

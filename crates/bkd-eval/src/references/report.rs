@@ -10,7 +10,7 @@ use bkd_sim::metrics::Summary as SimSummary;
 use bkd_sim::scenario::RouteSpec;
 use serde::{Deserialize, Serialize};
 
-use super::{CEILING_DIR, FLOOR_DIR, Position, ReferenceConfig, run_references};
+use super::{CEILING_DIR, FLOOR_DIR, Position, ReferenceConfig, References, run_references};
 use crate::{ClosedLoopSpec, Error, Result, RouteScore};
 use bkd_sim::eval::EvalResults;
 
@@ -68,6 +68,22 @@ pub fn references(
             ))
         },
     )?;
+    let report = report_of(dir, refs, model)?;
+    progress(&format!(
+        "blind floor (privileged reference): {}",
+        report.floor.one_line()
+    ));
+    progress(&format!(
+        "oracle ceiling (privileged reference): {}",
+        report.ceiling.one_line()
+    ));
+    progress(&format!("model: {}", report.position.one_line()));
+    Ok(report)
+}
+
+/// The references driven into `dir` and the model whose per-route scores
+/// are `model` placed between them.
+fn report_of(dir: &Path, refs: References, model: &[RouteScore]) -> Result<ReferenceReport> {
     let scores = |v: &[RouteScore]| -> BTreeMap<usize, f64> {
         v.iter().map(|r| (r.id, r.driving_score)).collect()
     };
@@ -79,15 +95,6 @@ pub fn references(
         &scores(&floor_routes),
         &scores(&ceiling_routes),
     )?;
-    progress(&format!(
-        "blind floor (privileged reference): {}",
-        refs.floor.summary.one_line()
-    ));
-    progress(&format!(
-        "oracle ceiling (privileged reference): {}",
-        refs.ceiling.summary.one_line()
-    ));
-    progress(&format!("model: {}", position.one_line()));
     Ok(ReferenceReport {
         dir: dir.to_path_buf(),
         floor: refs.floor.summary,
@@ -100,6 +107,24 @@ pub fn references(
     })
 }
 
+/// The references already driven into `dir` (the `results.json` of its
+/// `blind/` and `oracle/` bkd-sim folders), driving nothing; an error
+/// ([`Error::Input`] or I/O) names the file that is missing or unreadable.
+pub fn read_references(dir: &Path) -> Result<References> {
+    let read = |sub: &str| -> Result<EvalResults> {
+        let f = dir.join(sub).join("results.json");
+        let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
+        serde_json::from_str(&text).map_err(|e| Error::Input {
+            path: f.clone(),
+            detail: format!("not a bkd-sim results file: {e}"),
+        })
+    };
+    Ok(References {
+        floor: read(FLOOR_DIR)?,
+        ceiling: read(CEILING_DIR)?,
+    })
+}
+
 /// Reads the references already driven into `dir` (its `blind/` and
 /// `oracle/` bkd-sim folders, as [`references`] and an experiment's
 /// `references/` folder leave them) and places the model whose per-route
@@ -109,18 +134,9 @@ pub fn references(
 /// missing or unreadable, and when a route of `model` is not among the
 /// references' (other routes, not the same route set).
 pub fn load_references(dir: &Path, model: &[RouteScore]) -> Result<ReferenceReport> {
-    let read = |sub: &str| -> Result<EvalResults> {
-        let f = dir.join(sub).join("results.json");
-        let text = std::fs::read_to_string(&f).map_err(|e| Error::io(&f, e))?;
-        serde_json::from_str(&text).map_err(|e| Error::Input {
-            path: f.clone(),
-            detail: format!("not a bkd-sim results file: {e}"),
-        })
-    };
-    let floor = read(FLOOR_DIR)?;
-    let ceiling = read(CEILING_DIR)?;
-    for (sub, refs) in [(FLOOR_DIR, &floor), (CEILING_DIR, &ceiling)] {
-        let ids: std::collections::BTreeSet<usize> = refs.routes.iter().map(|r| r.id).collect();
+    let refs = read_references(dir)?;
+    for (sub, r) in [(FLOOR_DIR, &refs.floor), (CEILING_DIR, &refs.ceiling)] {
+        let ids: std::collections::BTreeSet<usize> = r.routes.iter().map(|r| r.id).collect();
         let missing: Vec<usize> = model
             .iter()
             .map(|r| r.id)
@@ -136,24 +152,5 @@ pub fn load_references(dir: &Path, model: &[RouteScore]) -> Result<ReferenceRepo
             });
         }
     }
-    let floor_routes: Vec<RouteScore> = floor.routes.iter().map(RouteScore::from).collect();
-    let ceiling_routes: Vec<RouteScore> = ceiling.routes.iter().map(RouteScore::from).collect();
-    let scores = |v: &[RouteScore]| -> BTreeMap<usize, f64> {
-        v.iter().map(|r| (r.id, r.driving_score)).collect()
-    };
-    let position = super::position(
-        &scores(model),
-        &scores(&floor_routes),
-        &scores(&ceiling_routes),
-    )?;
-    Ok(ReferenceReport {
-        dir: dir.to_path_buf(),
-        floor: floor.summary,
-        ceiling: ceiling.summary,
-        floor_per_scenario: floor.per_scenario,
-        ceiling_per_scenario: ceiling.per_scenario,
-        floor_routes,
-        ceiling_routes,
-        position,
-    })
+    report_of(dir, refs, model)
 }

@@ -212,16 +212,11 @@ impl ExperimentConfig {
             return Ok(());
         };
         check_route_set(origin, "validation_routes", v, "no validation route")?;
-        let val = data::routes(v.per_type, v.seed, v.limit, self.data.visuals);
-        let test: Vec<u64> = data::routes(
-            self.routes.per_type,
-            self.routes.seed,
-            self.routes.limit,
-            self.data.visuals,
-        )
-        .iter()
-        .map(|t| t.seed)
-        .collect();
+        let val = data::routes_of(self, v);
+        let test: Vec<u64> = data::routes_of(self, &self.routes)
+            .iter()
+            .map(|t| t.seed)
+            .collect();
         if let Some(r) = data::route_seen(&val, &test) {
             return Err(cfg_err(
                 origin,

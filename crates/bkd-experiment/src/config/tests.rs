@@ -308,12 +308,7 @@ fn the_look_is_plain_by_default_and_keys_only_a_varied_config() {
         (train.visuals, val.visuals),
         (VisualsMode::Varied, VisualsMode::Varied)
     );
-    let routes = crate::data::routes(
-        varied.routes.per_type,
-        varied.routes.seed,
-        varied.routes.limit,
-        varied.data.visuals,
-    );
+    let routes = crate::data::routes_of(&varied, &varied.routes);
     assert!(!routes.is_empty() && routes.iter().all(|r| r.visuals == VisualsMode::Varied));
     let bad = SMOKE.replace("[data]\n", "[data]\nvisuals = \"foggy\"\n");
     let e = ExperimentConfig::from_toml_str(&bad, "smoke.toml").unwrap_err();
