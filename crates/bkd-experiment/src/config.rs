@@ -62,12 +62,11 @@ pub struct DataSpec {
     /// looks, marking wear and buildings drawn per instance; docs/sim.md,
     /// "Visual variety"). The plain look is not written into the keys, so
     /// configs without it keep their cells.
-    #[serde(default = "plain_look", skip_serializing_if = "VisualsMode::is_plain")]
+    #[serde(
+        default = "VisualsMode::plain",
+        skip_serializing_if = "VisualsMode::is_plain"
+    )]
     pub visuals: VisualsMode,
-}
-
-fn plain_look() -> VisualsMode {
-    VisualsMode::Plain
 }
 
 impl DataSpec {

@@ -31,12 +31,11 @@ pub struct ClipSet {
     pub seed: u64,
     /// The look (`bkd_sim::visuals`); plain is not written, so a plain
     /// folder's marker is what it was before this field.
-    #[serde(default = "plain_look", skip_serializing_if = "VisualsMode::is_plain")]
+    #[serde(
+        default = "VisualsMode::plain",
+        skip_serializing_if = "VisualsMode::is_plain"
+    )]
     pub visuals: VisualsMode,
-}
-
-fn plain_look() -> VisualsMode {
-    VisualsMode::Plain
 }
 
 impl ClipSet {

@@ -49,12 +49,11 @@ pub struct RunRecord {
     pub height: u32,
     /// The look every route is drawn in (`bkd_sim::visuals`); the plain
     /// look is not written, as in folders written before this field.
-    #[serde(default = "plain_look", skip_serializing_if = "VisualsMode::is_plain")]
+    #[serde(
+        default = "VisualsMode::plain",
+        skip_serializing_if = "VisualsMode::is_plain"
+    )]
     pub visuals: VisualsMode,
-}
-
-fn plain_look() -> VisualsMode {
-    VisualsMode::Plain
 }
 
 impl RunRecord {

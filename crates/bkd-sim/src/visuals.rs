@@ -50,6 +50,12 @@ impl VisualsMode {
             .into_iter()
             .find(|m| m.name() == s)
     }
+    /// [`VisualsMode::Plain`], for serde's `default` where a missing look
+    /// means plain (records and configs written before the look existed;
+    /// the type's own `Default` is the varied look).
+    pub fn plain() -> Self {
+        VisualsMode::Plain
+    }
     /// True for [`VisualsMode::Plain`] (serde's `skip_serializing_if`).
     pub fn is_plain(&self) -> bool {
         *self == VisualsMode::Plain
