@@ -21,6 +21,15 @@ Modes:
       used by crates/bkd-cli/tests/export.rs.
 
   --device cuda   (with --out) traces on that device instead of the CPU.
+  --config C --weights W --write-inputs OUT
+      writes a batch-2 example input (image, state, target_point; float32
+      safetensors) for `bkd predict --inputs`.
+  --config C --weights W --compare PT INPUTS OUTPUTS [--device cuda]
+      runs the traced PT on INPUTS on --device and prints, per output, the
+      max abs difference from OUTPUTS (`bkd predict --out`, the Rust
+      forward); exit status 1 when one exceeds --tolerance (default 1e-3).
+      scripts/gpu-check.sh checks a CUDA re-trace against the Rust forward
+      on CUDA this way.
 
 The trace fixes the device of the two zero tensors the forward creates
 (the GRUs' first input and hidden state), so a model.pt runs on the device
@@ -138,6 +147,35 @@ def reference(a, cfg):
     ref.write_safetensors({k: v.float() for k, v in out.items()}, a.reference[1])
 
 
+def write_inputs(a, cfg):
+    img, state, tp = example_inputs(cfg, 2, 7)
+    ref.write_safetensors({"image": img, "state": state, "target_point": tp}, a.write_inputs)
+
+
+def compare(a, cfg):
+    dev = torch.device(a.device)
+    pt, inputs, outputs = a.compare
+    traced = torch.jit.load(pt, map_location=dev)
+    x = read_safetensors(inputs)
+    want = read_safetensors(outputs)
+    with torch.no_grad():
+        got = traced(x["image"].to(dev), x["state"].to(dev), x["target_point"].to(dev))
+    diffs = {}
+    for name, g in zip(cfg["outputs"], got):
+        if name not in want:
+            raise KeyError(f"{outputs}: no output {name!r} (has {sorted(want)})")
+        w = want[name].to(dev).float()
+        g = g.float()
+        if tuple(g.shape) != tuple(w.shape):
+            raise ValueError(f"{name}: traced shape {tuple(g.shape)}, Rust {tuple(w.shape)}")
+        diffs[name] = float((g - w).abs().max()) if g.numel() else 0.0
+    worst = max(diffs.values())
+    ok = worst <= a.tolerance
+    print(json.dumps({"pt": pt, "device": str(dev), "torch": torch.__version__,
+                      "max_abs_diff": diffs, "worst": worst, "tolerance": a.tolerance, "ok": ok}))
+    return 0 if ok else 1
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -146,6 +184,9 @@ def main():
     ap.add_argument("--out")
     ap.add_argument("--reference", nargs=2, metavar=("INPUTS", "OUT"))
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--write-inputs", metavar="OUT")
+    ap.add_argument("--compare", nargs=3, metavar=("PT", "INPUTS", "OUTPUTS"))
+    ap.add_argument("--tolerance", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -153,10 +194,14 @@ def main():
         cfg = json.load(f)
     if a.reference:
         reference(a, cfg)
+    elif a.write_inputs:
+        write_inputs(a, cfg)
+    elif a.compare:
+        return compare(a, cfg)
     elif a.out:
         export(a, cfg)
     else:
-        ap.error("give --out or --reference")
+        ap.error("give --out, --reference, --write-inputs or --compare")
 
 
 if __name__ == "__main__":

@@ -268,13 +268,20 @@ def parity(a):
     write_safetensors(out, os.path.join(a.parity, "outputs.safetensors"))
 
 
-def _median_time(fn, iters, warmup):
+def _sync(dev):
+    if dev.type == "cuda":
+        torch.cuda.synchronize(dev)
+
+
+def _median_time(fn, iters, warmup, dev=torch.device("cpu")):
     for _ in range(warmup):
         fn()
+    _sync(dev)
     ts = []
     for _ in range(iters):
         t0 = time.perf_counter()
         fn()
+        _sync(dev)
         ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
 
@@ -339,45 +346,49 @@ def task_loss(out, tgt, speed_scale=12.0):
 def bench(a):
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    model = build(a.preset, a.height, a.width)
+    dev = torch.device(a.device)
+    model = build(a.preset, a.height, a.width).to(dev)
     res = {"preset": a.preset, "threads": torch.get_num_threads(),
-           "torch": torch.__version__}
+           "torch": torch.__version__, "device": str(dev)}
 
     def inputs(b, dtype=torch.float32):
         s = torch.zeros(b, 9, dtype=dtype)
         s[:, 3] = 1
-        return (torch.randn(b, 3, a.height, a.width, dtype=dtype), s,
-                torch.randn(b, 2, dtype=dtype))
+        return (torch.randn(b, 3, a.height, a.width, dtype=dtype).to(dev), s.to(dev),
+                torch.randn(b, 2, dtype=dtype).to(dev))
+
+    def timed(fn, iters=a.iters, warmup=a.warmup):
+        return 1e3 * _median_time(fn, iters, warmup, dev)
 
     model.eval()
     x1 = inputs(1)
     with torch.no_grad():
-        res["infer_fp32_ms"] = 1e3 * _median_time(lambda: model(*x1), a.iters, a.warmup)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            res["infer_bf16_autocast_ms"] = 1e3 * _median_time(lambda: model(*x1), a.iters, a.warmup)
-        mb = build(a.preset, a.height, a.width).eval().to(torch.bfloat16)
+        res["infer_fp32_ms"] = timed(lambda: model(*x1))
+        with torch.autocast(dev.type, dtype=torch.bfloat16):
+            res["infer_bf16_autocast_ms"] = timed(lambda: model(*x1))
+        mb = build(a.preset, a.height, a.width).to(dev).eval().to(torch.bfloat16)
         mb = mb.to(memory_format=torch.channels_last)
         xb = inputs(1, torch.bfloat16)
         xb = (xb[0].contiguous(memory_format=torch.channels_last),) + xb[1:]
-        res["infer_bf16_cl_ms"] = 1e3 * _median_time(lambda: mb(*xb), a.iters, a.warmup)
+        res["infer_bf16_cl_ms"] = timed(lambda: mb(*xb))
         del mb
         # The same eager paths with every conv + BatchNorm pair folded
         # (torch.nn.utils.fusion.fuse_conv_bn_eval), PyTorch's own version
         # of what bkd's inference path does.
-        mf = fold_bn(build(a.preset, a.height, a.width).eval())
-        res["infer_fp32_folded_ms"] = 1e3 * _median_time(lambda: mf(*x1), a.iters, a.warmup)
+        mf = fold_bn(build(a.preset, a.height, a.width).to(dev).eval())
+        res["infer_fp32_folded_ms"] = timed(lambda: mf(*x1))
         mf = mf.to(torch.bfloat16).to(memory_format=torch.channels_last)
-        res["infer_bf16_cl_folded_ms"] = 1e3 * _median_time(lambda: mf(*xb), a.iters, a.warmup)
+        res["infer_bf16_cl_folded_ms"] = timed(lambda: mf(*xb))
         del mf
         # Beyond eager: traced, frozen (folds BatchNorm, inlines weights) and
         # optimize_for_inference (oneDNN weight prepacking and fusions).
         for name, mk, xin in (("fp32", lambda m: m, x1),
                               ("bf16_cl", lambda m: m.to(torch.bfloat16).to(memory_format=torch.channels_last), xb)):
             try:
-                mj = mk(build(a.preset, a.height, a.width).eval())
+                mj = mk(build(a.preset, a.height, a.width).to(dev).eval())
                 mj = torch.jit.trace(mj, xin, strict=False, check_trace=False)
                 mj = torch.jit.optimize_for_inference(torch.jit.freeze(mj))
-                res[f"infer_jit_frozen_{name}_ms"] = 1e3 * _median_time(lambda: mj(*xin), a.iters, a.warmup)
+                res[f"infer_jit_frozen_{name}_ms"] = timed(lambda: mj(*xin))
                 del mj
             except Exception as e:  # reported, not fatal: the eager figures stand
                 res[f"infer_jit_frozen_{name}_error"] = f"{type(e).__name__}: {e}"[:300]
@@ -395,12 +406,12 @@ def bench(a):
         loss.backward()
         opt.step()
 
-    res["train_step_per_sample_ms"] = 1e3 * _median_time(step, max(a.iters // 2, 2), 1) / 4
+    res["train_step_per_sample_ms"] = timed(step, max(a.iters // 2, 2), 1) / 4
 
     # The same step with TCP's own objective (bkd_tcp::loss::task_loss, the
     # one `bkd bench train` times on our side) on random labels of the
     # shapes `bench kd`'s synthetic batch has: like for like.
-    tgt = task_targets(4, PRED_LEN, FEATURE_DIM, NUM_ACTIONS)
+    tgt = {k: v.to(dev) for k, v in task_targets(4, PRED_LEN, FEATURE_DIM, NUM_ACTIONS).items()}
 
     def step_task():
         out = model(*x4)
@@ -409,7 +420,7 @@ def bench(a):
         loss.backward()
         opt.step()
 
-    res["train_step_task_per_sample_ms"] = 1e3 * _median_time(step_task, max(a.iters // 2, 2), 1) / 4
+    res["train_step_task_per_sample_ms"] = timed(step_task, max(a.iters // 2, 2), 1) / 4
     print(json.dumps(res))
 
 
@@ -427,6 +438,7 @@ def main():
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu", help="--bench on this torch device (cpu, cuda, cuda:N)")
     ap.add_argument("--arch", metavar="JSON",
                     help="override the preset's architecture: a JSON object with the PRESETS keys "
                          "(blocks, width, fc, m, j, h), e.g. from `bkd bench models --config`")

@@ -53,3 +53,29 @@ fn same_bytes_does_cpu_small_eyes_work() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// cpu-small's choices were made on validation data: its test routes share
+/// no scenario instance with the validation routes of the studies that
+/// chose its settings (cpu-small-eyes, cpu-small-kd-val), and the route set
+/// is the size its config states (8 per type, 128 routes).
+#[test]
+fn cpu_small_tests_on_routes_no_study_chose_on() -> anyhow::Result<()> {
+    let main = ExperimentConfig::load(&dir().join("cpu-small.toml"))?;
+    let test = experiment::data::routes_of(&main, &main.routes);
+    assert_eq!(test.len(), 128);
+    for study in [
+        "cpu-small-eyes.toml",
+        "cpu-small-kd-val.toml",
+        "cpu-small-kd-val-new.toml",
+    ] {
+        let c = ExperimentConfig::load(&dir().join(study))?;
+        assert_ne!(c.routes.seed, main.routes.seed, "{study}");
+        let val = experiment::data::routes_of(&c, &c.routes);
+        let seeds: Vec<u64> = val.iter().map(|r| r.seed).collect();
+        assert!(
+            experiment::data::route_seen(&test, &seeds).is_none(),
+            "{study}: a validation route is also a test route"
+        );
+    }
+    Ok(())
+}

@@ -68,10 +68,14 @@ pub struct Args {
     /// Also write the results as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Device: cpu, cuda or cuda:N (oneDNN paths are CPU-only and skipped
+    /// on CUDA; PyTorch's side runs on the same device).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
 }
 
-fn inputs(b: i64, h: i64, w: i64, kind: Kind) -> (Tensor, Tensor, Tensor) {
-    let opts = (kind, Device::Cpu);
+fn inputs(b: i64, h: i64, w: i64, kind: Kind, device: Device) -> (Tensor, Tensor, Tensor) {
+    let opts = (kind, device);
     let state = Tensor::zeros([b, 9], opts);
     let _ = state.narrow(1, 3, 1).fill_(1.0);
     (
@@ -89,29 +93,33 @@ struct PathRun {
     folded: Option<std::rc::Rc<InferenceModel>>,
 }
 
-/// The folded paths measured, in table order.
-fn folded_options() -> Vec<InferOptions> {
+/// The folded paths measured on `device`, in table order (oneDNN's
+/// blocked layout only on the CPU).
+fn folded_options(device: Device) -> Vec<InferOptions> {
     let o = |precision, layout| InferOptions {
         precision,
         layout,
-        device: Device::Cpu,
+        device,
     };
     use Layout::*;
     use Precision::*;
-    vec![
+    [
         o(Float, Contiguous),
         o(Float, ChannelsLast),
         o(Float, Mkldnn),
         o(BFloat16, ChannelsLast),
         o(BFloat16, Mkldnn),
     ]
+    .into_iter()
+    .filter(|o| !(device.is_cuda() && o.layout == Mkldnn))
+    .collect()
 }
 
-fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
+fn build_paths(cfg: &TcpConfig, a: &Args, device: Device) -> Result<Vec<PathRun>> {
     let want = |n: &str| a.paths.is_empty() || a.paths.iter().any(|p| p == n);
     tch::manual_seed(0);
-    let m32 = std::rc::Rc::new(TcpModel::new(cfg, Device::Cpu)?);
-    let x = std::rc::Rc::new(inputs(1, a.height, a.width, Kind::Float));
+    let m32 = std::rc::Rc::new(TcpModel::new(cfg, device)?);
+    let x = std::rc::Rc::new(inputs(1, a.height, a.width, Kind::Float, device));
     let mut out = Vec::new();
     if want("eager-fp32") {
         let (m, x) = (m32.clone(), x.clone());
@@ -127,7 +135,7 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
     if want("eager-bf16-cl") {
         // The eager model in bf16 with every 4-D weight and the input
         // re-strided channels-last (`weights::to_channels_last`).
-        let mut mb = TcpModel::new(cfg, Device::Cpu)?;
+        let mut mb = TcpModel::new(cfg, device)?;
         mb.vs.copy(&m32.vs)?;
         mb.vs.bfloat16();
         to_channels_last(&mb.vs);
@@ -145,7 +153,7 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
             folded: None,
         });
     }
-    for o in folded_options() {
+    for o in folded_options(device) {
         if !want(&o.name()) {
             continue;
         }
@@ -160,7 +168,7 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
             folded: Some(im),
         });
     }
-    let fast = InferOptions::fastest(Device::Cpu);
+    let fast = InferOptions::fastest(device);
     let name = format!("drive-{}", fast.name());
     if want(&name) {
         let im = std::rc::Rc::new(InferenceModel::new(&m32, fast)?);
@@ -178,13 +186,13 @@ fn build_paths(cfg: &TcpConfig, a: &Args) -> Result<Vec<PathRun>> {
 }
 
 /// Median ms per path over interleaved rounds.
-fn time_interleaved(paths: &[&PathRun], a: &Args) -> Result<Vec<f64>> {
+fn time_interleaved(paths: &[&PathRun], a: &Args, device: Device) -> Result<Vec<f64>> {
     let mut ts = vec![Vec::new(); paths.len()];
     for round in 0..a.warmup + a.iters.max(1) {
         for (i, p) in paths.iter().enumerate() {
             let t = Instant::now();
             (p.run)()?;
-            sync(Device::Cpu);
+            sync(device);
             if round >= a.warmup {
                 ts[i].push(t.elapsed().as_secs_f64() * 1e3);
             }
@@ -207,8 +215,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// Per-stage time of `m.drive_marked` summed over `iters` passes, as
 /// (stage, share of the pass) in pass order.
-fn profile(m: &InferenceModel, a: &Args) -> Result<Vec<(String, f64)>> {
-    let x = inputs(1, a.height, a.width, Kind::Float);
+fn profile(m: &InferenceModel, a: &Args, device: Device) -> Result<Vec<(String, f64)>> {
+    let x = inputs(1, a.height, a.width, Kind::Float, device);
     let mut acc: BTreeMap<String, (usize, f64)> = BTreeMap::new();
     for it in 0..a.warmup + a.iters.max(1) {
         let mut last = Instant::now();
@@ -232,19 +240,19 @@ fn profile(m: &InferenceModel, a: &Args) -> Result<Vec<(String, f64)>> {
     Ok(v.into_iter().map(|(_, k, s)| (k, s)).collect())
 }
 
-fn train_step_ms(cfg: &TcpConfig, a: &Args) -> Result<f64> {
+fn train_step_ms(cfg: &TcpConfig, a: &Args, device: Device) -> Result<f64> {
     // fp32, batch 4: forward, Σ mean|output| as the loss (the same stand-in
     // loss as the PyTorch side), backward, Adam step.
-    let m = TcpModel::new(cfg, Device::Cpu)?;
+    let m = TcpModel::new(cfg, device)?;
     let mut opt = nn::Adam::default().build(&m.vs, 1e-4)?;
-    let x4 = inputs(4, a.height, a.width, Kind::Float);
-    Ok(median_ms(Device::Cpu, (a.iters / 2).max(2), 1, || {
+    let x4 = inputs(4, a.height, a.width, Kind::Float, device);
+    Ok(median_ms(device, (a.iters / 2).max(2), 1, || {
         let o = m.model.forward_t(&x4.0, &x4.1, &x4.2, true);
         let loss = o
             .predictions()
             .into_iter()
             .map(|(_, t)| t.abs().mean(Kind::Float))
-            .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |s, t| s + t);
+            .fold(Tensor::zeros([], (Kind::Float, device)), |s, t| s + t);
         opt.backward_step(&loss);
         Ok(())
     })? / 4.0)
@@ -283,7 +291,8 @@ fn bench_torch_cfg(cfg: &TcpConfig, a: &Args) -> Result<serde_json::Value> {
         .args(["--warmup", &a.warmup.to_string()])
         .args(["--threads", &a.threads.to_string()])
         .args(["--height", &a.height.to_string()])
-        .args(["--width", &a.width.to_string()]);
+        .args(["--width", &a.width.to_string()])
+        .args(["--device", &a.device]);
     if cfg.pred_len != 4 {
         anyhow::bail!(
             "tcp_reference.py builds pred_len 4 only, this config has {}",
@@ -322,6 +331,7 @@ const TORCH_KEYS: [(&str, &str); 7] = [
 /// Runs `bkd bench models`.
 pub fn run(a: Args) -> Result<()> {
     tch::set_num_threads(a.threads);
+    let device = crate::device::parse_device(&a.device)?;
     let mut models: Vec<(String, TcpConfig)> = if a.presets.is_empty() && a.configs.is_empty() {
         Preset::ALL
             .iter()
@@ -342,7 +352,7 @@ pub fn run(a: Args) -> Result<()> {
         models.push((label, cfg));
     }
     println!(
-        "bench models: {}×{}, {} threads, batch 1, median of {} interleaved rounds after {} warm-up (train: batch 4, per sample)",
+        "bench models: device {device:?}, {}×{}, {} threads, batch 1, median of {} interleaved rounds after {} warm-up (train: batch 4, per sample)",
         a.height, a.width, a.threads, a.iters, a.warmup
     );
     // Every path of every network first, then timed in one interleaved
@@ -351,11 +361,11 @@ pub fn run(a: Args) -> Result<()> {
     for (label, cfg) in models {
         let cfg = cfg.with_input(a.height, a.width);
         let params = bkd_tcp::parameter_count(&TcpModel::new(&cfg, Device::Cpu)?.vs);
-        let paths = build_paths(&cfg, &a)?;
+        let paths = build_paths(&cfg, &a, device)?;
         built.push((label, cfg, params, paths));
     }
     let flat: Vec<&PathRun> = built.iter().flat_map(|b| b.3.iter()).collect();
-    let mut all_ms = time_interleaved(&flat, &a)?.into_iter();
+    let mut all_ms = time_interleaved(&flat, &a, device)?.into_iter();
     let mut report = Vec::new();
     for (label, cfg, params, paths) in built {
         let ms: Vec<f64> = all_ms.by_ref().take(paths.len()).collect();
@@ -407,7 +417,7 @@ pub fn run(a: Args) -> Result<()> {
         let train = if a.no_train {
             None
         } else {
-            let t = train_step_ms(&cfg, &a)?;
+            let t = train_step_ms(&cfg, &a, device)?;
             let tt = tk("train_step_per_sample_ms");
             println!(
                 "  train step per sample (batch 4, fp32): ours {t:.1} ms, torch {tt:.1} ms, torch/us {:.2}",
@@ -420,7 +430,7 @@ pub fn run(a: Args) -> Result<()> {
             let folded: Vec<&PathRun> = paths.iter().filter(|p| p.folded.is_some()).collect();
             let mut table: Vec<(String, Vec<f64>)> = Vec::new();
             for (j, p) in folded.iter().enumerate() {
-                let prof = profile(p.folded.as_ref().expect("folded"), &a)?;
+                let prof = profile(p.folded.as_ref().expect("folded"), &a, device)?;
                 for (stage, share) in &prof {
                     match table.iter_mut().find(|r| &r.0 == stage) {
                         Some(r) => r.1[j] = *share,
@@ -448,7 +458,7 @@ pub fn run(a: Args) -> Result<()> {
             }
         }
         report.push(serde_json::json!({
-            "model": label, "parameters": params, "config": cfg,
+            "model": label, "device": format!("{device:?}"), "parameters": params, "config": cfg,
             "paths": rows, "train_step_per_sample_ms": train,
             "torch": torch, "profile": profiles,
         }));

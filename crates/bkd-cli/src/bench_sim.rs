@@ -11,8 +11,12 @@
 //! into sim step, render of the three cameras at `--loop-size` (eval's
 //! default 1600×900), JPEG encode, decode + input build at the model's
 //! input size, model, controller, once per model path (`--loop-paths`),
-//! with `--threads` intra-op threads for the model. Timings are printed and
-//! written as JSON; nothing asserts them.
+//! with `--threads` intra-op threads for the model and each of
+//! `--image-threads` rayon threads for the cameras (render, JPEG encode and
+//! decode of the three cameras run in parallel; 1 is the sequential loop).
+//! Each (path, image threads) row is driven twice, the second time in the
+//! reverse order of rows, and averaged. Timings are printed and written as
+//! JSON; nothing asserts them.
 //!
 //! The world part runs once per look of `--visuals` (default plain and
 //! varied, side by side: two passes each, the second in reverse order, so
@@ -64,6 +68,10 @@ pub struct Args {
     /// Intra-op threads of the model.
     #[arg(long, default_value_t = 2)]
     threads: i32,
+    /// Threads for the cameras' render, JPEG encode and decode in the
+    /// closed-loop part, one row each (1: one camera after the other).
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1usize, 2])]
+    image_threads: Vec<usize>,
     /// The model's input image, HxW (default: the preset's, 256x900 for
     /// the zoo); e.g. `64x224` for the experiment configs' reduced input.
     #[arg(long)]
@@ -145,6 +153,7 @@ fn parse_path(s: &str) -> Result<ModelPath> {
 #[derive(Debug, Default, serde::Serialize)]
 struct LoopRow {
     path: String,
+    image_threads: usize,
     frames: usize,
     sim_ms: f64,
     render_ms: f64,
@@ -188,6 +197,7 @@ fn closed_loop(
     let mut cams = Cameras::new(w, h);
     let mut row = LoopRow {
         path: path.name(),
+        image_threads: rayon::current_num_threads(),
         ..Default::default()
     };
     // one untimed warm-up frame (first-call allocations, oneDNN primitives)
@@ -244,8 +254,16 @@ fn parse_size(s: &str) -> Result<(u32, u32)> {
 /// Runs `bkd bench sim`.
 pub fn run(a: Args) -> Result<()> {
     let mut rows = vec![];
+    let pool = |n: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build()
+            .context("building a rayon pool")
+    };
+    // The world part is per core: the three cameras one after the other.
+    let one_thread = pool(1)?;
     println!(
-        "bkd bench sim: 1 thread, scenario SignalizedJunctionLeftTurn (junction, traffic), {} frames per size and look (2 passes of {})",
+        "bkd bench sim: world part on 1 thread, scenario SignalizedJunctionLeftTurn (junction, traffic), {} frames per size and look (2 passes of {})",
         2 * a.frames,
         a.frames
     );
@@ -261,7 +279,7 @@ pub fn run(a: Args) -> Result<()> {
         let backward: Vec<usize> = forward.iter().rev().copied().collect();
         for order in [forward, backward] {
             for k in order {
-                let t = world_pass(modes[k], w, h, a.frames)?;
+                let t = one_thread.install(|| world_pass(modes[k], w, h, a.frames))?;
                 for (s, v) in sums[k].iter_mut().zip(t) {
                     *s += v;
                 }
@@ -333,16 +351,56 @@ pub fn run(a: Args) -> Result<()> {
             }
         );
         println!(
-            "  {:<20} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8}",
-            "path", "sim", "render", "encode", "decode", "model", "control", "total ms", "frames/s"
+            "  {:<20} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>8}",
+            "path",
+            "img",
+            "sim",
+            "render",
+            "encode",
+            "decode",
+            "model",
+            "control",
+            "total ms",
+            "frames/s"
         );
-        for p in paths {
-            let r = closed_loop(&a, &c, p, &weights)?;
+        let combos: Vec<(ModelPath, usize)> = paths
+            .iter()
+            .flat_map(|p| a.image_threads.iter().map(move |&n| (*p, n.max(1))))
+            .collect();
+        let pools = a
+            .image_threads
+            .iter()
+            .map(|&n| Ok((n.max(1), pool(n)?)))
+            .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
+        let mut sums: Vec<Option<LoopRow>> = (0..combos.len()).map(|_| None).collect();
+        let forward: Vec<usize> = (0..combos.len()).collect();
+        let backward: Vec<usize> = forward.iter().rev().copied().collect();
+        for order in [forward, backward] {
+            for k in order {
+                let (p, n) = combos[k];
+                let r = pools[&n].install(|| closed_loop(&a, &c, p, &weights))?;
+                sums[k] = Some(match sums[k].take() {
+                    None => r,
+                    Some(s) => LoopRow {
+                        frames: s.frames + r.frames,
+                        sim_ms: (s.sim_ms + r.sim_ms) / 2.0,
+                        render_ms: (s.render_ms + r.render_ms) / 2.0,
+                        encode_ms: (s.encode_ms + r.encode_ms) / 2.0,
+                        decode_ms: (s.decode_ms + r.decode_ms) / 2.0,
+                        model_ms: (s.model_ms + r.model_ms) / 2.0,
+                        control_ms: (s.control_ms + r.control_ms) / 2.0,
+                        ..s
+                    },
+                });
+            }
+        }
+        for r in sums.into_iter().flatten() {
             let total =
                 r.sim_ms + r.render_ms + r.encode_ms + r.decode_ms + r.model_ms + r.control_ms;
             println!(
-                "  {:<20} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.3} {:>9.2} {:>8.1}",
+                "  {:<20} {:>6} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>8.3} {:>9.2} {:>8.1}",
                 r.path,
+                r.image_threads,
                 r.sim_ms,
                 r.render_ms,
                 r.encode_ms,
@@ -355,7 +413,7 @@ pub fn run(a: Args) -> Result<()> {
             loops.push(r);
         }
         println!(
-            "  (per frame, ms; render, encode, decode and sim run on one thread; bkd sim eval adds the route monitor)"
+            "  (per frame, ms, the mean of two drives; img: rayon threads of the cameras' render, encode and decode; sim on one thread; bkd sim eval adds the route monitor)"
         );
     }
     if let Some(p) = &a.json {

@@ -166,6 +166,7 @@ fn torch_train_ms(p: Preset, a: &Args) -> Result<(f64, f64)> {
         width: a.width,
         no_pytorch: false,
         json: None,
+        device: a.device.clone(),
     };
     let v = crate::bench_models::bench_torch(p, &m)?;
     let get = |k: &str| {

@@ -1,6 +1,6 @@
 //! `bkd env`: what this binary runs on, for bug reports.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// Arguments of `bkd env`.
@@ -126,8 +126,56 @@ pub fn run(a: Args) -> Result<()> {
             println!("check {d:?}: {} ({msg})", if ok { "ok" } else { "FAILED" });
             anyhow::ensure!(ok, "forward/backward check failed on {d:?}: {msg}");
         }
+        let mut backends = vec![bkd_dist::Backend::Gloo];
+        if bkd_dist::has_nccl() {
+            backends.extend((0..r.cuda_devices.max(0) as usize).map(bkd_dist::Backend::Nccl));
+        }
+        for b in backends {
+            let msg = one_rank_group_check(b)?;
+            println!("check c10d {b:?}: ok ({msg})");
+        }
     }
     Ok(())
+}
+
+/// A one-rank c10d group of `backend` on loopback: its all-reduce and
+/// broadcast leave a tensor as it is (one rank), and the barrier returns.
+/// The transport is real (the store, the rendezvous, NCCL's communicator on
+/// its CUDA device), so a build or driver that cannot run the backend fails
+/// here with the backend's own error.
+fn one_rank_group_check(backend: bkd_dist::Backend) -> Result<String> {
+    use tch::{Kind, Tensor};
+    let cfg = bkd_dist::GroupConfig {
+        master_addr: "127.0.0.1".into(),
+        master_port: bkd_dist::free_port()?,
+        rank: 0,
+        world_size: 1,
+        timeout: std::time::Duration::from_secs(60),
+        socket_ifname: None,
+        socket_host: Some("127.0.0.1".into()),
+        threads: 0,
+    };
+    let t0 = std::time::Instant::now();
+    let group = match backend {
+        bkd_dist::Backend::Gloo => bkd_dist::ProcessGroup::new_gloo(&cfg),
+        bkd_dist::Backend::Nccl(d) => bkd_dist::ProcessGroup::new_nccl(&cfg, d),
+    }
+    .with_context(|| format!("joining a one-rank {backend:?} group"))?;
+    let want = Tensor::from_slice(&[1.0f32, -2.0, 3.5]);
+    let mut t = want.copy();
+    group.all_reduce_sum_(&mut t)?;
+    group.broadcast_(&mut t, 0)?;
+    group.barrier()?;
+    let diff = (&t - &want).abs().max().double_value(&[]);
+    group.shutdown()?;
+    anyhow::ensure!(
+        diff == 0.0 && t.kind() == Kind::Float,
+        "{backend:?}: a one-rank all-reduce changed the tensor by {diff}"
+    );
+    Ok(format!(
+        "one rank: all-reduce, broadcast, barrier in {:.2} s",
+        t0.elapsed().as_secs_f64()
+    ))
 }
 
 /// A conv + linear forward and backward on `d`, compared against the CPU.

@@ -18,6 +18,7 @@
 
 use std::path::Path;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result, SkipReason};
@@ -417,7 +418,10 @@ pub fn decode_join_normalised(
 /// [`build_image`] from JPEG bytes already in memory (a closed-loop agent's
 /// camera frames, JPEG-encoded as the dataset's are). `names` label each
 /// camera in errors. In-memory frames have no cache, so `cached` decodes
-/// exactly, as the cache was written.
+/// exactly, as the cache was written. The cameras are decoded in parallel
+/// on rayon's pool (a closed loop waits on this; the training loader, whose
+/// workers already fill the cores, decodes each sample's cameras in turn);
+/// the result is the same on any number of threads.
 pub fn build_image_from_jpegs(
     jpegs: &[&[u8]],
     names: &[&Path],
@@ -436,7 +440,7 @@ pub fn build_image_from_jpegs(
             ),
         ));
     }
-    segments_of(jpegs, names, cfg, cfg.image_path.decode(), |segs| {
+    segments_of(jpegs, names, cfg, cfg.image_path.decode(), true, |segs| {
         resize_segments_normalised(segs, cfg.height, cfg.width)
     })
 }
@@ -453,15 +457,17 @@ fn with_segments<T>(
         .map(|p| read_bytes(p))
         .collect::<Result<Vec<_>>>()?;
     let refs: Vec<&[u8]> = bytes.iter().map(|b| b.as_slice()).collect();
-    segments_of(&refs, paths, cfg, decode, f)
+    segments_of(&refs, paths, cfg, decode, false, f)
 }
 
-/// Decodes the cameras' JPEG bytes and hands the crop segments to `f`.
+/// Decodes the cameras' JPEG bytes (in parallel if `parallel`) and hands
+/// the crop segments to `f`.
 fn segments_of<T>(
     bytes: &[&[u8]],
     paths: &[&Path],
     cfg: &ImageConfig,
     decode: Decode,
+    parallel: bool,
     f: impl FnOnce(&[Segment<'_>]) -> T,
 ) -> Result<T> {
     let (w, h) = jpeg_size(bytes[0], paths[0])?;
@@ -491,11 +497,19 @@ fn segments_of<T>(
         Decode::Exact => 8,
         Decode::Fast => fast_scale(w, h, joined, cfg.height, cfg.width),
     };
-    let imgs = bytes
-        .iter()
-        .zip(paths)
-        .map(|(b, p)| decode_jpeg(b, p, k))
-        .collect::<Result<Vec<_>>>()?;
+    let imgs = if parallel {
+        bytes
+            .par_iter()
+            .zip(paths)
+            .map(|(b, p)| decode_jpeg(b, p, k))
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        bytes
+            .iter()
+            .zip(paths)
+            .map(|(b, p)| decode_jpeg(b, p, k))
+            .collect::<Result<Vec<_>>>()?
+    };
     let sw = imgs[0].width;
     if imgs
         .iter()

@@ -19,6 +19,7 @@ use bkd_tcp::fusion::PostProcess;
 use bkd_tcp::infer::{InferOptions, InferenceModel};
 use bkd_tcp::weights::TcpModel;
 use bkd_tcp::{ControlFusion, FusionMode, Preset, TcpConfig};
+use rayon::prelude::*;
 use std::path::Path;
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
@@ -273,7 +274,9 @@ impl TcpPolicy {
     /// JPEG-encode the cameras at q20 and decode them again (as the
     /// reference agent does, so closed-loop images match the training data)
     /// with bkd-data's image builder (crop, join, resize, normalise), the
-    /// model call, and the controller + fusion.
+    /// model call, and the controller + fusion. The cameras are encoded and
+    /// decoded in parallel on rayon's pool (the same bytes on any number of
+    /// threads).
     pub fn act_timed(
         &mut self,
         frame: &SensorFrame,
@@ -282,7 +285,7 @@ impl TcpPolicy {
         let t = Instant::now();
         let jpegs = frame
             .images
-            .iter()
+            .par_iter()
             .map(|img| encode_jpeg(img, JPEG_QUALITY))
             .collect::<std::result::Result<Vec<_>, _>>()?;
         let encode_ms = ms(t);

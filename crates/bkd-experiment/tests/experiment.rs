@@ -530,7 +530,7 @@ fn paper_config_plans_every_cell() -> R {
     assert!(
         text.contains(&format!(
             "{} closed-loop routes, {} validation routes",
-            3 * types,
+            base.routes.per_type * types,
             2 * types
         )),
         "{text}"

@@ -408,23 +408,40 @@ pub fn evaluate_pool(
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let mut first_err = None;
+    // Each worker's camera work (render, JPEG encode and decode, in parallel
+    // within a frame) runs on a pool of its share of the cores: with as many
+    // workers as cores, one thread each, so the workers do not contend for
+    // one global pool (measured: 2 workers on 2 cores sharing it drove 8
+    // routes 10-20 % slower). Images are the same on any thread count.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let image_threads = (cores / policies.len()).max(1);
+    let pools = (0..policies.len())
+        .map(|_| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(image_threads)
+                .build()
+                .map_err(|e| SimError::Config(format!("a route worker's thread pool: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     std::thread::scope(|scope| {
         let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<RouteResult, SimError>)>();
-        for policy in policies.iter_mut() {
+        for (policy, pool) in policies.iter_mut().zip(&pools) {
             let tx = tx.clone();
             let (next, stop, pending) = (&next, &stop, &pending);
             scope.spawn(move || {
-                // a stop signal: no new route; those in flight finish
-                while !stop.load(Ordering::SeqCst) && bkd_core::stop::requested().is_none() {
-                    let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
-                        break;
-                    };
-                    let r = drive_and_save(&routes[k], policy.as_mut(), cfg);
-                    let failed = r.is_err();
-                    if tx.send((k, r)).is_err() || failed {
-                        break;
+                pool.install(|| {
+                    // a stop signal: no new route; those in flight finish
+                    while !stop.load(Ordering::SeqCst) && bkd_core::stop::requested().is_none() {
+                        let Some(&k) = pending.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                            break;
+                        };
+                        let r = drive_and_save(&routes[k], policy.as_mut(), cfg);
+                        let failed = r.is_err();
+                        if tx.send((k, r)).is_err() || failed {
+                            break;
+                        }
                     }
-                }
+                })
             });
         }
         drop(tx);

@@ -49,7 +49,9 @@ impl Cameras {
     }
     /// Renders (front_left, front, front_right) with the world's own look
     /// ([`World::visuals`]: the clip writer and the closed loop both draw
-    /// through here, so they show the same world).
+    /// through here, so they show the same world). The three cameras are
+    /// drawn in parallel ([`Renderer::render_all`]; the same bytes on any
+    /// number of threads).
     pub fn render(&mut self, world: &World) -> [RgbImage; 3] {
         if *self.renderer.style() != world.visuals.style {
             self.renderer.set_style(world.visuals.style.clone());
@@ -57,10 +59,9 @@ impl Cameras {
         let scene = world.render_scene(false);
         let xy = world.ego.pos.f32();
         let yaw = world.ego.yaw as f32;
-        BENCH2DRIVE_RIG.map(|cam| {
-            self.renderer
-                .render(&scene, &cam.pose(xy, yaw), self.width, self.height)
-        })
+        let poses = BENCH2DRIVE_RIG.map(|cam| cam.pose(xy, yaw));
+        self.renderer
+            .render_all(&scene, &poses, self.width, self.height)
     }
 }
 

@@ -24,6 +24,7 @@
 //! Single-threaded and deterministic: the same input gives the same bytes.
 
 use image::RgbImage;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::ground::GroundIndex;
@@ -92,13 +93,16 @@ impl Default for RenderStyle {
 #[derive(Debug, Clone, Default)]
 pub struct Renderer {
     style: RenderStyle,
-    cache: Option<(Vec<GroundPolygon>, GroundIndex)>,
+    cache: (Vec<GroundPolygon>, GroundIndex),
 }
 
 impl Renderer {
     /// A renderer with the given style.
     pub fn new(style: RenderStyle) -> Self {
-        Self { style, cache: None }
+        Self {
+            style,
+            cache: Default::default(),
+        }
     }
 
     /// The style it draws with.
@@ -120,16 +124,42 @@ impl Renderer {
         width: u32,
         height: u32,
     ) -> RgbImage {
-        let stale = self.cache.as_ref().is_none_or(|(g, _)| *g != scene.ground);
-        if stale {
-            self.cache = Some((scene.ground.clone(), GroundIndex::new(&scene.ground)));
+        let index = Self::index_for(&mut self.cache, &scene.ground);
+        render_camera_indexed(scene, index, cam, width, height, &self.style)
+    }
+
+    /// Renders `scene` from each of `cams`, the cameras in parallel on
+    /// rayon's pool: each image is exactly the one [`Renderer::render`]
+    /// draws (a pixel depends only on the scene, its camera and the
+    /// style), so the thread count never changes a byte.
+    pub fn render_all<const N: usize>(
+        &mut self,
+        scene: &RenderScene,
+        cams: &[CameraPose; N],
+        width: u32,
+        height: u32,
+    ) -> [RgbImage; N] {
+        let index = Self::index_for(&mut self.cache, &scene.ground);
+        let style = &self.style;
+        let mut out: [RgbImage; N] = std::array::from_fn(|_| RgbImage::new(0, 0));
+        out.par_iter_mut()
+            .zip(cams.par_iter())
+            .for_each(|(img, cam)| {
+                *img = render_camera_indexed(scene, index, cam, width, height, style);
+            });
+        out
+    }
+
+    /// The ground index of `ground`, rebuilt only when `ground` differs
+    /// from the last call's (the cache starts as the empty ground's index).
+    fn index_for<'c>(
+        cache: &'c mut (Vec<GroundPolygon>, GroundIndex),
+        ground: &[GroundPolygon],
+    ) -> &'c GroundIndex {
+        if cache.0 != ground {
+            *cache = (ground.to_vec(), GroundIndex::new(ground));
         }
-        match &self.cache {
-            Some((_, index)) => {
-                render_camera_indexed(scene, index, cam, width, height, &self.style)
-            }
-            None => RgbImage::new(width, height),
-        }
+        &cache.1
     }
 
     /// Renders Bench2Drive's (front_left, front, front_right) views for an
@@ -142,7 +172,7 @@ impl Renderer {
         width: u32,
         height: u32,
     ) -> [RgbImage; 3] {
-        bench2drive_rig(ego_xy, ego_yaw).map(|cam| self.render(scene, &cam, width, height))
+        self.render_all(scene, &bench2drive_rig(ego_xy, ego_yaw), width, height)
     }
 }
 
@@ -154,8 +184,18 @@ pub fn render_camera(scene: &RenderScene, cam: &CameraPose, width: u32, height: 
     render_camera_indexed(scene, &index, cam, width, height, &RenderStyle::default())
 }
 
+/// Horizontal bands a camera image is split into, drawn in parallel on
+/// rayon's pool (the lower bands hold most of the ground, so more bands than
+/// threads keep the threads even).
+const BANDS: usize = 4;
+
 /// Renders `scene` from `cam` with a prebuilt ground index (which must be
 /// built from `scene.ground`; the polygons themselves are not read again).
+///
+/// The image is drawn in [`BANDS`] horizontal bands in parallel: a pixel's
+/// colour depends only on the scene, the camera and the style (each band
+/// draws every box in the same order, with the same depth test), so the
+/// bytes are those of a single pass on any number of threads (tested).
 pub fn render_camera_indexed(
     scene: &RenderScene,
     index: &GroundIndex,
@@ -168,12 +208,37 @@ pub fn render_camera_indexed(
     if width == 0 || height == 0 {
         return img;
     }
-    let view = View::new(cam, width, height);
+    let (w, h) = (width as usize, height as usize);
+    let band_rows = h.div_ceil(BANDS);
+    img.par_chunks_mut(band_rows * w * 3)
+        .enumerate()
+        .for_each(|(b, rgb)| {
+            let r0 = b * band_rows;
+            let r1 = (r0 + band_rows).min(h);
+            render_band(scene, index, cam, (w, h), (r0, r1), style, rgb);
+        });
+    img
+}
+
+/// Draws rows `r0..r1` of the `w × h` image of `scene` from `cam` into
+/// `rgb` (those rows only, RGB).
+fn render_band(
+    scene: &RenderScene,
+    index: &GroundIndex,
+    cam: &CameraPose,
+    (w, h): (usize, usize),
+    (r0, r1): (usize, usize),
+    style: &RenderStyle,
+    rgb: &mut [u8],
+) {
+    let view = View::new(cam, w as u32, h as u32);
     let mut frame = Frame {
-        w: width as usize,
-        h: height as usize,
-        rgb: &mut img,
-        inv_z: vec![0.0; width as usize * height as usize],
+        w,
+        h,
+        r0,
+        r1,
+        rgb,
+        inv_z: vec![0.0; w * (r1 - r0)],
         view,
         style,
         sun: normalize(style.sun_dir),
@@ -215,7 +280,6 @@ pub fn render_camera_indexed(
     for l in &lamps {
         frame.draw_lamp(l);
     }
-    img
 }
 
 // ----- internals -----------------------------------------------------------
@@ -229,11 +293,14 @@ fn normalize(a: [f32; 3]) -> [f32; 3] {
     }
 }
 
-/// Image, z-buffer (inverse camera depth, 0 = infinitely far) and settings
-/// of one render.
+/// Image band, its z-buffer (inverse camera depth, 0 = infinitely far) and
+/// the settings of one render: `rgb` and `inv_z` hold rows `r0..r1` of the
+/// `w × h` image.
 struct Frame<'a> {
     w: usize,
     h: usize,
+    r0: usize,
+    r1: usize,
     rgb: &'a mut [u8],
     inv_z: Vec<f32>,
     view: View,
@@ -246,13 +313,26 @@ struct Frame<'a> {
 /// Cheap world-anchored hash in [−1, 1] for the ground texture.
 #[inline]
 fn jitter(x: f32, y: f32) -> f32 {
-    let ix = (x * 2.0).floor() as i32 as u32;
-    let iy = (y * 2.0).floor() as i32 as u32;
+    let ix = floor_i32(x * 2.0) as u32;
+    let iy = floor_i32(y * 2.0) as u32;
     let mut h = ix.wrapping_mul(0x9E37_79B1) ^ iy.wrapping_mul(0x85EB_CA77);
     h ^= h >> 15;
     h = h.wrapping_mul(0x2C1B_3C6D);
     h ^= h >> 12;
     (h & 0xFFFF) as f32 * (2.0 / 65535.0) - 1.0
+}
+
+/// `v.floor() as i32`, without the libm call that the baseline x86-64
+/// target makes of `floor` (no SSE4.1 `roundss`): the same value for every
+/// `f32`, NaN (0) and the saturated ends included (tested).
+#[inline]
+fn floor_i32(v: f32) -> i32 {
+    let t = v as i32; // truncates toward zero, saturates, NaN → 0
+    if (t as f32) > v {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
 }
 
 #[inline]
@@ -312,11 +392,11 @@ impl Frame<'_> {
         let base = st.base_ground.map(|c| c as f32);
         let fog_px = self.fog.map(to_u8);
         let w = self.w;
-        for j in 0..self.h {
+        for j in self.r0..self.r1 {
             let yn = (j as f32 + 0.5 - v.cy) / v.focal;
             // World z of the (unnormalised) ray f + yn·d + xn·r; r has no z.
             let dz = v.f[2] + yn * v.d[2];
-            let row = j * w;
+            let row = (j - self.r0) * w;
             let pixels = &mut self.rgb[row * 3..(row + w) * 3];
             if dz < -1e-6 && v.c[2] > 0.0 {
                 let t = -v.c[2] / dz; // also the camera depth
@@ -464,6 +544,7 @@ impl Frame<'_> {
         }
         let j0 = (ymin - 0.5).ceil().max(0.0) as usize;
         let j1 = ((ymax - 0.5).ceil().min(hf)) as usize; // exclusive
+        let (j0, j1) = (j0.max(self.r0), j1.min(self.r1)); // this band's rows
         // 1/z = (n · (xn, yn, 1)) / dpl, xn = (u − cx)/f, yn = (v − cy)/f.
         let a_u = n[0] / (v.focal * dpl);
         let c0 = (n[2] - n[0] * v.cx / v.focal) / dpl;
@@ -485,7 +566,7 @@ impl Frame<'_> {
             let i0 = (xl - 0.5).ceil().max(0.0) as usize;
             let i1 = ((xr - 0.5).ceil().min(wf)) as usize;
             let row_c = c0 + n[1] * (vc - v.cy) / (v.focal * dpl);
-            let row = j * self.w;
+            let row = (j - self.r0) * self.w;
             for i in i0..i1 {
                 let iz = a_u * (i as f32 + 0.5) + row_c;
                 let idx = row + i;
@@ -544,6 +625,7 @@ impl Frame<'_> {
         ];
         let j0 = (vv - r - 0.5).ceil().max(0.0) as usize;
         let j1 = ((vv + r - 0.5).floor() + 1.0).clamp(0.0, hf) as usize;
+        let (j0, j1) = (j0.max(self.r0), j1.min(self.r1)); // this band's rows
         let i0 = (u - rh - 0.5).ceil().max(0.0) as usize;
         let i1 = ((u + rh - 0.5).floor() + 1.0).clamp(0.0, wf) as usize;
         let (ih2, iv2) = (1.0 / (rh * rh), 1.0 / (r * r));
@@ -551,7 +633,7 @@ impl Frame<'_> {
             let dy = j as f32 + 0.5 - vv;
             for i in i0..i1 {
                 let dx = i as f32 + 0.5 - u;
-                let idx = j * self.w + i;
+                let idx = (j - self.r0) * self.w + i;
                 if dx * dx * ih2 + dy * dy * iv2 <= 1.0 && iz > self.inv_z[idx] {
                     self.inv_z[idx] = iz;
                     self.put(idx, col);
@@ -561,232 +643,5 @@ impl Frame<'_> {
     }
 }
 #[cfg(test)]
-mod tests {
-    use super::super::bench::{BENCH_EGO_XY, BENCH_EGO_YAW, bench_scene};
-    use super::super::rig::{focal_px, project};
-    use super::super::scene::{LightColor, TrafficLightGfx};
-    use super::*;
-    use std::f32::consts::FRAC_PI_2;
-
-    fn cam_at(x: f32, y: f32, yaw: f32) -> CameraPose {
-        CameraPose {
-            position: [x, y, 1.6],
-            yaw,
-            pitch: 0.0,
-            fov_deg: 70.0,
-        }
-    }
-
-    fn px(img: &RgbImage, u: f32, v: f32) -> [u8; 3] {
-        img.get_pixel(u as u32, v as u32).0
-    }
-
-    fn cube(center: [f32; 3], half: f32, color: Rgb) -> Box3 {
-        Box3 {
-            center,
-            half_extent: [half; 3],
-            yaw: 0.3,
-            color,
-        }
-    }
-
-    #[test]
-    fn pitched_camera_ground_is_exact() {
-        let scene = RenderScene {
-            ground: vec![GroundPolygon {
-                points: vec![[9.5, -0.5], [10.5, -0.5], [10.5, 0.5], [9.5, 0.5]],
-                color: [0, 0, 230],
-                layer: 0,
-            }],
-            ..Default::default()
-        };
-        let mut cam = cam_at(0.0, 0.0, 0.0);
-        cam.pitch = -(1.6f32 / 10.0).atan();
-        let img = render_camera(&scene, &cam, 400, 225);
-        let c = px(&img, 200.0, 112.5);
-        assert!(c[2] > 200 && c[0] < 20, "{c:?}");
-    }
-
-    #[test]
-    fn ground_polygon_under_a_pixel() {
-        let scene = RenderScene {
-            ground: vec![GroundPolygon {
-                points: vec![[8.0, -2.0], [12.0, -2.0], [12.0, 2.0], [8.0, 2.0]],
-                color: [220, 10, 10],
-                layer: 1,
-            }],
-            ..Default::default()
-        };
-        let style = RenderStyle {
-            ground_texture: 0.0,
-            fog_distance_m: 0.0,
-            ..Default::default()
-        };
-        let index = GroundIndex::new(&scene.ground);
-        let cam = cam_at(0.0, 0.0, 0.0);
-        let img = render_camera_indexed(&scene, &index, &cam, 400, 225, &style);
-        let f = focal_px(400, 70.0);
-        // The ground point 10 m ahead on the axis.
-        assert_eq!(px(&img, 200.0, 112.5 + f * 0.16), [220, 10, 10]);
-        // 10 m ahead, 4 m right: grass.
-        assert_eq!(
-            px(&img, 200.0 + f * 0.4, 112.5 + f * 0.16),
-            style.base_ground
-        );
-        // Above the horizon: sky, bluer than the ground.
-        let sky = px(&img, 200.0, 10.0);
-        assert!(sky[2] > 150 && sky[2] > sky[1]);
-    }
-
-    #[test]
-    fn near_box_hides_far_box_in_either_order() {
-        let cam = cam_at(0.0, 0.0, 0.0);
-        let near = cube([10.0, 0.0, 1.6], 0.5, [0, 0, 250]);
-        let far = cube([20.0, 0.0, 1.6], 2.0, [250, 0, 0]);
-        for boxes in [
-            vec![near.clone(), far.clone()],
-            vec![far.clone(), near.clone()],
-        ] {
-            let scene = RenderScene {
-                boxes,
-                ..Default::default()
-            };
-            let img = render_camera(&scene, &cam, 400, 225);
-            let c = px(&img, 200.0, 112.0);
-            assert!(c[2] > 100 && c[0] < 30, "near box at centre: {c:?}");
-            // Beside the near box, the far one shows.
-            let c = px(&img, 200.0 + 0.08 * focal_px(400, 70.0) + 3.0, 112.0);
-            assert!(c[0] > 100 && c[2] < 30, "far box beside: {c:?}");
-        }
-    }
-
-    #[test]
-    fn boxes_behind_or_around_the_camera() {
-        let cam = cam_at(0.0, 0.0, 0.0);
-        let empty = render_camera(&RenderScene::default(), &cam, 200, 120);
-        // Behind: nothing.
-        let behind = RenderScene {
-            boxes: vec![cube([-10.0, 0.0, 1.6], 1.0, [255, 0, 255])],
-            ..Default::default()
-        };
-        assert_eq!(render_camera(&behind, &cam, 200, 120), empty);
-        // Camera inside a box: only back faces, nothing drawn.
-        let inside = RenderScene {
-            boxes: vec![cube([0.5, 0.2, 1.5], 3.0, [255, 0, 255])],
-            ..Default::default()
-        };
-        assert_eq!(render_camera(&inside, &cam, 200, 120), empty);
-        // A wall 3 m to the right running from behind to ahead: it fills
-        // part of the right half only, never the left half.
-        let wall = RenderScene {
-            boxes: vec![Box3 {
-                center: [0.0, 3.0, 1.5],
-                half_extent: [20.0, 0.2, 1.5],
-                yaw: 0.0,
-                color: [255, 0, 255],
-            }],
-            ..Default::default()
-        };
-        let img = render_camera(&wall, &cam, 200, 120);
-        let magenta = |p: &image::Rgb<u8>| p.0[0] > 100 && p.0[1] < 60 && p.0[2] > 100;
-        let (mut left, mut right) = (0, 0);
-        for (x, _, p) in img.enumerate_pixels() {
-            if magenta(p) {
-                if x < 100 { left += 1 } else { right += 1 }
-            }
-        }
-        assert_eq!(left, 0);
-        assert!(right > 500, "{right}");
-        // Near the right edge at mid-height, the wall is there.
-        assert!(magenta(img.get_pixel(199, 60)));
-    }
-
-    #[test]
-    fn lamp_colour_visible_at_35_m() {
-        let cam = cam_at(0.0, 0.0, 0.0);
-        for (state, want) in [
-            (LightColor::Red, [true, false, false]),
-            (LightColor::Green, [false, true, false]),
-            (LightColor::Yellow, [true, true, false]),
-        ] {
-            let light = TrafficLightGfx {
-                position: [35.0, 4.0],
-                yaw: std::f32::consts::PI,
-                height: 4.5,
-                color: state,
-            };
-            let scene = RenderScene {
-                lights: vec![light.clone()],
-                ..Default::default()
-            };
-            let img = render_camera(&scene, &cam, 400, 225);
-            let bright = img.pixels().any(|p| {
-                let c = p.0.map(|v| v > 180);
-                let dark = p.0.map(|v| v < 110);
-                (0..3).all(|k| if want[k] { c[k] } else { dark[k] })
-            });
-            assert!(bright, "{state:?} lamp not seen");
-            // Seen 83° off axis, the lamp does not show.
-            let side = RenderScene {
-                lights: vec![TrafficLightGfx {
-                    yaw: -FRAC_PI_2,
-                    ..light.clone()
-                }],
-                ..Default::default()
-            };
-            let img = render_camera(&side, &cam, 400, 225);
-            assert!(
-                !img.pixels().any(|p| p.0.iter().any(|&v| v > 240)),
-                "{state:?} seen from the side"
-            );
-            // Seen from behind (facing away), the lit lamp does not show.
-            let back = RenderScene {
-                lights: vec![TrafficLightGfx { yaw: 0.0, ..light }],
-                ..Default::default()
-            };
-            let img = render_camera(&back, &cam, 400, 225);
-            assert!(!img.pixels().any(|p| p.0[0] > 240 && p.0[2] < 60));
-        }
-    }
-
-    #[test]
-    fn bench_scene_lead_car_centred_and_deterministic() {
-        let scene = bench_scene();
-        let [_, front, _] = bench2drive_rig(BENCH_EGO_XY, BENCH_EGO_YAW);
-        let a = render_camera(&scene, &front, 400, 225);
-        let b = Renderer::default().render(&scene, &front, 400, 225);
-        assert_eq!(a.as_raw(), b.as_raw(), "deterministic, cached index equal");
-        // The lead car (red) is 20 m ahead in the ego lane: centred.
-        let lead = BENCH_EGO_XY[0] + 20.0;
-        let uv = project(&front, 400, 225, [lead - 2.3, BENCH_EGO_XY[1], 0.45]).unwrap();
-        assert!((uv[0] - 200.0).abs() < 1.0, "{uv:?}");
-        let c = px(&a, uv[0], uv[1]);
-        assert!(c[0] > 90 && c[0] > 2 * c[1] && c[0] > 2 * c[2], "{c:?}");
-        // The same scene facing the other way differs.
-        let back = bench2drive_rig(BENCH_EGO_XY, BENCH_EGO_YAW + 3.0)[1];
-        assert_ne!(render_camera(&scene, &back, 400, 225).as_raw(), a.as_raw());
-    }
-
-    #[test]
-    fn bad_input_does_not_panic() {
-        let scene = RenderScene {
-            boxes: vec![
-                cube([f32::NAN, 0.0, 0.0], 1.0, [1, 2, 3]),
-                Box3 {
-                    center: [5.0, 0.0, 1.0],
-                    half_extent: [-1.0, 1.0, 1.0],
-                    yaw: 0.0,
-                    color: [1, 2, 3],
-                },
-            ],
-            ..Default::default()
-        };
-        let mut cam = cam_at(0.0, 0.0, 0.0);
-        assert_eq!(render_camera(&scene, &cam, 0, 10).len(), 0);
-        cam.position[2] = -1.0;
-        let _ = render_camera(&scene, &cam, 16, 9);
-        cam.fov_deg = f32::NAN;
-        cam.yaw = f32::NAN;
-        let _ = render_camera(&bench_scene(), &cam, 16, 9);
-    }
-}
+#[path = "camera_tests.rs"]
+mod tests;

@@ -65,6 +65,13 @@ pub struct GroundIndex {
     entries: Vec<u32>,
 }
 
+impl Default for GroundIndex {
+    /// The index of an empty ground (every lookup misses).
+    fn default() -> Self {
+        Self::new(&[])
+    }
+}
+
 impl GroundIndex {
     /// Builds the index. Polygons with fewer than 3 corners, a non-finite
     /// coordinate, or zero area are ignored (they cover nothing).
