@@ -6,7 +6,8 @@
 //! - the student trained alone (variant `none`, 5.4M by default);
 //! - the student distilled with `bucketkd` from cached teacher outputs
 //!   (what the loop does with the teacher cache), with f32 and with bf16
-//!   BEV convolutions in the waypoint attention;
+//!   BEV convolutions in the waypoint attention, and with the cheaper BEV
+//!   encoder (`[kd.attention] pool_stride = 2`, not the paper's);
 //! - the same with the live 26.6M teacher forward (no cache).
 //!
 //! The goal (issue 9, §5) is a distillation step ≤ 1.15× the plain student
@@ -245,9 +246,12 @@ struct Report {
     student_step_ms: f64,
     kd_cached_f32_ms: f64,
     kd_cached_bf16_ms: f64,
+    /// `[kd.attention] pool_stride = 2`, the cheaper BEV encoder.
+    kd_cached_pool2_ms: f64,
     kd_live_f32_ms: f64,
     ratio_cached_f32: f64,
     ratio_cached_bf16: f64,
+    ratio_cached_pool2: f64,
     ratio_live_f32: f64,
 }
 
@@ -324,9 +328,10 @@ pub fn run(a: Args) -> Result<()> {
     };
     let plain = Distiller::plain(TcpModel::new(&s_cfg, device)?)?;
     let student_ms = step_ms(&plain, false)?;
-    let kd = |precision: Precision| -> Result<Distiller> {
+    let kd = |precision: Precision, pool_stride: i64| -> Result<Distiller> {
         let mut cfg = KdConfig::default();
         cfg.attention.precision = precision;
+        cfg.attention.pool_stride = pool_stride;
         Ok(Distiller::new(
             Variant::Bucketkd,
             &cfg,
@@ -335,11 +340,12 @@ pub fn run(a: Args) -> Result<()> {
             None,
         )?)
     };
-    let d32 = kd(Precision::F32)?;
+    let d32 = kd(Precision::F32, 1)?;
     let cached_f32 = step_ms(&d32, true)?;
     let live_f32 = step_ms(&d32, false)?;
     drop(d32);
-    let cached_bf16 = step_ms(&kd(Precision::Bf16)?, true)?;
+    let cached_bf16 = step_ms(&kd(Precision::Bf16, 1)?, true)?;
+    let cached_pool2 = step_ms(&kd(Precision::F32, 2)?, true)?;
     let r = Report {
         device: format!("{device:?}"),
         batch: a.batch,
@@ -348,9 +354,11 @@ pub fn run(a: Args) -> Result<()> {
         student_step_ms: student_ms,
         kd_cached_f32_ms: cached_f32,
         kd_cached_bf16_ms: cached_bf16,
+        kd_cached_pool2_ms: cached_pool2,
         kd_live_f32_ms: live_f32,
         ratio_cached_f32: cached_f32 / student_ms,
         ratio_cached_bf16: cached_bf16 / student_ms,
+        ratio_cached_pool2: cached_pool2 / student_ms,
         ratio_live_f32: live_f32 / student_ms,
     };
     let verdict = |x: f64| if x <= 1.15 { "met" } else { "NOT met" };
@@ -373,6 +381,12 @@ pub fn run(a: Args) -> Result<()> {
         cached_bf16,
         r.ratio_cached_bf16,
         verdict(r.ratio_cached_bf16)
+    );
+    println!(
+        "  bucketkd, cached teacher, f32, BEV pool stride 2:     {:9.1} ms  x{:.3} (goal <= 1.15: {}; not the paper's encoder)",
+        cached_pool2,
+        r.ratio_cached_pool2,
+        verdict(r.ratio_cached_pool2)
     );
     println!(
         "  bucketkd, live {} teacher, f32:                {:9.1} ms  x{:.3}",

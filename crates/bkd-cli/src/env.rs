@@ -264,4 +264,22 @@ mod tests {
         let (ok, msg) = forward_backward_check(tch::Device::Cpu).unwrap();
         assert!(ok, "{msg}");
     }
+
+    #[test]
+    fn a_one_rank_gloo_group_runs_its_collectives() {
+        let msg = one_rank_group_check(bkd_dist::Backend::Gloo).unwrap();
+        assert!(msg.contains("all-reduce, broadcast, barrier"), "{msg}");
+    }
+
+    #[test]
+    fn a_one_rank_nccl_group_without_its_device_fails_with_an_error() {
+        // No CUDA device here (or one without NCCL in this build): an
+        // error naming the group, never an abort.
+        if tch::Cuda::device_count() > 0 && bkd_dist::has_nccl() {
+            one_rank_group_check(bkd_dist::Backend::Nccl(0)).unwrap();
+        } else {
+            let e = one_rank_group_check(bkd_dist::Backend::Nccl(0)).unwrap_err();
+            assert!(format!("{e:#}").contains("one-rank Nccl(0) group"), "{e:#}");
+        }
+    }
 }

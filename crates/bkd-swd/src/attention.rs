@@ -41,6 +41,7 @@ use bkd_core::tcp_io::{NUM_COMMANDS, SPEED_SCALE, STATE_COMMAND, STATE_DIM, STAT
 /// query_hidden = [512, 256]
 /// key_hidden = [128, 64]
 /// precision = "f32"          # or "bf16"
+/// pool_stride = 1            # 2: the cheaper encoder (docs/method.md, "Cost of the KD modules")
 /// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -72,6 +73,18 @@ pub struct WaypointAttentionConfig {
     /// everything after the pool run in f32. Much faster on CPUs with
     /// AMX-BF16 and on GPUs; attention weights change in the 3rd digit.
     pub precision: Precision,
+    /// Stride of the 3×3 max-pool after the stem (default 1, the encoder
+    /// of docs/method.md, "Waypoint attention"). 2 is a cheaper encoder
+    /// beside it, not the paper's: every stage then works on a quarter of
+    /// the positions (no parameter changes; the BEV feature is still
+    /// global-average-pooled). Not written when 1, so configs and cell keys
+    /// made before it existed are unchanged.
+    #[serde(skip_serializing_if = "is_one")]
+    pub pool_stride: i64,
+}
+
+fn is_one(v: &i64) -> bool {
+    *v == 1
 }
 
 /// Arithmetic of the BEV encoder's convolutions.
@@ -99,6 +112,7 @@ impl Default for WaypointAttentionConfig {
             query_hidden: vec![512, 256],
             key_hidden: vec![128, 64],
             precision: Precision::F32,
+            pool_stride: 1,
         }
     }
 }
@@ -115,6 +129,7 @@ impl WaypointAttentionConfig {
             ("stem_channels", self.stem_channels),
             ("blocks_per_stage", self.blocks_per_stage),
             ("bev_feature", self.bev_feature),
+            ("pool_stride", self.pool_stride),
         ] {
             if v <= 0 {
                 return bad(field, format!("must be > 0, got {v}"));
@@ -250,6 +265,7 @@ impl BasicBlock {
 #[derive(Debug)]
 struct BevEncoder {
     precision: Precision,
+    pool_stride: i64,
     conv1: Conv,
     bn1: bkd_nn::BatchNorm2d,
     stages: Vec<Vec<BasicBlock>>,
@@ -281,6 +297,7 @@ impl BevEncoder {
         let fc = bkd_nn::linear(&p / "fc", c_in, cfg.bev_feature);
         Self {
             precision: cfg.precision,
+            pool_stride: cfg.pool_stride,
             conv1,
             bn1,
             stages,
@@ -295,7 +312,13 @@ impl BevEncoder {
             .forward(bev, pr)
             .apply_t(&self.bn1, train)
             .relu()
-            .max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false);
+            .max_pool2d(
+                [3, 3],
+                [self.pool_stride, self.pool_stride],
+                [1, 1],
+                [1, 1],
+                false,
+            );
         for stage in &self.stages {
             for block in stage {
                 x = block.forward_t(&x, train, pr);
@@ -644,5 +667,48 @@ mod tests {
         let e = WaypointAttention::new(vs.root() / "x", &cfg).unwrap_err();
         assert!(e.to_string().contains("stage_strides"), "{e}");
         assert!(measurements_from_state(&z(&[2, 8])).is_err());
+    }
+
+    #[test]
+    fn pool_stride_two_is_a_cheaper_encoder_with_the_same_parameters() {
+        let base = small_cfg();
+        assert!(!toml::to_string(&base).unwrap().contains("pool_stride"));
+        let cheap = WaypointAttentionConfig {
+            pool_stride: 2,
+            ..small_cfg()
+        };
+        assert!(toml::to_string(&cheap).unwrap().contains("pool_stride = 2"));
+        let bad = WaypointAttentionConfig {
+            pool_stride: 0,
+            ..small_cfg()
+        };
+        assert!(bad.validate().is_err());
+        let run = |cfg: &WaypointAttentionConfig| {
+            tch::manual_seed(0);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let m = WaypointAttention::new(vs.root(), cfg).unwrap();
+            let names: Vec<String> = {
+                let mut v: Vec<String> = vs.variables().into_keys().collect();
+                v.sort();
+                v
+            };
+            let bev = Tensor::randn([2, 6, 36, 36], (Kind::Float, Device::Cpu));
+            let state = Tensor::zeros([2, 9], (Kind::Float, Device::Cpu));
+            let _ = state.narrow(1, 6, 1).fill_(1.0);
+            let (cmd, speed) = measurements_from_state(&state).unwrap();
+            let wp = Tensor::randn([2, 4, 2], (Kind::Float, Device::Cpu));
+            let feat = m.bev_encoder.forward_t(&bev, false);
+            let out = m.forward_t(&bev, &cmd, &speed, &wp, false).unwrap();
+            (names, feat, out.attention)
+        };
+        let (n1, f1, a1) = run(&base);
+        let (n2, f2, a2) = run(&cheap);
+        assert_eq!(n1, n2, "the same parameters");
+        assert_eq!(f1.size(), f2.size());
+        assert_eq!(a1.size(), a2.size());
+        assert!(
+            !f1.allclose(&f2, 1e-6, 1e-6, false),
+            "the pool's stride takes effect"
+        );
     }
 }
