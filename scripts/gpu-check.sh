@@ -21,8 +21,8 @@
 #   train      bkd bench train --device cuda (fp32 and bf16 autocast), the four
 #              presets at 256×900, batch 8
 #   teacher    bkd train tcp-26.6m, 60 steps on cuda (the distillation's teacher)
-#   distill    bkd distill tcp-5.4m bucketkd on cuda: SIGTERM after 45 s, then
-#              --resume to its 2-minute budget; checks it finished
+#   distill    bkd distill tcp-5.4m bucketkd on cuda: SIGTERM at step 100 (or
+#              after 60 s), then --resume to its 600 steps; checks it finished
 #   trace      bkd export (CPU trace) of the student, the TorchScript re-traced
 #              on CUDA (scripts/export_torchscript.py --device cuda), checked
 #              against the Rust forward on CUDA (bkd predict --device cuda)
@@ -60,10 +60,10 @@ export LD_LIBRARY_PATH="$LIBTORCH_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 rehearsal=${GPU_CHECK_REHEARSAL:-0}
 if [[ $rehearsal == 1 ]]; then
     dev=cpu backend=gloo presets=(--presets tcp-5.4m) iters=(--iters 2 --warmup 1)
-    teacher_steps=4 kd_steps=30 batch=2 term_after=25 every=2
+    teacher_steps=4 kd_steps=30 batch=2 term_after=40 term_at=12 every=2
 else
     dev=cuda backend=nccl presets=() iters=(--iters 10 --warmup 3)
-    teacher_steps=60 kd_steps=400 batch=16 term_after=45 every=20
+    teacher_steps=60 kd_steps=600 batch=16 term_after=60 term_at=100 every=20
 fi
 
 rm -rf "$out"
@@ -154,19 +154,26 @@ step teacher 90 "$bkd" train --config configs/train/tcp-26.6m.toml --data "$data
     --device "$dev" --set "budget.max_steps=$teacher_steps" --set "loader.batch_size=$batch" --set validation.every_epochs=0
 
 # The distillation: stopped by SIGTERM mid-run (a checkpoint every 20
-# steps), resumed to the end of its 2-minute budget.
+# steps) once its log shows step term_at (or after term_after seconds,
+# whichever comes first, so a fast GPU does not finish the run before the
+# signal), then resumed to the end of its budget (about 2 minutes in all).
 kd=(--config configs/distill/tcp-5.4m.toml --data "$data" --out "$out/distill" --device "$dev")
 kdset=(--set "budget.max_steps=$kd_steps" --set "loader.batch_size=$batch" --set "checkpoint.every_steps=$every" --set validation.every_epochs=0)
 (
     "$bkd" distill "${kd[@]}" --teacher "$out/teacher/model.safetensors" "${kdset[@]}" >"$out/distill-1.log" 2>&1 &
     pid=$!
-    sleep "$term_after"
+    for ((s = 0; s < term_after; s++)); do
+        last=$(grep -oE '^step [0-9]+/' "$out/distill-1.log" | tail -n 1 | tr -dc '0-9')
+        [[ -n $last ]] && ((last >= term_at)) && break
+        kill -0 "$pid" 2>/dev/null || break
+        sleep 1
+    done
     kill -TERM "$pid" 2>/dev/null
     wait "$pid"
     echo "first leg: exit status $? after SIGTERM" >>"$out/distill-1.log"
-) 
+)
 tail -n 3 "$out/distill-1.log" | sed 's/^/  distill-1| /'
-step distill 120 "$bkd" distill --out "$out/distill" --device "$dev" --resume
+step distill 150 "$bkd" distill --out "$out/distill" --device "$dev" --resume
 python3 - "$out" <<'PY' || failed=1
 import json, os, sys
 out = sys.argv[1]
