@@ -21,7 +21,9 @@
 //!    visible far away), narrowed horizontally by the viewing angle;
 //!    depth-tested.
 //!
-//! Single-threaded and deterministic: the same input gives the same bytes.
+//! Deterministic: the same input gives the same bytes on any number of
+//! threads (an image is drawn in horizontal bands, the cameras of a rig side
+//! by side, in parallel on rayon's pool).
 
 use image::RgbImage;
 use rayon::prelude::*;
