@@ -1,19 +1,10 @@
 //! Tests of the camera rasteriser (`camera.rs`).
 
 use super::super::bench::{BENCH_EGO_XY, BENCH_EGO_YAW, bench_scene};
-use super::super::rig::{focal_px, project};
+use super::super::rig::{cam_at, focal_px, project};
 use super::super::scene::{LightColor, TrafficLightGfx};
 use super::*;
 use std::f32::consts::FRAC_PI_2;
-
-fn cam_at(x: f32, y: f32, yaw: f32) -> CameraPose {
-    CameraPose {
-        position: [x, y, 1.6],
-        yaw,
-        pitch: 0.0,
-        fov_deg: 70.0,
-    }
-}
 
 fn px(img: &RgbImage, u: f32, v: f32) -> [u8; 3] {
     img.get_pixel(u as u32, v as u32).0

@@ -200,19 +200,22 @@ impl View {
     }
 }
 
+/// A level 70° camera 1.6 m above `(x, y)` facing `yaw`, for the
+/// renderer's tests.
+#[cfg(test)]
+pub(crate) fn cam_at(x: f32, y: f32, yaw: f32) -> CameraPose {
+    CameraPose {
+        position: [x, y, 1.6],
+        yaw,
+        pitch: 0.0,
+        fov_deg: 70.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::f32::consts::FRAC_PI_2;
-
-    fn cam_at(x: f32, y: f32, yaw: f32) -> CameraPose {
-        CameraPose {
-            position: [x, y, 1.6],
-            yaw,
-            pitch: 0.0,
-            fov_deg: 70.0,
-        }
-    }
 
     fn close(a: [f32; 2], b: [f32; 2]) -> bool {
         (a[0] - b[0]).abs() < 1e-3 && (a[1] - b[1]).abs() < 1e-3
