@@ -166,11 +166,12 @@ fn one_rank_group_check(backend: bkd_dist::Backend) -> Result<String> {
     group.all_reduce_sum_(&mut t)?;
     group.broadcast_(&mut t, 0)?;
     group.barrier()?;
-    let diff = (&t - &want).abs().max().double_value(&[]);
     group.shutdown()?;
     anyhow::ensure!(
-        diff == 0.0 && t.kind() == Kind::Float,
-        "{backend:?}: a one-rank all-reduce changed the tensor by {diff}"
+        t.size() == want.size() && t.kind() == Kind::Float && t.equal(&want),
+        "{backend:?}: a one-rank all-reduce and broadcast changed the tensor: {:?} into {:?}",
+        Vec::<f32>::try_from(&want).unwrap_or_default(),
+        Vec::<f32>::try_from(&t.to_kind(Kind::Float)).unwrap_or_default()
     );
     Ok(format!(
         "one rank: all-reduce, broadcast, barrier in {:.2} s",
