@@ -241,6 +241,12 @@ fn closed_loop(
     Ok(row)
 }
 
+/// `0..n`, then `n-1..=0`: rows timed in two passes, the second in reverse
+/// order, so that a machine whose load drifts weighs on every row alike.
+fn there_and_back(n: usize) -> impl Iterator<Item = usize> {
+    (0..n).chain((0..n).rev())
+}
+
 fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (w, h) = s
         .split_once('x')
@@ -275,14 +281,10 @@ pub fn run(a: Args) -> Result<()> {
     for size in &a.sizes {
         let (w, h) = parse_size(size)?;
         let mut sums = vec![[0.0f64; 4]; modes.len()];
-        let forward: Vec<usize> = (0..modes.len()).collect();
-        let backward: Vec<usize> = forward.iter().rev().copied().collect();
-        for order in [forward, backward] {
-            for k in order {
-                let t = one_thread.install(|| world_pass(modes[k], w, h, a.frames))?;
-                for (s, v) in sums[k].iter_mut().zip(t) {
-                    *s += v;
-                }
+        for k in there_and_back(modes.len()) {
+            let t = one_thread.install(|| world_pass(modes[k], w, h, a.frames))?;
+            for (s, v) in sums[k].iter_mut().zip(t) {
+                *s += v;
             }
         }
         let n = 2.0 * a.frames.max(1) as f64;
@@ -373,26 +375,22 @@ pub fn run(a: Args) -> Result<()> {
             .map(|&n| Ok((n.max(1), pool(n)?)))
             .collect::<Result<std::collections::BTreeMap<_, _>>>()?;
         let mut sums: Vec<Option<LoopRow>> = (0..combos.len()).map(|_| None).collect();
-        let forward: Vec<usize> = (0..combos.len()).collect();
-        let backward: Vec<usize> = forward.iter().rev().copied().collect();
-        for order in [forward, backward] {
-            for k in order {
-                let (p, n) = combos[k];
-                let r = pools[&n].install(|| closed_loop(&a, &c, p, &weights))?;
-                sums[k] = Some(match sums[k].take() {
-                    None => r,
-                    Some(s) => LoopRow {
-                        frames: s.frames + r.frames,
-                        sim_ms: (s.sim_ms + r.sim_ms) / 2.0,
-                        render_ms: (s.render_ms + r.render_ms) / 2.0,
-                        encode_ms: (s.encode_ms + r.encode_ms) / 2.0,
-                        decode_ms: (s.decode_ms + r.decode_ms) / 2.0,
-                        model_ms: (s.model_ms + r.model_ms) / 2.0,
-                        control_ms: (s.control_ms + r.control_ms) / 2.0,
-                        ..s
-                    },
-                });
-            }
+        for k in there_and_back(combos.len()) {
+            let (p, n) = combos[k];
+            let r = pools[&n].install(|| closed_loop(&a, &c, p, &weights))?;
+            sums[k] = Some(match sums[k].take() {
+                None => r,
+                Some(s) => LoopRow {
+                    frames: s.frames + r.frames,
+                    sim_ms: (s.sim_ms + r.sim_ms) / 2.0,
+                    render_ms: (s.render_ms + r.render_ms) / 2.0,
+                    encode_ms: (s.encode_ms + r.encode_ms) / 2.0,
+                    decode_ms: (s.decode_ms + r.decode_ms) / 2.0,
+                    model_ms: (s.model_ms + r.model_ms) / 2.0,
+                    control_ms: (s.control_ms + r.control_ms) / 2.0,
+                    ..s
+                },
+            });
         }
         for r in sums.into_iter().flatten() {
             let total =
