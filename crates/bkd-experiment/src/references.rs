@@ -12,6 +12,7 @@ use serde::Serialize;
 
 use super::config::ExperimentConfig;
 use super::config::control_options;
+use super::results::RouteEnds;
 use super::{Result, data};
 
 /// The references' folder inside an experiment folder.
@@ -34,6 +35,10 @@ pub struct Floors {
     pub floor_scenario: BTreeMap<String, f64>,
     /// The ceiling's mean DS per scenario type.
     pub ceiling_scenario: BTreeMap<String, f64>,
+    /// The floor's routes by how they ended, per scenario type.
+    pub floor_ends: BTreeMap<String, RouteEnds>,
+    /// The ceiling's routes by how they ended, per scenario type.
+    pub ceiling_ends: BTreeMap<String, RouteEnds>,
 }
 
 /// Drives the floor and the ceiling on `cfg`'s test routes (with its
@@ -89,5 +94,7 @@ fn floors_of(rel: PathBuf, refs: &bkd_eval::references::References) -> Floors {
         ceiling: bkd_eval::references::route_scores(&refs.ceiling.routes),
         floor_scenario: per(&refs.floor.per_scenario),
         ceiling_scenario: per(&refs.ceiling.per_scenario),
+        floor_ends: RouteEnds::by_type(&refs.floor),
+        ceiling_ends: RouteEnds::by_type(&refs.ceiling),
     }
 }

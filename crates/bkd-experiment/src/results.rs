@@ -23,8 +23,8 @@ pub mod floors;
 mod plot;
 mod selection;
 
-pub use behaviour::{Behaviour, RouteEnds, behaviours};
-use behaviour::{behaviour_markdown, eval_view};
+pub use behaviour::{Behaviour, RouteEnds, TypeEnds, behaviours, type_ends};
+use behaviour::{behaviour_markdown, eval_view, type_ends_markdown};
 pub use plot::plot;
 use selection::selection_markdown;
 
@@ -58,6 +58,8 @@ pub struct Row {
     pub teacher: bool,
     /// Seeds aggregated.
     pub seeds: Vec<u64>,
+    /// The ids of the cells aggregated, in plan order.
+    pub cells: Vec<String>,
     /// Parameters.
     pub parameters: i64,
     /// (mean, std) of DS, RC, success, collisions/km, infractions/km,
@@ -152,6 +154,7 @@ fn row(size: Preset, variant: Variant, teacher: bool, cells: &[&CellRecord]) -> 
                 _ => None,
             })
             .collect(),
+        cells: ms.iter().map(|(c, _)| c.id.clone()).collect(),
         parameters: ms[0].1.parameters,
         stats,
         route_ds,
@@ -297,6 +300,7 @@ pub fn markdown(
     records: &[CellRecord],
     rows: &[Row],
     behaviour: &[Behaviour],
+    by_type: &[TypeEnds],
     floors: Option<&super::references::Floors>,
 ) -> String {
     let mut s = format!("# Experiment `{}`\n\n", cfg.name);
@@ -444,6 +448,7 @@ pub fn markdown(
             s.push_str(&reference("oracle ceiling", &f.ceiling_scenario));
         }
     }
+    s.push_str(&type_ends_markdown(by_type, floors));
     s.push_str(&format!(
         "\n## Plot\n\n![DS against student parameters]({PLOT})\n\nDS (mean over seeds, bars: ± std) against parameters per variant; the teacher as a single point.\n"
     ));
@@ -488,13 +493,14 @@ pub fn write(
     let records = &records[..];
     let rows = rows(cfg, records);
     let behaviour = behaviours(out, records);
-    let md = markdown(cfg, records, &rows, &behaviour, floors);
+    let by_type = type_ends(out, records, &rows);
+    let md = markdown(cfg, records, &rows, &behaviour, &by_type, floors);
     let path = out.join("results.md");
     bkd_core::atomic::write(&path, md.as_bytes())?;
     let json = out.join("results.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "experiment": cfg.name, "rows": rows, "cells": records,
-        "behaviour": behaviour, "references": floors,
+        "behaviour": behaviour, "behaviour_by_type": by_type, "references": floors,
     }))
     .map_err(|e| ExperimentError::json(&json, e))?;
     bkd_core::atomic::write(&json, text.as_bytes())?;

@@ -2,6 +2,7 @@
 //! validation clips (`eval.json`) and how its closed-loop routes ended
 //! (bkd-sim's `results.json`), and that section of `results.md`.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -85,28 +86,156 @@ pub struct RouteEnds {
 impl RouteEnds {
     /// Counts `res`'s routes.
     pub fn of(res: &bkd_sim::eval::EvalResults) -> Self {
-        use bkd_sim::metrics::{EndReason, EventKind};
         let mut e = RouteEnds::default();
         for r in &res.routes {
-            e.routes += 1;
-            e.frames += r.frames;
-            match r.end_reason {
-                EndReason::Completed => e.completed += 1,
-                EndReason::AgentBlocked => e.blocked += 1,
-                EndReason::RouteTimeout => e.timed_out += 1,
-                _ => e.other += 1,
-            }
-            for ev in &r.events {
-                match ev.kind {
-                    EventKind::RedLight => e.red_lights += 1,
-                    EventKind::ScenarioTimeout => e.scenario_timeouts += 1,
-                    k if k.is_collision() => e.collisions += 1,
-                    _ => {}
-                }
-            }
+            e.add(r);
         }
         e
     }
+
+    /// Counts `res`'s routes per scenario type.
+    pub fn by_type(res: &bkd_sim::eval::EvalResults) -> BTreeMap<String, RouteEnds> {
+        let mut m: BTreeMap<String, RouteEnds> = BTreeMap::new();
+        for r in &res.routes {
+            m.entry(r.scenario.clone()).or_default().add(r);
+        }
+        m
+    }
+
+    /// Adds one route.
+    fn add(&mut self, r: &bkd_sim::metrics::RouteResult) {
+        use bkd_sim::metrics::{EndReason, EventKind};
+        self.routes += 1;
+        self.frames += r.frames;
+        match r.end_reason {
+            EndReason::Completed => self.completed += 1,
+            EndReason::AgentBlocked => self.blocked += 1,
+            EndReason::RouteTimeout => self.timed_out += 1,
+            _ => self.other += 1,
+        }
+        for ev in &r.events {
+            match ev.kind {
+                EventKind::RedLight => self.red_lights += 1,
+                EventKind::ScenarioTimeout => self.scenario_timeouts += 1,
+                k if k.is_collision() => self.collisions += 1,
+                _ => {}
+            }
+        }
+    }
+
+    /// Sums `other` into `self`.
+    fn merge(&mut self, o: &RouteEnds) {
+        self.routes += o.routes;
+        self.completed += o.completed;
+        self.blocked += o.blocked;
+        self.timed_out += o.timed_out;
+        self.other += o.other;
+        self.red_lights += o.red_lights;
+        self.scenario_timeouts += o.scenario_timeouts;
+        self.collisions += o.collisions;
+        self.frames += o.frames;
+    }
+}
+
+/// A closed loop's routes per scenario type, read from a cell's evaluation
+/// folder (`<eval>/closed_loop/results.json`); `None` if it is missing or
+/// unreadable.
+fn cell_type_ends(eval: &Path) -> Option<BTreeMap<String, RouteEnds>> {
+    let t = std::fs::read_to_string(eval.join("closed_loop").join("results.json")).ok()?;
+    let res = serde_json::from_str::<bkd_sim::eval::EvalResults>(&t).ok()?;
+    Some(RouteEnds::by_type(&res))
+}
+
+/// One model's routes per scenario type, summed over its cells (seeds).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TypeEnds {
+    /// The row's label (`results.md`'s model column).
+    pub model: String,
+    /// Cells whose closed loop was read.
+    pub cells: usize,
+    /// By scenario type.
+    pub by_type: BTreeMap<String, RouteEnds>,
+}
+
+/// Every row's [`TypeEnds`] (rows whose cells have no readable closed loop
+/// are left out), in row order.
+pub fn type_ends(out: &Path, records: &[CellRecord], rows: &[super::Row]) -> Vec<TypeEnds> {
+    rows.iter()
+        .filter_map(|row| {
+            let mut by_type: BTreeMap<String, RouteEnds> = BTreeMap::new();
+            let mut cells = 0;
+            for id in &row.cells {
+                let Some(m) = records
+                    .iter()
+                    .find(|r| &r.id == id)
+                    .and_then(|r| r.eval.as_deref())
+                    .and_then(|e| cell_type_ends(&out.join(e)))
+                else {
+                    continue;
+                };
+                cells += 1;
+                for (t, e) in m {
+                    by_type.entry(t).or_default().merge(&e);
+                }
+            }
+            (cells > 0).then(|| TypeEnds {
+                model: super::label(row),
+                cells,
+                by_type,
+            })
+        })
+        .collect()
+}
+
+/// The "How each model drives, by scenario type" section: per type and
+/// model, routes completed · ended blocked · collisions, summed over the
+/// seeds, with the blind floor and the oracle ceiling beside them when
+/// they were driven. Empty when no model was driven.
+pub(super) fn type_ends_markdown(
+    t: &[TypeEnds],
+    floors: Option<&crate::references::Floors>,
+) -> String {
+    if t.is_empty() {
+        return String::new();
+    }
+    let mut cols: Vec<(String, &BTreeMap<String, RouteEnds>, usize)> = Vec::new();
+    if let Some(f) = floors {
+        cols.push(("blind floor".into(), &f.floor_ends, 1));
+    }
+    for x in t {
+        let seeds = if x.cells == 1 {
+            String::new()
+        } else {
+            format!(" ({} seeds)", x.cells)
+        };
+        cols.push((format!("{}{seeds}", x.model), &x.by_type, x.cells));
+    }
+    if let Some(f) = floors {
+        cols.push(("oracle ceiling".into(), &f.ceiling_ends, 1));
+    }
+    let types: std::collections::BTreeSet<&String> =
+        cols.iter().flat_map(|(_, m, _)| m.keys()).collect();
+    let mut s = String::from(
+        "\n## How each model drives, by scenario type\n\nPer scenario type: routes **completed · ended blocked · counted collisions**, summed over the seeds (the route count per type after each type's name, for one seed). The floor and the ceiling are the privileged references on the same routes.\n\n| type |",
+    );
+    for (name, _, _) in &cols {
+        s.push_str(&format!(" {name} |"));
+    }
+    s.push_str(&format!("\n|---|{}\n", "---|".repeat(cols.len())));
+    for ty in types {
+        let per_seed = cols
+            .iter()
+            .find_map(|(_, m, cells)| m.get(ty).map(|e| e.routes / (*cells).max(1)))
+            .unwrap_or(0);
+        s.push_str(&format!("| {ty} ({per_seed}) |"));
+        for (_, m, _) in &cols {
+            s.push_str(&m.get(ty).map_or(" - |".into(), |e| {
+                format!(" {} · {} · {} |", e.completed, e.blocked, e.collisions)
+            }));
+        }
+        s.push('\n');
+    }
+    s
 }
 
 /// Each evaluated cell's [`Behaviour`], in plan order.

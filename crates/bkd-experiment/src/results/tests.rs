@@ -206,6 +206,106 @@ fn behaviour_is_read_back_from_the_cells_files() {
 }
 
 #[test]
+fn routes_by_type_are_summed_over_seeds_beside_the_references() {
+    use bkd_sim::metrics::{EndReason as E, EventKind as K};
+    let dir = tempfile::tempdir().unwrap();
+    let typed = |id: usize, ty: &str, end: E, ev: &[K]| {
+        let mut r = route(id, end, ev);
+        r.scenario = ty.into();
+        r
+    };
+    let results = |routes: Vec<bkd_sim::metrics::RouteResult>| bkd_sim::eval::EvalResults {
+        policy: "tcp".into(),
+        summary: bkd_sim::metrics::summarise(&routes, 2),
+        per_scenario: BTreeMap::new(),
+        routes,
+    };
+    let seeds = [
+        results(vec![
+            typed(0, "A", E::Completed, &[K::CollisionVehicle]),
+            typed(1, "B", E::AgentBlocked, &[K::AgentBlocked]),
+        ]),
+        results(vec![
+            typed(0, "A", E::Completed, &[]),
+            typed(
+                1,
+                "B",
+                E::Completed,
+                &[K::CollisionStatic, K::CollisionVehicle],
+            ),
+        ]),
+    ];
+    for (k, res) in seeds.iter().enumerate() {
+        let cl = dir.path().join(format!("cells/s{k}/eval/closed_loop"));
+        std::fs::create_dir_all(&cl).unwrap();
+        std::fs::write(cl.join("results.json"), serde_json::to_string(res).unwrap()).unwrap();
+    }
+    let recs = [
+        record("s0", 0, None, &[("A", 100.0), ("B", 0.0)]),
+        record("s1", 1, None, &[("A", 100.0), ("B", 50.0)]),
+        record("s2", 2, None, &[("A", 100.0), ("B", 50.0)]), // no closed loop on disk
+    ];
+    let r = row(
+        Preset::Tcp5m,
+        Variant::Bucketkd,
+        false,
+        &recs.iter().collect::<Vec<_>>(),
+    )
+    .unwrap();
+    assert_eq!(r.cells, ["s0", "s1", "s2"]);
+    let t = type_ends(dir.path(), &recs, std::slice::from_ref(&r));
+    assert_eq!(t.len(), 1);
+    assert_eq!((t[0].model.as_str(), t[0].cells), ("tcp-5.4m bucketkd", 2));
+    let a = &t[0].by_type["A"];
+    assert_eq!(
+        (a.routes, a.completed, a.blocked, a.collisions),
+        (2, 2, 0, 1)
+    );
+    let b = &t[0].by_type["B"];
+    assert_eq!(
+        (b.routes, b.completed, b.blocked, b.collisions),
+        (2, 1, 1, 2)
+    );
+    let floor = results(vec![
+        typed(0, "A", E::AgentBlocked, &[]),
+        typed(1, "B", E::Completed, &[K::CollisionPedestrian]),
+    ]);
+    let ceiling = results(vec![
+        typed(0, "A", E::Completed, &[]),
+        typed(1, "B", E::Completed, &[]),
+    ]);
+    let f = crate::references::Floors {
+        dir: "references".into(),
+        floor_ds: 0.0,
+        ceiling_ds: 100.0,
+        floor: BTreeMap::new(),
+        ceiling: BTreeMap::new(),
+        floor_scenario: BTreeMap::new(),
+        ceiling_scenario: BTreeMap::new(),
+        floor_ends: RouteEnds::by_type(&floor),
+        ceiling_ends: RouteEnds::by_type(&ceiling),
+    };
+    let md = type_ends_markdown(&t, Some(&f));
+    assert!(
+        md.contains("| type | blind floor | tcp-5.4m bucketkd (2 seeds) | oracle ceiling |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| A (1) | 0 · 1 · 0 | 2 · 0 · 1 | 1 · 0 · 0 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| B (1) | 1 · 0 · 1 | 1 · 1 · 2 | 1 · 0 · 0 |"),
+        "{md}"
+    );
+    assert_eq!(
+        type_ends_markdown(&[], Some(&f)),
+        "",
+        "nothing driven: no section"
+    );
+}
+
+#[test]
 fn verdict_calls_within_noise() {
     assert!(verdict("a", "b", 1.0, Some(1.0)).contains("within"));
     assert!(verdict("a", "b", -3.0, Some(1.0)).starts_with("b ahead"));
