@@ -79,3 +79,55 @@ fn cpu_small_tests_on_routes_no_study_chose_on() -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// gpu-short runs on the world and objective cpu-small runs on: whole
+/// scenario types of clips as long as cpu-small's, the literal reading of
+/// the objective, and for every variant with the waypoint attention the
+/// α_e that cpu-small's runner chose (2.0, one of its candidates), not the
+/// paper's 0.005, at which the attention collapsed.
+#[test]
+fn gpu_short_takes_cpu_small_world_and_choices() -> anyhow::Result<()> {
+    let gpu = ExperimentConfig::load(&dir().join("gpu-short.toml"))?;
+    let cpu = ExperimentConfig::load(&dir().join("cpu-small.toml"))?;
+    let types = bkd_sim::scenario::ScenarioKind::ALL.len();
+    assert_eq!(
+        gpu.data.train_clips % types,
+        0,
+        "training clips: whole types"
+    );
+    assert_eq!(
+        gpu.data.val_clips % types,
+        0,
+        "validation clips: whole types"
+    );
+    assert_eq!(
+        (gpu.data.frames, gpu.data.val_frames, gpu.data.visuals),
+        (cpu.data.frames, cpu.data.val_frames, cpu.data.visuals)
+    );
+    assert_eq!(gpu.routes.per_type * types, 16);
+    let holdout = experiment::plan::holdout_for(gpu.data.train_clips, gpu.data.val_clips);
+    let literal = bkd_distill::step::KdConfig::default();
+    for v in [
+        Variant::Plankd,
+        Variant::Bucketkd,
+        Variant::BucketkdM1,
+        Variant::BucketkdM2,
+    ] {
+        let rc = gpu.run_config(Some((Preset::Tcp5m, v)), 0, holdout)?;
+        assert_eq!(rc.kd.m1, literal.m1, "{v:?}: literal M1");
+        assert_eq!(rc.kd.m2, literal.m2, "{v:?}: literal M2");
+        assert_eq!(rc.kd.weights.alpha_floor, 0.0, "{v:?}: no waypoint floor");
+        if v != Variant::BucketkdM1 {
+            assert_eq!(rc.kd.weights.alpha_e, 2.0, "{v:?}");
+            for sel in cpu
+                .students
+                .select
+                .iter()
+                .filter(|s| s.apply_to.contains(&v))
+            {
+                assert!(sel.values.contains(&toml::Value::Float(2.0)), "{v:?}");
+            }
+        }
+    }
+    Ok(())
+}
