@@ -67,6 +67,8 @@ fn cpu_small_tests_on_routes_no_study_chose_on() -> anyhow::Result<()> {
         "cpu-small-eyes.toml",
         "cpu-small-kd-val.toml",
         "cpu-small-kd-val-new.toml",
+        "cpu-small-kd-val-plankd.toml",
+        "cpu-small-kd-val-plankd-new.toml",
     ] {
         let c = ExperimentConfig::load(&dir().join(study))?;
         assert_ne!(c.routes.seed, main.routes.seed, "{study}");
