@@ -9,7 +9,7 @@ use crate::references::Floors;
 /// (paired per route, with its SE) and share of floor→ceiling.
 pub fn markdown(rows: &[Row], f: &Floors) -> String {
     let mut s = format!(
-        "\n## Between the blind floor and the oracle ceiling\n\nPrivileged references on the same {} test routes, through the same controller (`{}/`): the **blind floor** drives the expert's roll-out in a world without any other actor, prop or signal (what following the route alone earns), the **oracle ceiling** the expert's roll-out in the real world. DS − floor is paired per route (SE = std of the per-route differences / √routes); share = (DS − floor) / (ceiling − floor).\n\n| model | DS | DS − floor | SE | share of floor→ceiling |\n|---|---|---|---|---|\n| blind floor (privileged reference) | {:.1} | - | - | 0 |\n| oracle ceiling (privileged reference) | {:.1} | {:+.1} | - | 1 |\n",
+        "\n## Between the blind floor and the oracle ceiling\n\nPrivileged references on the same {} routes as the models, through the same controller (`{}/`): the **blind floor** drives the expert's roll-out in a world without any other actor, prop or signal (what following the route alone earns), the **oracle ceiling** the expert's roll-out in the real world. DS − floor is paired per route (SE = std of the per-route differences / √routes); share = (DS − floor) / (ceiling − floor).\n\n| model | DS | DS − floor | SE | share of floor→ceiling |\n|---|---|---|---|---|\n| blind floor (privileged reference) | {:.1} | - | - | 0 |\n| oracle ceiling (privileged reference) | {:.1} | {:+.1} | - | 1 |\n",
         f.floor.len(),
         f.dir.display(),
         f.floor_ds,
