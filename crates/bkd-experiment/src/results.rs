@@ -493,7 +493,7 @@ pub fn write(
     let records = &records[..];
     let rows = rows(cfg, records);
     let behaviour = behaviours(out, records);
-    let by_type = type_ends(out, records, &rows);
+    let by_type = type_ends(&behaviour, &rows);
     let md = markdown(cfg, records, &rows, &behaviour, &by_type, floors);
     let path = out.join("results.md");
     bkd_core::atomic::write(&path, md.as_bytes())?;

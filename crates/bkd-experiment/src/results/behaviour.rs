@@ -58,6 +58,10 @@ pub struct Behaviour {
     pub hold: Option<(usize, f64)>,
     /// The closed loop's routes by how they ended.
     pub routes: Option<RouteEnds>,
+    /// The same per scenario type (read from the same file; summed per row
+    /// by [`type_ends`], and written to `results.json` there).
+    #[serde(skip)]
+    pub routes_by_type: Option<BTreeMap<String, RouteEnds>>,
 }
 
 /// A closed loop's routes by how they ended, and its infraction counts.
@@ -137,15 +141,6 @@ impl RouteEnds {
     }
 }
 
-/// A closed loop's routes per scenario type, read from a cell's evaluation
-/// folder (`<eval>/closed_loop/results.json`); `None` if it is missing or
-/// unreadable.
-fn cell_type_ends(eval: &Path) -> Option<BTreeMap<String, RouteEnds>> {
-    let t = std::fs::read_to_string(eval.join("closed_loop").join("results.json")).ok()?;
-    let res = serde_json::from_str::<bkd_sim::eval::EvalResults>(&t).ok()?;
-    Some(RouteEnds::by_type(&res))
-}
-
 /// One model's routes per scenario type, summed over its cells (seeds).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TypeEnds {
@@ -157,25 +152,21 @@ pub struct TypeEnds {
     pub by_type: BTreeMap<String, RouteEnds>,
 }
 
-/// Every row's [`TypeEnds`] (rows whose cells have no readable closed loop
-/// are left out), in row order.
-pub fn type_ends(out: &Path, records: &[CellRecord], rows: &[super::Row]) -> Vec<TypeEnds> {
+/// Every row's [`TypeEnds`], summed from its cells' [`Behaviour`]s (rows
+/// whose cells have no readable closed loop are left out), in row order.
+pub fn type_ends(behaviour: &[Behaviour], rows: &[super::Row]) -> Vec<TypeEnds> {
     rows.iter()
         .filter_map(|row| {
             let mut by_type: BTreeMap<String, RouteEnds> = BTreeMap::new();
             let mut cells = 0;
-            for id in &row.cells {
-                let Some(m) = records
-                    .iter()
-                    .find(|r| &r.id == id)
-                    .and_then(|r| r.eval.as_deref())
-                    .and_then(|e| cell_type_ends(&out.join(e)))
-                else {
-                    continue;
-                };
+            for m in behaviour
+                .iter()
+                .filter(|b| row.cells.contains(&b.cell))
+                .filter_map(|b| b.routes_by_type.as_ref())
+            {
                 cells += 1;
                 for (t, e) in m {
-                    by_type.entry(t).or_default().merge(&e);
+                    by_type.entry(t.clone()).or_default().merge(e);
                 }
             }
             (cells > 0).then(|| TypeEnds {
@@ -248,15 +239,15 @@ pub fn behaviours(out: &Path, records: &[CellRecord]) -> Vec<Behaviour> {
             let stop = eval_view(&eval.join("eval.json"))
                 .and_then(|v| v.open_loop)
                 .and_then(|o| o.start_from_stop);
-            let routes = std::fs::read_to_string(eval.join("closed_loop").join("results.json"))
+            let res = std::fs::read_to_string(eval.join("closed_loop").join("results.json"))
                 .ok()
-                .and_then(|t| serde_json::from_str::<bkd_sim::eval::EvalResults>(&t).ok())
-                .map(|res| RouteEnds::of(&res));
+                .and_then(|t| serde_json::from_str::<bkd_sim::eval::EvalResults>(&t).ok());
             Some(Behaviour {
                 cell: r.id.clone(),
                 start: stop.as_ref().map(|s| (s.start_frames, s.start_recall)),
                 hold: stop.as_ref().map(|s| (s.hold_frames, s.hold_rate)),
-                routes,
+                routes: res.as_ref().map(RouteEnds::of),
+                routes_by_type: res.as_ref().map(RouteEnds::by_type),
             })
         })
         .collect()

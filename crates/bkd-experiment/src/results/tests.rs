@@ -253,7 +253,7 @@ fn routes_by_type_are_summed_over_seeds_beside_the_references() {
     )
     .unwrap();
     assert_eq!(r.cells, ["s0", "s1", "s2"]);
-    let t = type_ends(dir.path(), &recs, std::slice::from_ref(&r));
+    let t = type_ends(&behaviours(dir.path(), &recs), std::slice::from_ref(&r));
     assert_eq!(t.len(), 1);
     assert_eq!((t[0].model.as_str(), t[0].cells), ("tcp-5.4m bucketkd", 2));
     let a = &t[0].by_type["A"];
