@@ -220,7 +220,32 @@ pub fn paired(a: &Row, b: &Row) -> Option<(f64, Option<f64>, usize)> {
     Some((m, standard_error(&d), d.len()))
 }
 
-fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>) -> String {
+/// The seed-level standard error of the difference of two rows' mean DS:
+/// √(s_a²/n_a + s_b²/n_b) from each row's per-seed DS spread (the ± of the
+/// main table); `None` unless both rows have two seeds or more.
+pub fn seed_se(a: &Row, b: &Row) -> Option<f64> {
+    let sd = |r: &Row| {
+        r.stats
+            .get("ds")
+            .and_then(|x| x.1)
+            .map(|s| (s, r.seeds.len()))
+    };
+    let ((sa, na), (sb, nb)) = (sd(a)?, sd(b)?);
+    (na > 1 && nb > 1).then(|| (sa * sa / na as f64 + sb * sb / nb as f64).sqrt())
+}
+
+/// The reading of a paired difference: apart only when |Δ| > 2 route SE
+/// (the rule of `docs/experiments.md`, "Results"); where both rows have
+/// several seeds, whether the seed spread agrees (|Δ| > 2 seed SE).
+fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>, seed: Option<f64>) -> String {
+    let seeds = |s: String| match seed {
+        None => s,
+        Some(x) if diff.abs() > 2.0 * x => format!("{s}, and beyond 2 seed SE ({:.1}) too", 2.0 * x),
+        Some(x) => format!(
+            "{s}, but within 2 seed SE ({:.1}): the seeds do not settle it",
+            2.0 * x
+        ),
+    };
     match se {
         None => "one route or identical routes: no spread to judge by".into(),
         Some(se) if diff.abs() <= 2.0 * se => format!(
@@ -228,13 +253,64 @@ fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>) -> String {
             diff.abs(),
             2.0 * se
         ),
-        Some(se) => format!(
+        Some(se) => seeds(format!(
             "{} ahead by more than 2 SE ({:.1} > {:.1})",
             if diff > 0.0 { a } else { b },
             diff.abs(),
             2.0 * se
-        ),
+        )),
     }
+}
+
+/// The pairs the noise table compares per student size: the paper's
+/// claims (BucketKD over PlanKD over plain training, the full method over
+/// each module alone) and the room distillation has (teacher − plain).
+const PAIRS: [(Variant, Variant); 5] = [
+    (Variant::Bucketkd, Variant::Plankd),
+    (Variant::Bucketkd, Variant::None),
+    (Variant::Plankd, Variant::None),
+    (Variant::Bucketkd, Variant::BucketkdM1),
+    (Variant::Bucketkd, Variant::BucketkdM2),
+];
+
+/// The `results.md` section "Is the difference larger than the noise?":
+/// per student size, the teacher against the plain student and the
+/// [`PAIRS`], paired per route ([`paired`]) with the seed SE beside
+/// ([`seed_se`]); empty when no pair has both rows.
+pub fn noise_markdown(rows: &[Row], sizes: &[Preset]) -> String {
+    let find = |size: Preset, v: Variant| {
+        rows.iter()
+            .find(|r| !r.teacher && r.size == size && r.variant == v)
+    };
+    let teacher = rows.iter().find(|r| r.teacher);
+    let mut noise = String::new();
+    let mut line = |size: Preset, a: &Row, b: &Row, an: &str, bn: &str| {
+        if let Some((d, se, n)) = paired(a, b) {
+            let seed = seed_se(a, b);
+            noise.push_str(&format!(
+                "| {size} | {an} − {bn} | {d:+.1} | {} | {} | {n} | {} |\n",
+                se.map_or("-".into(), |x| format!("{x:.1}")),
+                seed.map_or("-".into(), |x| format!("{x:.1}")),
+                verdict(an, bn, d, se, seed)
+            ));
+        }
+    };
+    for &size in sizes {
+        if let (Some(t), Some(p)) = (teacher, find(size, Variant::None)) {
+            line(size, t, p, "teacher", "none");
+        }
+        for (a, b) in PAIRS {
+            if let (Some(ra), Some(rb)) = (find(size, a), find(size, b)) {
+                line(size, ra, rb, a.name(), b.name());
+            }
+        }
+    }
+    if noise.is_empty() {
+        return noise;
+    }
+    format!(
+        "\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; route SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 route SE. The route SE does not see an offset a training seed gives every route, so where both rows have several seeds the seed SE (√(s_A²/n_A + s_B²/n_B) from the ± of the main table) says whether the seeds agree. The teacher − none row is the room distillation has: the most a distilled student could gain over plain training if it drove as the teacher.\n\n| student | A − B | Δ DS | route SE | seed SE | routes | reading |\n|---|---|---|---|---|---|---|\n{noise}"
+    )
 }
 
 /// A row's label in the tables (`tcp-5.4m bucketkd`, `tcp-26.6m (teacher)`).
@@ -365,32 +441,7 @@ pub fn markdown(
         s.push_str(&abl);
     }
     s.push_str(&selection_markdown(cfg, records));
-    // Noise: paired per-route comparisons.
-    let pairs = [
-        (Variant::Bucketkd, Variant::Plankd),
-        (Variant::Bucketkd, Variant::None),
-        (Variant::Plankd, Variant::None),
-        (Variant::Bucketkd, Variant::BucketkdM1),
-        (Variant::Bucketkd, Variant::BucketkdM2),
-    ];
-    let mut noise = String::new();
-    for &size in &sizes {
-        for (a, b) in pairs {
-            if let (Some(ra), Some(rb)) = (find(size, a), find(size, b))
-                && let Some((d, se, n)) = paired(ra, rb)
-            {
-                noise.push_str(&format!(
-                    "| {size} | {a} − {b} | {d:+.1} | {} | {n} | {} |\n",
-                    se.map_or("-".into(), |x| format!("{x:.1}")),
-                    verdict(a.name(), b.name(), d, se)
-                ));
-            }
-        }
-    }
-    if !noise.is_empty() {
-        s.push_str("\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 SE. Seed-to-seed spread is the ± of the main table.\n\n| student | A − B | Δ DS | SE | routes | reading |\n|---|---|---|---|---|---|\n");
-        s.push_str(&noise);
-    }
+    s.push_str(&noise_markdown(rows, &sizes));
     if !behaviour.is_empty() {
         s.push_str(&behaviour_markdown(behaviour));
     }

@@ -307,6 +307,78 @@ fn routes_by_type_are_summed_over_seeds_beside_the_references() {
 
 #[test]
 fn verdict_calls_within_noise() {
-    assert!(verdict("a", "b", 1.0, Some(1.0)).contains("within"));
-    assert!(verdict("a", "b", -3.0, Some(1.0)).starts_with("b ahead"));
+    assert!(verdict("a", "b", 1.0, Some(1.0), None).contains("within"));
+    assert!(verdict("a", "b", -3.0, Some(1.0), None).starts_with("b ahead"));
+    let v = verdict("a", "b", 3.0, Some(1.0), Some(2.0));
+    assert!(v.starts_with("a ahead") && v.contains("do not settle"), "{v}");
+    let v = verdict("a", "b", 3.0, Some(1.0), Some(1.0));
+    assert!(v.contains("beyond 2 seed SE (2.0) too"), "{v}");
+    let v = verdict("a", "b", 1.0, Some(1.0), Some(0.1));
+    assert!(v.contains("within the per-route noise"), "route SE decides: {v}");
+}
+
+/// A row of `variant` over `seeds` (each a list of per-route DS).
+fn noise_row(variant: Variant, teacher: bool, seeds: &[&[f64]]) -> Row {
+    let cells: Vec<CellRecord> = seeds
+        .iter()
+        .enumerate()
+        .map(|(s, ds)| {
+            let mut c = record(&format!("c{s}"), s as u64, None, &[]);
+            let m = c.metrics.as_mut().unwrap();
+            m.driving_score = ds.iter().sum::<f64>() / ds.len() as f64;
+            m.routes = ds
+                .iter()
+                .enumerate()
+                .map(|(k, d)| super::super::RouteScore {
+                    id: k,
+                    scenario: "X".into(),
+                    seed: None,
+                    driving_score: *d,
+                    route_completion: None,
+                    infraction_penalty: None,
+                    success: None,
+                    error: None,
+                })
+                .collect();
+            c
+        })
+        .collect();
+    let refs: Vec<&CellRecord> = cells.iter().collect();
+    let size = if teacher { Preset::Tcp26m } else { Preset::Tcp5m };
+    row(size, variant, teacher, &refs).unwrap()
+}
+
+#[test]
+fn noise_table_pairs_routes_and_gives_the_seed_se() {
+    let teacher = noise_row(Variant::None, true, &[&[90.0, 80.0, 70.0]]);
+    let none = noise_row(
+        Variant::None,
+        false,
+        &[&[50.0, 40.0, 30.0], &[60.0, 50.0, 40.0]],
+    );
+    let bkd = noise_row(
+        Variant::Bucketkd,
+        false,
+        &[&[62.0, 50.0, 41.0], &[70.0, 61.0, 50.0]],
+    );
+    // bucketkd − none per route (seed means): 11, 10.5, 10.5 -> mean 10.667,
+    // route SE = std(11, 10.5, 10.5) / sqrt(3) = 0.2887 / 1.732 = 0.1667.
+    let (d, se, n) = paired(&bkd, &none).unwrap();
+    assert!((d - 32.0 / 3.0).abs() < 1e-9 && n == 3);
+    assert!((se.unwrap() - (1.0f64 / 12.0).sqrt() / 3f64.sqrt()).abs() < 1e-9);
+    // Seed means: none 40, 50 (sd 7.071); bucketkd 51, 60.333 (sd 6.600).
+    let s = seed_se(&bkd, &none).unwrap();
+    let sd_b = ((51.0f64 - 55.666_666_666_666_67).powi(2) * 2.0).sqrt();
+    let want = (50.0 / 2.0 + sd_b * sd_b / 2.0).sqrt();
+    assert!((s - want).abs() < 1e-9, "{s} vs {want}");
+    assert_eq!(seed_se(&teacher, &none), None, "one teacher seed: no seed SE");
+    let rows = vec![teacher, none, bkd];
+    let md = noise_markdown(&rows, &[Preset::Tcp5m]);
+    let lines: Vec<&str> = md.lines().filter(|l| l.starts_with("| tcp-5.4m")).collect();
+    assert_eq!(lines.len(), 2, "teacher − none and bucketkd − none: {md}");
+    assert!(lines[0].contains("teacher − none | +35.0 |"), "{}", lines[0]);
+    assert!(lines[0].contains("| - | 3 |"), "no seed SE: {}", lines[0]);
+    assert!(lines[1].contains("bucketkd − none | +10.7 | 0.2 | 6.8 | 3 |"), "{}", lines[1]);
+    assert!(lines[1].contains("do not settle"), "{}", lines[1]);
+    assert_eq!(noise_markdown(&rows[..1], &[Preset::Tcp5m]), "", "no pair: no section");
 }
