@@ -396,7 +396,10 @@ def bench(a):
                               "infer_fp32_folded_ms", "infer_bf16_cl_folded_ms")]
     res["infer_eager_best_ms"] = min(eager)
     model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    # The reference's optimiser (TCP's configure_optimizers: Adam, lr 1e-4,
+    # weight decay 1e-7), as `bkd bench train` steps ours (OptimConfig's
+    # defaults); PyTorch's default implementation on the CPU (single-tensor).
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-7)
     x4 = inputs(4)
 
     def step():

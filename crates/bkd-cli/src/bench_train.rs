@@ -79,6 +79,10 @@ pub struct Args {
 struct PresetRow {
     preset: String,
     ours_fp32_ms: f64,
+    /// The same step with every parameter's Adam update op by op.
+    ours_fp32_ops_adam_ms: f64,
+    /// The Adam update alone, fused / op by op, ms per step (not per sample).
+    adam_step_ms: [f64; 2],
     ours_bf16_ms: Option<f64>,
     /// PyTorch eager with TCP's objective.
     torch_fp32_ms: Option<f64>,
@@ -130,9 +134,23 @@ fn batch(a: &Args, device: Device) -> Batch {
     crate::bench_kd::synthetic_batch(&kd_args, device)
 }
 
-/// Median ms of one full step (zero-grad, loss, backward, Adam update) of
-/// `d`, optionally on cached teacher outputs, optionally under autocast.
+/// Median ms of one full step (zero-grad, loss, backward, Adam update at the
+/// reference's settings, `OptimConfig::default()`) of `d`, optionally on
+/// cached teacher outputs, optionally under autocast.
 fn step_ms(a: &Args, d: &Distiller, b: &Batch, cached: bool, autocast: bool) -> Result<f64> {
+    step_ms_with(a, d, b, cached, autocast, true)
+}
+
+/// [`step_ms`] with the optimiser's fused update on or off
+/// ([`Optimizer::set_fused`]: off, every parameter is updated op by op).
+fn step_ms_with(
+    a: &Args,
+    d: &Distiller,
+    b: &Batch,
+    cached: bool,
+    autocast: bool,
+    fused: bool,
+) -> Result<f64> {
     let device = d.device();
     let teacher = if cached {
         d.teacher_outputs(&b.tcp_input())?
@@ -140,11 +158,25 @@ fn step_ms(a: &Args, d: &Distiller, b: &Batch, cached: bool, autocast: bool) -> 
         None
     };
     let mut opt = Optimizer::new(d.parameters(), OptimConfig::default())?;
+    opt.set_fused(fused);
     let lr = opt.config().lr;
     median_ms(device, a.iters, a.warmup, || {
         opt.zero_grad();
         let out = tch::autocast(autocast, || d.loss(b, teacher.as_ref(), true))?;
         out.objective.total.backward();
+        opt.step(lr)?;
+        Ok(())
+    })
+}
+
+/// Median ms of the Adam update alone (`Optimizer::step` over every
+/// parameter of `d`, gradients from one backward), fused or op by op.
+fn adam_ms(a: &Args, d: &Distiller, b: &Batch, fused: bool) -> Result<f64> {
+    let mut opt = Optimizer::new(d.parameters(), OptimConfig::default())?;
+    opt.set_fused(fused);
+    let lr = opt.config().lr;
+    d.loss(b, None, true)?.objective.total.backward();
+    median_ms(d.device(), a.iters, a.warmup, || {
         opt.step(lr)?;
         Ok(())
     })
@@ -201,6 +233,8 @@ pub fn run(a: Args) -> Result<()> {
         tch::manual_seed(0);
         let d = Distiller::plain(TcpModel::new(&cfg, device)?)?;
         let fp32 = per(step_ms(&a, &d, &b, false, false)?);
+        let ops_adam = per(step_ms_with(&a, &d, &b, false, false, false)?);
+        let adam = [adam_ms(&a, &d, &b, true)?, adam_ms(&a, &d, &b, false)?];
         let bf16 = if has_autocast {
             Some(per(step_ms(&a, &d, &b, false, true)?))
         } else {
@@ -215,15 +249,18 @@ pub fn run(a: Args) -> Result<()> {
         let row = PresetRow {
             preset: p.name().into(),
             ours_fp32_ms: fp32,
+            ours_fp32_ops_adam_ms: ops_adam,
+            adam_step_ms: adam,
             ours_bf16_ms: bf16,
             torch_fp32_ms: torch.map(|t| t.0),
             torch_standin_fp32_ms: torch.map(|t| t.1),
         };
         let f = |x: Option<f64>| x.map_or("n/a".to_string(), |v| format!("{v:.1}"));
         println!(
-            "  {:<10} ours fp32 {:>8.1}  ours bf16 {:>8}  torch fp32 {:>8} (stand-in loss {:>8})  ours/torch {}",
+            "  {:<10} ours fp32 {:>8.1} (op-by-op Adam {:>8.1})  ours bf16 {:>8}  torch fp32 {:>8} (stand-in loss {:>8})  ours/torch {}",
             row.preset,
             row.ours_fp32_ms,
+            row.ours_fp32_ops_adam_ms,
             f(row.ours_bf16_ms),
             f(row.torch_fp32_ms),
             f(row.torch_standin_fp32_ms),
@@ -231,6 +268,10 @@ pub fn run(a: Args) -> Result<()> {
                 "{:.2} (goal <= 1.0)",
                 fp32 / t
             ))
+        );
+        println!(
+            "  {:<10} Adam update alone, ms per step: fused {:.1}, op by op {:.1}",
+            "", row.adam_step_ms[0], row.adam_step_ms[1]
         );
         rows.push(row);
     }

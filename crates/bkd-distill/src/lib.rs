@@ -27,6 +27,7 @@
 //! Evaluating a trained model is `bkd-eval`'s, the experiment runner
 //! `bkd-experiment`'s; the engine knows neither, nor the simulator.
 
+mod adam_fused;
 pub mod build;
 pub mod cache;
 pub mod config;

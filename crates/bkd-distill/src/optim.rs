@@ -49,7 +49,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::{Error, Result};
+use crate::{Error, Result, adam_fused};
 
 pub use crate::optim_groups::{
     GroupOptimConfig, GroupSchedule, GroupSettings, PLANKD_IB, ParamGroup,
@@ -180,6 +180,85 @@ struct ParamState {
     step: i64,
 }
 
+/// One parameter's update at its t-th step: the group's settings and
+/// learning rate, as the op-by-op path and the fused pass both use them.
+struct Update {
+    kind: OptimKind,
+    lr: f64,
+    wd: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    bias_correction1: f64,
+    bias_correction2_sqrt: f64,
+}
+
+impl Update {
+    fn of(g: &GroupSettings, lr: f64, step: i64) -> Self {
+        let [beta1, beta2] = g.betas;
+        let t = step as f64;
+        Update {
+            kind: g.kind,
+            lr,
+            wd: g.weight_decay,
+            beta1,
+            beta2,
+            eps: g.eps,
+            bias_correction1: 1.0 - beta1.powf(t),
+            bias_correction2_sqrt: (1.0 - beta2.powf(t)).powf(0.5),
+        }
+    }
+
+    /// The scalars of [`adam_fused::step`], rounded to f32 as libtorch
+    /// rounds a `Scalar` for an f32 tensor.
+    fn scalars(&self) -> adam_fused::Scalars {
+        let decay = self.wd != 0.0;
+        adam_fused::Scalars {
+            decoupled: (decay && self.kind == OptimKind::Adamw)
+                .then_some((1.0 - self.lr * self.wd) as f32),
+            l2: (decay && self.kind == OptimKind::Adam).then_some(self.wd as f32),
+            one_minus_beta1: (1.0 - self.beta1) as f32,
+            beta2: self.beta2 as f32,
+            one_minus_beta2: (1.0 - self.beta2) as f32,
+            bias_correction2_sqrt: self.bias_correction2_sqrt as f32,
+            eps: self.eps as f32,
+            neg_step_size: (-(self.lr / self.bias_correction1)) as f32,
+        }
+    }
+
+    /// PyTorch's single-tensor update, op for op (the module docs).
+    fn by_ops(&self, p: &mut ParamState, grad: Tensor) -> Result<()> {
+        let grad = if self.wd != 0.0 {
+            match self.kind {
+                OptimKind::Adamw => {
+                    let _ = p.param.f_mul_scalar_(1.0 - self.lr * self.wd)?;
+                    grad
+                }
+                OptimKind::Adam => grad.f_add(&p.param.f_mul_scalar(self.wd)?)?,
+            }
+        } else {
+            grad
+        };
+        let _ = p.exp_avg.f_lerp_(&grad, 1.0 - self.beta1)?;
+        // v·β₂ + 1·((1 − β₂)·g)·g: the same products as PyTorch's
+        // addcmul_(g, g, value = 1 − β₂).
+        let _ = p.exp_avg_sq.f_mul_scalar_(self.beta2)?;
+        let _ = p
+            .exp_avg_sq
+            .f_addcmul_(&grad.f_mul_scalar(1.0 - self.beta2)?, &grad)?;
+        let step_size = self.lr / self.bias_correction1;
+        let mut denom = p
+            .exp_avg_sq
+            .f_sqrt()?
+            .f_div_scalar(self.bias_correction2_sqrt)?;
+        let _ = denom.f_add_scalar_(self.eps)?;
+        let _ = p
+            .param
+            .f_addcdiv_(&p.exp_avg.f_mul_scalar(-step_size)?, &denom)?;
+        Ok(())
+    }
+}
+
 /// Key of the update counter in [`Optimizer::state_tensors`].
 pub const STEPS_KEY: &str = "optimizer.steps";
 
@@ -190,6 +269,11 @@ pub struct Optimizer {
     groups: [GroupSettings; 3],
     params: Vec<ParamState>,
     steps: i64,
+    /// Whether [`adam_fused`] updates the tensors it applies to.
+    fused: bool,
+    /// The fused update's buffer for √v (as large as the largest parameter
+    /// it updated; not state: never saved).
+    scratch: Option<Tensor>,
 }
 
 impl Optimizer {
@@ -234,7 +318,17 @@ impl Optimizer {
             groups,
             params: out,
             steps: 0,
+            fused: true,
+            scratch: None,
         })
+    }
+
+    /// Whether the update runs as one fused pass per parameter where it
+    /// applies (contiguous f32 CPU tensors; the default) or op by op
+    /// everywhere. Both give the same bits (`optim_tests.rs`); the switch is
+    /// for that test and for `bkd bench train`.
+    pub fn set_fused(&mut self, on: bool) {
+        self.fused = on;
     }
 
     /// The settings.
@@ -430,6 +524,8 @@ impl Optimizer {
         }
         let lrs = ParamGroup::ALL.map(|g| self.group_lr(g, lr));
         let groups = self.groups;
+        let fused = self.fused;
+        let scratch = &mut self.scratch;
         tch::no_grad(|| -> Result<()> {
             for p in &mut self.params {
                 let grad = p.param.grad();
@@ -437,38 +533,18 @@ impl Optimizer {
                     continue;
                 }
                 let g = &groups[p.group as usize];
-                let lr = lrs[p.group as usize];
-                let [beta1, beta2] = g.betas;
-                let (wd, eps, kind) = (g.weight_decay, g.eps, g.kind);
                 p.step += 1;
-                let grad = if wd != 0.0 {
-                    match kind {
-                        OptimKind::Adamw => {
-                            let _ = p.param.f_mul_scalar_(1.0 - lr * wd)?;
-                            grad
-                        }
-                        OptimKind::Adam => grad.f_add(&p.param.f_mul_scalar(wd)?)?,
+                let u = Update::of(g, lrs[p.group as usize], p.step);
+                if fused && adam_fused::applies(&p.param, &grad, &p.exp_avg, &p.exp_avg_sq) {
+                    let n = p.param.numel() as i64;
+                    if scratch.as_ref().is_none_or(|t| t.numel() < n as usize) {
+                        *scratch = Some(Tensor::f_empty([n], (Kind::Float, tch::Device::Cpu))?);
                     }
+                    let r = scratch.as_ref().expect("scratch set above");
+                    adam_fused::step(&p.param, &grad, &p.exp_avg, &p.exp_avg_sq, r, u.scalars())?;
                 } else {
-                    grad
-                };
-                let _ = p.exp_avg.f_lerp_(&grad, 1.0 - beta1)?;
-                // v·β₂ + 1·((1 − β₂)·g)·g: the same products as PyTorch's
-                // addcmul_(g, g, value = 1 − β₂).
-                let _ = p.exp_avg_sq.f_mul_scalar_(beta2)?;
-                let _ = p
-                    .exp_avg_sq
-                    .f_addcmul_(&grad.f_mul_scalar(1.0 - beta2)?, &grad)?;
-                let t = p.step as f64;
-                let bias_correction1 = 1.0 - beta1.powf(t);
-                let bias_correction2 = 1.0 - beta2.powf(t);
-                let step_size = lr / bias_correction1;
-                let bias_correction2_sqrt = bias_correction2.powf(0.5);
-                let mut denom = p.exp_avg_sq.f_sqrt()?.f_div_scalar(bias_correction2_sqrt)?;
-                let _ = denom.f_add_scalar_(eps)?;
-                let _ = p
-                    .param
-                    .f_addcdiv_(&p.exp_avg.f_mul_scalar(-step_size)?, &denom)?;
+                    u.by_ops(p, grad)?;
+                }
             }
             Ok(())
         })?;
@@ -571,224 +647,5 @@ impl Optimizer {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-    use tch::Device;
-
-    /// A leaf tensor with gradients on (shared with `optim_groups`' tests).
-    pub(crate) fn param(v: &[f32]) -> Tensor {
-        Tensor::from_slice(v).set_requires_grad(true)
-    }
-
-    /// Sets `p`'s gradient to `g`.
-    pub(crate) fn set_grad(p: &Tensor, g: &[f32]) {
-        // d/dp of sum(p * g) is g.
-        let mut q = p.shallow_clone();
-        q.zero_grad();
-        (p * Tensor::from_slice(g)).sum(Kind::Float).backward();
-    }
-
-    #[test]
-    fn first_adam_step_by_hand() {
-        // t = 1: m = (1-β1) g, v = (1-β2) g², m̂ = g, v̂ = g²,
-        // θ ← θ − η g / (|g| + ε) with g already holding λθ.
-        let p = param(&[1.0, -2.0]);
-        let cfg = OptimConfig {
-            lr: 0.1,
-            weight_decay: 0.5,
-            ..Default::default()
-        };
-        let mut o = Optimizer::new(vec![("p".into(), p.shallow_clone())], cfg).unwrap();
-        set_grad(&p, &[0.5, 0.25]);
-        o.step(0.1).unwrap();
-        let g: [f64; 2] = [0.5 + 0.5 * 1.0, 0.25 + 0.5 * -2.0];
-        let want = [
-            1.0 - 0.1 * g[0] / (g[0].abs() + 1e-8),
-            -2.0 - 0.1 * g[1] / (g[1].abs() + 1e-8),
-        ];
-        let got = Vec::<f32>::try_from(&p).unwrap();
-        for (a, b) in got.iter().zip(want) {
-            assert!((f64::from(*a) - b).abs() < 1e-6, "{got:?} vs {want:?}");
-        }
-        assert_eq!(o.steps(), 1);
-    }
-
-    #[test]
-    fn adamw_decays_the_weight_not_the_gradient() {
-        let p = param(&[2.0]);
-        let cfg = OptimConfig {
-            kind: OptimKind::Adamw,
-            weight_decay: 0.5,
-            ..Default::default()
-        };
-        let mut o = Optimizer::new(vec![("p".into(), p.shallow_clone())], cfg).unwrap();
-        set_grad(&p, &[1.0]);
-        o.step(0.1).unwrap();
-        // θ·(1 − 0.05) − 0.1·1/(1 + ε)
-        let want = 2.0 * 0.95 - 0.1 / (1.0 + 1e-8);
-        assert!((p.double_value(&[0]) - want).abs() < 1e-6);
-    }
-
-    #[test]
-    fn params_without_grad_are_skipped() {
-        let a = param(&[1.0]);
-        let b = param(&[3.0]);
-        let mut o = Optimizer::new(
-            vec![
-                ("a".into(), a.shallow_clone()),
-                ("b".into(), b.shallow_clone()),
-            ],
-            OptimConfig::default(),
-        )
-        .unwrap();
-        set_grad(&a, &[1.0]);
-        o.step(1e-2).unwrap();
-        assert_eq!(b.double_value(&[0]), 3.0);
-        assert_ne!(a.double_value(&[0]), 1.0);
-        let st: BTreeMap<_, _> = o.state_tensors().into_iter().collect();
-        assert_eq!(st["step.a"].int64_value(&[]), 1);
-        assert_eq!(st["step.b"].int64_value(&[]), 0);
-    }
-
-    #[test]
-    fn rejects_bad_params_and_config() {
-        let a = param(&[1.0]);
-        let e = Optimizer::new(
-            vec![
-                ("a".into(), a.shallow_clone()),
-                ("a".into(), a.shallow_clone()),
-            ],
-            OptimConfig::default(),
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("'a' given twice"), "{e}");
-        let frozen = Tensor::from_slice(&[1.0f32]);
-        let e = Optimizer::new(vec![("t".into(), frozen)], OptimConfig::default()).unwrap_err();
-        assert!(e.to_string().contains("'t' does not require grad"), "{e}");
-        let cfg = OptimConfig {
-            betas: [0.9, 1.0],
-            ..Default::default()
-        };
-        assert!(
-            cfg.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("optim.betas")
-        );
-        let cfg: std::result::Result<OptimConfig, _> = toml::from_str("lr = 1e-3\nmomentum = 0.9");
-        assert!(cfg.is_err());
-        let cfg: OptimConfig = toml::from_str("kind = \"adamw\"\nlr = 1e-3").unwrap();
-        assert_eq!(cfg.kind, OptimKind::Adamw);
-        assert_eq!(cfg.weight_decay, 1e-7);
-    }
-
-    #[test]
-    fn clip_and_norm_follow_pytorch() {
-        let a = param(&[0.0, 0.0]);
-        let b = param(&[0.0]);
-        let mut o = Optimizer::new(
-            vec![
-                ("a".into(), a.shallow_clone()),
-                ("b".into(), b.shallow_clone()),
-            ],
-            OptimConfig::default(),
-        )
-        .unwrap();
-        set_grad(&a, &[3.0, 0.0]);
-        set_grad(&b, &[4.0]);
-        assert!((o.grad_norm().unwrap() - 5.0).abs() < 1e-6);
-        let before = o.clip_grad_norm(1.0).unwrap();
-        assert!((before - 5.0).abs() < 1e-6);
-        let coef = 1.0 / (5.0 + 1e-6);
-        assert!((a.grad().double_value(&[0]) - 3.0 * coef).abs() < 1e-6);
-        assert!((o.grad_norm().unwrap() - 1.0).abs() < 1e-5);
-        // Below the limit: unchanged (coefficient clamped to 1).
-        let n = o.clip_grad_norm(10.0).unwrap();
-        assert!((o.grad_norm().unwrap() - n).abs() < 1e-7);
-        assert!(o.grads_finite().unwrap());
-        set_grad(&b, &[f32::NAN]);
-        assert!(!o.grads_finite().unwrap());
-        assert_eq!(o.non_finite_grads().unwrap(), vec!["b".to_string()]);
-        assert!(o.grad_norm().unwrap().is_nan());
-    }
-
-    #[test]
-    fn state_round_trip_continues_identically() {
-        let make = || {
-            let p = Tensor::from_slice(&[0.5f32, -1.5, 2.0]).set_requires_grad(true);
-            let o = Optimizer::new(
-                vec![("w".into(), p.shallow_clone())],
-                OptimConfig::default(),
-            )
-            .unwrap();
-            (p, o)
-        };
-        let grads = [
-            [0.1f32, -0.2, 0.3],
-            [0.3, 0.1, -0.5],
-            [-0.2, 0.4, 0.1],
-            [0.05, 0.0, 0.2],
-        ];
-        let (p1, mut o1) = make();
-        for g in &grads {
-            set_grad(&p1, g);
-            o1.step(1e-2).unwrap();
-        }
-        let (p2, mut o2) = make();
-        for g in &grads[..2] {
-            set_grad(&p2, g);
-            o2.step(1e-2).unwrap();
-        }
-        let saved: Vec<(String, Tensor)> = o2
-            .state_tensors()
-            .into_iter()
-            .map(|(k, t)| (k, t.copy()))
-            .collect();
-        let w = p2.copy();
-        let (p3, mut o3) = make();
-        tch::no_grad(|| p3.shallow_clone().copy_(&w));
-        o3.load_state_tensors(saved).unwrap();
-        assert_eq!(o3.steps(), 2);
-        for g in &grads[2..] {
-            set_grad(&p3, g);
-            o3.step(1e-2).unwrap();
-        }
-        assert!(p1.equal(&p3), "{p1} vs {p3}");
-    }
-
-    #[test]
-    fn load_is_strict() {
-        let p = Tensor::zeros([2, 3], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        let mut o = Optimizer::new(vec![("w".into(), p)], OptimConfig::default()).unwrap();
-        let mut st = o.state_tensors();
-        st.retain(|(k, _)| k != "exp_avg_sq.w");
-        st.push((
-            "exp_avg.w".into(),
-            Tensor::zeros([3, 2], (Kind::Float, Device::Cpu)),
-        ));
-        st.push((
-            "exp_avg.v".into(),
-            Tensor::zeros([1], (Kind::Float, Device::Cpu)),
-        ));
-        let e = o.load_state_tensors(st).unwrap_err().to_string();
-        for needle in [
-            "missing 'exp_avg_sq.w'",
-            "'exp_avg.w' has shape [3, 2]",
-            "unexpected 'exp_avg.v'",
-        ] {
-            assert!(e.contains(needle), "{needle} not in {e}");
-        }
-    }
-
-    #[test]
-    fn accumulation_counts_micro_batches() {
-        let mut a = Accumulation::new(3);
-        assert!((a.loss_scale() - 1.0 / 3.0).abs() < 1e-15);
-        let steps: Vec<bool> = (0..6).map(|_| a.micro_step()).collect();
-        assert_eq!(steps, [false, false, true, false, false, true]);
-        a.micro_step();
-        assert_eq!(a.pending(), 1);
-        a.reset();
-        assert_eq!(a.pending(), 0);
-    }
-}
+#[path = "optim_tests.rs"]
+pub(crate) mod tests;

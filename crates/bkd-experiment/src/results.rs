@@ -240,7 +240,9 @@ pub fn seed_se(a: &Row, b: &Row) -> Option<f64> {
 fn verdict(a: &str, b: &str, diff: f64, se: Option<f64>, seed: Option<f64>) -> String {
     let seeds = |s: String| match seed {
         None => s,
-        Some(x) if diff.abs() > 2.0 * x => format!("{s}, and beyond 2 seed SE ({:.1}) too", 2.0 * x),
+        Some(x) if diff.abs() > 2.0 * x => {
+            format!("{s}, and beyond 2 seed SE ({:.1}) too", 2.0 * x)
+        }
         Some(x) => format!(
             "{s}, but within 2 seed SE ({:.1}): the seeds do not settle it",
             2.0 * x

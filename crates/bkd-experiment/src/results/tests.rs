@@ -310,11 +310,17 @@ fn verdict_calls_within_noise() {
     assert!(verdict("a", "b", 1.0, Some(1.0), None).contains("within"));
     assert!(verdict("a", "b", -3.0, Some(1.0), None).starts_with("b ahead"));
     let v = verdict("a", "b", 3.0, Some(1.0), Some(2.0));
-    assert!(v.starts_with("a ahead") && v.contains("do not settle"), "{v}");
+    assert!(
+        v.starts_with("a ahead") && v.contains("do not settle"),
+        "{v}"
+    );
     let v = verdict("a", "b", 3.0, Some(1.0), Some(1.0));
     assert!(v.contains("beyond 2 seed SE (2.0) too"), "{v}");
     let v = verdict("a", "b", 1.0, Some(1.0), Some(0.1));
-    assert!(v.contains("within the per-route noise"), "route SE decides: {v}");
+    assert!(
+        v.contains("within the per-route noise"),
+        "route SE decides: {v}"
+    );
 }
 
 /// A row of `variant` over `seeds` (each a list of per-route DS).
@@ -344,7 +350,11 @@ fn noise_row(variant: Variant, teacher: bool, seeds: &[&[f64]]) -> Row {
         })
         .collect();
     let refs: Vec<&CellRecord> = cells.iter().collect();
-    let size = if teacher { Preset::Tcp26m } else { Preset::Tcp5m };
+    let size = if teacher {
+        Preset::Tcp26m
+    } else {
+        Preset::Tcp5m
+    };
     row(size, variant, teacher, &refs).unwrap()
 }
 
@@ -371,14 +381,30 @@ fn noise_table_pairs_routes_and_gives_the_seed_se() {
     let sd_b = ((51.0f64 - 55.666_666_666_666_67).powi(2) * 2.0).sqrt();
     let want = (50.0 / 2.0 + sd_b * sd_b / 2.0).sqrt();
     assert!((s - want).abs() < 1e-9, "{s} vs {want}");
-    assert_eq!(seed_se(&teacher, &none), None, "one teacher seed: no seed SE");
+    assert_eq!(
+        seed_se(&teacher, &none),
+        None,
+        "one teacher seed: no seed SE"
+    );
     let rows = vec![teacher, none, bkd];
     let md = noise_markdown(&rows, &[Preset::Tcp5m]);
     let lines: Vec<&str> = md.lines().filter(|l| l.starts_with("| tcp-5.4m")).collect();
     assert_eq!(lines.len(), 2, "teacher − none and bucketkd − none: {md}");
-    assert!(lines[0].contains("teacher − none | +35.0 |"), "{}", lines[0]);
+    assert!(
+        lines[0].contains("teacher − none | +35.0 |"),
+        "{}",
+        lines[0]
+    );
     assert!(lines[0].contains("| - | 3 |"), "no seed SE: {}", lines[0]);
-    assert!(lines[1].contains("bucketkd − none | +10.7 | 0.2 | 6.8 | 3 |"), "{}", lines[1]);
+    assert!(
+        lines[1].contains("bucketkd − none | +10.7 | 0.2 | 6.8 | 3 |"),
+        "{}",
+        lines[1]
+    );
     assert!(lines[1].contains("do not settle"), "{}", lines[1]);
-    assert_eq!(noise_markdown(&rows[..1], &[Preset::Tcp5m]), "", "no pair: no section");
+    assert_eq!(
+        noise_markdown(&rows[..1], &[Preset::Tcp5m]),
+        "",
+        "no pair: no section"
+    );
 }
