@@ -79,10 +79,12 @@ pub struct Args {
 struct PresetRow {
     preset: String,
     ours_fp32_ms: f64,
-    /// The same step with every parameter's Adam update op by op.
-    ours_fp32_ops_adam_ms: f64,
-    /// The Adam update alone, fused / op by op, ms per step (not per sample).
-    adam_step_ms: [f64; 2],
+    /// The same step with every parameter's Adam update op by op (CPU
+    /// only: elsewhere the update is op by op anyway).
+    ours_fp32_ops_adam_ms: Option<f64>,
+    /// The Adam update alone, fused / op by op, ms per step (not per
+    /// sample; CPU only).
+    adam_step_ms: Option<[f64; 2]>,
     ours_bf16_ms: Option<f64>,
     /// PyTorch eager with TCP's objective.
     torch_fp32_ms: Option<f64>,
@@ -233,8 +235,14 @@ pub fn run(a: Args) -> Result<()> {
         tch::manual_seed(0);
         let d = Distiller::plain(TcpModel::new(&cfg, device)?)?;
         let fp32 = per(step_ms(&a, &d, &b, false, false)?);
-        let ops_adam = per(step_ms_with(&a, &d, &b, false, false, false)?);
-        let adam = [adam_ms(&a, &d, &b, true)?, adam_ms(&a, &d, &b, false)?];
+        let (ops_adam, adam) = if device == Device::Cpu {
+            (
+                Some(per(step_ms_with(&a, &d, &b, false, false, false)?)),
+                Some([adam_ms(&a, &d, &b, true)?, adam_ms(&a, &d, &b, false)?]),
+            )
+        } else {
+            (None, None)
+        };
         let bf16 = if has_autocast {
             Some(per(step_ms(&a, &d, &b, false, true)?))
         } else {
@@ -257,10 +265,10 @@ pub fn run(a: Args) -> Result<()> {
         };
         let f = |x: Option<f64>| x.map_or("n/a".to_string(), |v| format!("{v:.1}"));
         println!(
-            "  {:<10} ours fp32 {:>8.1} (op-by-op Adam {:>8.1})  ours bf16 {:>8}  torch fp32 {:>8} (stand-in loss {:>8})  ours/torch {}",
+            "  {:<10} ours fp32 {:>8.1} (op-by-op Adam {:>8})  ours bf16 {:>8}  torch fp32 {:>8} (stand-in loss {:>8})  ours/torch {}",
             row.preset,
             row.ours_fp32_ms,
-            row.ours_fp32_ops_adam_ms,
+            f(row.ours_fp32_ops_adam_ms),
             f(row.ours_bf16_ms),
             f(row.torch_fp32_ms),
             f(row.torch_standin_fp32_ms),
@@ -269,10 +277,12 @@ pub fn run(a: Args) -> Result<()> {
                 fp32 / t
             ))
         );
-        println!(
-            "  {:<10} Adam update alone, ms per step: fused {:.1}, op by op {:.1}",
-            "", row.adam_step_ms[0], row.adam_step_ms[1]
-        );
+        if let Some([fused, ops]) = row.adam_step_ms {
+            println!(
+                "  {:<10} Adam update alone, ms per step: fused {fused:.1}, op by op {ops:.1}",
+                ""
+            );
+        }
         rows.push(row);
     }
     if !has_autocast {
