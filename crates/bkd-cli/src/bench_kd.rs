@@ -248,10 +248,13 @@ struct Report {
     kd_cached_bf16_ms: f64,
     /// `[kd.attention] pool_stride = 2`, the cheaper BEV encoder.
     kd_cached_pool2_ms: f64,
+    /// Both cheaper options at once: bf16 BEV convolutions, pool stride 2.
+    kd_cached_bf16_pool2_ms: f64,
     kd_live_f32_ms: f64,
     ratio_cached_f32: f64,
     ratio_cached_bf16: f64,
     ratio_cached_pool2: f64,
+    ratio_cached_bf16_pool2: f64,
     ratio_live_f32: f64,
 }
 
@@ -346,6 +349,7 @@ pub fn run(a: Args) -> Result<()> {
     drop(d32);
     let cached_bf16 = step_ms(&kd(Precision::Bf16, 1)?, true)?;
     let cached_pool2 = step_ms(&kd(Precision::F32, 2)?, true)?;
+    let cached_bf16_pool2 = step_ms(&kd(Precision::Bf16, 2)?, true)?;
     let r = Report {
         device: format!("{device:?}"),
         batch: a.batch,
@@ -355,10 +359,12 @@ pub fn run(a: Args) -> Result<()> {
         kd_cached_f32_ms: cached_f32,
         kd_cached_bf16_ms: cached_bf16,
         kd_cached_pool2_ms: cached_pool2,
+        kd_cached_bf16_pool2_ms: cached_bf16_pool2,
         kd_live_f32_ms: live_f32,
         ratio_cached_f32: cached_f32 / student_ms,
         ratio_cached_bf16: cached_bf16 / student_ms,
         ratio_cached_pool2: cached_pool2 / student_ms,
+        ratio_cached_bf16_pool2: cached_bf16_pool2 / student_ms,
         ratio_live_f32: live_f32 / student_ms,
     };
     let verdict = |x: f64| if x <= 1.15 { "met" } else { "NOT met" };
@@ -387,6 +393,12 @@ pub fn run(a: Args) -> Result<()> {
         cached_pool2,
         r.ratio_cached_pool2,
         verdict(r.ratio_cached_pool2)
+    );
+    println!(
+        "  bucketkd, cached teacher, bf16 BEV, pool stride 2:    {:9.1} ms  x{:.3} (goal <= 1.15: {}; not the paper's encoder)",
+        cached_bf16_pool2,
+        r.ratio_cached_bf16_pool2,
+        verdict(r.ratio_cached_bf16_pool2)
     );
     println!(
         "  bucketkd, live {} teacher, f32:                {:9.1} ms  x{:.3}",
