@@ -16,6 +16,18 @@ pub(crate) fn set_grad(p: &Tensor, g: &[f32]) {
     (p * Tensor::from_slice(g)).sum(Kind::Float).backward();
 }
 
+/// An optimiser over `params` (shallow clones, by name) with `cfg`.
+fn over(params: &[(&str, &Tensor)], cfg: OptimConfig) -> Optimizer {
+    Optimizer::new(
+        params
+            .iter()
+            .map(|(n, t)| (n.to_string(), t.shallow_clone()))
+            .collect(),
+        cfg,
+    )
+    .unwrap()
+}
+
 #[test]
 fn first_adam_step_by_hand() {
     // t = 1: m = (1-β1) g, v = (1-β2) g², m̂ = g, v̂ = g²,
@@ -61,14 +73,7 @@ fn adamw_decays_the_weight_not_the_gradient() {
 fn params_without_grad_are_skipped() {
     let a = param(&[1.0]);
     let b = param(&[3.0]);
-    let mut o = Optimizer::new(
-        vec![
-            ("a".into(), a.shallow_clone()),
-            ("b".into(), b.shallow_clone()),
-        ],
-        OptimConfig::default(),
-    )
-    .unwrap();
+    let mut o = over(&[("a", &a), ("b", &b)], OptimConfig::default());
     set_grad(&a, &[1.0]);
     o.step(1e-2).unwrap();
     assert_eq!(b.double_value(&[0]), 3.0);
@@ -114,14 +119,7 @@ fn rejects_bad_params_and_config() {
 fn clip_and_norm_follow_pytorch() {
     let a = param(&[0.0, 0.0]);
     let b = param(&[0.0]);
-    let mut o = Optimizer::new(
-        vec![
-            ("a".into(), a.shallow_clone()),
-            ("b".into(), b.shallow_clone()),
-        ],
-        OptimConfig::default(),
-    )
-    .unwrap();
+    let mut o = over(&[("a", &a), ("b", &b)], OptimConfig::default());
     set_grad(&a, &[3.0, 0.0]);
     set_grad(&b, &[4.0]);
     assert!((o.grad_norm().unwrap() - 5.0).abs() < 1e-6);
@@ -256,14 +254,8 @@ fn fused_update_is_the_op_by_op_update_bit_for_bit() {
                 .enumerate()
                 .map(|(k, t)| (format!("p{k}"), t.copy().set_requires_grad(true)))
                 .collect();
-            let mut opt = Optimizer::new(
-                params
-                    .iter()
-                    .map(|(n, t)| (n.clone(), t.shallow_clone()))
-                    .collect(),
-                cfg.clone(),
-            )
-            .unwrap();
+            let named: Vec<(&str, &Tensor)> = params.iter().map(|(n, t)| (n.as_str(), t)).collect();
+            let mut opt = over(&named, cfg.clone());
             opt.set_fused(fused);
             for (step, gs) in grads.iter().enumerate() {
                 for ((_, p), g) in params.iter().zip(gs) {
@@ -299,14 +291,7 @@ fn fused_update_falls_back_and_bumps_the_version() {
     let strided = base.copy().tr().set_requires_grad(true);
     assert!(!strided.is_contiguous());
     let flat = Tensor::randn([24], (Kind::Float, Device::Cpu)).set_requires_grad(true);
-    let mut opt = Optimizer::new(
-        vec![
-            ("t".into(), strided.shallow_clone()),
-            ("f".into(), flat.shallow_clone()),
-        ],
-        OptimConfig::default(),
-    )
-    .unwrap();
+    let mut opt = over(&[("t", &strided), ("f", &flat)], OptimConfig::default());
     let before = flat.copy();
     let out = (&strided * 2.0).sum(Kind::Float) + (&flat * &flat).sum(Kind::Float);
     out.backward();
@@ -316,11 +301,7 @@ fn fused_update_falls_back_and_bumps_the_version() {
     assert!(!flat.equal(&before), "updated");
     // The strided one went op by op: as an optimiser that never fuses.
     let again = base.copy().tr().set_requires_grad(true);
-    let mut ops = Optimizer::new(
-        vec![("t".into(), again.shallow_clone())],
-        OptimConfig::default(),
-    )
-    .unwrap();
+    let mut ops = over(&[("t", &again)], OptimConfig::default());
     ops.set_fused(false);
     (&again * 2.0).sum(Kind::Float).backward();
     ops.step(1e-2).unwrap();

@@ -12,6 +12,24 @@ fn mean_std_and_standard_error() {
     assert!((standard_error(&[1.0, 2.0, 3.0]).unwrap() - 1.0 / 3f64.sqrt()).abs() < 1e-12);
 }
 
+/// Route scores with ids 0, 1, … of (scenario type, DS).
+fn scores(routes: &[(&str, f64)]) -> Vec<super::super::RouteScore> {
+    routes
+        .iter()
+        .enumerate()
+        .map(|(k, (t, d))| super::super::RouteScore {
+            id: k,
+            scenario: (*t).into(),
+            seed: None,
+            driving_score: *d,
+            route_completion: None,
+            infraction_penalty: None,
+            success: None,
+            error: None,
+        })
+        .collect()
+}
+
 fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)]) -> CellRecord {
     CellRecord {
         id: id.into(),
@@ -35,20 +53,7 @@ fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)
             success_rate: 0.0,
             collisions_per_km: 0.0,
             infractions_per_km: 0.0,
-            routes: routes
-                .iter()
-                .enumerate()
-                .map(|(k, (t, d))| super::super::RouteScore {
-                    id: k,
-                    scenario: (*t).into(),
-                    seed: None,
-                    driving_score: *d,
-                    route_completion: None,
-                    infraction_penalty: None,
-                    success: None,
-                    error: None,
-                })
-                .collect(),
+            routes: scores(routes),
             open_loop_l2: Some(1.0),
             open_loop_l2_horizons: horizons,
             open_loop_samples: 1,
@@ -332,20 +337,8 @@ fn noise_row(variant: Variant, teacher: bool, seeds: &[&[f64]]) -> Row {
             let mut c = record(&format!("c{s}"), s as u64, None, &[]);
             let m = c.metrics.as_mut().unwrap();
             m.driving_score = ds.iter().sum::<f64>() / ds.len() as f64;
-            m.routes = ds
-                .iter()
-                .enumerate()
-                .map(|(k, d)| super::super::RouteScore {
-                    id: k,
-                    scenario: "X".into(),
-                    seed: None,
-                    driving_score: *d,
-                    route_completion: None,
-                    infraction_penalty: None,
-                    success: None,
-                    error: None,
-                })
-                .collect();
+            let typed: Vec<(&str, f64)> = ds.iter().map(|&d| ("X", d)).collect();
+            m.routes = scores(&typed);
             c
         })
         .collect();
