@@ -10,11 +10,13 @@
 //! this reads it 8 times and writes it 5, into one scratch buffer, on the
 //! calling thread (memory-bound work; a second thread of ours would compete
 //! with libtorch's OpenMP threads, which spin for a while after each of its
-//! ops, and was slower on two cores than one). Per element, the scalars rounded to
-//! f32 as libtorch rounds a `Scalar` for an f32 tensor, fma where
-//! libtorch's kernels fuse (its `lerp_` and `addcmul_`, measured by that
-//! test), and the square root libtorch's own (its f32 `sqrt` is not the
-//! correctly rounded one: MKL's vector math):
+//! ops, and was slower on two cores than one). Per element, the scalars
+//! rounded to f32 as libtorch rounds a `Scalar` for an f32 tensor, fma where
+//! libtorch's kernels fuse (its `lerp_` and `addcmul_`, found by comparing
+//! them with both forms and held by that test), and the square root
+//! libtorch's own: its f32 `sqrt` on the CPU is not always the correctly
+//! rounded root (`f32::sqrt`); about one value in six differed in the last
+//! bit when this was written:
 //!
 //! ```text
 //! pass 1   AdamW: θ ← θ·(1 − η·λ)         Adam: g ← g + (θ·λ)
