@@ -3,13 +3,13 @@
 //! closed loop), with the run config each model cell resolves to.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use bkd_distill::config::RunConfig;
 use bkd_distill::train::files;
 use bkd_tcp::TcpConfig;
 use tch::Device;
 
+use crate::clock::CellClock;
 use crate::keys::{CellKeys, Teacher, data_key, read_key, write_key};
 use crate::plan::{self, Cell, CellKind};
 use crate::training::train_run;
@@ -25,7 +25,7 @@ pub(crate) fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
     if let Some(r) = ctx.current(id, &key)? {
         return Ok(r);
     }
-    let started = Instant::now();
+    let clock = CellClock::start(out, id, &key);
     (ctx.log)(&format!("[{id}] recording clips and fixing the route set"));
     let (train_set, val_set) = clip_sets(cfg);
     data::check_clips_disjoint(&train_set, &val_set)?;
@@ -105,7 +105,8 @@ pub(crate) fn data_cell(ctx: &mut Ctx, id: &str) -> Result<CellRecord> {
         train: None,
         metrics: None,
         selection: None,
-        seconds: started.elapsed().as_secs_f64(),
+        seconds: clock.seconds(),
+        invocations: clock.invocations(),
     };
     write_record(out, &rec)?;
     ctx.executed.push(id.into());
@@ -251,7 +252,7 @@ pub(crate) fn model_cell(
     if let Some(r) = ctx.current(&cell.id, &keys.cell)? {
         return Ok(r);
     }
-    let started = Instant::now();
+    let clock = CellClock::start(&out, &cell.id, &keys.cell);
     let run_dir = out.join("runs").join(&cell.id);
     let data_root = out.join("cells").join(&data.id);
     let eval_dir = out.join("cells").join(&cell.id).join("eval");
@@ -310,15 +311,26 @@ pub(crate) fn model_cell(
         train: Some(summary),
         metrics: Some(metrics),
         selection: None,
-        seconds: started.elapsed().as_secs_f64(),
+        seconds: clock.seconds(),
+        invocations: clock.invocations(),
     };
     write_record(&out, &rec)?;
     ctx.executed.push(cell.id.clone());
     (ctx.log)(&format!(
-        "[{}] done in {:.0} s: DS {:.2}",
+        "[{}] done in {:.0} s{}: DS {:.2}",
         cell.id,
         rec.seconds,
+        invocations_note(rec.invocations),
         rec.metrics.as_ref().map_or(0.0, |m| m.driving_score)
     ));
     Ok(rec)
+}
+
+/// `" over N invocations"` when a cell took more than one, for the log.
+pub(crate) fn invocations_note(n: u32) -> String {
+    if n > 1 {
+        format!(" over {n} invocations")
+    } else {
+        String::new()
+    }
 }

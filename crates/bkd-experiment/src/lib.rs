@@ -50,6 +50,7 @@ pub mod references;
 pub mod results;
 
 mod cells;
+pub mod clock;
 mod error;
 mod keys;
 mod record;

@@ -130,8 +130,19 @@ pub struct CellRecord {
     /// A `[students.select]` candidate's numbers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub selection: Option<SelectionRecord>,
-    /// Wall-clock seconds of the invocation that finished the cell.
+    /// Wall-clock seconds spent on the cell, summed over the invocations
+    /// that worked on it ([`crate::clock`]; a killed one loses at most its
+    /// last 30 s). Markers written before this was summed hold the last
+    /// invocation's seconds alone.
     pub seconds: f64,
+    /// Invocations that worked on the cell (1 when it ran in one go; 1 in
+    /// markers written before this was counted).
+    #[serde(default = "one")]
+    pub invocations: u32,
+}
+
+fn one() -> u32 {
+    1
 }
 
 /// Reads a cell's done marker (`None` when absent or unreadable).

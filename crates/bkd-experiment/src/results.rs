@@ -505,7 +505,7 @@ pub fn markdown(
     s.push_str(&format!(
         "\n## Plot\n\n![DS against student parameters]({PLOT})\n\nDS (mean over seeds, bars: ± std) against parameters per variant; the teacher as a single point.\n"
     ));
-    s.push_str("\n## Cells\n\nTraining curves are written by each training run (`runs/<cell>/curves/`).\n\n| cell | steps | DS | open-loop L2 | curves | evaluation | seconds |\n|---|---|---|---|---|---|---|\n");
+    s.push_str("\n## Cells\n\nTraining curves are written by each training run (`runs/<cell>/curves/`). Seconds: wall clock spent on the cell over every invocation of the experiment that worked on it (the count in brackets when more than one).\n\n| cell | steps | DS | open-loop L2 | curves | evaluation | seconds |\n|---|---|---|---|---|---|---|\n");
     for r in records.iter().filter(|r| r.run.is_some()) {
         let run = r.run.clone().unwrap_or_default();
         let m = r.metrics.as_ref();
@@ -513,7 +513,7 @@ pub fn markdown(
             .and_then(|m| m.open_loop_l2)
             .or_else(|| r.selection.as_ref().and_then(|x| x.ade));
         s.push_str(&format!(
-            "| {} | {} | {} | {} | [loss]({run}/curves/loss.png), [val]({run}/curves/val.png) | [{}]({}/eval.md) | {:.0} |\n",
+            "| {} | {} | {} | {} | [loss]({run}/curves/loss.png), [val]({run}/curves/val.png) | [{}]({}/eval.md) | {:.0}{} |\n",
             r.id,
             r.steps,
             m.map_or("-".into(), |m| format!("{:.1}", m.driving_score)),
@@ -521,6 +521,11 @@ pub fn markdown(
             r.eval.clone().unwrap_or_default(),
             r.eval.clone().unwrap_or_default(),
             r.seconds,
+            if r.invocations > 1 {
+                format!(" ({})", r.invocations)
+            } else {
+                String::new()
+            },
         ));
     }
     s

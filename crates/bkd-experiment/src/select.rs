@@ -3,7 +3,6 @@
 //! choice among the done candidates ([`choose`]).
 
 use std::path::PathBuf;
-use std::time::Instant;
 
 use bkd_distill::train::files;
 
@@ -100,7 +99,7 @@ pub(crate) fn select_cell(
     if let Some(r) = ctx.current(&cell.id, &key)? {
         return Ok(r);
     }
-    let started = Instant::now();
+    let clock = crate::clock::CellClock::start(&out, &cell.id, &key);
     let run_dir = out.join("runs").join(&cell.id);
     let data_root = out.join("cells").join(&data.id);
     let eval_dir = out.join("cells").join(&cell.id).join("eval");
@@ -208,14 +207,16 @@ pub(crate) fn select_cell(
             rc: driven.as_ref().and_then(|c| finite(c.route_completion)),
             routes: driven.as_ref().map_or(0, |c| c.routes.len()),
         }),
-        seconds: started.elapsed().as_secs_f64(),
+        seconds: clock.seconds(),
+        invocations: clock.invocations(),
     };
     write_record(&out, &rec)?;
     ctx.executed.push(cell.id.clone());
     (ctx.log)(&format!(
-        "[{}] done in {:.0} s: validation {} {}",
+        "[{}] done in {:.0} s{}: validation {} {}",
         cell.id,
         rec.seconds,
+        crate::cells::invocations_note(rec.invocations),
         sel.metric.name(),
         rec.selection
             .as_ref()
@@ -266,6 +267,7 @@ mod tests {
                 routes: 0,
             }),
             seconds: 0.0,
+            invocations: 1,
         }
     }
 

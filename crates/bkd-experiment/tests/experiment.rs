@@ -164,6 +164,8 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
     let half = ids[2].clone();
     let run = out.join("runs").join(&half);
     let before = std::fs::read(run.join("model.safetensors"))?;
+    let first = experiment::read_record(&out, &half).ok_or("no marker")?;
+    assert_eq!(first.invocations, 1);
     std::fs::remove_dir_all(run.join("checkpoints/step-000000002"))?;
     std::fs::remove_file(run.join("model.safetensors"))?;
     std::fs::remove_file(run.join("summary.json"))?;
@@ -175,6 +177,15 @@ fn smoke_runs_end_to_end_and_resumes_one_cell() -> R {
         "not resumed from the checkpoint: {lines:?}"
     );
     assert_eq!(std::fs::read(run.join("model.safetensors"))?, before);
+    // Its time is the two invocations' (clock.rs: spent.json carried over).
+    let resumed = experiment::read_record(&out, &half).ok_or("no marker")?;
+    assert_eq!(resumed.invocations, 2);
+    assert!(
+        resumed.seconds > first.seconds,
+        "{} after {}",
+        resumed.seconds,
+        first.seconds
+    );
 
     // A changed student learning rate, allowed: only the students are redone.
     let mut lr = cfg.clone();

@@ -62,6 +62,7 @@ fn record(id: &str, seed: u64, horizons: Option<Vec<f64>>, routes: &[(&str, f64)
         }),
         selection: None,
         seconds: 0.0,
+        invocations: 1,
     }
 }
 
