@@ -11,7 +11,11 @@
 //! - the same with the live 26.6M teacher forward (no cache).
 //!
 //! The goal (issue 9, §5) is a distillation step ≤ 1.15× the plain student
-//! step with the cache. Timings are medians after warm-up, printed (and
+//! step with the cache. The six steps are timed in interleaved rounds
+//! (`bench_timing::interleaved_ms`: each round runs each once), so a
+//! machine whose speed drifts moves every step of a round alike; the
+//! times are medians over the rounds, the ratios the median over rounds of
+//! a step's time over the plain step's in the same round. Printed (and
 //! optionally written as JSON), never asserted.
 //!
 //! `--shares` prints, instead of timings, every objective term's gradient
@@ -21,7 +25,7 @@
 //! shares"), on the synthetic batch or, with `--data ROOT`, on the first
 //! batch of the clips under ROOT (read at the bench's input and BEV size).
 
-use crate::bench_timing::median_ms;
+use crate::bench_timing::{interleaved_ms, median, median_ratio};
 use anyhow::{Context, Result};
 use bkd_buckets::facts::SceneFacts;
 use bkd_buckets::loss::ZDistance;
@@ -308,29 +312,6 @@ pub fn run(a: Args) -> Result<()> {
         return shares(&a, &s_cfg, &t_cfg, device);
     }
     let batch = synthetic_batch(&a, device);
-    let step_ms = |d: &Distiller, cached: bool| -> Result<f64> {
-        let teacher = if cached {
-            d.teacher_outputs(&batch.tcp_input())?
-        } else {
-            None
-        };
-        let params: Vec<Tensor> = d.parameters().into_iter().map(|(_, t)| t).collect();
-        median_ms(device, a.iters, a.warmup, || {
-            for p in &params {
-                let mut g = p.grad();
-                if g.defined() {
-                    let _ = g.zero_();
-                }
-            }
-            d.loss(&batch, teacher.as_ref(), true)?
-                .objective
-                .total
-                .backward();
-            Ok(())
-        })
-    };
-    let plain = Distiller::plain(TcpModel::new(&s_cfg, device)?)?;
-    let student_ms = step_ms(&plain, false)?;
     let kd = |precision: Precision, pool_stride: i64| -> Result<Distiller> {
         let mut cfg = KdConfig::default();
         cfg.attention.precision = precision;
@@ -343,13 +324,65 @@ pub fn run(a: Args) -> Result<()> {
             None,
         )?)
     };
-    let d32 = kd(Precision::F32, 1)?;
-    let cached_f32 = step_ms(&d32, true)?;
-    let live_f32 = step_ms(&d32, false)?;
-    drop(d32);
-    let cached_bf16 = step_ms(&kd(Precision::Bf16, 1)?, true)?;
-    let cached_pool2 = step_ms(&kd(Precision::F32, 2)?, true)?;
-    let cached_bf16_pool2 = step_ms(&kd(Precision::Bf16, 2)?, true)?;
+    // The plain student, then BucketKD with f32, bf16 BEV convolutions, pool
+    // stride 2 and both; each step times (distiller, with cached teacher
+    // outputs), the last the f32 distiller with its live teacher.
+    let distillers = [
+        Distiller::plain(TcpModel::new(&s_cfg, device)?)?,
+        kd(Precision::F32, 1)?,
+        kd(Precision::Bf16, 1)?,
+        kd(Precision::F32, 2)?,
+        kd(Precision::Bf16, 2)?,
+    ];
+    let steps = [
+        (0, false),
+        (1, true),
+        (2, true),
+        (3, true),
+        (4, true),
+        (1, false),
+    ];
+    let teachers = steps
+        .iter()
+        .map(|&(i, cached)| {
+            if cached {
+                distillers[i].teacher_outputs(&batch.tcp_input())
+            } else {
+                Ok(None)
+            }
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    let params: Vec<Vec<Tensor>> = distillers
+        .iter()
+        .map(|d| d.parameters().into_iter().map(|(_, t)| t).collect())
+        .collect();
+    let mut fs: Vec<Box<dyn FnMut() -> Result<()> + '_>> = steps
+        .iter()
+        .zip(&teachers)
+        .map(|(&(i, _), teacher)| {
+            let (d, params, batch) = (&distillers[i], &params[i], &batch);
+            Box::new(move || {
+                for p in params {
+                    let mut g = p.grad();
+                    if g.defined() {
+                        let _ = g.zero_();
+                    }
+                }
+                d.loss(batch, teacher.as_ref(), true)?
+                    .objective
+                    .total
+                    .backward();
+                Ok(())
+            }) as Box<dyn FnMut() -> Result<()> + '_>
+        })
+        .collect();
+    let mut refs: Vec<&mut dyn FnMut() -> Result<()>> =
+        fs.iter_mut().map(|f| f.as_mut() as _).collect();
+    let ts = interleaved_ms(device, a.iters, a.warmup, &mut refs)?;
+    let ms: Vec<f64> = ts.iter().map(|t| median(t)).collect();
+    let ratio = |k: usize| median_ratio(&ts[k], &ts[0]);
+    let (student_ms, cached_f32, cached_bf16, cached_pool2, cached_bf16_pool2, live_f32) =
+        (ms[0], ms[1], ms[2], ms[3], ms[4], ms[5]);
     let r = Report {
         device: format!("{device:?}"),
         batch: a.batch,
@@ -361,15 +394,15 @@ pub fn run(a: Args) -> Result<()> {
         kd_cached_pool2_ms: cached_pool2,
         kd_cached_bf16_pool2_ms: cached_bf16_pool2,
         kd_live_f32_ms: live_f32,
-        ratio_cached_f32: cached_f32 / student_ms,
-        ratio_cached_bf16: cached_bf16 / student_ms,
-        ratio_cached_pool2: cached_pool2 / student_ms,
-        ratio_cached_bf16_pool2: cached_bf16_pool2 / student_ms,
-        ratio_live_f32: live_f32 / student_ms,
+        ratio_cached_f32: ratio(1),
+        ratio_cached_bf16: ratio(2),
+        ratio_cached_pool2: ratio(3),
+        ratio_cached_bf16_pool2: ratio(4),
+        ratio_live_f32: ratio(5),
     };
     let verdict = |x: f64| if x <= 1.15 { "met" } else { "NOT met" };
     println!(
-        "bench kd: device {}, batch {}, {} threads, {}x{}, median of {} after {} warm-up",
+        "bench kd: device {}, batch {}, {} threads, {}x{}, {} interleaved rounds after {} warm-up (ms: medians; x: median over rounds of the step / the plain step of the same round)",
         r.device, a.batch, a.threads, a.height, a.width, a.iters, a.warmup
     );
     println!(
