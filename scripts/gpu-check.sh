@@ -148,7 +148,7 @@ step data 90 "$bkd" sim gen --out "$data" --clips 8 --frames 120 --width 464 --h
 step nccl 5 grep -E "^check c10d ${backend^}" "$out/env.log"
 step models 150 "$bkd" bench models --device "$dev" "${presets[@]}" "${iters[@]}" --json "$out/models.json"
 
-step train 150 "$bkd" bench train --device "$dev" "${presets[@]}" --batch 8 "${iters[@]}" --json "$out/train.json"
+step train 150 "$bkd" bench train --device "$dev" "${presets[@]}" --batch 8 "${iters[@]}" --rounds 1 --json "$out/train.json"
 
 step teacher 90 "$bkd" train --config configs/train/tcp-26.6m.toml --data "$data" --out "$out/teacher" \
     --device "$dev" --set "budget.max_steps=$teacher_steps" --set "loader.batch_size=$batch" --set validation.every_epochs=0

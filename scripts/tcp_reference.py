@@ -360,47 +360,49 @@ def bench(a):
     def timed(fn, iters=a.iters, warmup=a.warmup):
         return 1e3 * _median_time(fn, iters, warmup, dev)
 
-    model.eval()
-    x1 = inputs(1)
-    with torch.no_grad():
-        res["infer_fp32_ms"] = timed(lambda: model(*x1))
-        with torch.autocast(dev.type, dtype=torch.bfloat16):
-            res["infer_bf16_autocast_ms"] = timed(lambda: model(*x1))
-        mb = build(a.preset, a.height, a.width).to(dev).eval().to(torch.bfloat16)
-        mb = mb.to(memory_format=torch.channels_last)
-        xb = inputs(1, torch.bfloat16)
-        xb = (xb[0].contiguous(memory_format=torch.channels_last),) + xb[1:]
-        res["infer_bf16_cl_ms"] = timed(lambda: mb(*xb))
-        del mb
-        # The same eager paths with every conv + BatchNorm pair folded
-        # (torch.nn.utils.fusion.fuse_conv_bn_eval), PyTorch's own version
-        # of what bkd's inference path does.
-        mf = fold_bn(build(a.preset, a.height, a.width).to(dev).eval())
-        res["infer_fp32_folded_ms"] = timed(lambda: mf(*x1))
-        mf = mf.to(torch.bfloat16).to(memory_format=torch.channels_last)
-        res["infer_bf16_cl_folded_ms"] = timed(lambda: mf(*xb))
-        del mf
-        # Beyond eager: traced, frozen (folds BatchNorm, inlines weights) and
-        # optimize_for_inference (oneDNN weight prepacking and fusions).
-        for name, mk, xin in (("fp32", lambda m: m, x1),
-                              ("bf16_cl", lambda m: m.to(torch.bfloat16).to(memory_format=torch.channels_last), xb)):
-            try:
-                mj = mk(build(a.preset, a.height, a.width).to(dev).eval())
-                mj = torch.jit.trace(mj, xin, strict=False, check_trace=False)
-                mj = torch.jit.optimize_for_inference(torch.jit.freeze(mj))
-                res[f"infer_jit_frozen_{name}_ms"] = timed(lambda: mj(*xin))
-                del mj
-            except Exception as e:  # reported, not fatal: the eager figures stand
-                res[f"infer_jit_frozen_{name}_error"] = f"{type(e).__name__}: {e}"[:300]
-    eager = [res[k] for k in ("infer_fp32_ms", "infer_bf16_autocast_ms", "infer_bf16_cl_ms",
-                              "infer_fp32_folded_ms", "infer_bf16_cl_folded_ms")]
-    res["infer_eager_best_ms"] = min(eager)
+    if not a.train_only:  # `bkd bench train` times the train step alone
+        model.eval()
+        x1 = inputs(1)
+        with torch.no_grad():
+            res["infer_fp32_ms"] = timed(lambda: model(*x1))
+            with torch.autocast(dev.type, dtype=torch.bfloat16):
+                res["infer_bf16_autocast_ms"] = timed(lambda: model(*x1))
+            mb = build(a.preset, a.height, a.width).to(dev).eval().to(torch.bfloat16)
+            mb = mb.to(memory_format=torch.channels_last)
+            xb = inputs(1, torch.bfloat16)
+            xb = (xb[0].contiguous(memory_format=torch.channels_last),) + xb[1:]
+            res["infer_bf16_cl_ms"] = timed(lambda: mb(*xb))
+            del mb
+            # The same eager paths with every conv + BatchNorm pair folded
+            # (torch.nn.utils.fusion.fuse_conv_bn_eval), PyTorch's own version
+            # of what bkd's inference path does.
+            mf = fold_bn(build(a.preset, a.height, a.width).to(dev).eval())
+            res["infer_fp32_folded_ms"] = timed(lambda: mf(*x1))
+            mf = mf.to(torch.bfloat16).to(memory_format=torch.channels_last)
+            res["infer_bf16_cl_folded_ms"] = timed(lambda: mf(*xb))
+            del mf
+            # Beyond eager: traced, frozen (folds BatchNorm, inlines weights) and
+            # optimize_for_inference (oneDNN weight prepacking and fusions).
+            for name, mk, xin in (("fp32", lambda m: m, x1),
+                                  ("bf16_cl", lambda m: m.to(torch.bfloat16).to(memory_format=torch.channels_last), xb)):
+                try:
+                    mj = mk(build(a.preset, a.height, a.width).to(dev).eval())
+                    mj = torch.jit.trace(mj, xin, strict=False, check_trace=False)
+                    mj = torch.jit.optimize_for_inference(torch.jit.freeze(mj))
+                    res[f"infer_jit_frozen_{name}_ms"] = timed(lambda: mj(*xin))
+                    del mj
+                except Exception as e:  # reported, not fatal: the eager figures stand
+                    res[f"infer_jit_frozen_{name}_error"] = f"{type(e).__name__}: {e}"[:300]
+        eager = [res[k] for k in ("infer_fp32_ms", "infer_bf16_autocast_ms", "infer_bf16_cl_ms",
+                                  "infer_fp32_folded_ms", "infer_bf16_cl_folded_ms")]
+        res["infer_eager_best_ms"] = min(eager)
     model.train()
     # The reference's optimiser (TCP's configure_optimizers: Adam, lr 1e-4,
     # weight decay 1e-7), as `bkd bench train` steps ours (OptimConfig's
     # defaults); PyTorch's default implementation on the CPU (single-tensor).
     opt = torch.optim.Adam(model.parameters(), lr=1e-4, weight_decay=1e-7)
-    x4 = inputs(4)
+    nb = a.train_batch
+    x4 = inputs(nb)
 
     def step():
         out = model(*x4)
@@ -409,12 +411,12 @@ def bench(a):
         loss.backward()
         opt.step()
 
-    res["train_step_per_sample_ms"] = timed(step, max(a.iters // 2, 2), 1) / 4
+    res["train_step_per_sample_ms"] = timed(step, max(a.iters // 2, 2), 1) / nb
 
     # The same step with TCP's own objective (bkd_tcp::loss::task_loss, the
     # one `bkd bench train` times on our side) on random labels of the
     # shapes `bench kd`'s synthetic batch has: like for like.
-    tgt = {k: v.to(dev) for k, v in task_targets(4, PRED_LEN, FEATURE_DIM, NUM_ACTIONS).items()}
+    tgt = {k: v.to(dev) for k, v in task_targets(nb, PRED_LEN, FEATURE_DIM, NUM_ACTIONS).items()}
 
     def step_task():
         out = model(*x4)
@@ -423,7 +425,7 @@ def bench(a):
         loss.backward()
         opt.step()
 
-    res["train_step_task_per_sample_ms"] = timed(step_task, max(a.iters // 2, 2), 1) / 4
+    res["train_step_task_per_sample_ms"] = timed(step_task, max(a.iters // 2, 2), 1) / nb
     print(json.dumps(res))
 
 
@@ -442,6 +444,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", help="--bench on this torch device (cpu, cuda, cuda:N)")
+    ap.add_argument("--train-only", action="store_true", help="--bench: the train steps only")
+    ap.add_argument("--train-batch", type=int, default=4, help="--bench: the train steps' batch size")
     ap.add_argument("--arch", metavar="JSON",
                     help="override the preset's architecture: a JSON object with the PRESETS keys "
                          "(blocks, width, fc, m, j, h), e.g. from `bkd bench models --config`")

@@ -72,6 +72,13 @@ pub struct Args {
     /// on CUDA; PyTorch's side runs on the same device).
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// PyTorch's side: its train steps only (`bkd bench train`'s rounds).
+    #[arg(skip)]
+    pub torch_train_only: bool,
+    /// PyTorch's side: the train steps' batch size (the table's batch 4
+    /// unless `bkd bench train` says otherwise).
+    #[arg(skip = 4)]
+    pub torch_train_batch: i64,
 }
 
 fn inputs(b: i64, h: i64, w: i64, kind: Kind, device: Device) -> (Tensor, Tensor, Tensor) {
@@ -292,7 +299,11 @@ fn bench_torch_cfg(cfg: &TcpConfig, a: &Args) -> Result<serde_json::Value> {
         .args(["--threads", &a.threads.to_string()])
         .args(["--height", &a.height.to_string()])
         .args(["--width", &a.width.to_string()])
-        .args(["--device", &a.device]);
+        .args(["--device", &a.device])
+        .args(["--train-batch", &a.torch_train_batch.to_string()]);
+    if a.torch_train_only {
+        cmd.arg("--train-only");
+    }
     if cfg.pred_len != 4 {
         anyhow::bail!(
             "tcp_reference.py builds pred_len 4 only, this config has {}",

@@ -18,7 +18,7 @@
 //! Timings are medians after warm-up, printed (and optionally written as
 //! JSON), never asserted.
 
-use crate::bench_timing::median_ms;
+use crate::bench_timing::{median, median_ms, median_ratio};
 use crate::models::PresetArg;
 use anyhow::{Context, Result};
 use bkd_data::Batch;
@@ -66,6 +66,11 @@ pub struct Args {
     /// Skip the PyTorch-eager baseline.
     #[arg(long)]
     pub no_pytorch: bool,
+    /// Rounds of part 1: each times our step (`--iters` runs) and then
+    /// PyTorch's (a fresh process, its train steps only); the ratio is the
+    /// median over rounds of ours / PyTorch's in the same round.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
     /// Skip part 2 (distillation against plain training).
     #[arg(long)]
     pub no_kd: bool,
@@ -90,6 +95,12 @@ struct PresetRow {
     torch_fp32_ms: Option<f64>,
     /// PyTorch eager with the stand-in loss Σ mean|output|.
     torch_standin_fp32_ms: Option<f64>,
+    /// Ours, ms per sample, each round.
+    ours_per_round_ms: Vec<f64>,
+    /// PyTorch with TCP's objective, ms per sample, each round.
+    torch_per_round_ms: Vec<f64>,
+    /// The median over rounds of ours / PyTorch's.
+    ratio: Option<f64>,
 }
 
 /// Part 2, milliseconds per sample.
@@ -201,6 +212,8 @@ fn torch_train_ms(p: Preset, a: &Args) -> Result<(f64, f64)> {
         no_pytorch: false,
         json: None,
         device: a.device.clone(),
+        torch_train_only: true,
+        torch_train_batch: a.batch,
     };
     let v = crate::bench_models::bench_torch(p, &m)?;
     let get = |k: &str| {
@@ -226,15 +239,30 @@ pub fn run(a: Args) -> Result<()> {
     let b = batch(&a, device);
     let per = |ms: f64| ms / a.batch as f64;
     println!(
-        "bench train: device {device:?}, batch {}, {} threads, {}x{}, median of {} after {} warm-up, ms per sample",
-        a.batch, a.threads, a.height, a.width, a.iters, a.warmup
+        "bench train: device {device:?}, batch {}, {} threads, {}x{}, median of {} after {} warm-up, {} rounds of ours then PyTorch's, ms per sample",
+        a.batch,
+        a.threads,
+        a.height,
+        a.width,
+        a.iters,
+        a.warmup,
+        a.rounds.max(1)
     );
     let mut rows = Vec::new();
     for p in presets {
         let cfg = p.config().with_input(a.height, a.width);
         tch::manual_seed(0);
         let d = Distiller::plain(TcpModel::new(&cfg, device)?)?;
-        let fp32 = per(step_ms(&a, &d, &b, false, false)?);
+        let (mut ours, mut torch_task, mut torch_standin) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..a.rounds.max(1) {
+            ours.push(per(step_ms(&a, &d, &b, false, false)?));
+            if !a.no_pytorch {
+                let (task, standin) = torch_train_ms(p, &a)?;
+                torch_task.push(task);
+                torch_standin.push(standin);
+            }
+        }
+        let fp32 = median(&ours);
         let (ops_adam, adam) = if device == Device::Cpu {
             (
                 Some(per(step_ms_with(&a, &d, &b, false, false, false)?)),
@@ -249,11 +277,8 @@ pub fn run(a: Args) -> Result<()> {
             None
         };
         drop(d);
-        let torch = if a.no_pytorch {
-            None
-        } else {
-            Some(torch_train_ms(p, &a)?)
-        };
+        let torch = (!a.no_pytorch).then(|| (median(&torch_task), median(&torch_standin)));
+        let ratio = (!a.no_pytorch).then(|| median_ratio(&ours, &torch_task));
         let row = PresetRow {
             preset: p.name().into(),
             ours_fp32_ms: fp32,
@@ -262,6 +287,9 @@ pub fn run(a: Args) -> Result<()> {
             ours_bf16_ms: bf16,
             torch_fp32_ms: torch.map(|t| t.0),
             torch_standin_fp32_ms: torch.map(|t| t.1),
+            ours_per_round_ms: ours,
+            torch_per_round_ms: torch_task,
+            ratio,
         };
         let f = |x: Option<f64>| x.map_or("n/a".to_string(), |v| format!("{v:.1}"));
         println!(
@@ -272,9 +300,9 @@ pub fn run(a: Args) -> Result<()> {
             f(row.ours_bf16_ms),
             f(row.torch_fp32_ms),
             f(row.torch_standin_fp32_ms),
-            row.torch_fp32_ms.map_or("n/a".to_string(), |t| format!(
-                "{:.2} (goal <= 1.0)",
-                fp32 / t
+            row.ratio.map_or("n/a".to_string(), |r| format!(
+                "{r:.2} (median over {} rounds; goal <= 1.0)",
+                row.ours_per_round_ms.len()
             ))
         );
         if let Some([fused, ops]) = row.adam_step_ms {
