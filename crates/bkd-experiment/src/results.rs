@@ -311,7 +311,7 @@ pub fn noise_markdown(rows: &[Row], sizes: &[Preset]) -> String {
         return noise;
     }
     format!(
-        "\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; route SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 route SE. The route SE does not see an offset a training seed gives every route, so where both rows have several seeds the seed SE (√(s_A²/n_A + s_B²/n_B) from the ± of the main table) says whether the seeds agree. The teacher − none row is the room distillation has: the most a distilled student could gain over plain training if it drove as the teacher.\n\n| student | A − B | Δ DS | route SE | seed SE | routes | reading |\n|---|---|---|---|---|---|---|\n{noise}"
+        "\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; route SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 route SE. The route SE does not see an offset a training seed gives every route, so where both rows have several seeds the seed SE (√(s_A²/n_A + s_B²/n_B) from the ± of the main table) says whether the seeds agree. The teacher − none row is the room distillation has: what a student that drove as the teacher would gain over plain training (a student may also pass its teacher).\n\n| student | A − B | Δ DS | route SE | seed SE | routes | reading |\n|---|---|---|---|---|---|---|\n{noise}"
     )
 }
 
