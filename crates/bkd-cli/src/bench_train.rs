@@ -15,7 +15,9 @@
 //!    cached teacher outputs and with the live teacher, against `none`
 //!    (issue 9 §5's goal: ≤ 1.15× with the cache).
 //!
-//! Timings are medians after warm-up, printed (and optionally written as
+//! Timings are medians after warm-up; part 1 runs in `--rounds` (our step,
+//! then PyTorch's in a fresh process) and its ratio is the median over
+//! rounds of the two in the same round. Printed (and optionally written as
 //! JSON), never asserted.
 
 use crate::bench_timing::{median, median_ms, median_ratio};

@@ -536,9 +536,10 @@ impl Optimizer {
                 p.step += 1;
                 let u = Update::of(g, lrs[p.group as usize], p.step);
                 if fused && adam_fused::applies(&p.param, &grad, &p.exp_avg, &p.exp_avg_sq) {
-                    let n = p.param.numel() as i64;
-                    if scratch.as_ref().is_none_or(|t| t.numel() < n as usize) {
-                        *scratch = Some(Tensor::f_empty([n], (Kind::Float, tch::Device::Cpu))?);
+                    let n = p.param.numel();
+                    if scratch.as_ref().is_none_or(|t| t.numel() < n) {
+                        let size = [n as i64];
+                        *scratch = Some(Tensor::f_empty(size, (Kind::Float, tch::Device::Cpu))?);
                     }
                     let r = scratch.as_ref().expect("scratch set above");
                     adam_fused::step(&p.param, &grad, &p.exp_avg, &p.exp_avg_sq, r, u.scalars())?;

@@ -280,10 +280,7 @@ const PAIRS: [(Variant, Variant); 5] = [
 /// [`PAIRS`], paired per route ([`paired`]) with the seed SE beside
 /// ([`seed_se`]); empty when no pair has both rows.
 pub fn noise_markdown(rows: &[Row], sizes: &[Preset]) -> String {
-    let find = |size: Preset, v: Variant| {
-        rows.iter()
-            .find(|r| !r.teacher && r.size == size && r.variant == v)
-    };
+    let find = |size: Preset, v: Variant| student_row(rows, size, v);
     let teacher = rows.iter().find(|r| r.teacher);
     let mut noise = String::new();
     let mut line = |size: Preset, a: &Row, b: &Row, an: &str, bn: &str| {
@@ -313,6 +310,12 @@ pub fn noise_markdown(rows: &[Row], sizes: &[Preset]) -> String {
     format!(
         "\n## Is the difference larger than the noise?\n\nPaired on the same routes: Δ = mean over routes of (DS of A − DS of B), each route's DS averaged over seeds; route SE = std of the per-route differences / √routes. Two rows are called apart only when |Δ| > 2 route SE. The route SE does not see an offset a training seed gives every route, so where both rows have several seeds the seed SE (√(s_A²/n_A + s_B²/n_B) from the ± of the main table) says whether the seeds agree. The teacher − none row is the room distillation has: what a student that drove as the teacher would gain over plain training (a student may also pass its teacher).\n\n| student | A − B | Δ DS | route SE | seed SE | routes | reading |\n|---|---|---|---|---|---|---|\n{noise}"
     )
+}
+
+/// The student row of `size` and `variant`, if any.
+fn student_row(rows: &[Row], size: Preset, v: Variant) -> Option<&Row> {
+    rows.iter()
+        .find(|r| !r.teacher && r.size == size && r.variant == v)
 }
 
 /// A row's label in the tables (`tcp-5.4m bucketkd`, `tcp-26.6m (teacher)`).
@@ -411,10 +414,7 @@ pub fn markdown(
     }
     s.push_str(&main_table(rows, floors));
     // Ablation.
-    let find = |size: Preset, v: Variant| {
-        rows.iter()
-            .find(|r| !r.teacher && r.size == size && r.variant == v)
-    };
+    let find = |size: Preset, v: Variant| student_row(rows, size, v);
     let mut sizes: Vec<Preset> = rows.iter().filter(|r| !r.teacher).map(|r| r.size).collect();
     sizes.dedup();
     let mut abl = String::new();
